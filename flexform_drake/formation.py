@@ -1,0 +1,85 @@
+"""The virtual-spring formation potential (paper eqs. (11)-(15), (23)-(26)).
+
+Distance-based (p = 1): f_G(x) = col ||x_i - x_j||^2, D(ẑ) = blockdiag(2 ẑ_k).
+Displacement-based (p = 2): f_G(x) = col (x_i - x_j), D(ẑ) = I.
+Positions are arrays of shape (N, 2); an edge k = (i, j) is tail i, head j (b_ik = +1, b_jk = -1).
+All functions accept float, AutoDiffXd and symbolic scalars.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Sequence
+
+import numpy as np
+
+
+class Method(enum.Enum):
+    DISTANCE = "distance"
+    DISPLACEMENT = "displacement"
+
+    @classmethod
+    def parse(cls, value: "Method | str") -> "Method":
+        if isinstance(value, Method):
+            return value
+        try:
+            return cls(str(value).strip().lower())
+        except ValueError:
+            raise ValueError(f"method: unknown method {value!r} (expected 'distance' or 'displacement')") from None
+
+    @property
+    def p(self) -> int:
+        """Number of constraint entries per edge."""
+        return 1 if self is Method.DISTANCE else 2
+
+
+def edge_function(method: Method, z) -> np.ndarray:
+    """The per-edge part of f_G for one relative position z_k (eq. (12) / (13))."""
+    if method is Method.DISTANCE:
+        return np.array([z[0] * z[0] + z[1] * z[1]])
+    return np.array([z[0], z[1]])
+
+
+def formation_function(method: Method, x, edges: Sequence[tuple[int, int]]) -> np.ndarray:
+    """f_G(x) for positions x (N, 2), stacked over edges: size p |E|."""
+    return np.concatenate([edge_function(method, x[i] - x[j]) for i, j in edges])
+
+
+def edge_target(method: Method, x_star, edges) -> np.ndarray:
+    """f_G(x*) arranged per edge, shape (|E|, p)."""
+    return formation_function(method, np.asarray(x_star, dtype=float), edges).reshape(len(edges), method.p)
+
+
+def edge_force(method: Method, z, target_k, k_s):
+    """D_k(ẑ_k) k_S,k e_k for one edge: the edge's contribution to ê = B̄ D k_S e (eq. (26)), size 2.
+
+    e_k = f_k(ẑ_k) - f_k(z*_k) is the edge error of eq. (24).
+    """
+    e = edge_function(method, z) - target_k
+    if method is Method.DISTANCE:
+        return 2.0 * k_s * e[0] * np.asarray(z)
+    return k_s * e
+
+
+def formation_error(method: Method, x, edges, target) -> np.ndarray:
+    """e = f_G(x) - f_G(x*) (eq. (24)), size p |E|; ``target`` from ``edge_target``."""
+    return formation_function(method, x, edges) - np.asarray(target).reshape(-1)
+
+
+def potential(method: Method, x, edges, target, k_s) -> object:
+    """V(e) = ½ e^T k_S e (eq. (25)); k_S per edge (applied to both components for p = 2)."""
+    e = formation_error(method, x, edges, target)
+    weights = np.repeat(np.asarray(k_s, dtype=float), method.p)
+    return 0.5 * (weights * e) @ e
+
+
+def gradient(method: Method, x, edges, target, k_s) -> np.ndarray:
+    """ê = dV/dx̂ = B̄ D(ẑ) k_S e (eq. (26)), shape (N, 2)."""
+    x = np.asarray(x)
+    out = np.zeros(x.shape, dtype=x.dtype if x.dtype == object else float)
+    for k, (i, j) in enumerate(edges):
+        f = edge_force(method, x[i] - x[j], target[k], k_s[k])
+        out[i] = out[i] + f
+        out[j] = out[j] - f
+    return out
+

@@ -1,0 +1,126 @@
+"""The formation graph G = (V, E): edges, incidence matrix B, neighbours, rigidity (paper Section 2.2).
+
+Nodes are numbered 0..N-1 in the Python API (system and port names use the paper's 1..N).
+Edge k = (tail, head) gives b_tail,k = +1 and b_head,k = -1 (eq. (9)).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+
+class FormationGraph:
+    """An undirected formation graph with an ordered edge list.
+
+    Args:
+        num_nodes: N, the number of manipulators.
+        edges: sequence of (tail, head) pairs of 0-based node indices.
+
+    Raises:
+        ValueError: on self-loops, repeated edges (in either direction), indices out of range,
+            or N < 2.
+    """
+
+    def __init__(self, num_nodes: int, edges: Sequence[Sequence[int]]):
+        if isinstance(num_nodes, bool) or not isinstance(num_nodes, (int, np.integer)) or num_nodes < 2:
+            raise ValueError(f"graph: number of nodes must be an integer >= 2, got {num_nodes!r}")
+        self.num_nodes = int(num_nodes)
+        checked: list[tuple[int, int]] = []
+        seen: set[frozenset[int]] = set()
+        for k, edge in enumerate(edges):
+            try:
+                i, j = (int(v) for v in edge)
+                if any(float(v) != int(v) for v in edge):
+                    raise ValueError
+            except (TypeError, ValueError):
+                raise ValueError(f"graph: edge {k + 1} must be a pair of node indices, got {edge!r}") from None
+            for v in (i, j):
+                if not 0 <= v < self.num_nodes:
+                    raise ValueError(f"graph: edge {k + 1} ({i + 1}, {j + 1}) names manipulator {v + 1}, "
+                                     f"but there are {self.num_nodes}")
+            if i == j:
+                raise ValueError(f"graph: edge {k + 1} is a self-loop on manipulator {i + 1}")
+            key = frozenset((i, j))
+            if key in seen:
+                raise ValueError(f"graph: edge {k + 1} ({i + 1}, {j + 1}) is a duplicate")
+            seen.add(key)
+            checked.append((i, j))
+        if not checked:
+            raise ValueError("graph: needs at least one edge")
+        self.edges: tuple[tuple[int, int], ...] = tuple(checked)
+
+    @classmethod
+    def from_incidence(cls, B) -> "FormationGraph":
+        """Builds the graph from an N x |E| incidence matrix (each column one +1 and one -1)."""
+        try:
+            B = np.asarray(B, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError("graph: incidence matrix must be numeric") from None
+        if B.ndim != 2 or B.shape[0] < 2 or B.shape[1] < 1:
+            raise ValueError(f"graph: incidence matrix must be N x |E| with N >= 2, got shape {B.shape}")
+        edges = []
+        for k in range(B.shape[1]):
+            col = B[:, k]
+            tails, heads = np.flatnonzero(col == 1.0), np.flatnonzero(col == -1.0)
+            if len(tails) != 1 or len(heads) != 1 or np.count_nonzero(col) != 2:
+                raise ValueError(f"graph: incidence column {k + 1} must hold exactly one +1 and one -1, "
+                                 f"got {col.tolist()}")
+            edges.append((int(tails[0]), int(heads[0])))
+        return cls(B.shape[0], edges)
+
+    @property
+    def num_edges(self) -> int:
+        return len(self.edges)
+
+    def incidence_matrix(self) -> np.ndarray:
+        """B, N x |E| (eq. (9))."""
+        B = np.zeros((self.num_nodes, self.num_edges))
+        for k, (i, j) in enumerate(self.edges):
+            B[i, k], B[j, k] = 1.0, -1.0
+        return B
+
+    def neighbours(self, i: int) -> tuple[int, ...]:
+        """N_i: the nodes sharing an edge with node i, in increasing order."""
+        return tuple(sorted({j for a, b in self.edges for j in (a, b) if i in (a, b) and j != i}))
+
+    def incident_edges(self, i: int) -> tuple[tuple[int, int, int], ...]:
+        """(k, other, sign) for every edge k touching node i; sign = b_ik."""
+        out = []
+        for k, (a, b) in enumerate(self.edges):
+            if a == i:
+                out.append((k, b, +1))
+            elif b == i:
+                out.append((k, a, -1))
+        return tuple(out)
+
+    def is_connected(self) -> bool:
+        reached, frontier = {0}, [0]
+        while frontier:
+            i = frontier.pop()
+            for j in self.neighbours(i):
+                if j not in reached:
+                    reached.add(j)
+                    frontier.append(j)
+        return len(reached) == self.num_nodes
+
+    def rigidity_matrix(self, x) -> np.ndarray:
+        """R(x) = ∂f_G^distance/∂x, |E| x 2N, for positions x of shape (N, 2)."""
+        x = np.asarray(x, dtype=float).reshape(self.num_nodes, 2)
+        R = np.zeros((self.num_edges, 2 * self.num_nodes))
+        for k, (i, j) in enumerate(self.edges):
+            z = x[i] - x[j]
+            R[k, 2 * i:2 * i + 2] = 2.0 * z
+            R[k, 2 * j:2 * j + 2] = -2.0 * z
+        return R
+
+    def is_infinitesimally_rigid(self, x, tol: float = 1e-9) -> bool:
+        """rank R(x*) = 2N - 3 (Section 2.2); ``tol`` is relative to the largest singular value."""
+        R = self.rigidity_matrix(x)
+        s = np.linalg.svd(R, compute_uv=False)
+        rank = int(np.sum(s > tol * max(s[0], 1.0)))
+        return rank == 2 * self.num_nodes - 3
+
+    def __repr__(self) -> str:
+        return f"FormationGraph(num_nodes={self.num_nodes}, edges={[(i + 1, j + 1) for i, j in self.edges]} (1-based))"

@@ -1,0 +1,111 @@
+"""Kinematics of the two-link arm and the virtual end-effector (paper eqs. (3), (4), (16)-(21)).
+
+Every function here is written once for float, AutoDiffXd and symbolic.Expression scalars:
+it uses ``pydrake.math`` functions and numpy object arrays, never ``math`` or float casts.
+Arrays returned for non-float inputs have ``dtype=object``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pydrake.math as dm
+
+from flexform_drake.parameters import Kind, Manipulator
+
+
+def _array(values) -> np.ndarray:
+    """A 1-D array that keeps AutoDiff/symbolic scalars (object dtype) and floats as float."""
+    a = np.array(values, dtype=object)
+    try:
+        return a.astype(float)
+    except (TypeError, ValueError):
+        return a
+
+
+def _link_direction(angle, beta) -> np.ndarray:
+    """Unit vector along a link at absolute angle ``angle + beta``, measured from the local y-axis."""
+    return _array([-dm.sin(angle + beta), dm.cos(angle + beta)])
+
+
+def h(manipulator: Manipulator, q1, q2) -> np.ndarray:
+    """Forward kinematics h_i(q1, q2) of eq. (3): end-effector relative to the base (m)."""
+    p, beta = manipulator.params, manipulator.beta
+    return p.L1 * _link_direction(q1, beta) + p.L2 * _link_direction(q1 + q2, beta)
+
+
+def end_effector_position(manipulator: Manipulator, q) -> np.ndarray:
+    """x_i^end = h_i(q) + x_i^base, eq. (3) (m)."""
+    return h(manipulator, q[0], q[1]) + manipulator.base
+
+
+def mid_joint_position(manipulator: Manipulator, q) -> np.ndarray:
+    """x_i^mid, the elbow: x_i^base + L1 [-sin(q1 + beta), cos(q1 + beta)] (m)."""
+    return manipulator.params.L1 * _link_direction(q[0], manipulator.beta) + manipulator.base
+
+
+def camera_measurement(manipulator: Manipulator, q) -> np.ndarray:
+    """What a motion-tracking camera sees of the arm: [x_end, x_mid] (size 4, m)."""
+    return np.concatenate([end_effector_position(manipulator, q), mid_joint_position(manipulator, q)])
+
+
+def jacobian(manipulator: Manipulator, q) -> np.ndarray:
+    """J_i(q) = dh_i/dq of eq. (4), 2x2."""
+    p, beta = manipulator.params, manipulator.beta
+    a1, a12 = q[0] + beta, q[0] + q[1] + beta
+    c1, s1, c12, s12 = dm.cos(a1), dm.sin(a1), dm.cos(a12), dm.sin(a12)
+    return np.array([[-p.L1 * c1 - p.L2 * c12, -p.L2 * c12],
+                     [-p.L1 * s1 - p.L2 * s12, -p.L2 * s12]])
+
+
+def virtual_end_effector(manipulator: Manipulator, q) -> np.ndarray:
+    """x̂_i^end from the arm's own joint angles: eq. (16) fa, (17) AP, (19) PA (m).
+
+    The passive joint angle is set to zero; the active ones keep their value.
+    """
+    return virtual_end_effector_of_active(manipulator, [q[j] for j in manipulator.active_joints])
+
+
+def elbow_angle_from_measurement(manipulator: Manipulator, measurement) -> object:
+    """q_i,2 = atan2(a x b, a . b) with a = x_mid - x_base, b = x_end - x_mid, eq. (20)."""
+    x_end, x_mid = measurement[0:2], measurement[2:4]
+    a = x_mid - manipulator.base
+    b = x_end - x_mid
+    return dm.atan2(a[0] * b[1] - a[1] * b[0], a[0] * b[0] + a[1] * b[1])
+
+
+def virtual_end_effector_from_measurement(manipulator: Manipulator, measurement) -> np.ndarray:
+    """x̂_j^end of a neighbour from its camera measurement [x_end, x_mid]: eq. (16), (18), (21) (m)."""
+    kind = manipulator.kind
+    x_end, x_mid = measurement[0:2], measurement[2:4]
+    if kind is Kind.FULLY_ACTUATED:
+        return _array(x_end)
+    if kind is Kind.AP:
+        p = manipulator.params
+        return (p.L1 + p.L2) / p.L1 * (x_mid - manipulator.base) + manipulator.base  # eq. (18)
+    return h(manipulator, 0.0, elbow_angle_from_measurement(manipulator, measurement)) + manipulator.base
+
+
+def virtual_jacobian(manipulator: Manipulator, q) -> np.ndarray:
+    """d x̂_i^end / d q_i^a, 2 x (number of active joints), eq. (22).
+
+    Fully actuated: J_i(q_i). AP: r_i J̄_i(q_i,1), r_i = L1 + L2. PA: r_i J̄_i(q_i,2), r_i = L2,
+    with J̄_i(s) = [-cos(s + beta), -sin(s + beta)]^T.
+    """
+    kind, p, beta = manipulator.kind, manipulator.params, manipulator.beta
+    if kind is Kind.FULLY_ACTUATED:
+        return jacobian(manipulator, q)
+    if kind is Kind.AP:
+        r, s = p.L1 + p.L2, q[0]
+    else:
+        r, s = p.L2, q[1]
+    return np.array([[-r * dm.cos(s + beta)], [-r * dm.sin(s + beta)]])
+
+
+def virtual_end_effector_of_active(manipulator: Manipulator, q_active) -> np.ndarray:
+    """x̂_i^end as a function of the active joint angles only (the reachable set W_i, eqs. (32)-(34))."""
+    kind = manipulator.kind
+    if kind is Kind.FULLY_ACTUATED:
+        return end_effector_position(manipulator, q_active)
+    if kind is Kind.AP:
+        return h(manipulator, q_active[0], 0.0) + manipulator.base
+    return h(manipulator, 0.0, q_active[0]) + manipulator.base

@@ -1,0 +1,140 @@
+"""The Lyapunov function U of eq. (29) as a system, and a Simulator monitor that checks U̇ <= 0.
+
+U = V(e) + ½ q̇^T M(q) q̇ + ½ (q^u)^T K^u q^u, and along closed-loop trajectories
+U̇ = -k_D ||q̇^a||^2 (eq. (31)), so U must never rise beyond integration error.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import EventStatus, LeafSystem_
+from pydrake.systems.scalar_conversion import TemplateSystem
+
+from flexform_drake import formation, kinematics
+from flexform_drake.dynamics import kinetic_energy
+
+
+def virtual_end_effectors(scenario, states) -> np.ndarray:
+    """x̂^end of every manipulator from the stacked states (N, 4) -> (N, 2)."""
+    return np.array([kinematics.virtual_end_effector(m, s[:2]) for m, s in zip(scenario.manipulators, states)])
+
+
+def lyapunov_terms(scenario, states) -> tuple:
+    """(V, kinetic energy, passive spring energy) of eq. (29) for states of shape (N, 4)."""
+    x_hat = virtual_end_effectors(scenario, states)
+    V = formation.potential(scenario.method, x_hat, scenario.graph.edges, scenario.target, scenario.k_s)
+    T = sum(kinetic_energy(m.params, s[:2], s[2:4]) for m, s in zip(scenario.manipulators, states))
+    P = sum(0.5 * m.params.stiffness[j] * s[j] ** 2
+            for m, s in zip(scenario.manipulators, states) for j in m.passive_joints)
+    return V, T, P
+
+
+def lyapunov_value(scenario, states):
+    """U of eq. (29) for states of shape (N, 4)."""
+    V, T, P = lyapunov_terms(scenario, states)
+    return V + T + P
+
+
+def state_port_name(i: int) -> str:
+    return f"manipulator_{i + 1}_state"
+
+
+@TemplateSystem.define("LyapunovFunction_")
+def LyapunovFunction_(T):
+
+    class Impl(LeafSystem_[T]):
+        """U of eq. (29) from every manipulator's state (a global view, for monitoring only).
+
+        Ports:
+            manipulator_<i>_state (input, 4), one per manipulator, paper's 1-based index.
+            U (output, 1, J): the Lyapunov function.
+            V (output, 1, J): the virtual-spring potential V(e), eq. (25).
+        """
+
+        def _construct(self, scenario, converter=None):
+            LeafSystem_[T].__init__(self, converter)
+            self.scenario = scenario
+            self._ports = [self.DeclareVectorInputPort(state_port_name(i), 4)
+                           for i in range(scenario.num_manipulators)]
+            self.DeclareVectorOutputPort("U", 1, self._calc_U)
+            self.DeclareVectorOutputPort("V", 1, self._calc_V)
+
+        def _construct_copy(self, other, converter=None):
+            Impl._construct(self, other.scenario, converter=converter)
+
+        def _states(self, context):
+            return [port.Eval(context) for port in self._ports]
+
+        def _calc_U(self, context, output):
+            output.SetAtIndex(0, lyapunov_value(self.scenario, self._states(context)))
+
+        def _calc_V(self, context, output):
+            output.SetAtIndex(0, lyapunov_terms(self.scenario, self._states(context))[0])
+
+    return Impl
+
+
+LyapunovFunction = LyapunovFunction_[None]
+
+
+@dataclasses.dataclass
+class LyapunovMonitor:
+    """A ``Simulator.set_monitor`` callback that fails the run when U rises.
+
+    U is evaluated every ``check_every`` steps (1 = every step). A rise is U minus the
+    smallest U seen so far; it may not exceed ``tolerance = rtol * U(0) + atol``. With an
+    error-controlled integrator of accuracy a, ``rtol`` defaults to 100 a: the local error per
+    step is ~a relative, and honest drift stays well below that bound (tests measure it).
+
+    Attributes after a run: ``max_rise`` (J), ``U_initial``, ``U_last``, ``checks``, ``failure``.
+    """
+
+    port: object  # the LyapunovFunction's U output port
+    subcontext_of: object  # callable: root context -> the LyapunovFunction's context
+    accuracy: float = 1e-8
+    rtol: float | None = None
+    atol: float = 1e-14
+    check_every: int = 1
+    max_rise: float = 0.0
+    U_initial: float | None = None
+    U_min: float = np.inf
+    U_last: float | None = None
+    checks: int = 0
+    failure: str | None = None
+    _calls: int = 0
+
+    @property
+    def tolerance(self) -> float:
+        rtol = 100.0 * self.accuracy if self.rtol is None else self.rtol
+        return rtol * (self.U_initial or 0.0) + self.atol
+
+    def __call__(self, root_context):
+        self._calls += 1
+        if self.U_initial is not None and (self._calls % self.check_every) != 0:
+            return EventStatus.DidNothing()
+        return self.check(root_context)
+
+    def check(self, root_context):
+        U = float(self.port.Eval(self.subcontext_of(root_context))[0])
+        self.checks += 1
+        self.U_last = U
+        if self.U_initial is None:
+            self.U_initial = U
+        if not np.isfinite(U):
+            self.failure = f"U is not finite at t = {root_context.get_time():.6g} s"
+            return EventStatus.Failed(None, self.failure)
+        rise = U - self.U_min
+        if rise > self.max_rise:
+            self.max_rise = rise
+        if rise > self.tolerance:
+            self.failure = (f"Lyapunov function rose by {rise:.3e} J (tolerance {self.tolerance:.1e} J) "
+                            f"at t = {root_context.get_time():.6g} s: U = {U:.6e} J")
+            return EventStatus.Failed(None, self.failure)
+        self.U_min = min(self.U_min, U)
+        return EventStatus.Succeeded()
+
+    def attach(self, simulator: Simulator) -> None:
+        simulator.set_monitor(self)

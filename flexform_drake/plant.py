@@ -1,0 +1,100 @@
+"""The flexible-joint two-link manipulator as a Drake LeafSystem (paper eq. (1)).
+
+Scalar-type templated (float, AutoDiffXd, Expression) so that Drake's ``Linearize`` and
+symbolic analysis work on diagrams that contain it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.framework import LeafSystem_
+from pydrake.systems.scalar_conversion import TemplateSystem
+
+from flexform_drake import kinematics
+from flexform_drake.dynamics import acceleration
+from flexform_drake.parameters import Manipulator
+
+
+def full_torque(manipulator: Manipulator, active_torque) -> list:
+    """Torque on both joints from the active-joint torques (zero at the passive joint)."""
+    u = [0.0, 0.0]
+    for slot, joint in enumerate(manipulator.active_joints):
+        u[joint] = active_torque[slot]
+    return u
+
+
+@TemplateSystem.define("FlexibleJointManipulator_")
+def FlexibleJointManipulator_(T):
+
+    class Impl(LeafSystem_[T]):
+        """A planar two-link arm with torsional springs at both joints, M q̈ + C q̇ + K q = u.
+
+        .. pydrake_system::
+
+            name: FlexibleJointManipulator
+            input_ports:
+            - actuation
+            output_ports:
+            - state
+            - end_effector_position
+            - mid_joint_position
+            - camera_measurement
+
+        Ports:
+            actuation (input, size = number of active joints, N m): torques of the active
+                joints only, in joint order; a passive joint cannot receive torque.
+            state (output, 4): [q1, q2 (rad), q̇1, q̇2 (rad/s)].
+            end_effector_position (output, 2, m): x_i^end, world frame.
+            mid_joint_position (output, 2, m): x_i^mid, world frame.
+            camera_measurement (output, 4, m): [x_end, x_mid], what a motion-tracking camera
+                sees; neighbours' controllers read this port.
+
+        No output depends on the input (no direct feedthrough).
+        """
+
+        def _construct(self, manipulator: Manipulator, converter=None):
+            LeafSystem_[T].__init__(self, converter)
+            self.manipulator = manipulator
+            self._state_index = self.DeclareContinuousState(2, 2, 0)
+            self._actuation_port = self.DeclareVectorInputPort("actuation", manipulator.num_active)
+            self.DeclareStateOutputPort("state", self._state_index)
+            state_only = {self.all_state_ticket()}
+            self.DeclareVectorOutputPort("end_effector_position", 2, self._calc_end_effector,
+                                         prerequisites_of_calc=state_only)
+            self.DeclareVectorOutputPort("mid_joint_position", 2, self._calc_mid_joint,
+                                         prerequisites_of_calc=state_only)
+            self.DeclareVectorOutputPort("camera_measurement", 4, self._calc_camera,
+                                         prerequisites_of_calc=state_only)
+
+        def _construct_copy(self, other, converter=None):
+            Impl._construct(self, other.manipulator, converter=converter)
+
+        def set_initial_state(self, context, q=None, v=None):
+            """Writes (q, q̇) into ``context``; defaults to the manipulator's q(0), q̇(0)."""
+            m = self.manipulator
+            x = np.concatenate([m.q0 if q is None else q, m.v0 if v is None else v])
+            context.SetContinuousState(x)
+
+        def _q(self, context):
+            return context.get_continuous_state_vector().CopyToVector()[:2]
+
+        def DoCalcTimeDerivatives(self, context, derivatives):
+            x = context.get_continuous_state_vector().CopyToVector()
+            q, v = x[:2], x[2:]
+            u = full_torque(self.manipulator, self._actuation_port.Eval(context))
+            vdot = acceleration(self.manipulator.params, q, v, u)  # eq. (5)
+            derivatives.get_mutable_vector().SetFromVector(np.concatenate([v, vdot]))
+
+        def _calc_end_effector(self, context, output):
+            output.SetFromVector(kinematics.end_effector_position(self.manipulator, self._q(context)))
+
+        def _calc_mid_joint(self, context, output):
+            output.SetFromVector(kinematics.mid_joint_position(self.manipulator, self._q(context)))
+
+        def _calc_camera(self, context, output):
+            output.SetFromVector(kinematics.camera_measurement(self.manipulator, self._q(context)))
+
+    return Impl
+
+
+FlexibleJointManipulator = FlexibleJointManipulator_[None]

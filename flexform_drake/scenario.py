@@ -1,0 +1,220 @@
+"""A formation scenario as plain data, and the paper's Cases 1-4 (Section 4).
+
+A Scenario holds everything needed to build and simulate a diagram: the manipulators
+(kind, base, beta, parameters, q(0), q̇(0)), the formation graph, the desired shape (x* or
+edge lengths), the method, the gains and the simulation settings. It is validated on
+construction, so a diagram is never built from an inconsistent scenario.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from flexform_drake.formation import Method, edge_target
+from flexform_drake.graph import FormationGraph
+from flexform_drake.parameters import Kind, LinkParameters, Manipulator
+
+
+def _positive_array(name: str, value, size: int) -> np.ndarray:
+    try:
+        a = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected a number or {size} numbers, got {value!r}") from None
+    if a.size == 1:
+        a = np.full(size, a[0])
+    if a.size != size:
+        raise ValueError(f"{name}: expected 1 or {size} values, got {a.size}")
+    if not np.all(np.isfinite(a)) or np.any(a <= 0):
+        raise ValueError(f"{name}: gains must be positive and finite, got {a.tolist()}")
+    return a
+
+
+def realize_edge_lengths(graph: FormationGraph, lengths: np.ndarray, seed: int = 0) -> np.ndarray:
+    """Positions x* (N, 2) whose edge lengths are ``lengths``; raises if none is found."""
+    from scipy.optimize import least_squares
+
+    rng = np.random.default_rng(seed)
+    best = None
+    for _ in range(20):
+        x0 = rng.uniform(-1, 1, 2 * graph.num_nodes) * float(np.max(lengths))
+        sol = least_squares(
+            lambda x: np.array([np.sum((x[2 * i:2 * i + 2] - x[2 * j:2 * j + 2]) ** 2) for i, j in graph.edges])
+            - lengths**2, x0, xtol=1e-15, ftol=1e-15, gtol=1e-15)
+        if best is None or sol.cost < best.cost:
+            best = sol
+        if sol.cost < 1e-20 and graph.is_infinitesimally_rigid(sol.x.reshape(-1, 2)):
+            break
+    if best.cost > 1e-16 * max(1.0, float(np.max(lengths)) ** 4):
+        raise ValueError("edge_lengths: no planar framework has these edge lengths")
+    return best.x.reshape(-1, 2)
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    """A team of manipulators, its formation graph, the desired shape and the controller gains.
+
+    Args:
+        manipulators: one Manipulator per node (0-based order = paper's 1..N).
+        graph: FormationGraph over the manipulators.
+        method: Method.DISTANCE or Method.DISPLACEMENT (or their names).
+        x_star: desired end-effector positions x* (N, 2), m. For the distance method,
+            ``edge_lengths`` (|E|, m) may be given instead.
+        k_s: virtual spring stiffness per edge (one value or |E| values), k_S of eq. (25).
+        k_d: damping gain per manipulator (one value or N values), k_D of eq. (27).
+        duration: simulated time (s). accuracy: integrator accuracy (relative).
+        name: a label used in file names and plots.
+
+    Raises:
+        ValueError: one line naming the bad field, when any part is inconsistent.
+    """
+
+    manipulators: tuple[Manipulator, ...]
+    graph: FormationGraph
+    method: Method = Method.DISTANCE
+    x_star: np.ndarray | None = None
+    edge_lengths: np.ndarray | None = None
+    k_s: np.ndarray | float = 0.5
+    k_d: np.ndarray | float = 0.4
+    duration: float = 100.0
+    accuracy: float = 1e-8
+    name: str = "scenario"
+
+    def __post_init__(self):
+        manipulators = tuple(self.manipulators)
+        if not manipulators or not all(isinstance(m, Manipulator) for m in manipulators):
+            raise ValueError("manipulators: expected a non-empty list of Manipulator")
+        object.__setattr__(self, "manipulators", manipulators)
+        if not isinstance(self.graph, FormationGraph):
+            raise ValueError(f"graph: expected FormationGraph, got {type(self.graph).__name__}")
+        n = len(manipulators)
+        if self.graph.num_nodes != n:
+            raise ValueError(f"graph: has {self.graph.num_nodes} nodes but there are {n} manipulators")
+        method = Method.parse(self.method)
+        object.__setattr__(self, "method", method)
+        if self.x_star is not None:
+            try:
+                x_star = np.asarray(self.x_star, dtype=float)
+            except (TypeError, ValueError):
+                raise ValueError(f"x_star: expected {n} positions [x, y], got {self.x_star!r}") from None
+            if x_star.shape not in ((n, 2), (2 * n,)):
+                raise ValueError(f"x_star: expected {n} positions [x, y], got shape {x_star.shape}")
+            x_star = x_star.reshape(n, 2)
+            if not np.all(np.isfinite(x_star)):
+                raise ValueError("x_star: must be finite")
+            if self.edge_lengths is not None:
+                raise ValueError("edge_lengths: give either x_star or edge_lengths, not both")
+        elif self.edge_lengths is not None:
+            if method is Method.DISPLACEMENT:
+                raise ValueError("edge_lengths: the displacement method needs x_star (positions), "
+                                 "edge lengths do not fix the displacements")
+            lengths = _positive_array("edge_lengths", self.edge_lengths, self.graph.num_edges)
+            object.__setattr__(self, "edge_lengths", lengths)
+            x_star = realize_edge_lengths(self.graph, lengths)
+        else:
+            raise ValueError("x_star: the desired shape is missing (give x_star or edge_lengths)")
+        object.__setattr__(self, "x_star", x_star)
+        if method is Method.DISTANCE and not self.graph.is_infinitesimally_rigid(x_star):
+            raise ValueError(f"graph: the framework (G, x*) is not infinitesimally rigid "
+                             f"(rank R(x*) < 2N-3 = {2 * n - 3}); the distance method needs it")
+        if method is Method.DISPLACEMENT and not self.graph.is_connected():
+            raise ValueError("graph: is not connected; the displacement method needs a connected graph")
+        if method is Method.DISTANCE:
+            lengths = np.array([np.linalg.norm(x_star[i] - x_star[j]) for i, j in self.graph.edges])
+            if np.any(lengths < 1e-9):
+                raise ValueError("x_star: two neighbours share one desired position (zero edge length)")
+        object.__setattr__(self, "k_s", _positive_array("k_s", self.k_s, self.graph.num_edges))
+        object.__setattr__(self, "k_d", _positive_array("k_d", self.k_d, n))
+        for field, value in (("duration", self.duration), ("accuracy", self.accuracy)):
+            try:
+                v = float(value)
+            except (TypeError, ValueError):
+                raise ValueError(f"{field}: expected a number, got {value!r}") from None
+            if not math.isfinite(v) or v <= 0:
+                raise ValueError(f"{field}: must be positive and finite, got {value!r}")
+            object.__setattr__(self, field, v)
+        if not self.accuracy < 1:
+            raise ValueError(f"accuracy: must lie in (0, 1), got {self.accuracy:g}")
+
+    @property
+    def num_manipulators(self) -> int:
+        return len(self.manipulators)
+
+    @property
+    def target(self) -> np.ndarray:
+        """f_G(x*) per edge, shape (|E|, p)."""
+        return edge_target(self.method, self.x_star, self.graph.edges)
+
+    @property
+    def desired_lengths(self) -> np.ndarray:
+        """||x*_i - x*_j|| per edge (m)."""
+        return np.array([np.linalg.norm(self.x_star[i] - self.x_star[j]) for i, j in self.graph.edges])
+
+    @property
+    def num_underactuated(self) -> int:
+        return sum(m.kind is not Kind.FULLY_ACTUATED for m in self.manipulators)
+
+    @property
+    def initial_state(self) -> np.ndarray:
+        """(q_i, q̇_i) stacked over manipulators, size 4N."""
+        return np.concatenate([m.initial_state for m in self.manipulators])
+
+    def replace(self, **changes) -> "Scenario":
+        return dataclasses.replace(self, **changes)
+
+
+# ---------------------------------------------------------------------------------------------
+# The paper's Section 4 set-up.
+
+PAPER_BASES = ((0.0, 0.0), (3.0, 0.0), (3.0, 2.0), (0.0, 2.0))
+PAPER_Q0 = ((-math.pi / 2, math.pi / 3), (math.pi / 3, -math.pi / 3),
+            (math.pi / 3, -math.pi / 3), (-math.pi / 6, -math.pi / 3))
+# The incidence matrix B of Section 4 (edges 1-2, 2-3, 3-4, 4-1 and the diagonal 1-3).
+PAPER_INCIDENCE = ((1, 0, 0, -1, 1),
+                   (-1, 1, 0, 0, 0),
+                   (0, -1, 1, 0, -1),
+                   (0, 0, -1, 1, 0))
+# A square of side 2 m. The paper gives only the side; for the displacement method the
+# orientation matters, and we take manipulator i's corner nearest its base.
+PAPER_X_STAR = ((0.0, 0.0), (2.0, 0.0), (2.0, 2.0), (0.0, 2.0))
+PAPER_KINDS = {
+    1: ("fa", "fa", "fa", "ap"),
+    2: ("fa", "fa", "ap", "pa"),
+    3: ("fa", "ap", "ap", "pa"),
+    4: ("ap", "ap", "ap", "pa"),
+}
+# Gains of Section 4.2 (Case 2: k_S = 0.5, k_D = 0.4; Case 3: k_S = 0.4, k_D = 0.5). The paper
+# gives none for Cases 1 and 4; we use Case 2's.
+PAPER_GAINS = {1: (0.5, 0.4), 2: (0.5, 0.4), 3: (0.4, 0.5), 4: (0.5, 0.4)}
+
+
+def paper_case(case: int | str, method: Method | str = Method.DISTANCE, **overrides) -> Scenario:
+    """Paper Case 1-4 of Section 4 as a Scenario; ``overrides`` replace Scenario fields.
+
+    ``case`` may be 1..4 or 'case1'..'case4'.
+    """
+    number = case
+    if isinstance(case, str):
+        key = case.strip().lower().removeprefix("case")
+        number = int(key) if key.isdigit() else None
+    if number not in PAPER_KINDS:
+        raise ValueError(f"case: unknown paper case {case!r} (expected case1..case4)")
+    method = Method.parse(method)
+    kinds = PAPER_KINDS[number]
+    manipulators = tuple(
+        Manipulator(kind=Kind.parse(k), base=b, beta=0.0, params=LinkParameters(), q0=q0)
+        for k, b, q0 in zip(kinds, PAPER_BASES, PAPER_Q0))
+    k_s, k_d = PAPER_GAINS[number]
+    suffix = "" if method is Method.DISTANCE else "-displacement"
+    fields = dict(manipulators=manipulators, graph=FormationGraph.from_incidence(PAPER_INCIDENCE),
+                  method=method, x_star=np.array(PAPER_X_STAR), k_s=k_s, k_d=k_d,
+                  duration=100.0, accuracy=1e-8, name=f"case{number}{suffix}")
+    fields.update(overrides)
+    return Scenario(**fields)
+
+
+def paper_cases() -> Sequence[str]:
+    return tuple(f"case{n}" for n in PAPER_KINDS)

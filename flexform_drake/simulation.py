@@ -1,0 +1,162 @@
+"""Simulating a formation scenario with Drake's Simulator, and the result it returns."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator, SimulatorStatus
+
+from flexform_drake import formation, kinematics
+from flexform_drake.diagram import build_formation_diagram
+from flexform_drake.lyapunov import LyapunovMonitor, lyapunov_value, virtual_end_effectors
+from flexform_drake.scenario import Scenario
+
+DEFAULT_INTEGRATOR = "runge_kutta3"
+# Convergence thresholds reported in the summary (the paper's "desired shape reached").
+CONVERGED_FORMATION_ERROR = 1e-6
+CONVERGED_VELOCITY = 1e-6
+
+
+@dataclasses.dataclass
+class SimulationResult:
+    """Time series of one run. Arrays are indexed [sample, manipulator, ...].
+
+    Attributes:
+        scenario: the Scenario simulated.
+        times: (T,) s. states: (T, N, 4) [q (rad), q̇ (rad/s)]. U: (T,) J, eq. (29).
+        monitor: "ok" or the Lyapunov monitor's failure message.
+        max_U_rise: largest rise of U over its running minimum seen by the monitor (J).
+        wall_seconds: wall time of ``AdvanceTo``. steps: integrator steps taken.
+        derivative_evaluations: number of time-derivative evaluations.
+    """
+
+    scenario: Scenario
+    times: np.ndarray
+    states: np.ndarray
+    U: np.ndarray
+    monitor: str
+    max_U_rise: float
+    wall_seconds: float
+    steps: int
+    derivative_evaluations: int
+    integrator: str
+    accuracy: float
+
+    @property
+    def q(self) -> np.ndarray:
+        return self.states[:, :, :2]
+
+    @property
+    def v(self) -> np.ndarray:
+        return self.states[:, :, 2:]
+
+    @property
+    def x_end(self) -> np.ndarray:
+        """(T, N, 2) actual end-effector positions (m)."""
+        ms = self.scenario.manipulators
+        return np.array([[kinematics.end_effector_position(m, s[:2]) for m, s in zip(ms, row)] for row in self.states])
+
+    @property
+    def x_hat(self) -> np.ndarray:
+        """(T, N, 2) virtual end-effector positions (m), eqs. (16)-(19)."""
+        return np.array([virtual_end_effectors(self.scenario, row) for row in self.states])
+
+    def formation_errors(self, virtual: bool = False) -> np.ndarray:
+        """(T, p|E|) e = f_G(x) - f_G(x*) of the actual (or virtual) end-effectors, eq. (24)."""
+        sc = self.scenario
+        xs = self.x_hat if virtual else self.x_end
+        return np.array([formation.formation_error(sc.method, x, sc.graph.edges, sc.target) for x in xs])
+
+    def distance_errors(self) -> np.ndarray:
+        """(T, |E|) ||x_i^end - x_j^end|| - d_k, the inner-distance errors of Fig. 6 (m)."""
+        x = self.x_end
+        lengths = np.stack([np.linalg.norm(x[:, i] - x[:, j], axis=1) for i, j in self.scenario.graph.edges], axis=1)
+        return lengths - self.scenario.desired_lengths
+
+    def summary(self) -> dict:
+        """Plain-data summary (JSON-serialisable)."""
+        final = self.states[-1]
+        max_e = float(np.max(np.abs(self.formation_errors()[-1])))
+        max_v = float(np.max(np.abs(final[:, 2:])))
+        passive = [float(final[i, j]) for i, m in enumerate(self.scenario.manipulators) for j in m.passive_joints]
+        converged = max_e < CONVERGED_FORMATION_ERROR and max_v < CONVERGED_VELOCITY
+        return {
+            "scenario": self.scenario.name,
+            "method": self.scenario.method.value,
+            "duration": float(self.times[-1]),
+            "final_q": final[:, :2].tolist(),
+            "final_x_end": self.x_end[-1].tolist(),
+            "final_x_hat": self.x_hat[-1].tolist(),
+            "max_formation_error": max_e,
+            "max_distance_error": float(np.max(np.abs(self.distance_errors()[-1]))),
+            "max_final_velocity": max_v,
+            "max_final_passive_angle": float(np.max(np.abs(passive))) if passive else 0.0,
+            "converged": bool(converged and self.monitor == "ok"),
+            "U_initial": float(self.U[0]),
+            "U_final": float(self.U[-1]),
+            "max_U_rise": float(self.max_U_rise),
+            "monitor": self.monitor,
+            "integrator": self.integrator,
+            "accuracy": self.accuracy,
+            "wall_seconds": self.wall_seconds,
+            "steps": self.steps,
+            "derivative_evaluations": self.derivative_evaluations,
+        }
+
+
+def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: float | None = None,
+             integrator: str = DEFAULT_INTEGRATOR, monitor: bool = True, monitor_every: int = 1,
+             monitor_rtol: float | None = None, build=build_formation_diagram, **build_kwargs) -> SimulationResult:
+    """Runs ``scenario`` with an error-controlled integrator and returns the logged result.
+
+    Args:
+        scenario: what to simulate; its ``duration`` and ``accuracy`` are the defaults.
+        integrator: a Drake integrator scheme name ("runge_kutta3", "runge_kutta5", "radau3", ...).
+        monitor: stop with a failure when U rises (LyapunovMonitor); checked every
+            ``monitor_every`` steps with relative tolerance ``monitor_rtol`` (default 100 x accuracy).
+        build: diagram factory with the signature of ``build_formation_diagram``.
+
+    Returns:
+        SimulationResult. When the monitor stops the run, the result ends there and
+        ``monitor`` holds the reason.
+    """
+    duration = scenario.duration if duration is None else float(duration)
+    accuracy = scenario.accuracy if accuracy is None else float(accuracy)
+    if not (np.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration: must be positive, got {duration!r}")
+    if not (0 < accuracy < 1):
+        raise ValueError(f"accuracy: must lie in (0, 1), got {accuracy!r}")
+    handles = build(scenario, **build_kwargs)
+    simulator = Simulator(handles.diagram)
+    root = simulator.get_mutable_context()
+    handles.set_initial_state(root)
+    ResetIntegratorFromFlags(simulator, integrator, 0.5)
+    simulator.get_mutable_integrator().set_target_accuracy(accuracy)
+    watcher = None
+    if monitor:
+        watcher = LyapunovMonitor(port=handles.lyapunov.GetOutputPort("U"),
+                                  subcontext_of=handles.lyapunov.GetMyContextFromRoot,
+                                  accuracy=accuracy, rtol=monitor_rtol, check_every=monitor_every)
+        watcher.attach(simulator)
+    simulator.Initialize()
+    start = time.perf_counter()
+    status = simulator.AdvanceTo(duration)
+    wall = time.perf_counter() - start
+    verdict = "ok"
+    if status.reason() == SimulatorStatus.ReturnReason.kEventHandlerFailed:
+        verdict = watcher.failure if watcher is not None and watcher.failure else status.FormatMessage()
+    logs = [lg.FindLog(root) for lg in handles.state_loggers]
+    times = logs[0].sample_times()
+    states = np.stack([lg.data().T for lg in logs], axis=1)
+    if handles.lyapunov_logger is not None:
+        U = handles.lyapunov_logger.FindLog(root).data()[0]
+    else:
+        U = np.array([lyapunov_value(scenario, row) for row in states])
+    integ = simulator.get_integrator()
+    return SimulationResult(scenario=scenario, times=times, states=states, U=U, monitor=verdict,
+                            max_U_rise=watcher.max_rise if watcher else float("nan"), wall_seconds=wall,
+                            steps=int(integ.get_num_steps_taken()),
+                            derivative_evaluations=int(integ.get_num_derivative_evaluations()),
+                            integrator=integrator, accuracy=accuracy)
