@@ -70,6 +70,12 @@ def local_gradient(local: LocalFormation, x_hat_self, x_hat_neighbours: dict, k_
     return e_hat
 
 
+def dissipation_rate(local: LocalFormation, state, k_d=None):
+    """k_D ||q̇_i^a||^2: the power removed by the damping injection; Σ_i of it is -U̇ (eq. (31))."""
+    k_d = local.k_d if k_d is None else k_d
+    return k_d * sum(state[2 + j] * state[2 + j] for j in local.manipulator.active_joints)
+
+
 def control_torque(local: LocalFormation, state, measurements: dict, gains=None) -> np.ndarray:
     """The active-joint torques ū_i of eq. (27) from own state and neighbour measurements.
 
@@ -104,12 +110,16 @@ def FormationController_(T):
             - neighbour_j (one per neighbour j)
             output_ports:
             - actuation
+            - dissipated_energy
 
         Ports:
             state (input, 4): this manipulator's [q (rad), q̇ (rad/s)].
             neighbour_<j> (input, 4, m): neighbour j's camera measurement [x_end, x_mid],
                 one port per j in N_i, named with the paper's 1-based index.
             actuation (output, number of active joints, N m): ū_i.
+            dissipated_energy (output, 1, J): the continuous state W_i = ∫ k_D ||q̇_i^a||^2 dt,
+                the energy removed by this controller's damping. By eq. (31),
+                U(t) + Σ_i W_i(t) = U(0) along closed-loop trajectories.
 
         Numeric parameter 0 holds the gains [k_D, k_S of each incident edge] so that a sweep
         can change them in the context.
@@ -124,9 +134,15 @@ def FormationController_(T):
             self._gains_index = self.DeclareNumericParameter(
                 BasicVector_[T](np.concatenate([[local.k_d], local.k_s])))
             self.DeclareVectorOutputPort("actuation", local.manipulator.num_active, self._calc_actuation)
+            self.DeclareStateOutputPort("dissipated_energy", self.DeclareContinuousState(1))
 
         def _construct_copy(self, other, converter=None):
             Impl._construct(self, other.local, converter=converter)
+
+        def DoCalcTimeDerivatives(self, context, derivatives):
+            k_d = context.get_numeric_parameter(self._gains_index).GetAtIndex(0)
+            derivatives.get_mutable_vector().SetAtIndex(
+                0, dissipation_rate(self.local, self._state_port.Eval(context), k_d))
 
         def _calc_actuation(self, context, output):
             state = self._state_port.Eval(context)

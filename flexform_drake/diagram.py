@@ -39,7 +39,11 @@ class FormationDiagram:
             plant.set_initial_state(plant.GetMyMutableContextFromRoot(root_context))
 
 
-def build_formation_diagram(scenario: Scenario, *, log: bool = True, controller_models=None,
+IMPLEMENTATIONS = ("symbolic", "python")
+
+
+def build_formation_diagram(scenario: Scenario, *, implementation: str = "symbolic", log: bool = True,
+                            controller_models=None, controller_factory=None,
                             builder: DiagramBuilder | None = None) -> FormationDiagram:
     """Builds the closed loop of ``scenario``: one plant and one controller per manipulator.
 
@@ -49,24 +53,38 @@ def build_formation_diagram(scenario: Scenario, *, log: bool = True, controller_
 
     Args:
         scenario: the validated Scenario.
+        implementation: "symbolic" (default: the equations as Drake symbolic systems, evaluated
+            in C++) or "python" (the reference LeafSystems). Both give the same trajectories.
         log: add a VectorLogSink (every step) per state and for U.
         controller_models: optional list of Manipulator models the controllers use instead of
             the plants' (model mismatch experiments).
+        controller_factory: callable(LocalFormation) -> System with the ports of
+            FormationController (tests use it to wire deliberately wrong controllers);
+            default: the implementation's controller.
         builder: add into an existing builder (then the caller builds the diagram).
 
     Returns:
         FormationDiagram with the diagram (named after the scenario) and system handles.
     """
+    if implementation == "symbolic":
+        from flexform_drake.symbolic_systems import SymbolicController, SymbolicLyapunovFunction, SymbolicManipulator
+
+        make_plant, make_controller, make_lyapunov = SymbolicManipulator, SymbolicController, SymbolicLyapunovFunction
+    elif implementation == "python":
+        make_plant, make_controller, make_lyapunov = FlexibleJointManipulator, FormationController, LyapunovFunction
+    else:
+        raise ValueError(f"implementation: expected one of {IMPLEMENTATIONS}, got {implementation!r}")
+    make_controller = controller_factory or make_controller
     own_builder = builder is None
     builder = DiagramBuilder() if own_builder else builder
     n = scenario.num_manipulators
     plants, controllers = [], []
     for i, manipulator in enumerate(scenario.manipulators):
-        plants.append(builder.AddNamedSystem(plant_name(i), FlexibleJointManipulator(manipulator)))
+        plants.append(builder.AddNamedSystem(plant_name(i), make_plant(manipulator)))
         model = None if controller_models is None else controller_models[i]
         local = LocalFormation.from_scenario(scenario, i, manipulator=model)
-        controllers.append(builder.AddNamedSystem(controller_name(i), FormationController(local)))
-    lyapunov = builder.AddNamedSystem("lyapunov", LyapunovFunction(scenario))
+        controllers.append(builder.AddNamedSystem(controller_name(i), make_controller(local)))
+    lyapunov = builder.AddNamedSystem("lyapunov", make_lyapunov(scenario))
     for i in range(n):
         builder.Connect(plants[i].GetOutputPort("state"), controllers[i].GetInputPort("state"))
         builder.Connect(controllers[i].GetOutputPort("actuation"), plants[i].GetInputPort("actuation"))

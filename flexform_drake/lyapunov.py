@@ -38,6 +38,12 @@ def lyapunov_value(scenario, states):
     return V + T + P
 
 
+def dissipation_rate(scenario, states):
+    """Σ_i k_D,i ||q̇_i^a||^2 = -U̇ along closed-loop trajectories (eq. (31))."""
+    return sum(scenario.k_d[i] * s[2 + j] * s[2 + j]
+               for i, (m, s) in enumerate(zip(scenario.manipulators, states)) for j in m.active_joints)
+
+
 def state_port_name(i: int) -> str:
     return f"manipulator_{i + 1}_state"
 
@@ -51,7 +57,9 @@ def LyapunovFunction_(T):
         Ports:
             manipulator_<i>_state (input, 4), one per manipulator, paper's 1-based index.
             U (output, 1, J): the Lyapunov function.
-            V (output, 1, J): the virtual-spring potential V(e), eq. (25).
+            energy_balance (output, 1, J): U + D, where the continuous state D(t) integrates
+                the dissipation Σ k_D ||q̇^a||^2 that eq. (31) predicts; constant (= U(0)) for
+                the paper's controller, so its drift measures integration and modelling error.
         """
 
         def _construct(self, scenario, converter=None):
@@ -59,8 +67,9 @@ def LyapunovFunction_(T):
             self.scenario = scenario
             self._ports = [self.DeclareVectorInputPort(state_port_name(i), 4)
                            for i in range(scenario.num_manipulators)]
+            self._dissipated_index = self.DeclareContinuousState(1)
             self.DeclareVectorOutputPort("U", 1, self._calc_U)
-            self.DeclareVectorOutputPort("V", 1, self._calc_V)
+            self.DeclareVectorOutputPort("energy_balance", 1, self._calc_balance)
 
         def _construct_copy(self, other, converter=None):
             Impl._construct(self, other.scenario, converter=converter)
@@ -71,8 +80,12 @@ def LyapunovFunction_(T):
         def _calc_U(self, context, output):
             output.SetAtIndex(0, lyapunov_value(self.scenario, self._states(context)))
 
-        def _calc_V(self, context, output):
-            output.SetAtIndex(0, lyapunov_terms(self.scenario, self._states(context))[0])
+        def _calc_balance(self, context, output):
+            dissipated = context.get_continuous_state_vector().GetAtIndex(0)
+            output.SetAtIndex(0, lyapunov_value(self.scenario, self._states(context)) + dissipated)
+
+        def DoCalcTimeDerivatives(self, context, derivatives):
+            derivatives.get_mutable_vector().SetAtIndex(0, dissipation_rate(self.scenario, self._states(context)))
 
     return Impl
 

@@ -13,7 +13,7 @@ from flexform_drake.diagram import build_formation_diagram
 from flexform_drake.lyapunov import LyapunovMonitor, lyapunov_value, virtual_end_effectors
 from flexform_drake.scenario import Scenario
 
-DEFAULT_INTEGRATOR = "runge_kutta3"
+DEFAULT_INTEGRATOR = "runge_kutta5"
 # Convergence thresholds reported in the summary (the paper's "desired shape reached").
 CONVERGED_FORMATION_ERROR = 1e-6
 CONVERGED_VELOCITY = 1e-6

@@ -1,0 +1,54 @@
+"""The ``flexform`` command line: ``flexform simulate|reachable|diagram|draw|sweep ...``.
+
+Exit codes: 0 ok, 1 the job ran but its check failed (e.g. the formation was not reached),
+2 bad input (one line on stderr naming what is wrong).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# Sub-command modules of this package; each defines ``register(subparsers)``.
+SUBCOMMANDS = ("simulate", "reachable", "diagram", "sweep")
+
+
+class CommandError(Exception):
+    """A user-facing failure: printed as one line, exit code ``code``."""
+
+    def __init__(self, message: str, code: int = 2):
+        super().__init__(message)
+        self.code = code
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="flexform",
+        description="Distributed end-effector formation control of flexible-joint manipulators (Drake).")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name in SUBCOMMANDS:
+        try:
+            module = importlib.import_module(f"flexform_drake.cli.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"flexform_drake.cli.{name}":
+                continue
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except CommandError as exc:
+        print(f"flexform {args.command}: error: {exc}", file=sys.stderr)
+        return exc.code
+    except (ValueError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+        print(f"flexform {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"flexform {args.command}: interrupted", file=sys.stderr)
+        return 130

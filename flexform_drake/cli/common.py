@@ -1,0 +1,35 @@
+"""Helpers shared by the sub-commands."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from flexform_drake.scenario import Scenario, paper_case, paper_cases
+
+
+def add_scenario_argument(parser, help_extra: str = "") -> None:
+    parser.add_argument("scenario", help="a paper case (case1..case4) or a scenario YAML file" + help_extra)
+    parser.add_argument("--method", choices=("distance", "displacement"), default=None,
+                        help="formation method (default: the scenario's; paper cases: distance)")
+
+
+def resolve_scenario(spec: str, method: str | None = None) -> Scenario:
+    """A paper case name or a scenario file, with an optional method override."""
+    if spec.lower() in paper_cases():
+        return paper_case(spec, method or "distance")
+    path = Path(spec)
+    if path.suffix.lower() in (".yaml", ".yml") or path.exists():
+        from flexform_drake.scenario_file import load_scenario
+
+        scenario = load_scenario(path)
+        if method is not None and method != scenario.method.value:
+            scenario = scenario.replace(method=method, name=f"{scenario.name}-{method}")
+        return scenario
+    raise ValueError(f"scenario: {spec!r} is neither a paper case ({', '.join(paper_cases())}) nor a file")
+
+
+def print_json(obj) -> None:
+    json.dump(obj, sys.stdout, indent=None, allow_nan=True)
+    sys.stdout.write("\n")
