@@ -1,0 +1,147 @@
+"""Formation graph: incidence matrix, neighbours, rigidity, connectivity, bad input (issue 2, item 5)."""
+
+import numpy as np
+import pytest
+
+from flexform_drake.graph import FormationGraph
+from flexform_drake.scenario import PAPER_INCIDENCE, PAPER_X_STAR
+
+PAPER_B = np.array([[1, 0, 0, -1, 1],
+                    [-1, 1, 0, 0, 0],
+                    [0, -1, 1, 0, -1],
+                    [0, 0, -1, 1, 0]], dtype=float)
+SQUARE = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]])
+CYCLE = [(0, 1), (1, 2), (2, 3), (3, 0)]
+
+
+def test_builtin_incidence_is_the_papers_B():
+    np.testing.assert_array_equal(np.array(PAPER_INCIDENCE, dtype=float), PAPER_B)
+    np.testing.assert_array_equal(np.array(PAPER_X_STAR), SQUARE)
+
+
+def test_paper_B_gives_the_papers_edges():
+    g = FormationGraph.from_incidence(PAPER_B)
+    assert g.num_nodes == 4
+    assert g.edges == ((0, 1), (1, 2), (2, 3), (3, 0), (0, 2))
+
+
+def test_incidence_round_trip_B_edges_B():
+    np.testing.assert_array_equal(FormationGraph.from_incidence(PAPER_B).incidence_matrix(), PAPER_B)
+
+
+def test_incidence_round_trip_edges_B_edges(rng):
+    n = 7
+    pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+    chosen = [pairs[k] for k in rng.choice(len(pairs), size=10, replace=False)]
+    edges = [(j, i) if rng.random() < 0.5 else (i, j) for i, j in chosen]
+    g = FormationGraph(n, edges)
+    assert FormationGraph.from_incidence(g.incidence_matrix()).edges == tuple(edges)
+
+
+def test_incidence_columns_follow_eq_9():
+    B = FormationGraph(3, [(2, 0)]).incidence_matrix()
+    np.testing.assert_array_equal(B[:, 0], [-1.0, 0.0, 1.0])  # tail +1, head -1
+
+
+@pytest.mark.parametrize("i, expected", [(0, (1, 2, 3)), (1, (0, 2)), (2, (0, 1, 3)), (3, (0, 2))])
+def test_neighbours_of_the_paper_graph(i, expected):
+    assert FormationGraph.from_incidence(PAPER_B).neighbours(i) == expected
+
+
+def test_incident_edges_carry_the_sign_of_B():
+    g = FormationGraph.from_incidence(PAPER_B)
+    for i in range(4):
+        for k, other, sign in g.incident_edges(i):
+            assert PAPER_B[i, k] == sign
+            assert PAPER_B[other, k] == -sign
+        assert len(g.incident_edges(i)) == np.count_nonzero(PAPER_B[i])
+
+
+def test_paper_square_with_diagonal_is_infinitesimally_rigid():
+    assert FormationGraph.from_incidence(PAPER_B).is_infinitesimally_rigid(SQUARE)
+
+
+def test_square_without_diagonal_is_not_infinitesimally_rigid():
+    assert not FormationGraph(4, CYCLE).is_infinitesimally_rigid(SQUARE)
+
+
+def test_collinear_triangle_is_not_infinitesimally_rigid():
+    g = FormationGraph(3, [(0, 1), (1, 2), (2, 0)])
+    assert g.is_infinitesimally_rigid([[0, 0], [1, 0], [0, 1]])
+    assert not g.is_infinitesimally_rigid([[0, 0], [1, 0], [2, 0]])
+
+
+def test_rigidity_matrix_is_the_jacobian_of_squared_distances(rng):
+    g = FormationGraph.from_incidence(PAPER_B)
+    x = rng.normal(size=(4, 2))
+
+    def f(flat):
+        y = flat.reshape(4, 2)
+        return np.array([np.sum((y[i] - y[j]) ** 2) for i, j in g.edges])
+
+    eps = 1e-6
+    numeric = np.column_stack([(f(x.ravel() + eps * e) - f(x.ravel() - eps * e)) / (2 * eps) for e in np.eye(8)])
+    R = g.rigidity_matrix(x)
+    assert R.shape == (5, 8)
+    np.testing.assert_allclose(R, numeric, rtol=0, atol=1e-8)
+
+
+def test_connectivity():
+    assert FormationGraph(4, CYCLE).is_connected()
+    assert FormationGraph(4, [(0, 1), (2, 3)]).is_connected() is False
+    assert FormationGraph(3, [(0, 1)]).is_connected() is False  # node 2 isolated
+
+
+@pytest.mark.parametrize("column, why", [
+    ([1, 1, 0, 0], "two +1"),
+    ([1, 0, 0, 0], "no -1"),
+    ([2, -2, 0, 0], "not +-1"),
+    ([1, -1, -1, 0], "three entries"),
+    ([0, 0, 0, 0], "empty"),
+    ([0.5, -1, 0, 0], "fraction"),
+])
+def test_incidence_column_that_is_not_one_plus_one_minus_is_refused(column, why):
+    B = PAPER_B.copy()
+    B[:, 2] = column
+    with pytest.raises(ValueError, match=r"^graph: incidence column 3 must hold exactly one \+1 and one -1"):
+        FormationGraph.from_incidence(B)
+
+
+@pytest.mark.parametrize("B", [np.ones(4), np.zeros((1, 3)), np.zeros((4, 0)), [["a", "b"], ["c", "d"]]])
+def test_incidence_of_the_wrong_shape_or_type_is_refused(B):
+    with pytest.raises(ValueError, match=r"^graph: incidence matrix"):
+        FormationGraph.from_incidence(B)
+
+
+def test_self_loop_is_refused():
+    with pytest.raises(ValueError, match=r"^graph: edge 2 is a self-loop on manipulator 3"):
+        FormationGraph(3, [(0, 1), (2, 2)])
+
+
+@pytest.mark.parametrize("second", [(0, 1), (1, 0)], ids=["same direction", "reversed"])
+def test_duplicate_edge_is_refused_in_either_direction(second):
+    with pytest.raises(ValueError, match=r"^graph: edge 3 .* is a duplicate"):
+        FormationGraph(3, [(0, 1), (1, 2), second])
+
+
+@pytest.mark.parametrize("edge", [(0, 3), (-1, 1), (0, 10)])
+def test_node_index_out_of_range_is_refused(edge):
+    with pytest.raises(ValueError, match=r"^graph: edge 1 .* but there are 3"):
+        FormationGraph(3, [edge])
+
+
+@pytest.mark.parametrize("edge", [(0,), (0, 1, 2), ("a", 1), (0.5, 1)])
+def test_malformed_edge_is_refused(edge):
+    with pytest.raises(ValueError, match=r"^graph: edge 1 must be a pair of node indices"):
+        FormationGraph(3, [edge])
+
+
+@pytest.mark.parametrize("n", [1, 0, 2.0, True, "4"])
+def test_bad_number_of_nodes_is_refused(n):
+    with pytest.raises(ValueError, match=r"^graph: number of nodes"):
+        FormationGraph(n, [(0, 1)])
+
+
+def test_graph_without_edges_is_refused():
+    with pytest.raises(ValueError, match=r"^graph: needs at least one edge"):
+        FormationGraph(3, [])
