@@ -1,0 +1,501 @@
+"""Scenario files: a Scenario as plain, validated YAML (schema in docs/scenarios.md).
+
+A file holds the sections listed in ``SECTIONS`` (one reader and one writer each)::
+
+    name: case2
+    method: distance                 # or displacement
+    manipulators:                    # the paper's manipulators 1..N, in order
+      - kind: fa                     # fa | ap | pa
+        base: [0.0, 0.0]             # x_i^base (m)
+        beta: 0.0                    # beta_i (rad), optional
+        params: {m1: 0.8}            # overrides of the paper's LinkParameters, optional
+        q0: [-pi/2, pi/3]            # q_i(0) (rad); numbers may be arithmetic in pi
+        v0: [0.0, 0.0]               # q̇_i(0) (rad/s), optional
+    graph:
+      edges: [[1, 2], [2, 3]]        # (tail, head), 1-based like the paper; or
+      # incidence: [[1, 0], ...]     # the N x |E| incidence matrix B of eq. (9)
+    shape:
+      x_star: [[0, 0], [2, 0]]       # desired positions (m); or, distance method only,
+      # edge_lengths: [2.0, 2.0]     # one length per edge (or one for all)
+    gains: {k_s: 0.5, k_d: 0.4}      # one value, or one per edge (k_s) / manipulator (k_d)
+    duration: 100.0                  # s
+    accuracy: 1.0e-8                 # integrator target accuracy
+
+Loading checks everything: an error is one ValueError line naming the file, the field
+path and the bad value, e.g. ``case2.yaml: manipulators[3].params.m1: must be positive,
+got -1``. List positions in paths count from 1, like the paper's manipulator numbers.
+Unknown keys (typos) and repeated keys are errors, never ignored.
+
+To add a section (e.g. disturbances), add a reader and a writer and list them in ``SECTIONS``.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import difflib
+import math
+import operator
+import re
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from flexform_drake.formation import Method
+from flexform_drake.graph import FormationGraph
+from flexform_drake.parameters import Kind, LinkParameters, Manipulator
+from flexform_drake.scenario import Scenario, paper_case, paper_cases
+
+PARAMETER_NAMES = tuple(f.name for f in dataclasses.fields(LinkParameters))
+MANIPULATOR_KEYS = ("kind", "base", "beta", "params", "q0", "v0")
+MANIPULATOR_REQUIRED = ("kind", "base", "q0")
+_DEFAULTS = LinkParameters()
+
+
+class ScenarioFileError(ValueError):
+    """A bad scenario file; the message is one line: ``<file>: <field path>: <what is wrong>``."""
+
+
+# ---------------------------------------------------------------------------------------------
+# YAML: safe loading, plus two fixes for hand-written files.
+
+
+class _Loader(yaml.SafeLoader):
+    """SafeLoader that refuses repeated keys and reads ``1e-8`` as a float (YAML 1.1 wants ``1.0e-8``)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            try:
+                repeated = key in seen
+            except TypeError:  # unhashable key: let SafeLoader report it
+                break
+            if repeated:
+                raise yaml.constructor.ConstructorError(
+                    "while reading a mapping", node.start_mark, f"repeated key {key!r}", key_node.start_mark)
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"))
+
+
+def _parse_yaml(text: str, source: str):
+    try:
+        return yaml.load(text, Loader=_Loader)  # noqa: S506 - _Loader is a SafeLoader
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        what = "; ".join(s for s in (exc.context, exc.problem) if s)
+        raise ScenarioFileError(f"{source}: YAML syntax error{where}: {what}") from None
+    except yaml.YAMLError as exc:
+        raise ScenarioFileError(f"{source}: YAML error: {' '.join(str(exc).split())}") from None
+
+
+# Numbers may be written as arithmetic on literals and pi ("-pi/2", "2*pi/3").
+_OPERATORS = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul, ast.Div: operator.truediv,
+              ast.Pow: operator.pow, ast.USub: operator.neg, ast.UAdd: operator.pos}
+_CONSTANTS = {"pi": math.pi}
+
+
+def _evaluate(node):
+    if isinstance(node, ast.Expression):
+        return _evaluate(node.body)
+    if isinstance(node, ast.Constant) and type(node.value) in (int, float):
+        return float(node.value)
+    if isinstance(node, ast.Name) and node.id in _CONSTANTS:
+        return _CONSTANTS[node.id]
+    if isinstance(node, ast.BinOp) and type(node.op) in _OPERATORS:
+        return _OPERATORS[type(node.op)](_evaluate(node.left), _evaluate(node.right))
+    if isinstance(node, ast.UnaryOp) and type(node.op) in _OPERATORS:
+        return _OPERATORS[type(node.op)](_evaluate(node.operand))
+    raise ValueError
+
+
+def _number_from_text(text: str) -> float | None:
+    if len(text) > 100:
+        return None
+    try:
+        return float(_evaluate(ast.parse(text.strip(), mode="eval")))
+    except (SyntaxError, ValueError, ZeroDivisionError, OverflowError, TypeError, RecursionError):
+        return None
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading: type checks here (with the exact field path); value checks stay in the dataclasses,
+# whose one-line messages are re-prefixed with the file and the field path.
+
+
+class _Reader:
+    def __init__(self, source: str):
+        self.source = source
+
+    def error(self, path: str, message: str) -> ScenarioFileError:
+        return ScenarioFileError(f"{self.source}: {path}: {message}" if path else f"{self.source}: {message}")
+
+    def mapping(self, path: str, value, allowed, required=()) -> dict:
+        if not isinstance(value, dict):
+            raise self.error(path, f"expected a mapping of {', '.join(allowed)}, got {_show(value)}")
+        for key in value:
+            if key not in allowed:
+                close = difflib.get_close_matches(str(key), list(allowed), n=1)
+                hint = f" (did you mean {close[0]!r}?)" if close else ""
+                raise self.error(_join(path, str(key)),
+                                 f"unknown key {key!r}{hint}; allowed: {', '.join(allowed)}")
+        for key in required:
+            if key not in value:
+                raise self.error(_join(path, key), "is missing (required)")
+        return value
+
+    def number(self, path: str, value) -> float:
+        if isinstance(value, str):
+            x = _number_from_text(value)
+            if x is None:
+                raise self.error(path, f"expected a number, got {value!r}")
+        elif isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.error(path, f"expected a number, got {_show(value)}")
+        else:
+            x = float(value)
+        if not math.isfinite(x):
+            raise self.error(path, f"must be finite, got {value!r}")
+        return x
+
+    def integer(self, path: str, value) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.error(path, f"expected an integer, got {_show(value)}")
+        return value
+
+    def text(self, path: str, value) -> str:
+        if not isinstance(value, str) or not value.strip():
+            raise self.error(path, f"expected a non-empty string, got {_show(value)}")
+        return value
+
+    def sequence(self, path: str, value, what: str) -> list:
+        if not isinstance(value, list):
+            raise self.error(path, f"expected a list of {what}, got {_show(value)}")
+        return value
+
+    def numbers(self, path: str, value, size: int | None = None, what: str = "numbers") -> list[float]:
+        """A list of numbers (exactly ``size`` of them when given)."""
+        items = self.sequence(path, value, f"{size} {what}" if size else what)
+        if size is not None and len(items) != size:
+            raise self.error(path, f"expected {size} {what}, got {len(items)}: {_show(value)}")
+        return [self.number(f"{path}[{k + 1}]", v) for k, v in enumerate(items)]
+
+    def number_or_numbers(self, path: str, value) -> float | list[float]:
+        if isinstance(value, list):
+            if not value:
+                raise self.error(path, "expected a number or a non-empty list of numbers, got []")
+            return self.numbers(path, value)
+        return self.number(path, value)
+
+    def matrix(self, path: str, value, columns: int | None, what: str) -> list[list[float]]:
+        rows = self.sequence(path, value, what)
+        return [self.numbers(f"{path}[{k + 1}]", row, columns) for k, row in enumerate(rows)]
+
+    def checked(self, path: str, build: Callable, renames: dict | None = None):
+        """Calls ``build()``; a ValueError 'field: message' becomes '<file>: <path>.<field>: message'."""
+        try:
+            return build()
+        except ScenarioFileError:
+            raise
+        except ValueError as exc:
+            raise self.error(*_rebase(str(exc), path, renames or {})) from None
+
+
+def _rebase(message: str, path: str, renames: dict) -> tuple[str, str]:
+    field, sep, rest = message.partition(": ")
+    if not sep or " " in field:
+        return path, message
+    if field in renames:
+        return renames[field], rest
+    return _join(path, field), rest
+
+
+def _join(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key
+
+
+def _show(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+# Section readers: reader(r, value, fields) adds Scenario keyword arguments to ``fields``.
+# They run in SECTIONS order, so later sections can use earlier ones (graph needs N).
+
+
+def _read_name(r: _Reader, value, fields: dict) -> None:
+    fields["name"] = r.text("name", value).strip()
+
+
+def _read_method(r: _Reader, value, fields: dict) -> None:
+    fields["method"] = r.checked("", lambda: Method.parse(r.text("method", value)))
+
+
+def _read_manipulator(r: _Reader, path: str, value) -> Manipulator:
+    m = r.mapping(path, value, MANIPULATOR_KEYS, MANIPULATOR_REQUIRED)
+    kind = r.checked(path, lambda: Kind.parse(r.text(f"{path}.kind", m["kind"])))
+    base = r.numbers(f"{path}.base", m["base"], 2, "numbers [x, y]")
+    beta = r.number(f"{path}.beta", m.get("beta", 0.0))
+    overrides = r.mapping(f"{path}.params", m.get("params", {}) or {}, PARAMETER_NAMES)
+    overrides = {k: r.number(f"{path}.params.{k}", v) for k, v in overrides.items()}
+    params = r.checked(f"{path}.params", lambda: LinkParameters(**overrides))
+    q0 = r.numbers(f"{path}.q0", m["q0"], 2, "joint angles [q1, q2]")
+    v0 = r.numbers(f"{path}.v0", m.get("v0", [0.0, 0.0]), 2, "joint velocities [v1, v2]")
+    return r.checked(path, lambda: Manipulator(kind=kind, base=base, beta=beta, params=params, q0=q0, v0=v0))
+
+
+def _read_manipulators(r: _Reader, value, fields: dict) -> None:
+    items = r.sequence("manipulators", value, "manipulators")
+    if not items:
+        raise r.error("manipulators", "needs at least two manipulators, got none")
+    fields["manipulators"] = tuple(_read_manipulator(r, f"manipulators[{k + 1}]", m) for k, m in enumerate(items))
+
+
+def _read_graph(r: _Reader, value, fields: dict) -> None:
+    n = len(fields["manipulators"])
+    g = r.mapping("graph", value, ("edges", "incidence"))
+    if ("edges" in g) == ("incidence" in g):
+        raise r.error("graph", "give exactly one of 'edges' (1-based pairs) or 'incidence' (N x |E| matrix)")
+    if "incidence" in g:
+        B = r.matrix("graph.incidence", g["incidence"], None, "rows of the incidence matrix")
+        if len(B) != n:
+            raise r.error("graph.incidence", f"has {len(B)} rows but there are {n} manipulators")
+        if len({len(row) for row in B}) != 1:
+            raise r.error("graph.incidence", f"rows have different lengths {[len(row) for row in B]}")
+        fields["graph"] = r.checked("graph.incidence", lambda: FormationGraph.from_incidence(B),
+                                    {"graph": "graph.incidence"})
+        return
+    edges = []
+    for k, edge in enumerate(r.sequence("graph.edges", g["edges"], "[tail, head] pairs")):
+        path = f"graph.edges[{k + 1}]"
+        pair = r.sequence(path, edge, "two manipulator numbers [tail, head]")
+        if len(pair) != 2:
+            raise r.error(path, f"expected two manipulator numbers [tail, head], got {_show(edge)}")
+        tail, head = (r.integer(path, v) for v in pair)
+        for v in (tail, head):
+            if not 1 <= v <= n:
+                raise r.error(path, f"manipulator {v} does not exist (numbers run from 1 to {n}), got {edge!r}")
+        edges.append((tail - 1, head - 1))
+    fields["graph"] = r.checked("graph.edges", lambda: FormationGraph(n, edges), {"graph": "graph.edges"})
+
+
+def _read_shape(r: _Reader, value, fields: dict) -> None:
+    n, num_edges = len(fields["manipulators"]), fields["graph"].num_edges
+    s = r.mapping("shape", value, ("x_star", "edge_lengths"))
+    if ("x_star" in s) == ("edge_lengths" in s):
+        raise r.error("shape", "give exactly one of 'x_star' (positions) or 'edge_lengths'")
+    if "x_star" in s:
+        rows = r.matrix("shape.x_star", s["x_star"], 2, "positions [x, y]")
+        if len(rows) != n:
+            raise r.error("shape.x_star", f"expected {n} positions [x, y] (one per manipulator), got {len(rows)}")
+        fields["x_star"] = np.array(rows)
+    else:
+        lengths = r.number_or_numbers("shape.edge_lengths", s["edge_lengths"])
+        if isinstance(lengths, list) and len(lengths) != num_edges:
+            raise r.error("shape.edge_lengths", f"expected 1 or {num_edges} lengths (one per edge), got {len(lengths)}")
+        fields["edge_lengths"] = lengths
+
+
+def _read_gains(r: _Reader, value, fields: dict) -> None:
+    g = r.mapping("gains", value, ("k_s", "k_d"))
+    for key in ("k_s", "k_d"):
+        if key in g:
+            fields[key] = r.number_or_numbers(f"gains.{key}", g[key])
+
+
+def _read_positive(key: str) -> Callable:
+    def read(r: _Reader, value, fields: dict) -> None:
+        x = r.number(key, value)
+        if x <= 0:
+            raise r.error(key, f"must be positive, got {value!r}")
+        fields[key] = x
+    return read
+
+
+# Section writers: writer(scenario) -> the section's plain value (None: leave the section out).
+
+
+def _write_manipulator(m: Manipulator) -> dict:
+    overrides = {name: float(getattr(m.params, name)) for name in PARAMETER_NAMES
+                 if getattr(m.params, name) != getattr(_DEFAULTS, name)}
+    out = {"kind": m.kind.value, "base": _floats(m.base), "beta": float(m.beta)}
+    if overrides:
+        out["params"] = overrides
+    out.update(q0=_floats(m.q0), v0=_floats(m.v0))
+    return out
+
+
+def _write_shape(s: Scenario) -> dict:
+    if s.edge_lengths is not None:
+        return {"edge_lengths": _one_or_all(s.edge_lengths)}
+    return {"x_star": [_floats(row) for row in s.x_star]}
+
+
+def _floats(a) -> list[float]:
+    return [float(v) for v in np.asarray(a).reshape(-1)]
+
+
+def _one_or_all(a) -> float | list[float]:
+    a = np.asarray(a, dtype=float).reshape(-1)
+    return float(a[0]) if np.all(a == a[0]) else _floats(a)
+
+
+@dataclasses.dataclass(frozen=True)
+class Section:
+    """One top-level key of a scenario file: how to read it and how to write it."""
+
+    read: Callable
+    write: Callable
+    required: bool = False
+
+
+SECTIONS: dict[str, Section] = {
+    "name": Section(_read_name, lambda s: s.name),
+    "method": Section(_read_method, lambda s: s.method.value),
+    "manipulators": Section(_read_manipulators, lambda s: [_write_manipulator(m) for m in s.manipulators], True),
+    "graph": Section(_read_graph, lambda s: {"edges": [[i + 1, j + 1] for i, j in s.graph.edges]}, True),
+    "shape": Section(_read_shape, _write_shape, True),
+    "gains": Section(_read_gains, lambda s: {"k_s": _one_or_all(s.k_s), "k_d": _one_or_all(s.k_d)}),
+    "duration": Section(_read_positive("duration"), lambda s: float(s.duration)),
+    "accuracy": Section(_read_positive("accuracy"), lambda s: float(s.accuracy)),
+}
+# Scenario's own messages name its fields; in a file they live at these paths.
+_SCENARIO_PATHS = {"x_star": "shape.x_star", "edge_lengths": "shape.edge_lengths",
+                   "k_s": "gains.k_s", "k_d": "gains.k_d"}
+
+
+# ---------------------------------------------------------------------------------------------
+# Public API.
+
+
+def scenario_from_dict(data, source: str = "<scenario>", default_name: str = "scenario") -> Scenario:
+    """A validated Scenario from the plain data of a scenario file (what ``yaml.safe_load`` gives).
+
+    Raises:
+        ScenarioFileError (a ValueError): one line ``<source>: <field path>: <problem>``.
+    """
+    r = _Reader(source)
+    required = tuple(k for k, s in SECTIONS.items() if s.required)
+    if data is None:
+        raise r.error("", f"is empty; expected a mapping with {', '.join(required)}")
+    data = r.mapping("", data, tuple(SECTIONS), required)
+    fields = {"name": default_name}
+    for key, section in SECTIONS.items():
+        if key in data:
+            section.read(r, data[key], fields)
+    return r.checked("", lambda: Scenario(**fields), _SCENARIO_PATHS)
+
+
+def loads_scenario(text: str, source: str = "<text>", default_name: str = "scenario") -> Scenario:
+    """A Scenario from YAML text (e.g. a notebook cell); errors name ``source``."""
+    return scenario_from_dict(_parse_yaml(text, source), source, default_name)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Reads and validates a scenario YAML file. The name defaults to the file's stem.
+
+    Raises:
+        ScenarioFileError (a ValueError): one line naming the file, the field path and the bad value.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ScenarioFileError(f"{path}: no such scenario file") from None
+    except IsADirectoryError:
+        raise ScenarioFileError(f"{path}: is a directory, expected a scenario YAML file") from None
+    except UnicodeDecodeError as exc:
+        raise ScenarioFileError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    except OSError as exc:
+        raise ScenarioFileError(f"{path}: cannot read ({exc.strerror})") from None
+    return loads_scenario(text, str(path), default_name=path.stem)
+
+
+def scenario_to_dict(scenario: Scenario) -> dict:
+    """Plain data (str, float, int, lists, dicts) that ``scenario_from_dict`` turns back into ``scenario``."""
+    out = {}
+    for key, section in SECTIONS.items():
+        value = section.write(scenario)
+        if value is not None:
+            out[key] = value
+    return out
+
+
+def dumps_scenario(scenario: Scenario, header: str | None = None) -> str:
+    """The YAML text of ``scenario``; ``header`` lines become leading comments."""
+    text = yaml.safe_dump(scenario_to_dict(scenario), sort_keys=False, default_flow_style=None, width=100)
+    comment = "".join(f"# {line}\n".replace("# \n", "#\n") for line in (header or "").splitlines())
+    return comment + text
+
+
+def save_scenario(scenario: Scenario, path: str | Path, header: str | None = None) -> Path:
+    """Writes ``scenario`` as YAML; ``load_scenario(path)`` gives back an equal Scenario."""
+    path = Path(path)
+    path.write_text(dumps_scenario(scenario, header), encoding="utf-8")
+    return path
+
+
+def scenario_differences(a: Scenario, b: Scenario) -> list[str]:
+    """Names of the Scenario fields in which ``a`` and ``b`` differ (empty: equal field by field).
+
+    Arrays are compared exactly; manipulators field by field (``manipulators[2].q0``, 1-based).
+    """
+    diffs = []
+    if len(a.manipulators) != len(b.manipulators):
+        diffs.append("manipulators")
+    else:
+        for k, (ma, mb) in enumerate(zip(a.manipulators, b.manipulators, strict=True)):
+            for f in dataclasses.fields(Manipulator):
+                va, vb = getattr(ma, f.name), getattr(mb, f.name)
+                same = np.array_equal(va, vb) if isinstance(va, np.ndarray) else va == vb
+                if not same:
+                    diffs.append(f"manipulators[{k + 1}].{f.name}")
+    if a.graph.num_nodes != b.graph.num_nodes or a.graph.edges != b.graph.edges:
+        diffs.append("graph")
+    for f in dataclasses.fields(Scenario):
+        if f.name in ("manipulators", "graph"):
+            continue
+        va, vb = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(va, np.ndarray) or isinstance(vb, np.ndarray):
+            same = va is None and vb is None or (va is not None and vb is not None and np.array_equal(va, vb))
+        else:
+            same = va == vb
+        if not same:
+            diffs.append(f.name)
+    return diffs
+
+
+# ---------------------------------------------------------------------------------------------
+# The paper's cases as files (diagrams/).
+
+PAPER_METHODS = ("distance", "displacement")
+
+
+def paper_scenarios() -> dict[str, Scenario]:
+    """Every built-in paper scenario by file stem: case1..case4 and case1-displacement..case4-displacement."""
+    out = {}
+    for method in PAPER_METHODS:
+        for case in paper_cases():
+            scenario = paper_case(case, method)
+            out[scenario.name] = scenario
+    return out
+
+
+def write_paper_scenarios(directory: str | Path) -> list[Path]:
+    """(Re)writes ``<directory>/<name>.yaml`` for every paper scenario; returns the paths."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name, scenario in paper_scenarios().items():
+        header = (f"Paper Section 4, {name} (generated from flexform_drake.scenario.paper_case;\n"
+                  "regenerate with `python diagrams/regenerate.py`). Schema: docs/scenarios.md")
+        paths.append(save_scenario(scenario, directory / f"{name}.yaml", header))
+    return paths
