@@ -64,7 +64,7 @@ def neighbour_port_name(j: int) -> str:
 def local_gradient(local: LocalFormation, x_hat_self, x_hat_neighbours: dict, k_s) -> np.ndarray:
     """ê_i = Σ_k b_ik D_k k_S,k e_k over the incident edges (eq. (26)), size 2."""
     e_hat = 0.0 * np.asarray(x_hat_self)
-    for (k, j, sign), target, ks in zip(local.edges, local.targets, k_s):
+    for (_, j, sign), target, ks in zip(local.edges, local.targets, k_s):
         z = sign * (x_hat_self - x_hat_neighbours[j])  # ẑ_k = x̂_tail - x̂_head
         e_hat = e_hat + sign * edge_force(local.method, z, target, ks)
     return e_hat

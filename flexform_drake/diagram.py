@@ -31,7 +31,7 @@ class FormationDiagram:
     controllers: list
     lyapunov: object
     state_loggers: list[VectorLogSink]
-    lyapunov_logger: VectorLogSink | None
+    dissipation_loggers: list[VectorLogSink]
 
     def set_initial_state(self, root_context) -> None:
         """Writes every manipulator's q(0), q̇(0) into ``root_context``."""
@@ -55,7 +55,7 @@ def build_formation_diagram(scenario: Scenario, *, implementation: str = "symbol
         scenario: the validated Scenario.
         implementation: "symbolic" (default: the equations as Drake symbolic systems, evaluated
             in C++) or "python" (the reference LeafSystems). Both give the same trajectories.
-        log: add a VectorLogSink (every step) per state and for U.
+        log: add a VectorLogSink (every step) per plant state and per controller's dissipated energy.
         controller_models: optional list of Manipulator models the controllers use instead of
             the plants' (model mismatch experiments).
         controller_factory: callable(LocalFormation) -> System with the ports of
@@ -67,11 +67,11 @@ def build_formation_diagram(scenario: Scenario, *, implementation: str = "symbol
         FormationDiagram with the diagram (named after the scenario) and system handles.
     """
     if implementation == "symbolic":
-        from flexform_drake.symbolic_systems import SymbolicController, SymbolicLyapunovFunction, SymbolicManipulator
+        from flexform_drake.symbolic_systems import SymbolicController, SymbolicManipulator
 
-        make_plant, make_controller, make_lyapunov = SymbolicManipulator, SymbolicController, SymbolicLyapunovFunction
+        make_plant, make_controller = SymbolicManipulator, SymbolicController
     elif implementation == "python":
-        make_plant, make_controller, make_lyapunov = FlexibleJointManipulator, FormationController, LyapunovFunction
+        make_plant, make_controller = FlexibleJointManipulator, FormationController
     else:
         raise ValueError(f"implementation: expected one of {IMPLEMENTATIONS}, got {implementation!r}")
     make_controller = controller_factory or make_controller
@@ -84,7 +84,7 @@ def build_formation_diagram(scenario: Scenario, *, implementation: str = "symbol
         model = None if controller_models is None else controller_models[i]
         local = LocalFormation.from_scenario(scenario, i, manipulator=model)
         controllers.append(builder.AddNamedSystem(controller_name(i), make_controller(local)))
-    lyapunov = builder.AddNamedSystem("lyapunov", make_lyapunov(scenario))
+    lyapunov = builder.AddNamedSystem("lyapunov", LyapunovFunction(scenario))
     for i in range(n):
         builder.Connect(plants[i].GetOutputPort("state"), controllers[i].GetInputPort("state"))
         builder.Connect(controllers[i].GetOutputPort("actuation"), plants[i].GetInputPort("actuation"))
@@ -92,16 +92,17 @@ def build_formation_diagram(scenario: Scenario, *, implementation: str = "symbol
         for j in scenario.graph.neighbours(i):
             builder.Connect(plants[j].GetOutputPort("camera_measurement"),
                             controllers[i].GetInputPort(neighbour_port_name(j)))
-    state_loggers, lyapunov_logger = [], None
+    state_loggers, dissipation_loggers = [], []
     if log:
         for i in range(n):
             logger = LogVectorOutput(plants[i].GetOutputPort("state"), builder)
             logger.set_name(f"{plant_name(i)}_state_logger")
             state_loggers.append(logger)
-        lyapunov_logger = LogVectorOutput(lyapunov.GetOutputPort("U"), builder)
-        lyapunov_logger.set_name("lyapunov_logger")
+            logger = LogVectorOutput(controllers[i].GetOutputPort("dissipated_energy"), builder)
+            logger.set_name(f"{controller_name(i)}_dissipation_logger")
+            dissipation_loggers.append(logger)
     diagram = None
     if own_builder:
         diagram = builder.Build()
         diagram.set_name(scenario.name)
-    return FormationDiagram(diagram, scenario, plants, controllers, lyapunov, state_loggers, lyapunov_logger)
+    return FormationDiagram(diagram, scenario, plants, controllers, lyapunov, state_loggers, dissipation_loggers)

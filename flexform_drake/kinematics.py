@@ -14,12 +14,11 @@ from flexform_drake.parameters import Kind, Manipulator
 
 
 def _array(values) -> np.ndarray:
-    """A 1-D array that keeps AutoDiff/symbolic scalars (object dtype) and floats as float."""
-    a = np.array(values, dtype=object)
+    """A 1-D array: float for float input, object dtype for AutoDiff/symbolic scalars."""
     try:
-        return a.astype(float)
-    except (TypeError, ValueError):
-        return a
+        return np.array(values, dtype=float)
+    except (TypeError, ValueError, RuntimeError):
+        return np.array(values, dtype=object)
 
 
 def _link_direction(angle, beta) -> np.ndarray:

@@ -57,9 +57,10 @@ def LyapunovFunction_(T):
         Ports:
             manipulator_<i>_state (input, 4), one per manipulator, paper's 1-based index.
             U (output, 1, J): the Lyapunov function.
-            energy_balance (output, 1, J): U + D, where the continuous state D(t) integrates
-                the dissipation Σ k_D ||q̇^a||^2 that eq. (31) predicts; constant (= U(0)) for
-                the paper's controller, so its drift measures integration and modelling error.
+            V (output, 1, J): the virtual-spring potential V(e), eq. (25).
+
+        Stateless and evaluated only on demand (by the monitor), so it costs nothing while
+        the integrator evaluates derivatives.
         """
 
         def _construct(self, scenario, converter=None):
@@ -67,9 +68,8 @@ def LyapunovFunction_(T):
             self.scenario = scenario
             self._ports = [self.DeclareVectorInputPort(state_port_name(i), 4)
                            for i in range(scenario.num_manipulators)]
-            self._dissipated_index = self.DeclareContinuousState(1)
             self.DeclareVectorOutputPort("U", 1, self._calc_U)
-            self.DeclareVectorOutputPort("energy_balance", 1, self._calc_balance)
+            self.DeclareVectorOutputPort("V", 1, self._calc_V)
 
         def _construct_copy(self, other, converter=None):
             Impl._construct(self, other.scenario, converter=converter)
@@ -80,12 +80,8 @@ def LyapunovFunction_(T):
         def _calc_U(self, context, output):
             output.SetAtIndex(0, lyapunov_value(self.scenario, self._states(context)))
 
-        def _calc_balance(self, context, output):
-            dissipated = context.get_continuous_state_vector().GetAtIndex(0)
-            output.SetAtIndex(0, lyapunov_value(self.scenario, self._states(context)) + dissipated)
-
-        def DoCalcTimeDerivatives(self, context, derivatives):
-            derivatives.get_mutable_vector().SetAtIndex(0, dissipation_rate(self.scenario, self._states(context)))
+        def _calc_V(self, context, output):
+            output.SetAtIndex(0, lyapunov_terms(self.scenario, self._states(context))[0])
 
     return Impl
 
@@ -97,10 +93,12 @@ LyapunovFunction = LyapunovFunction_[None]
 class LyapunovMonitor:
     """A ``Simulator.set_monitor`` callback that fails the run when U rises.
 
-    U is evaluated every ``check_every`` steps (1 = every step). A rise is U minus the
-    smallest U seen so far; it may not exceed ``tolerance = rtol * U(0) + atol``. With an
-    error-controlled integrator of accuracy a, ``rtol`` defaults to 100 a: the local error per
-    step is ~a relative, and honest drift stays well below that bound (tests measure it).
+    U (eq. (29)) is evaluated whenever at least ``period`` simulated seconds have passed since
+    the last check (``period=0``: after every step), so the cost is bounded by the number of
+    checks, not of steps; a rise that lasts longer than ``period`` is always caught. A rise is U
+    minus the smallest U seen so far; it may not exceed ``tolerance = rtol * U(0) + atol``, with
+    ``rtol`` defaulting to the integrator's target accuracy: an error-controlled integrator keeps
+    each step's relative error near it, and the honest drift measured in the tests is far below.
 
     Attributes after a run: ``max_rise`` (J), ``U_initial``, ``U_last``, ``checks``, ``failure``.
     """
@@ -110,41 +108,43 @@ class LyapunovMonitor:
     accuracy: float = 1e-8
     rtol: float | None = None
     atol: float = 1e-14
-    check_every: int = 1
+    period: float = 0.0
     max_rise: float = 0.0
     U_initial: float | None = None
     U_min: float = np.inf
     U_last: float | None = None
     checks: int = 0
     failure: str | None = None
-    _calls: int = 0
+    _next_check: float = -np.inf
 
     @property
     def tolerance(self) -> float:
-        rtol = 100.0 * self.accuracy if self.rtol is None else self.rtol
+        rtol = self.accuracy if self.rtol is None else self.rtol
         return rtol * (self.U_initial or 0.0) + self.atol
 
     def __call__(self, root_context):
-        self._calls += 1
-        if self.U_initial is not None and (self._calls % self.check_every) != 0:
+        if root_context.get_time() < self._next_check:
             return EventStatus.DidNothing()
         return self.check(root_context)
 
     def check(self, root_context):
+        """Evaluates U now; returns EventStatus.Failed on a rise beyond the tolerance."""
+        t = root_context.get_time()
+        self._next_check = t + self.period
         U = float(self.port.Eval(self.subcontext_of(root_context))[0])
         self.checks += 1
         self.U_last = U
         if self.U_initial is None:
             self.U_initial = U
         if not np.isfinite(U):
-            self.failure = f"U is not finite at t = {root_context.get_time():.6g} s"
+            self.failure = f"U is not finite at t = {t:.6g} s"
             return EventStatus.Failed(None, self.failure)
         rise = U - self.U_min
         if rise > self.max_rise:
             self.max_rise = rise
         if rise > self.tolerance:
             self.failure = (f"Lyapunov function rose by {rise:.3e} J (tolerance {self.tolerance:.1e} J) "
-                            f"at t = {root_context.get_time():.6g} s: U = {U:.6e} J")
+                            f"at t = {t:.6g} s: U = {U:.6e} J")
             return EventStatus.Failed(None, self.failure)
         self.U_min = min(self.U_min, U)
         return EventStatus.Succeeded()

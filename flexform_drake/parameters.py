@@ -39,15 +39,19 @@ class Kind(enum.Enum):
     @property
     def active_joints(self) -> tuple[int, ...]:
         """Indices (0 = base joint, 1 = elbow) of the actuated joints."""
-        return {Kind.FULLY_ACTUATED: (0, 1), Kind.AP: (0,), Kind.PA: (1,)}[self]
+        return _ACTIVE_JOINTS[self.value]
 
     @property
     def passive_joints(self) -> tuple[int, ...]:
-        return tuple(j for j in (0, 1) if j not in self.active_joints)
+        return _PASSIVE_JOINTS[self.value]
 
     @property
     def label(self) -> str:
-        return {Kind.FULLY_ACTUATED: "fully-actuated", Kind.AP: "AP", Kind.PA: "PA"}[self]
+        return {"fa": "fully-actuated", "ap": "AP", "pa": "PA"}[self.value]
+
+
+_ACTIVE_JOINTS = {"fa": (0, 1), "ap": (0,), "pa": (1,)}
+_PASSIVE_JOINTS = {"fa": (), "ap": (1,), "pa": (0,)}
 
 
 def _finite(name: str, value) -> float:

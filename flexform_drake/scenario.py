@@ -9,6 +9,7 @@ construction, so a diagram is never built from an inconsistent scenario.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Sequence
 
@@ -65,7 +66,8 @@ class Scenario:
             ``edge_lengths`` (|E|, m) may be given instead.
         k_s: virtual spring stiffness per edge (one value or |E| values), k_S of eq. (25).
         k_d: damping gain per manipulator (one value or N values), k_D of eq. (27).
-        duration: simulated time (s). accuracy: integrator accuracy (relative).
+        duration: simulated time (s). accuracy: integrator accuracy (relative); None: the
+            integrator's default (see ``simulation.default_accuracy``).
         name: a label used in file names and plots.
 
     Raises:
@@ -80,7 +82,7 @@ class Scenario:
     k_s: np.ndarray | float = 0.5
     k_d: np.ndarray | float = 0.4
     duration: float = 100.0
-    accuracy: float = 1e-8
+    accuracy: float | None = None
     name: str = "scenario"
 
     def __post_init__(self):
@@ -128,7 +130,8 @@ class Scenario:
                 raise ValueError("x_star: two neighbours share one desired position (zero edge length)")
         object.__setattr__(self, "k_s", _positive_array("k_s", self.k_s, self.graph.num_edges))
         object.__setattr__(self, "k_d", _positive_array("k_d", self.k_d, n))
-        for field, value in (("duration", self.duration), ("accuracy", self.accuracy)):
+        checked = [("duration", self.duration)] + ([("accuracy", self.accuracy)] if self.accuracy is not None else [])
+        for field, value in checked:
             try:
                 v = float(value)
             except (TypeError, ValueError):
@@ -136,19 +139,19 @@ class Scenario:
             if not math.isfinite(v) or v <= 0:
                 raise ValueError(f"{field}: must be positive and finite, got {value!r}")
             object.__setattr__(self, field, v)
-        if not self.accuracy < 1:
+        if self.accuracy is not None and not self.accuracy < 1:
             raise ValueError(f"accuracy: must lie in (0, 1), got {self.accuracy:g}")
 
     @property
     def num_manipulators(self) -> int:
         return len(self.manipulators)
 
-    @property
+    @functools.cached_property
     def target(self) -> np.ndarray:
         """f_G(x*) per edge, shape (|E|, p)."""
         return edge_target(self.method, self.x_star, self.graph.edges)
 
-    @property
+    @functools.cached_property
     def desired_lengths(self) -> np.ndarray:
         """||x*_i - x*_j|| per edge (m)."""
         return np.array([np.linalg.norm(self.x_star[i] - self.x_star[j]) for i, j in self.graph.edges])
@@ -211,7 +214,7 @@ def paper_case(case: int | str, method: Method | str = Method.DISTANCE, **overri
     suffix = "" if method is Method.DISTANCE else "-displacement"
     fields = dict(manipulators=manipulators, graph=FormationGraph.from_incidence(PAPER_INCIDENCE),
                   method=method, x_star=np.array(PAPER_X_STAR), k_s=k_s, k_d=k_d,
-                  duration=100.0, accuracy=1e-8, name=f"case{number}{suffix}")
+                  duration=100.0, name=f"case{number}{suffix}")
     fields.update(overrides)
     return Scenario(**fields)
 

@@ -3,17 +3,35 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 
 import numpy as np
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator, SimulatorStatus
+from pydrake.systems.framework import EventStatus
 
 from flexform_drake import formation, kinematics
 from flexform_drake.diagram import build_formation_diagram
 from flexform_drake.lyapunov import LyapunovMonitor, lyapunov_value, virtual_end_effectors
 from flexform_drake.scenario import Scenario
 
-DEFAULT_INTEGRATOR = "runge_kutta5"
+# Integrator defaults, chosen by benchmarks/bench_integrators.py (see the README): Radau IIA
+# (order 3, L-stable) reaches the equilibrium to ~1e-11 at a loose accuracy and is cheapest for
+# small teams; its dense finite-difference Jacobian grows as N^2, so large teams use explicit RK5.
+RADAU_MAX_MANIPULATORS = 8
+DEFAULT_ACCURACY = {"radau3": 1e-3, "runge_kutta5": 1e-7}
+FALLBACK_ACCURACY = 1e-6
+# The monitor evaluates U at most this many times per run (evenly in simulated time).
+MONITOR_CHECKS = 500
+
+
+def default_integrator(num_manipulators: int) -> str:
+    """The integrator ``simulate`` uses when none is given."""
+    return "radau3" if num_manipulators <= RADAU_MAX_MANIPULATORS else "runge_kutta5"
+
+
+def default_accuracy(integrator: str) -> float:
+    return DEFAULT_ACCURACY.get(integrator, FALLBACK_ACCURACY)
 # Convergence thresholds reported in the summary (the paper's "desired shape reached").
 CONVERGED_FORMATION_ERROR = 1e-6
 CONVERGED_VELOCITY = 1e-6
@@ -25,7 +43,8 @@ class SimulationResult:
 
     Attributes:
         scenario: the Scenario simulated.
-        times: (T,) s. states: (T, N, 4) [q (rad), q̇ (rad/s)]. U: (T,) J, eq. (29).
+        times: (T,) s, one sample per integrator step. states: (T, N, 4) [q (rad), q̇ (rad/s)].
+        dissipated: (T, N) J, each controller's dissipated energy W_i.
         monitor: "ok" or the Lyapunov monitor's failure message.
         max_U_rise: largest rise of U over its running minimum seen by the monitor (J).
         wall_seconds: wall time of ``AdvanceTo``. steps: integrator steps taken.
@@ -35,7 +54,7 @@ class SimulationResult:
     scenario: Scenario
     times: np.ndarray
     states: np.ndarray
-    U: np.ndarray
+    dissipated: np.ndarray
     monitor: str
     max_U_rise: float
     wall_seconds: float
@@ -43,6 +62,16 @@ class SimulationResult:
     derivative_evaluations: int
     integrator: str
     accuracy: float
+
+    @functools.cached_property
+    def U(self) -> np.ndarray:
+        """(T,) the Lyapunov function of eq. (29) at every sample (J)."""
+        return np.array([lyapunov_value(self.scenario, row) for row in self.states])
+
+    @property
+    def energy_balance(self) -> np.ndarray:
+        """(T,) U + Σ W_i: constant (= U(0)) by eq. (31), up to integration error (J)."""
+        return self.U + self.dissipated.sum(axis=1)
 
     @property
     def q(self) -> np.ndarray:
@@ -78,6 +107,8 @@ class SimulationResult:
     def summary(self) -> dict:
         """Plain-data summary (JSON-serialisable)."""
         final = self.states[-1]
+        U_initial = lyapunov_value(self.scenario, self.states[0])
+        U_final = lyapunov_value(self.scenario, final)
         max_e = float(np.max(np.abs(self.formation_errors()[-1])))
         max_v = float(np.max(np.abs(final[:, 2:])))
         passive = [float(final[i, j]) for i, m in enumerate(self.scenario.manipulators) for j in m.passive_joints]
@@ -94,8 +125,8 @@ class SimulationResult:
             "max_final_velocity": max_v,
             "max_final_passive_angle": float(np.max(np.abs(passive))) if passive else 0.0,
             "converged": bool(converged and self.monitor == "ok"),
-            "U_initial": float(self.U[0]),
-            "U_final": float(self.U[-1]),
+            "U_initial": float(U_initial),
+            "U_final": float(U_final),
             "max_U_rise": float(self.max_U_rise),
             "monitor": self.monitor,
             "integrator": self.integrator,
@@ -107,23 +138,29 @@ class SimulationResult:
 
 
 def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: float | None = None,
-             integrator: str = DEFAULT_INTEGRATOR, monitor: bool = True, monitor_every: int = 1,
+             integrator: str | None = None, monitor: bool = True, monitor_period: float | None = None,
              monitor_rtol: float | None = None, build=build_formation_diagram, **build_kwargs) -> SimulationResult:
     """Runs ``scenario`` with an error-controlled integrator and returns the logged result.
 
     Args:
         scenario: what to simulate; its ``duration`` and ``accuracy`` are the defaults.
-        integrator: a Drake integrator scheme name ("runge_kutta3", "runge_kutta5", "radau3", ...).
-        monitor: stop with a failure when U rises (LyapunovMonitor); checked every
-            ``monitor_every`` steps with relative tolerance ``monitor_rtol`` (default 100 x accuracy).
-        build: diagram factory with the signature of ``build_formation_diagram``.
+        integrator: a Drake integrator scheme name ("radau3", "runge_kutta5", "runge_kutta3", ...);
+            default ``default_integrator(N)``. accuracy: default the scenario's, else the integrator's.
+        monitor: stop with a failure when U rises (LyapunovMonitor), checking U every
+            ``monitor_period`` simulated seconds (default duration / MONITOR_CHECKS) with relative
+            tolerance ``monitor_rtol`` (default: the accuracy).
+        build: diagram factory with the signature of ``build_formation_diagram``; ``build_kwargs``
+            are passed to it (e.g. ``implementation="python"``).
 
     Returns:
         SimulationResult. When the monitor stops the run, the result ends there and
         ``monitor`` holds the reason.
     """
     duration = scenario.duration if duration is None else float(duration)
-    accuracy = scenario.accuracy if accuracy is None else float(accuracy)
+    integrator = integrator or default_integrator(scenario.num_manipulators)
+    if accuracy is None:
+        accuracy = scenario.accuracy if scenario.accuracy is not None else default_accuracy(integrator)
+    accuracy = float(accuracy)
     if not (np.isfinite(duration) and duration > 0):
         raise ValueError(f"duration: must be positive, got {duration!r}")
     if not (0 < accuracy < 1):
@@ -132,13 +169,18 @@ def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: flo
     simulator = Simulator(handles.diagram)
     root = simulator.get_mutable_context()
     handles.set_initial_state(root)
-    ResetIntegratorFromFlags(simulator, integrator, 0.5)
+    try:
+        ResetIntegratorFromFlags(simulator, integrator, 0.5)
+    except RuntimeError:
+        raise ValueError(f"integrator: unknown scheme {integrator!r} "
+                         "(e.g. radau3, runge_kutta5, runge_kutta3)") from None
     simulator.get_mutable_integrator().set_target_accuracy(accuracy)
     watcher = None
     if monitor:
+        period = duration / MONITOR_CHECKS if monitor_period is None else float(monitor_period)
         watcher = LyapunovMonitor(port=handles.lyapunov.GetOutputPort("U"),
                                   subcontext_of=handles.lyapunov.GetMyContextFromRoot,
-                                  accuracy=accuracy, rtol=monitor_rtol, check_every=monitor_every)
+                                  accuracy=accuracy, rtol=monitor_rtol, period=period)
         watcher.attach(simulator)
     simulator.Initialize()
     start = time.perf_counter()
@@ -147,15 +189,16 @@ def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: flo
     verdict = "ok"
     if status.reason() == SimulatorStatus.ReturnReason.kEventHandlerFailed:
         verdict = watcher.failure if watcher is not None and watcher.failure else status.FormatMessage()
+    elif watcher is not None:
+        watcher.period = 0.0
+        if watcher.check(root).severity() == EventStatus.Severity.kFailed:
+            verdict = watcher.failure
     logs = [lg.FindLog(root) for lg in handles.state_loggers]
     times = logs[0].sample_times()
     states = np.stack([lg.data().T for lg in logs], axis=1)
-    if handles.lyapunov_logger is not None:
-        U = handles.lyapunov_logger.FindLog(root).data()[0]
-    else:
-        U = np.array([lyapunov_value(scenario, row) for row in states])
+    dissipated = np.stack([lg.FindLog(root).data()[0] for lg in handles.dissipation_loggers], axis=1)
     integ = simulator.get_integrator()
-    return SimulationResult(scenario=scenario, times=times, states=states, U=U, monitor=verdict,
+    return SimulationResult(scenario=scenario, times=times, states=states, dissipated=dissipated, monitor=verdict,
                             max_U_rise=watcher.max_rise if watcher else float("nan"), wall_seconds=wall,
                             steps=int(integ.get_num_steps_taken()),
                             derivative_evaluations=int(integ.get_num_derivative_evaluations()),

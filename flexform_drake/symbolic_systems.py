@@ -3,7 +3,7 @@
 ``plant.py``, ``controller.py`` and ``lyapunov.py`` are the reference Python LeafSystems. Each
 callback of a Python system crosses into the interpreter; a formation diagram spends nearly all
 its time there. Here the very same functions (``dynamics.acceleration``,
-``controller.control_torque``, ``lyapunov.lyapunov_value``) are called once with
+``controller.control_torque``) are called once with
 ``pydrake.symbolic`` variables, and the resulting expressions become ``SymbolicVectorSystem``s,
 which Drake evaluates without Python. Each is wrapped in a small Diagram that exports the same
 named ports as its reference twin, so the formation diagram keeps its shape: one
@@ -18,10 +18,8 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import Demultiplexer, Multiplexer, SymbolicVectorSystem
 
 from flexform_drake import kinematics
-from flexform_drake.controller import LocalFormation, control_torque, neighbour_port_name
-from flexform_drake.controller import dissipation_rate as local_dissipation_rate
+from flexform_drake.controller import LocalFormation, control_torque, dissipation_rate, neighbour_port_name
 from flexform_drake.dynamics import acceleration
-from flexform_drake.lyapunov import dissipation_rate, lyapunov_value, state_port_name
 from flexform_drake.parameters import Manipulator
 from flexform_drake.plant import full_torque
 
@@ -85,7 +83,7 @@ class SymbolicController(Diagram):
         builder = DiagramBuilder()
         mux = builder.AddNamedSystem("inputs", Multiplexer([4] * (1 + len(neighbours))))
         law = builder.AddNamedSystem("law", SymbolicVectorSystem(
-            state=w, input=y, dynamics=[local_dissipation_rate(local, y[:4])], output=np.concatenate([torque, w])))
+            state=w, input=y, dynamics=[dissipation_rate(local, y[:4])], output=np.concatenate([torque, w])))
         split = builder.AddNamedSystem("split", Demultiplexer([len(torque), 1]))
         builder.Connect(mux.get_output_port(0), law.get_input_port())
         builder.Connect(law.get_output_port(), split.get_input_port())
@@ -94,33 +92,4 @@ class SymbolicController(Diagram):
             builder.ExportInput(mux.get_input_port(1 + slot), neighbour_port_name(j))
         builder.ExportOutput(split.get_output_port(0), "actuation")
         builder.ExportOutput(split.get_output_port(1), "dissipated_energy")
-        builder.BuildInto(self)
-
-
-class SymbolicLyapunovFunction(Diagram):
-    """U of eq. (29) as ``lyapunov.LyapunovFunction``, evaluated in C++.
-
-    Inputs ``manipulator_<i>_state`` (4) per manipulator; outputs ``U`` and ``energy_balance``
-    (1, J), with the same continuous state D (integrated dissipation) as the reference.
-    """
-
-    def __init__(self, scenario):
-        Diagram.__init__(self)
-        self.scenario = scenario
-        n = scenario.num_manipulators
-        s = MakeVectorVariable(4 * n, "s")
-        d = MakeVectorVariable(1, "D")
-        states = s.reshape(n, 4)
-        U = lyapunov_value(scenario, states)
-        builder = DiagramBuilder()
-        mux = builder.AddNamedSystem("inputs", Multiplexer([4] * n))
-        values = builder.AddNamedSystem("values", SymbolicVectorSystem(
-            state=d, input=s, dynamics=[dissipation_rate(scenario, states)], output=[U, U + d[0]]))
-        split = builder.AddNamedSystem("split", Demultiplexer([1, 1]))
-        builder.Connect(mux.get_output_port(0), values.get_input_port())
-        builder.Connect(values.get_output_port(), split.get_input_port())
-        for i in range(n):
-            builder.ExportInput(mux.get_input_port(i), state_port_name(i))
-        builder.ExportOutput(split.get_output_port(0), "U")
-        builder.ExportOutput(split.get_output_port(1), "energy_balance")
         builder.BuildInto(self)
