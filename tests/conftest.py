@@ -49,3 +49,36 @@ def case2():
 @pytest.fixture(scope="session")
 def case3():
     return paper_case(3)
+
+
+def henneberg_graph(num_nodes, rng):
+    """A generically minimally rigid graph: a triangle, then each node joined to two earlier ones."""
+    from flexform_drake.graph import FormationGraph
+
+    edges = [(0, 1), (1, 2), (2, 0)]
+    for k in range(3, num_nodes):
+        a, b = rng.choice(k, size=2, replace=False)
+        edges += [(int(a), k), (k, int(b))]
+    return FormationGraph(num_nodes, edges)
+
+
+@pytest.fixture
+def random_scenario(rng, random_manipulator):
+    """A factory: a random mixed team (random kinds, arms, bases, beta, q0, v0) on a rigid graph."""
+    from flexform_drake.scenario import Scenario
+
+    def make(num_nodes=6, method="distance", kinds=None):
+        kinds = kinds or [KINDS[k] for k in rng.integers(0, 3, num_nodes)]
+        manipulators = []
+        for i, kind in enumerate(kinds):
+            m = random_manipulator(kind)
+            corner = 2.5 * np.array([np.cos(2 * np.pi * i / num_nodes), np.sin(2 * np.pi * i / num_nodes)])
+            manipulators.append(m.replace(base=corner + rng.uniform(-0.2, 0.2, 2), q0=rng.uniform(-1.5, 1.5, 2),
+                                          v0=rng.uniform(-0.3, 0.3, 2)))
+        graph = henneberg_graph(num_nodes, rng)
+        x_star = np.array([m.base for m in manipulators]) * 0.8 + rng.uniform(-0.2, 0.2, (num_nodes, 2))
+        return Scenario(manipulators=tuple(manipulators), graph=graph, method=method, x_star=x_star,
+                        k_s=rng.uniform(0.2, 0.8, graph.num_edges), k_d=rng.uniform(0.2, 0.8, num_nodes),
+                        duration=5.0, name="random")
+
+    return make
