@@ -133,7 +133,9 @@ def FormationController_(T):
                 j: self.DeclareVectorInputPort(neighbour_port_name(j), 4) for j, _ in local.neighbours}
             self._gains_index = self.DeclareNumericParameter(
                 BasicVector_[T](np.concatenate([[local.k_d], local.k_s])))
-            self.DeclareVectorOutputPort("actuation", local.manipulator.num_active, self._calc_actuation)
+            self.DeclareVectorOutputPort(
+                "actuation", local.manipulator.num_active, self._calc_actuation,
+                prerequisites_of_calc={self.all_input_ports_ticket(), self.all_parameters_ticket()})
             self.DeclareStateOutputPort("dissipated_energy", self.DeclareContinuousState(1))
 
         def _construct_copy(self, other, converter=None):

@@ -50,6 +50,10 @@ class FormationGraph:
         if not checked:
             raise ValueError("graph: needs at least one edge")
         self.edges: tuple[tuple[int, int], ...] = tuple(checked)
+        self._incident: list[list[tuple[int, int, int]]] = [[] for _ in range(self.num_nodes)]
+        for k, (i, j) in enumerate(self.edges):
+            self._incident[i].append((k, j, +1))
+            self._incident[j].append((k, i, -1))
 
     @classmethod
     def from_incidence(cls, B) -> "FormationGraph":
@@ -83,17 +87,11 @@ class FormationGraph:
 
     def neighbours(self, i: int) -> tuple[int, ...]:
         """N_i: the nodes sharing an edge with node i, in increasing order."""
-        return tuple(sorted({j for a, b in self.edges for j in (a, b) if i in (a, b) and j != i}))
+        return tuple(sorted({j for _, j, _ in self._incident[i]}))
 
     def incident_edges(self, i: int) -> tuple[tuple[int, int, int], ...]:
-        """(k, other, sign) for every edge k touching node i; sign = b_ik."""
-        out = []
-        for k, (a, b) in enumerate(self.edges):
-            if a == i:
-                out.append((k, b, +1))
-            elif b == i:
-                out.append((k, a, -1))
-        return tuple(out)
+        """(k, other, sign) for every edge k touching node i, in edge order; sign = b_ik."""
+        return tuple(self._incident[i])
 
     def is_connected(self) -> bool:
         reached, frontier = {0}, [0]

@@ -68,8 +68,10 @@ def LyapunovFunction_(T):
             self.scenario = scenario
             self._ports = [self.DeclareVectorInputPort(state_port_name(i), 4)
                            for i in range(scenario.num_manipulators)]
-            self.DeclareVectorOutputPort("U", 1, self._calc_U)
-            self.DeclareVectorOutputPort("V", 1, self._calc_V)
+            # Explicit prerequisites spare Drake a symbolic feedthrough analysis of U at Build().
+            inputs = {self.all_input_ports_ticket()}
+            self.DeclareVectorOutputPort("U", 1, self._calc_U, prerequisites_of_calc=inputs)
+            self.DeclareVectorOutputPort("V", 1, self._calc_V, prerequisites_of_calc=inputs)
 
         def _construct_copy(self, other, converter=None):
             Impl._construct(self, other.scenario, converter=converter)
