@@ -1,0 +1,125 @@
+"""``flexform reachable``: the set S_W of desired and reachable shapes (paper Section 3.3, Fig. 2).
+
+Exit codes: 0 S_W sampled (or ``--all``), 1 S_W found empty for the scenario, 2 bad input.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from flexform_drake import reachable
+from flexform_drake.cli import CommandError
+from flexform_drake.cli.common import print_json, resolve_scenario
+from flexform_drake.scenario import paper_case, paper_cases
+
+FIGURE_2_NAME = "fig2_reachable.png"
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "reachable", help="sample S_W, the desired and reachable shapes (Section 3.3, Fig. 2)",
+        description="Solve f_G(x̂(q^a)) = f_G(x*) for the active joint angles q^a from many random starts "
+                    "with Drake's MathematicalProgram, classify S_W as empty, finite or d-dimensional, check "
+                    "A1-A3 of Assumption 3.1 and pick a reference shape. Exit code 1 when S_W is found empty.")
+    parser.add_argument("scenario", nargs="?", default=None,
+                        help="a paper case (case1..case4) or a scenario YAML file (omit with --all)")
+    parser.add_argument("--method", choices=("distance", "displacement"), default=None,
+                        help="formation method (default: the scenario's; paper cases: distance)")
+    parser.add_argument("--all", action="store_true",
+                        help="run Cases 1-4 and write the four-panel Fig. 2 to DIR/" + FIGURE_2_NAME
+                             + " (DIR defaults to the current directory)")
+    parser.add_argument("--starts", type=int, default=reachable.DEFAULT_STARTS, metavar="N",
+                        help=f"random starts per scenario (default {reachable.DEFAULT_STARTS})")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the random starts (default 0)")
+    parser.add_argument("--workers", type=int, default=1, metavar="W",
+                        help="processes to spread the starts over (default 1; the result does not depend on it)")
+    parser.add_argument("--solver", choices=("auto",) + reachable.SOLVERS, default="auto",
+                        help="nonlinear solver (default auto: SNOPT, else IPOPT, else NLopt)")
+    parser.add_argument("--out", metavar="DIR", default=None,
+                        help="write the Fig. 2-style scatter of x̂_1 as DIR/reachable_<scenario>.png")
+    parser.add_argument("--json", action="store_true", help="print one JSON object (no progress bar)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.set_defaults(func=run)
+
+
+def _solve(scenario, args, progress: bool):
+    return reachable.solve_reachable(scenario, starts=args.starts, seed=args.seed, workers=args.workers,
+                                     solver=args.solver, progress=progress)
+
+
+def _save(fig, path: Path) -> str:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return str(path)
+
+
+def _describe(result: reachable.ReachableResult) -> list[str]:
+    """Human-readable lines for one result."""
+    sc = result.scenario
+    cl = result.classification
+    lines = [f"{sc.name} ({sc.method.value}): {reachable.num_variables(sc)} active joint angles, "
+             f"{sc.method.p * sc.graph.num_edges} equations ({reachable.independent_equations(sc)} independent); "
+             f"{result.num_starts} starts, seed {result.seed}, {result.solver.upper()}",
+             f"S_W: {cl.text}   [Remark 3.1/3.2 count: n - independent equations = {cl.expected_dimension}]"]
+    if cl.kind == "empty":
+        lines.append(f"  smallest max|e| reached: {result.best_residual:.3g}")
+    elif cl.kind == "finite":
+        for k, s in enumerate(result.solutions, 1):
+            verdict = (f"A1-A3 hold (margin {s.margin:.3g} rad)" if s.assumptions_hold
+                       else f"fails {', '.join(s.failing)} (margin {s.margin:.3g} rad)")
+            x = ", ".join(f"({p[0]:.6f}, {p[1]:.6f})" for p in s.x_hat)
+            lines.append(f"  #{k} x̂ = [{x}]  found by {s.found_by} starts; {verdict}")
+        lines.append(f"  starts since the last new solution: {cl.starts_since_last_new}")
+    else:
+        failing = sum(not s.assumptions_hold for s in result.solutions)
+        lines.append(f"  {result.num_solutions} distinct samples; A1-A3 fail at {failing} of them")
+    ref = reachable.reference_shape(result)
+    if ref is not None:
+        lines.append(f"reference shape: solution #{ref.solution_index + 1} (margin {ref.margin:.3g} rad), "
+                     f"q^a = [{', '.join(f'{v:.6f}' for v in ref.q_active)}]")
+    elif result.solutions:
+        lines.append("reference shape: none (A1-A3 fail at every solution found)")
+    lines.append(f"{result.wall_seconds:.2f} s")
+    return lines
+
+
+def run(args) -> int:
+    if args.all and args.scenario is not None:
+        raise CommandError("scenario: give either a scenario or --all, not both")
+    if not args.all and args.scenario is None:
+        raise CommandError(f"scenario: missing (a paper case {', '.join(paper_cases())} or a YAML file), or --all")
+    progress = not (args.quiet or args.json)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    t0 = time.perf_counter()
+    if args.all:
+        results = [_solve(paper_case(name, args.method or "distance"), args, progress) for name in paper_cases()]
+        figure = _save(reachable.figure_2(results), Path(args.out or ".") / FIGURE_2_NAME)
+        if args.json:
+            print_json({"cases": [r.to_dict() for r in results], "figure": figure,
+                        "wall_seconds": time.perf_counter() - t0})
+        else:
+            for r in results:
+                print("\n".join(_describe(r)))
+                print()
+            print(f"wrote {figure}")
+        return 0
+    scenario = resolve_scenario(args.scenario, args.method)
+    result = _solve(scenario, args, progress)
+    figure = None
+    if args.out is not None:
+        figure = _save(reachable.plot_projection(result).figure, Path(args.out) / f"reachable_{scenario.name}.png")
+    if args.json:
+        out = result.to_dict()
+        out["figure"] = figure
+        print_json(out)
+    else:
+        print("\n".join(_describe(result)))
+        if figure:
+            print(f"wrote {figure}")
+    return 1 if result.classification.kind == "empty" else 0
