@@ -19,7 +19,7 @@ A file holds the sections listed in ``SECTIONS`` (one reader and one writer each
       # edge_lengths: [2.0, 2.0]     # one length per edge (or one for all)
     gains: {k_s: 0.5, k_d: 0.4}      # one value, or one per edge (k_s) / manipulator (k_d)
     duration: 100.0                  # s
-    accuracy: 1.0e-8                 # integrator target accuracy
+    accuracy: 1.0e-8                 # integrator target accuracy, optional (default: the integrator's)
 
 Loading checks everything: an error is one ValueError line naming the file, the field
 path and the bad value, e.g. ``case2.yaml: manipulators[3].params.m1: must be positive,
@@ -93,7 +93,8 @@ def _parse_yaml(text: str, source: str):
         mark = exc.problem_mark or exc.context_mark
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         what = "; ".join(s for s in (exc.context, exc.problem) if s)
-        raise ScenarioFileError(f"{source}: YAML syntax error{where}: {what}") from None
+        kind = "YAML error" if isinstance(exc, yaml.constructor.ConstructorError) else "YAML syntax error"
+        raise ScenarioFileError(f"{source}: {kind}{where}: {what}") from None
     except yaml.YAMLError as exc:
         raise ScenarioFileError(f"{source}: YAML error: {' '.join(str(exc).split())}") from None
 
@@ -144,7 +145,7 @@ class _Reader:
             raise self.error(path, f"expected a mapping of {', '.join(allowed)}, got {_show(value)}")
         for key in value:
             if key not in allowed:
-                close = difflib.get_close_matches(str(key), list(allowed), n=1)
+                close = difflib.get_close_matches(str(key), list(allowed), n=1, cutoff=0.5)
                 hint = f" (did you mean {close[0]!r}?)" if close else ""
                 raise self.error(_join(path, str(key)),
                                  f"unknown key {key!r}{hint}; allowed: {', '.join(allowed)}")
@@ -365,7 +366,7 @@ SECTIONS: dict[str, Section] = {
     "shape": Section(_read_shape, _write_shape, True),
     "gains": Section(_read_gains, lambda s: {"k_s": _one_or_all(s.k_s), "k_d": _one_or_all(s.k_d)}),
     "duration": Section(_read_positive("duration"), lambda s: float(s.duration)),
-    "accuracy": Section(_read_positive("accuracy"), lambda s: float(s.accuracy)),
+    "accuracy": Section(_read_positive("accuracy"), lambda s: None if s.accuracy is None else float(s.accuracy)),
 }
 # Scenario's own messages name its fields; in a file they live at these paths.
 _SCENARIO_PATHS = {"x_star": "shape.x_star", "edge_lengths": "shape.edge_lengths",

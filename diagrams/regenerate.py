@@ -1,0 +1,21 @@
+"""Regenerates the paper scenarios in this folder and their Graphviz diagrams.
+
+    python diagrams/regenerate.py
+
+writes case1..case4.yaml and case1-displacement..case4-displacement.yaml from
+``flexform_drake.scenario.paper_case`` (via ``save_scenario``), then <name>.dot (and <name>.svg
+when Graphviz's ``dot`` is installed) from each YAML as loaded, at ``--max-depth 1``, i.e. what
+``flexform diagram diagrams/<name>.yaml --out diagrams/<name>.dot`` writes.
+tests/test_graphviz.py fails when a committed .dot differs from what the code builds now.
+"""
+
+from pathlib import Path
+
+from flexform_drake.graphviz import write_paper_diagrams
+from flexform_drake.scenario_file import write_paper_scenarios
+
+HERE = Path(__file__).resolve().parent
+
+if __name__ == "__main__":
+    for path in write_paper_scenarios(HERE) + write_paper_diagrams(HERE):
+        print(path.relative_to(HERE.parent))
