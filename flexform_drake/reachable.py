@@ -454,11 +454,14 @@ class MultistartProgram:
         self.formulation = _validate_choice("formulation", formulation, FORMULATIONS)
         self.prog = MathematicalProgram()
         self.q = self.prog.NewContinuousVariables(num_variables(scenario), "qa")
-        e = residual(scenario, self.q)
-        if self.formulation == "constraints":
-            self.prog.AddConstraint(eq(e, np.zeros(len(e))))
-        else:
-            self.prog.AddCost(e @ e)
+        # numpy reports a spurious "invalid value" floating-point flag after ufuncs on arrays of
+        # symbolic.Expression; nothing is evaluated here, so it is silenced for the build only.
+        with np.errstate(invalid="ignore"):
+            e = residual(scenario, self.q)
+            if self.formulation == "constraints":
+                self.prog.AddConstraint(eq(e, np.zeros(len(e))))
+            else:
+                self.prog.AddCost(e @ e)
         self.solver = _solver_instance(self.solver_name)
         self.options = SolverOptions()
         sid = self.solver.solver_id()
