@@ -15,11 +15,12 @@ from flexform_drake.diagram import build_formation_diagram
 from flexform_drake.lyapunov import LyapunovMonitor, lyapunov_value, virtual_end_effectors
 from flexform_drake.scenario import Scenario
 
-# Integrator defaults, chosen by benchmarks/bench_integrators.py (see the README): Radau IIA
-# (order 3, L-stable) reaches the equilibrium to ~1e-11 at a loose accuracy and is cheapest for
-# small teams; its dense finite-difference Jacobian grows as N^2, so large teams use explicit RK5.
+# Integrator defaults, chosen by benchmarks/bench_simulate.py (see the README): Radau IIA (order
+# 3, L-stable) reaches the equilibrium to ~1e-11 even at accuracy 1e-2 (1 %, the loosest we
+# consider) and is the cheapest way to a final formation error below 1e-9 for small teams; its
+# dense finite-difference Jacobian grows as N^2, so large teams use explicit RK5.
 RADAU_MAX_MANIPULATORS = 8
-DEFAULT_ACCURACY = {"radau3": 1e-3, "runge_kutta5": 1e-7}
+DEFAULT_ACCURACY = {"radau3": 1e-2, "runge_kutta5": 1e-7}
 FALLBACK_ACCURACY = 1e-6
 # The monitor evaluates U at most this many times per run (evenly in simulated time).
 MONITOR_CHECKS = 500
