@@ -132,7 +132,9 @@ def show_in_meshcat(result, meshcat: Meshcat, *, frames: int = DEFAULT_FRAMES,
 
     meshcat.StartRecording(frames_per_second=fps, set_visualizations_while_recording=False)
     for f, row in enumerate(states):
-        t = f / fps
+        # Meshcat files a keyframe under frame(t * fps); a quarter frame of margin keeps rounding
+        # (t * fps = 60.9999...) from sending two states to one frame.
+        t = (f + 0.25) / fps
         ends_now = []
         for i, (m, s) in enumerate(zip(ms, row, strict=True)):
             base, mid, end = _arm(m, s[:2])
