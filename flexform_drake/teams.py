@@ -70,7 +70,7 @@ def strip_edges(n: int) -> list[tuple[int, int]]:
 
 def triangulated_strip(n: int, *, kinds=None, num_underactuated: int = 0, method: Method | str = Method.DISTANCE,
                        perturbation: float = 0.2, seed: int = 0, k_s: float = 0.5, k_d: float = 0.4,
-                       duration: float = 10.0, accuracy: float = 1e-6, spacing: float = 1.0) -> Scenario:
+                       duration: float = 10.0, accuracy: float | None = None, spacing: float = 1.0) -> Scenario:
     """A team of ``n`` manipulators on a rigid triangulated strip.
 
     Args:
@@ -85,8 +85,11 @@ def triangulated_strip(n: int, *, kinds=None, num_underactuated: int = 0, method
     if kinds is None:
         kinds = ["fa"] * n
         if num_underactuated:
-            slots = np.linspace(0, n - 1, num_underactuated + 2)[1:-1].round().astype(int)
-            for c, i in enumerate(slots):
+            if num_underactuated > n:
+                raise ValueError(f"num_underactuated: at most {n}, got {num_underactuated}")
+            slots = list(dict.fromkeys(np.linspace(0, n - 1, num_underactuated + 2)[1:-1].round().astype(int)))
+            slots += [i for i in range(n - 1, -1, -1) if i not in slots][:num_underactuated - len(slots)]
+            for c, i in enumerate(sorted(slots)):
                 kinds[i] = "ap" if c % 2 == 0 else "pa"
     kinds = [Kind.parse(k) for k in kinds]
     if len(kinds) != n:
