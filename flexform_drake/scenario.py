@@ -180,9 +180,19 @@ PAPER_INCIDENCE = ((1, 0, 0, -1, 1),
                    (-1, 1, 0, 0, 0),
                    (0, -1, 1, 0, -1),
                    (0, 0, -1, 1, 0))
-# A square of side 2 m. The paper gives only the side; for the displacement method the
-# orientation matters, and we take manipulator i's corner nearest its base.
+# A square of side 2 m, manipulator i at the corner nearest its base. The paper gives only the
+# side, which is all the distance method needs.
 PAPER_X_STAR = ((0.0, 0.0), (2.0, 0.0), (2.0, 2.0), (0.0, 2.0))
+# For the displacement method the orientation of x* matters too (S_W only translates x*), and
+# the paper simulates no displacement case. With the axis-aligned square, Case 2's S_W holds
+# only configurations with arm 2 fully stretched (q_2,2 = 0: A1 fails, convergence is slow and
+# algebraic). We rotate the square by the angle in [-45, 45] deg (0.1 deg grid) that maximises
+# the smallest A1-A3 margin over Case 2's S_W: 1 deg, margin 0.49 rad.
+PAPER_DISPLACEMENT_ROTATION_DEG = 1.0
+# With the paper's gains the displacement law's slowest mode decays with a time constant of
+# about 45 s in Case 2 (the distance law's virtual springs are stiffer by ~2 |z| ~ 4 m), so its
+# variants simulate 1000 s by default.
+DISPLACEMENT_DURATION = 1000.0
 PAPER_KINDS = {
     1: ("fa", "fa", "fa", "ap"),
     2: ("fa", "fa", "ap", "pa"),
@@ -212,9 +222,13 @@ def paper_case(case: int | str, method: Method | str = Method.DISTANCE, **overri
         for k, b, q0 in zip(kinds, PAPER_BASES, PAPER_Q0))
     k_s, k_d = PAPER_GAINS[number]
     suffix = "" if method is Method.DISTANCE else "-displacement"
+    x_star = np.array(PAPER_X_STAR)
+    if method is Method.DISPLACEMENT:
+        c, s = np.cos(np.radians(PAPER_DISPLACEMENT_ROTATION_DEG)), np.sin(np.radians(PAPER_DISPLACEMENT_ROTATION_DEG))
+        x_star = x_star @ np.array([[c, s], [-s, c]])  # rows rotated counter-clockwise
     fields = dict(manipulators=manipulators, graph=FormationGraph.from_incidence(PAPER_INCIDENCE),
-                  method=method, x_star=np.array(PAPER_X_STAR), k_s=k_s, k_d=k_d,
-                  duration=100.0, name=f"case{number}{suffix}")
+                  method=method, x_star=x_star, k_s=k_s, k_d=k_d,
+                  duration=100.0 if method is Method.DISTANCE else DISPLACEMENT_DURATION, name=f"case{number}{suffix}")
     fields.update(overrides)
     return Scenario(**fields)
 

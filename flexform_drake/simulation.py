@@ -24,6 +24,9 @@ DEFAULT_ACCURACY = {"radau3": 1e-2, "runge_kutta5": 1e-7}
 FALLBACK_ACCURACY = 1e-6
 # The monitor evaluates U at most this many times per run (evenly in simulated time).
 MONITOR_CHECKS = 500
+# Largest integrator step (s). Near the equilibrium the error estimate would allow longer steps;
+# beyond ~2 s the final formation error of Cases 2-3 degrades (benchmarks/bench_simulate.py).
+DEFAULT_MAX_STEP = 2.0
 
 
 def default_integrator(num_manipulators: int) -> str:
@@ -63,6 +66,26 @@ class SimulationResult:
     derivative_evaluations: int
     integrator: str
     accuracy: float
+    dense: object = None  # PiecewisePolynomial of the diagram's continuous state (dense output)
+    state_slices: tuple = ()  # per manipulator: (plant state index, controller W index) in ``dense``
+
+    def resample(self, num: int = 1000) -> "SimulationResult":
+        """The same run at ``num`` uniform times, for plotting: integrator steps grow long once
+        the arms settle. Uses the integrator's dense output where Drake provides it (explicit
+        Runge-Kutta schemes), otherwise a cubic spline through the logged steps.
+        """
+        times = np.linspace(self.times[0], self.times[-1], num)
+        if self.dense is not None:
+            x = np.array([self.dense.value(t).ravel() for t in times])
+            states = np.stack([x[:, i:i + 4] for i, _ in self.state_slices], axis=1)
+            dissipated = np.stack([x[:, w] for _, w in self.state_slices], axis=1)
+        else:
+            from scipy.interpolate import CubicSpline
+
+            keep = np.concatenate([[True], np.diff(self.times) > 0])
+            states = CubicSpline(self.times[keep], self.states[keep], axis=0)(times)
+            dissipated = CubicSpline(self.times[keep], self.dissipated[keep], axis=0)(times)
+        return dataclasses.replace(self, times=times, states=states, dissipated=dissipated)
 
     @functools.cached_property
     def U(self) -> np.ndarray:
@@ -139,7 +162,8 @@ class SimulationResult:
 
 
 def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: float | None = None,
-             integrator: str | None = None, monitor: bool = True, monitor_period: float | None = None,
+             integrator: str | None = None, max_step: float = DEFAULT_MAX_STEP, monitor: bool = True,
+             monitor_period: float | None = None,
              monitor_rtol: float | None = None, build=build_formation_diagram, **build_kwargs) -> SimulationResult:
     """Runs ``scenario`` with an error-controlled integrator and returns the logged result.
 
@@ -147,6 +171,7 @@ def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: flo
         scenario: what to simulate; its ``duration`` and ``accuracy`` are the defaults.
         integrator: a Drake integrator scheme name ("radau3", "runge_kutta5", "runge_kutta3", ...);
             default ``default_integrator(N)``. accuracy: default the scenario's, else the integrator's.
+        max_step: largest integrator step (s).
         monitor: stop with a failure when U rises (LyapunovMonitor), checking U every
             ``monitor_period`` simulated seconds (default duration / MONITOR_CHECKS) with relative
             tolerance ``monitor_rtol`` (default: the accuracy).
@@ -171,7 +196,7 @@ def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: flo
     root = simulator.get_mutable_context()
     handles.set_initial_state(root)
     try:
-        ResetIntegratorFromFlags(simulator, integrator, 0.5)
+        ResetIntegratorFromFlags(simulator, integrator, max_step)
     except RuntimeError:
         raise ValueError(f"integrator: unknown scheme {integrator!r} "
                          "(e.g. radau3, runge_kutta5, runge_kutta3)") from None
@@ -184,9 +209,16 @@ def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: flo
                                   accuracy=accuracy, rtol=monitor_rtol, period=period)
         watcher.attach(simulator)
     simulator.Initialize()
+    integ = simulator.get_mutable_integrator()
+    # Drake's implicit integrators abort in StopDenseIntegration after a rejected first step
+    # (RemoveFinalSegment on an empty trajectory), so dense output is used for explicit ones only.
+    use_dense = integrator.startswith(("runge_kutta", "bogacki"))
+    if use_dense:
+        integ.StartDenseIntegration()
     start = time.perf_counter()
     status = simulator.AdvanceTo(duration)
     wall = time.perf_counter() - start
+    dense = integ.StopDenseIntegration() if use_dense else None
     verdict = "ok"
     if status.reason() == SimulatorStatus.ReturnReason.kEventHandlerFailed:
         verdict = watcher.failure if watcher is not None and watcher.failure else status.FormatMessage()
@@ -198,9 +230,23 @@ def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: flo
     times = logs[0].sample_times()
     states = np.stack([lg.data().T for lg in logs], axis=1)
     dissipated = np.stack([lg.FindLog(root).data()[0] for lg in handles.dissipation_loggers], axis=1)
-    integ = simulator.get_integrator()
     return SimulationResult(scenario=scenario, times=times, states=states, dissipated=dissipated, monitor=verdict,
                             max_U_rise=watcher.max_rise if watcher else float("nan"), wall_seconds=wall,
                             steps=int(integ.get_num_steps_taken()),
                             derivative_evaluations=int(integ.get_num_derivative_evaluations()),
-                            integrator=integrator, accuracy=accuracy)
+                            integrator=integrator, accuracy=accuracy, dense=dense,
+                            state_slices=_state_slices(handles))
+
+
+def _state_slices(handles) -> tuple:
+    """Where each plant's state and each controller's W sit in the diagram's continuous state."""
+    diagram = handles.diagram
+    context = diagram.CreateDefaultContext()
+    size = context.num_continuous_states()
+    context.SetContinuousState(np.arange(size, dtype=float))
+    slices = []
+    for plant, controller in zip(handles.plants, handles.controllers):
+        first = int(plant.GetOutputPort("state").Eval(plant.GetMyContextFromRoot(context))[0])
+        w = int(controller.GetOutputPort("dissipated_energy").Eval(controller.GetMyContextFromRoot(context))[0])
+        slices.append((first, w))
+    return tuple(slices)
