@@ -112,17 +112,21 @@ def _rank(J: np.ndarray, rtol: float) -> int:
     return int(np.sum(s > rtol * max(s[0], 1e-300))) if s[0] > 0 else 0
 
 
-def rank_dimension(scenario: Scenario, q_active, rank_rtol: float = RANK_RTOL) -> tuple[int, bool]:
+def rank_dimension(scenario: Scenario, q_active, rank_rtol: float = RANK_RTOL,
+                   independent: int | None = None) -> tuple[int, bool]:
     """(n - rank(de/dq^a), regular) at a solution.
 
     ``regular`` means rank(de/dq^a) equals the number of independent equations (``independent_equations``):
     then S_W is a manifold of dimension n - rank near the solution (implicit-function theorem) and the
     number is exact; or rank = n (an overdetermined system whose solution is isolated). At any other
-    (rank-deficient, singular) solution the number is only an upper bound.
+    (rank-deficient, singular) solution the number is only an upper bound. ``independent`` may pass
+    ``independent_equations(scenario)`` when it is known.
     """
     r = _rank(residual_jacobian(scenario, q_active), rank_rtol)
     n = num_variables(scenario)
-    return n - r, r == n or r == independent_equations(scenario)
+    if independent is None:
+        independent = independent_equations(scenario)
+    return n - r, r == n or r == independent
 
 
 def probe_dimension(program: "MultistartProgram", q_active, *, residual_tol: float = RESIDUAL_TOL,
@@ -158,8 +162,8 @@ def local_dimension(scenario: Scenario, q_active, *, rank_rtol: float = RANK_RTO
     return dim
 
 
-def _dimension(scenario, q_active, rank_rtol, program, residual_tol) -> tuple[int, str]:
-    dim, regular = rank_dimension(scenario, q_active, rank_rtol)
+def _dimension(scenario, q_active, rank_rtol, program, residual_tol, independent=None) -> tuple[int, str]:
+    dim, regular = rank_dimension(scenario, q_active, rank_rtol, independent)
     if regular:
         return dim, "rank"
     if program is None:
@@ -436,6 +440,15 @@ def resolve_solver(solver: str = "auto") -> str:
     return v
 
 
+def effective_formulation(scenario: Scenario, solver: str, formulation: str) -> str:
+    """The formulation a solver can take: IPOPT needs no more equality constraints than variables."""
+    formulation = _validate_choice("formulation", formulation, FORMULATIONS)
+    too_many = scenario.method.p * scenario.graph.num_edges > num_variables(scenario)
+    if formulation == "constraints" and resolve_solver(solver) == "ipopt" and too_many:
+        return "least_squares"
+    return formulation
+
+
 class MultistartProgram:
     """The S_W program for one scenario: variables q^a, e(q^a) = 0 as constraints (or min |e|^2).
 
@@ -446,12 +459,15 @@ class MultistartProgram:
         scenario: the team and the desired shape.
         solver: "auto", "snopt", "ipopt" or "nlopt".
         formulation: "constraints" (feasibility problem, default) or "least_squares" (cost e^T e).
+            IPOPT refuses more equality constraints than variables, so with IPOPT and p|E| > n
+            "constraints" becomes "least_squares" (``effective_formulation``); ``formulation`` holds
+            what is used.
     """
 
     def __init__(self, scenario: Scenario, solver: str = "auto", formulation: str = "constraints"):
         self.scenario = scenario
         self.solver_name = resolve_solver(solver)
-        self.formulation = _validate_choice("formulation", formulation, FORMULATIONS)
+        self.formulation = effective_formulation(scenario, self.solver_name, formulation)
         self.prog = MathematicalProgram()
         self.q = self.prog.NewContinuousVariables(num_variables(scenario), "qa")
         # numpy reports a spurious "invalid value" floating-point flag after ufuncs on arrays of
@@ -561,9 +577,9 @@ def _angular_distance(a, b) -> float:
 
 
 def _make_solution(scenario, q_active, found_by, first_start, joint_configurations, rank_rtol, singular_tol,
-                   program, residual_tol):
+                   program, residual_tol, independent=None):
     q = wrap_angles(q_active)
-    dim, source = _dimension(scenario, q, rank_rtol, program, residual_tol)
+    dim, source = _dimension(scenario, q, rank_rtol, program, residual_tol, independent)
     return Solution(x_hat=virtual_end_effectors(scenario, q).astype(float), q_active=q,
                     residual=_max_abs(residual(scenario, q)), dimension=dim, dimension_source=source,
                     found_by=found_by, first_start=first_start, joint_configurations=joint_configurations,
@@ -573,18 +589,20 @@ def _make_solution(scenario, q_active, found_by, first_start, joint_configuratio
 def _cluster(scenario, qs, res, *, residual_tol, dedup_tol, rank_rtol, singular_tol, program,
              max_probes) -> tuple[Solution, ...]:
     """Keeps starts with max|e| < residual_tol and groups them by x̂ (max-norm < dedup_tol)."""
-    reps: list[np.ndarray] = []  # x̂ of each cluster's first member, flattened
+    converged = np.flatnonzero(res < residual_tol)
+    reps = np.empty((len(converged), 2 * scenario.num_manipulators))  # x̂ of each cluster's first member
     members: list[list[int]] = []
-    for k in np.flatnonzero(res < residual_tol):
-        x = virtual_end_effectors(scenario, qs[k]).astype(float).reshape(-1)
-        if reps:
-            d = np.max(np.abs(np.asarray(reps) - x), axis=1)
+    for k in converged:
+        x = virtual_end_effectors(scenario, qs[k]).reshape(-1)
+        if members:
+            d = np.max(np.abs(reps[:len(members)] - x), axis=1)
             j = int(np.argmin(d))
             if d[j] < dedup_tol:
                 members[j].append(int(k))
                 continue
-        reps.append(x)
+        reps[len(members)] = x
         members.append([int(k)])
+    independent = independent_equations(scenario)
     solutions = []
     probes = 0
     for group in members:
@@ -596,7 +614,7 @@ def _cluster(scenario, qs, res, *, residual_tol, dedup_tol, rank_rtol, singular_
         margins = [min(c.margin for c in check_assumptions(scenario, q, singular_tol)) for q in configs]
         best = configs[int(np.argmax(margins))]
         sol = _make_solution(scenario, best, len(group), group[0], len(configs), rank_rtol, singular_tol,
-                             program if probes < max_probes else None, residual_tol)
+                             program if probes < max_probes else None, residual_tol, independent)
         probes += sol.dimension_source == "probe"
         solutions.append(sol)
     return tuple(solutions)
@@ -640,7 +658,8 @@ def solve_reachable(scenario: Scenario, *, starts: int = DEFAULT_STARTS, seed: i
         workers: processes to spread the starts over (1 = in this process; the result does not
             depend on it).
         solver: "auto" (SNOPT if available, then IPOPT, then NLopt), "snopt", "ipopt", "nlopt".
-        formulation: "constraints" (e = 0 as equality constraints) or "least_squares" (min e^T e).
+        formulation: "constraints" (e = 0 as equality constraints) or "least_squares" (min e^T e);
+            IPOPT with more equations than unknowns always gets "least_squares".
         residual_tol: accept a start's answer when max |e_k| < residual_tol.
         dedup_tol: merge answers whose x̂ differ by less than this in every coordinate (m).
         rank_rtol: relative singular-value threshold for the rank of de/dq^a.
@@ -667,7 +686,7 @@ def solve_reachable(scenario: Scenario, *, starts: int = DEFAULT_STARTS, seed: i
     if isinstance(max_probes, bool) or not isinstance(max_probes, (int, np.integer)) or max_probes < 0:
         raise ValueError(f"max_probes: must be a non-negative integer, got {max_probes!r}")
     solver = resolve_solver(solver)
-    formulation = _validate_choice("formulation", formulation, FORMULATIONS)
+    formulation = effective_formulation(scenario, solver, formulation)
     t0 = time.perf_counter()
     initial = random_starts(scenario, starts, seed)
     qs, res = _run_starts(scenario, solver, formulation, initial, workers, progress)
@@ -765,7 +784,8 @@ def figure_2(results: Sequence[ReachableResult]):
 
 __all__ = [
     "AssumptionCheck", "Classification", "MultistartProgram", "ReachableResult", "ReferenceShape", "Solution",
-    "active_slices", "available_solvers", "check_assumptions", "figure_2", "find_one", "full_joint_angles",
+    "active_slices", "available_solvers", "check_assumptions", "effective_formulation", "figure_2", "find_one",
+    "full_joint_angles",
     "independent_equations", "is_reachable", "local_dimension", "num_variables", "plot_projection",
     "probe_dimension", "rank_dimension",
     "random_starts", "reference_shape", "residual", "residual_jacobian", "resolve_solver", "solve_reachable",

@@ -56,8 +56,10 @@ def test_method_option_switches_to_displacement(capsys):
     data = json.loads(out)
     assert data["method"] == "displacement"
     assert data["classification"]["kind"] == "finite"
-    assert data["reference_shape"] is None  # A1 fails at manipulator 2 everywhere on S_W
-    assert all("A1 (manipulator 2)" in s["failing"] for s in data["solutions"])
+    assert data["num_equations"] == 10 and data["independent_equations"] == 6
+    admissible = [s for s in data["solutions"] if s["assumptions_hold"]]
+    assert (data["reference_shape"] is None) == (not admissible)
+    assert all(s["assumptions_hold"] == (s["failing"] == []) for s in data["solutions"])
 
 
 def test_empty_set_exits_1(capsys):

@@ -8,7 +8,15 @@ import pytest
 from flexform_drake import formation, kinematics, reachable
 from flexform_drake.parameters import Kind
 from flexform_drake.plant import FlexibleJointManipulator
-from flexform_drake.scenario import paper_case
+from flexform_drake.scenario import PAPER_X_STAR, paper_case
+
+# The paper's desired square, axis-aligned (manipulator i at the corner nearest its base). The
+# displacement tests pin it: for that method S_W depends on the orientation of x*.
+SQUARE = np.array(PAPER_X_STAR, dtype=float)
+
+
+def displacement_case(case, x_star=SQUARE):
+    return paper_case(case, "displacement", x_star=x_star)
 
 
 @pytest.fixture(scope="module")
@@ -18,7 +26,7 @@ def case3_result():
 
 @pytest.fixture(scope="module")
 def case2_displacement_result():
-    return reachable.solve_reachable(paper_case(2, "displacement"), starts=120, seed=0)
+    return reachable.solve_reachable(displacement_case(2), starts=120, seed=0)
 
 
 def _plant_end_effectors(scenario, q):
@@ -74,7 +82,7 @@ def test_case4_distance_finds_none_in_2000_starts():
 
 
 def test_displacement_case1_is_one_dimensional():
-    result = reachable.solve_reachable(paper_case(1, "displacement"), starts=20, seed=0)
+    result = reachable.solve_reachable(displacement_case(1), starts=20, seed=0)
     assert result.classification.kind == "d-dimensional"
     assert result.classification.dimension == 1
 
@@ -84,12 +92,24 @@ def test_displacement_case2_is_finite(case2_displacement_result):
     assert case2_displacement_result.num_solutions >= 1
 
 
+def test_displacement_case1_is_empty_once_the_square_is_turned_by_one_degree():
+    # x̂ = x* + c. Arm 4 (AP) puts c on the circle |c - (x_4^base - x*_4)| = L1 + L2, arm 1 needs
+    # |c| <= L1 + L2 and arm 2 needs |c - (x_2^base - x*_2)| <= L1 + L2. With x* turned by +1 deg the
+    # first two leave only points with c_X < 0.02 m and the third needs c_X >= 0.2 m: S_W is empty,
+    # and the axis-aligned square's S_W lies on the boundary (it is not robust).
+    turn = np.radians(1.0)
+    rotation = np.array([[np.cos(turn), -np.sin(turn)], [np.sin(turn), np.cos(turn)]])
+    result = reachable.solve_reachable(displacement_case(1, SQUARE @ rotation.T), starts=100, seed=0)
+    assert result.classification.kind == "empty"
+    assert result.best_residual > 1e3 * result.residual_tol
+
+
 def test_expected_dimension_follows_remarks():
     # n - (2N - 3) for distance, n - (2N - 2) for displacement; n = N + N1.
     for case, n in ((1, 7), (2, 6), (3, 5), (4, 4)):
         assert reachable.num_variables(paper_case(case)) == n
         assert reachable.independent_equations(paper_case(case)) == 5
-        assert reachable.independent_equations(paper_case(case, "displacement")) == 6
+        assert reachable.independent_equations(displacement_case(case)) == 6
 
 
 # --- the solutions are solutions --------------------------------------------------------------
@@ -97,7 +117,7 @@ def test_expected_dimension_follows_remarks():
 @pytest.mark.parametrize("case, method", [(1, "distance"), (2, "distance"), (3, "distance"),
                                           (2, "displacement")])
 def test_every_solution_satisfies_the_constraints_with_the_plant_kinematics(case, method):
-    scenario = paper_case(case, method)
+    scenario = paper_case(case) if method == "distance" else displacement_case(case)
     result = reachable.solve_reachable(scenario, starts=30, seed=2)
     assert result.solutions
     x_star = scenario.x_star
@@ -153,7 +173,7 @@ def test_probe_agrees_with_the_rank_at_regular_solutions():
 def test_displacement_case1_solutions_are_singular_and_the_rank_only_bounds_the_dimension():
     # x̂ = x* + c with |c| = L1 + L2 (arm 4 is AP), so arm 1 is fully stretched: A1 fails and
     # de/dq^a loses rank; the rank says 2, the probe measures the true 1.
-    scenario = paper_case(1, "displacement")
+    scenario = displacement_case(1)
     result = reachable.solve_reachable(scenario, starts=10, seed=0)
     reach = scenario.manipulators[0].params.L1 + scenario.manipulators[0].params.L2
     for s in result.solutions:
@@ -250,6 +270,15 @@ def test_other_solvers_find_the_same_case3_solutions(case3_result, solver, formu
     assert other.classification.kind == "finite"
     for s in other.solutions:
         assert min(np.max(np.abs(s.x_hat - r.x_hat)) for r in case3_result.solutions) < 1e-6
+
+
+def test_ipopt_gets_least_squares_when_equations_outnumber_unknowns():
+    if "ipopt" not in reachable.available_solvers():
+        pytest.skip("ipopt not available")
+    # Displacement Case 2: 10 equations, 6 unknowns; IPOPT refuses more equalities than variables.
+    assert reachable.effective_formulation(displacement_case(2), "ipopt", "constraints") == "least_squares"
+    assert reachable.effective_formulation(paper_case(3), "ipopt", "constraints") == "constraints"  # 5 and 5
+    assert reachable.effective_formulation(displacement_case(2), "snopt", "constraints") == "constraints"
 
 
 def test_auto_solver_prefers_snopt():
