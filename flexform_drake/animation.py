@@ -4,7 +4,7 @@ The formation plane (X, Y) is drawn as Meshcat's x-z plane, which is what
 ``Meshcat.Set2dRenderMode`` looks at (an orthographic camera looking along +y). Each link is a
 box, each joint a sphere; the graph edges are thin boxes between the end-effectors, stretched
 every frame; the end-effector paths and the best-fitted desired shape x* at the end are static
-lines. Frames are the logged states interpolated at uniformly spaced times (a few hundred),
+lines. Frames are the states at uniformly spaced times (a few hundred; ``frame_states``),
 recorded with ``StartRecording``/``SetTransform(..., time_in_recording)``/``PublishRecording``.
 
 ``save_animation(result, "run.html")`` writes Meshcat's self-contained static HTML (no server
@@ -71,6 +71,20 @@ def interpolated_states(result, times) -> np.ndarray:
     return out
 
 
+def frame_states(result, frames: int = DEFAULT_FRAMES) -> np.ndarray:
+    """(frames, N, 4) states at ``frame_times``: ``result.resample`` (the integrator's dense output or
+    a cubic spline; steps of an implicit integrator can be seconds long once the arms settle), or,
+    for a result without it, linear interpolation of the logged samples."""
+    times = frame_times(result, frames)
+    resample = getattr(result, "resample", None)
+    if resample is None:
+        return interpolated_states(result, times)
+    resampled = resample(frames)
+    if not np.allclose(resampled.times, times, rtol=0, atol=1e-9 * max(1.0, abs(times[-1]))):
+        raise RuntimeError("resample: returned times other than the uniform frame times")
+    return resampled.states
+
+
 def _rgba(i: int, alpha: float = 1.0) -> Rgba:
     r, g, b = _COLORS[i % len(_COLORS)]
     return Rgba(r, g, b, alpha)
@@ -102,8 +116,7 @@ def show_in_meshcat(result, meshcat: Meshcat, *, frames: int = DEFAULT_FRAMES,
     if not playback > 0:
         raise ValueError(f"playback_seconds: must be positive, got {playback_seconds!r}")
     frames = int(min(frames, max(2, math.floor(MAX_FPS * playback) + 1)))
-    times = frame_times(result, frames)
-    states = interpolated_states(result, times)
+    states = frame_states(result, frames)
     fps = (frames - 1) / playback
 
     meshcat.Delete(ROOT)

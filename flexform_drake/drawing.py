@@ -18,6 +18,7 @@ from flexform_drake.parameters import Kind, Manipulator
 from flexform_drake.scenario import Scenario
 
 FIGSIZE = (10, 6)
+PATH_SAMPLES = 500  # points per drawn end-effector path
 INITIAL_STYLE = dict(linestyle="--", linewidth=1.5, alpha=0.55)
 FINAL_STYLE = dict(linestyle="-", linewidth=2.5, alpha=1.0)
 SHAPE_COLOR = "tab:purple"
@@ -95,6 +96,11 @@ def draw_formation(scenario: Scenario, result=None, ax=None, *, show_reachable: 
             raise ValueError(f"result: has {result.states.shape[1]} manipulators, the scenario {len(ms)}")
         final = [arm_points(m, s[:2]) for m, s in zip(ms, result.states[-1], strict=True)]
     shown = np.array([arm[2] for arm in (final or initial)])
+    paths = None
+    if result is not None and show_paths:
+        # Implicit integrators take steps of seconds once the arms settle: draw the smooth resampling.
+        resample = getattr(result, "resample", None)
+        paths = (resample(PATH_SAMPLES) if resample is not None else result).x_end
 
     for i, m in enumerate(ms):
         c = colors[i % len(colors)]
@@ -102,7 +108,7 @@ def draw_formation(scenario: Scenario, result=None, ax=None, *, show_reachable: 
             for curve in reachable_curves(m):
                 ax.plot(curve[:, 0], curve[:, 1], ":", color=c, linewidth=0.8, alpha=0.6)
         if result is not None and show_paths:
-            path = result.x_end[:, i]
+            path = paths[:, i]
             ax.plot(path[:, 0], path[:, 1], "-", color=c, linewidth=0.8, alpha=0.7)
         ax.plot(initial[i][:, 0], initial[i][:, 1], color=c, **INITIAL_STYLE)
         ax.plot(*initial[i][1], "o", color=c, markersize=3, alpha=0.55)

@@ -106,6 +106,16 @@ def test_segment_transform_maps_the_x_axis_onto_the_segment(rng):
     np.testing.assert_allclose(X.multiply([half, 0, 0]), animation.to_world(b), atol=1e-12)
 
 
+def test_intermediate_frames_follow_the_resampled_run(run, tracks):
+    """Between integrator steps (long once the arms settle) frames use ``resample``, not straight lines."""
+    by_path, _ = tracks
+    smooth = run.resample(FRAMES)
+    keys = dict(by_path["/formation/manipulator_1/end_effector", ".position"])
+    for frame in (17, 60, 101):
+        x = smooth.x_end[frame, 0]
+        np.testing.assert_allclose(keys[frame], [x[0], 0.0, x[1]], atol=1e-12)
+
+
 def test_interpolated_states_hit_the_logged_samples(run):
     k = len(run.times) // 2
     states = animation.interpolated_states(run, run.times[[0, k, -1]])
@@ -119,7 +129,7 @@ def test_too_few_frames_are_refused(run):
 
 def test_default_playback_compresses_long_runs(run, tmp_path):
     """A 100 s run plays in 10 s: 300 frames at 29.9 frames/s."""
-    long_run = dataclasses.replace(run, times=run.times * (100.0 / run.times[-1]))
+    long_run = dataclasses.replace(run, times=run.times * (100.0 / run.times[-1]), dense=None)
     path = animation.save_animation(long_run, tmp_path / "long.html")
     (anim,) = [c for c in _commands(path.read_text()) if c.get("type") == "set_animation"]
     clip = anim["animations"][0]["clip"]

@@ -110,7 +110,7 @@ def test_result_drawing_adds_the_final_arms_paths_and_fits_x_star_to_the_end(sho
     for i, m in enumerate(scenario.manipulators):
         assert _lines_with(ax, drawing.arm_points(m, final[i, :2]), linestyle="-", linewidth=drawing.FINAL_STYLE[
             "linewidth"])
-        assert _lines_with(ax, short_run.x_end[:, i])
+        assert _lines_with(ax, short_run.resample(drawing.PATH_SAMPLES).x_end[:, i])
     shape = drawing.fitted_shape(scenario, short_run.x_end[-1])
     assert _lines_with(ax, shape, marker="*")
     assert any("t = 3 s" in t.get_text() for t in ax.get_legend().get_texts())
