@@ -1,0 +1,278 @@
+"""The paper's Section 4 figures from a SimulationResult (Figs. 5-7) and U(t) on a log scale.
+
+Every function takes a ``SimulationResult`` and returns a ``matplotlib.figure.Figure`` built
+without pyplot, so it works under any backend (Agg on a headless machine) and leaves no global
+figure state behind; ``save_figures`` writes all of them as PNG. Labels use the paper's 1-based
+numbering: manipulator i, joint q_{i,j}, edge e_{i,j}.
+
+Figures:
+    plot_trajectories     Fig. 5: end-effector paths, × at x^end(0), ○ at x^end(t_f), bases,
+                          arms at t = 0 and t_f, the graph's edges at t_f and the desired shape
+                          fitted to the final positions.
+    plot_distance_errors  Fig. 6: ||x_i^end - x_j^end|| - d_k per edge (linear and |.| on a log
+                          scale); for the displacement method also ||z_k - z_k*|| per edge.
+    plot_joints           Fig. 7: q_i and q̇_i per manipulator, passive joints dashed.
+    plot_lyapunov         U(t) of eq. (29) and its three terms on a log scale, and the energy
+                          balance U + Σ W_i - U(0) of eq. (31) (integration error).
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+
+from flexform_drake import kinematics
+from flexform_drake.formation import Method
+from flexform_drake.lyapunov import lyapunov_terms
+from flexform_drake.parameters import Kind
+
+# File-name suffix -> figure function; ``save_figures`` writes them in this order.
+FIGURES = ("trajectories", "distance_errors", "joints", "lyapunov")
+DPI = 150
+# Uniform samples the time-series figures are drawn from (see ``save_figures``).
+DEFAULT_SAMPLES = 1000
+
+_KIND_LABEL = {Kind.FULLY_ACTUATED: "FA", Kind.AP: "AP", Kind.PA: "PA"}
+
+
+def _colour(i: int) -> str:
+    return f"C{i % 10}"
+
+
+def _edge_label(i: int, j: int) -> str:
+    return f"$e_{{{i + 1},{j + 1}}}$"
+
+
+def _title(result, what: str) -> str:
+    sc = result.scenario
+    return f"{sc.name}: {what} ({sc.method.value}-based)"
+
+
+def _manipulator_label(result, i: int) -> str:
+    return f"manipulator {i + 1} ({_KIND_LABEL[result.scenario.manipulators[i].kind]})"
+
+
+def fit_desired_shape(result) -> np.ndarray:
+    """x* moved onto the final end-effector positions, (N, 2) m.
+
+    The distance method fixes the shape up to rotation, reflection and translation, the
+    displacement method up to translation only; the least-squares fit (Kabsch) shows where the
+    desired shape would sit if the team had reached it from its final positions.
+    """
+    x_star = np.asarray(result.scenario.x_star, dtype=float)
+    final = result.x_end[-1]
+    a, b = x_star - x_star.mean(axis=0), final - final.mean(axis=0)
+    if result.scenario.method is Method.DISPLACEMENT:
+        return a + final.mean(axis=0)
+    u, _, vt = np.linalg.svd(a.T @ b)
+    return a @ (u @ vt) + final.mean(axis=0)
+
+
+def plot_trajectories(result) -> Figure:
+    """Fig. 5: end-effector trajectories in the X-Y plane (m)."""
+    sc = result.scenario
+    x_end = result.x_end
+    fig = Figure(figsize=(7.5, 6.5), layout="constrained")
+    ax = fig.add_subplot()
+    desired = fit_desired_shape(result)
+    for k, (i, j) in enumerate(sc.graph.edges):
+        ax.plot(*desired[[i, j]].T, color="0.55", lw=5, alpha=0.35, solid_capstyle="round",
+                label="desired shape (fitted to final)" if k == 0 else None)
+    for k, (i, j) in enumerate(sc.graph.edges):
+        ax.plot(*x_end[-1, [i, j]].T, color="k", lw=1.0, ls="--",
+                label="formation graph at $t_f$" if k == 0 else None)
+    for i, m in enumerate(sc.manipulators):
+        c = _colour(i)
+        for row, style in ((0, dict(ls=":", alpha=0.45)), (-1, dict(ls="-", alpha=0.6))):
+            q = result.q[row, i]
+            arm = np.array([m.base, kinematics.mid_joint_position(m, q), kinematics.end_effector_position(m, q)])
+            ax.plot(*arm.T, color=c, lw=2.5, marker="o", ms=3, **style)
+        ax.plot(*x_end[:, i].T, color=c, lw=1.5, label=_manipulator_label(result, i))
+        ax.plot(*x_end[0, i], marker="x", color=c, ms=10, mew=2.5, ls="none")
+        ax.plot(*x_end[-1, i], marker="o", mfc="none", color=c, ms=11, mew=2.0, ls="none")
+        ax.plot(*m.base, marker="s", color="k", ms=8, ls="none")
+        ax.annotate(f"{i + 1}", m.base, xytext=(6, 6), textcoords="offset points", fontsize=10)
+    handles, labels = ax.get_legend_handles_labels()
+    handles += [Line2D([], [], marker="x", color="k", ls="none", ms=8, mew=2),
+                Line2D([], [], marker="o", mfc="none", color="k", ls="none", ms=8),
+                Line2D([], [], marker="s", color="k", ls="none", ms=7),
+                Line2D([], [], color="k", ls=":", lw=2, alpha=0.5),
+                Line2D([], [], color="k", ls="-", lw=2, alpha=0.6)]
+    labels += ["initial $x^{end}(0)$", "final $x^{end}(t_f)$", "base", "arm at $t=0$", "arm at $t_f$"]
+    ax.legend(handles, labels, loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8, frameon=False)
+    ax.margins(0.06)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("X (m)")
+    ax.set_ylabel("Y (m)")
+    ax.grid(True, alpha=0.3)
+    ax.set_title(_title(result, f"end-effector trajectories, t = 0 to {result.times[-1]:g} s"))
+    return fig
+
+
+def _positive(values: np.ndarray) -> np.ndarray:
+    """|values| with exact zeros hidden (they have no place on a log axis)."""
+    a = np.abs(np.asarray(values, dtype=float))
+    return np.where(a > 0, a, np.nan)
+
+
+def _error_panels(fig, axes, times, errors, edges, ylabel: str, colours) -> None:
+    lin, log = axes
+    for k, (i, j) in enumerate(edges):
+        lin.plot(times, errors[:, k], color=colours[k], lw=1.4, label=_edge_label(i, j))
+        log.semilogy(times, _positive(errors[:, k]), color=colours[k], lw=1.2, label=_edge_label(i, j))
+    lin.axhline(0.0, color="k", lw=0.6)
+    lin.set_ylabel(f"{ylabel} (m)")
+    log.set_ylabel(f"|{ylabel}| (m)")
+    log.set_xlabel("time (s)")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        ax.set_xlim(times[0], times[-1])
+    lin.legend(ncols=min(len(edges), 5), fontsize=8, loc="upper right")
+
+
+def plot_distance_errors(result) -> Figure:
+    """Fig. 6: inner-distance errors ||x_i^end - x_j^end|| - d_k per edge (m) over time.
+
+    Two rows: the errors, and their magnitudes on a log scale (convergence rate). For the
+    displacement method a second column shows ||(x_i - x_j) - (x_i* - x_j*)|| per edge.
+    """
+    sc = result.scenario
+    edges = sc.graph.edges
+    colours = [f"C{k % 10}" for k in range(len(edges))]
+    displacement = sc.method is Method.DISPLACEMENT
+    cols = 2 if displacement else 1
+    fig = Figure(figsize=(7.5 * cols if displacement else 8, 6.5), layout="constrained")
+    axes = fig.subplots(2, cols, sharex=True, squeeze=False)
+    t = result.times
+    _error_panels(fig, axes[:, 0], t, result.distance_errors(), edges, r"$\|x_i-x_j\|-d_k$", colours)
+    axes[0, 0].set_title("inner-distance errors")
+    if displacement:
+        e = result.formation_errors().reshape(len(t), len(edges), 2)
+        _error_panels(fig, axes[:, 1], t, np.linalg.norm(e, axis=2), edges, r"$\|z_k-z_k^*\|$", colours)
+        axes[0, 1].set_title("displacement errors")
+    fig.suptitle(_title(result, "formation errors of the actual end-effectors"))
+    return fig
+
+
+def plot_joints(result) -> Figure:
+    """Fig. 7: joint angles q_{i,j} (rad) and velocities q̇_{i,j} (rad/s), one row per manipulator."""
+    sc = result.scenario
+    n = sc.num_manipulators
+    fig = Figure(figsize=(10, 1.9 * n + 1.0), layout="constrained")
+    axes = fig.subplots(n, 2, sharex=True, squeeze=False)
+    t = result.times
+    for i, m in enumerate(sc.manipulators):
+        for j in (0, 1):
+            passive = j in m.passive_joints
+            style = dict(color=f"C{j}", ls="--" if passive else "-", lw=1.6 if passive else 1.3)
+            note = " (passive)" if passive else ""
+            axes[i, 0].plot(t, result.q[:, i, j], label=f"$q_{{{i + 1},{j + 1}}}$" + note, **style)
+            axes[i, 1].plot(t, result.v[:, i, j], label=rf"$\dot q_{{{i + 1},{j + 1}}}$" + note, **style)
+        axes[i, 0].set_ylabel(f"{_manipulator_label(result, i)}\nangle (rad)", fontsize=9)
+        axes[i, 1].set_ylabel("velocity (rad/s)", fontsize=9)
+        for ax in axes[i]:
+            ax.axhline(0.0, color="k", lw=0.5)
+            ax.grid(True, alpha=0.3)
+            ax.legend(fontsize=8, loc="upper right")
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)")
+        ax.set_xlim(t[0], t[-1])
+    axes[0, 0].set_title("joint angles")
+    axes[0, 1].set_title("joint angular velocities")
+    fig.suptitle(_title(result, "joint angles and velocities"))
+    return fig
+
+
+def lyapunov_components(result) -> np.ndarray:
+    """(T, 3) terms of U, eq. (29): V(e) of the virtual end-effectors, ½ q̇^T M q̇, ½ K q_u² (J)."""
+    return np.array([[float(v) for v in lyapunov_terms(result.scenario, row)] for row in result.states])
+
+
+def plot_lyapunov(result) -> Figure:
+    """U(t) of eq. (29) on a log scale (J), with its formation, kinetic and passive-spring terms.
+
+    A second panel shows the energy balance of eq. (31): U(t) + Σ_i W_i(t) stays U(0), where W_i
+    is controller i's dissipated energy ∫ k_D |q̇_i^a|² dt, so |U + ΣW - U(0)| / U(0) measures
+    the integration error of the run.
+    """
+    terms = lyapunov_components(result)
+    t = result.times
+    fig = Figure(figsize=(8, 6.5), layout="constrained")
+    ax, drift_ax = fig.subplots(2, 1, sharex=True, height_ratios=(3, 1))
+    ax.semilogy(t, _positive(result.U), color="k", lw=2.0, label="$U$, eq. (29)")
+    labels = (r"$V(\hat e)$, virtual springs", r"$\frac{1}{2}\dot q^T M \dot q$, kinetic",
+              r"$\frac{1}{2} K q_u^2$, passive joints")
+    for k, label in enumerate(labels):
+        if k == 2 and result.scenario.num_underactuated == 0:
+            continue
+        ax.semilogy(t, _positive(terms[:, k]), lw=1.1, ls="--", color=f"C{k}", label=label)
+    ax.set_ylabel("energy (J)")
+    ax.legend(fontsize=9, loc="upper right")
+    note = (f"$U(0)$ = {result.U[0]:.4g} J, $U(t_f)$ = {result.U[-1]:.3g} J, "
+            f"largest rise {result.max_U_rise:.2g} J, monitor: {result.monitor[:60]}")
+    ax.text(0.01, 0.01, note, transform=ax.transAxes, fontsize=8, va="bottom")
+    ax.set_title(_title(result, "Lyapunov function"))
+    drift = np.abs(result.energy_balance - result.U[0]) / abs(result.U[0]) if result.U[0] else np.zeros_like(t)
+    drift_ax.semilogy(t, _positive(drift), color="C4", lw=1.2)
+    drift_ax.set_ylabel("$|U+\\sum W_i-U(0)|/U(0)$", fontsize=9)
+    drift_ax.set_xlabel("time (s)")
+    drift_ax.text(0.99, 0.05, f"energy balance, eq. (31); integrator {result.integrator}, "
+                  f"accuracy {result.accuracy:g}", transform=drift_ax.transAxes, fontsize=8, va="bottom", ha="right")
+    for a in (ax, drift_ax):
+        a.set_xlim(t[0], t[-1])
+        a.grid(True, which="both", alpha=0.3)
+    return fig
+
+
+_PLOTTERS = {"trajectories": plot_trajectories, "distance_errors": plot_distance_errors,
+             "joints": plot_joints, "lyapunov": plot_lyapunov}
+
+
+def safe_file_stem(name: str) -> str:
+    """``name`` with anything but letters, digits, '_', '.' and '-' replaced, for file names."""
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", str(name)).strip("._") or "scenario"
+
+
+def figure_stem(result) -> str:
+    """The scenario name made safe for a file name."""
+    return safe_file_stem(result.scenario.name)
+
+
+def make_figures(result, *, samples: int | None = DEFAULT_SAMPLES) -> dict[str, Figure]:
+    """Every figure of FIGURES, by name.
+
+    Args:
+        result: a SimulationResult.
+        samples: the trajectory, error and joint figures are drawn from ``result.resample(samples)``
+            (uniform times, dense output or a spline through the steps), since the integrator's
+            steps grow to seconds once the arms settle; None draws the logged steps. The Lyapunov
+            figure always uses the logged steps: U is checked there, and an interpolant of the
+            states need not keep U monotone between steps.
+    """
+    smooth = result.resample(samples) if samples is not None and len(result.times) > 1 else result
+    return {name: _PLOTTERS[name](result if name == "lyapunov" else smooth) for name in FIGURES}
+
+
+def save_figures(result, out_dir, *, dpi: int = DPI, samples: int | None = DEFAULT_SAMPLES) -> list[Path]:
+    """Writes ``<scenario>_<figure>.png`` for every figure in FIGURES into ``out_dir`` (created).
+
+    ``samples``: see ``make_figures``.
+
+    Returns:
+        The paths written, in FIGURES order.
+    """
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"out: {str(out)!r} exists and is not a directory")
+    out.mkdir(parents=True, exist_ok=True)
+    stem = figure_stem(result)
+    paths = []
+    for name, fig in make_figures(result, samples=samples).items():
+        path = out / f"{stem}_{name}.png"
+        fig.savefig(path, dpi=dpi)
+        paths.append(path)
+    return paths
