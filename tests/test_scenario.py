@@ -73,7 +73,9 @@ def test_paper_case_displacement_method():
     assert sc.method is Method.DISPLACEMENT
     assert sc.name == "case2-displacement"
     assert sc.target.shape == (5, 2)
-    np.testing.assert_array_equal(sc.target[0], SQUARE[0] - SQUARE[1])
+    np.testing.assert_allclose(sc.target[0], sc.x_star[0] - sc.x_star[1], rtol=0, atol=0)
+    # still the square of side 2 (its orientation matters for this method, see scenario.py)
+    np.testing.assert_allclose(sc.desired_lengths, [2, 2, 2, 2, 2 * math.sqrt(2)], rtol=1e-14)
 
 
 def test_paper_case_overrides_replace_fields():

@@ -7,7 +7,7 @@ import pytest
 from scipy.optimize import least_squares
 
 from flexform_drake import formation, kinematics
-from flexform_drake.scenario import paper_case
+from flexform_drake.scenario import PAPER_X_STAR, paper_case
 from flexform_drake.simulation import simulate
 
 CONVERGED = 1e-6
@@ -92,7 +92,7 @@ def test_summary_is_json_with_the_issue_fields(case2_run):
 
 @pytest.fixture(scope="module")
 def displacement_run():
-    return simulate(paper_case(2, method="displacement"), duration=200.0)
+    return simulate(paper_case(2, method="displacement"))  # the scenario's (longer) default horizon
 
 
 def test_displacement_case2_U_is_non_increasing(displacement_run):
@@ -101,23 +101,23 @@ def test_displacement_case2_U_is_non_increasing(displacement_run):
 
 def test_displacement_case2_converges(displacement_run):
     result = displacement_run
-    e = np.max(np.abs(result.formation_errors()), axis=1)
-    assert result.U[-1] < 1e-5 * result.U[0]
-    k100 = np.searchsorted(result.times, 100.0)
-    assert e[-1] < 0.6 * e[k100] < 0.6 * e[0]  # still shrinking at the end
+    assert result.times[-1] == pytest.approx(result.scenario.duration)
+    assert np.max(np.abs(result.formation_errors()[-1])) < CONVERGED
+    assert np.max(np.abs(result.v[-1])) < CONVERGED
     for i, j in ((2, 1), (3, 0)):
         assert abs(result.q[-1, i, j]) < CONVERGED
-    assert np.max(np.abs(result.v[-1])) < 1e-3
+    assert result.U[-1] < 1e-10 * result.U[0]
 
 
-def test_displacement_case2_target_puts_arm_2_at_full_stretch():
-    """Why the displacement run converges only algebraically (|e| ~ 1/t, not exponentially):
+def test_axis_aligned_square_puts_arm_2_at_full_stretch_for_displacement():
+    """Why the displacement variant does not use the axis-aligned square of the distance cases.
 
-    at e = 0, x̂_2 - x̂_3 = x*_2 - x*_3 = (0, -2) = x_2^base - x_3^base, so arm 2 (fa) must sit where
+    At e = 0, x̂_2 - x̂_3 = x*_2 - x*_3 = (0, -2) = x_2^base - x_3^base, so arm 2 (fa) must sit where
     AP arm 3's virtual end-effector is, at distance L1 + L2 from its base: fully stretched, q_2,2 = 0,
-    a kinematic singularity. The Jacobian of e(q^a) loses rank there.
+    a kinematic singularity where the Jacobian of e(q^a) loses rank (measured: the run then
+    converges only algebraically, max |e| ~ 1/t: 6e-3 at 200 s, 4e-4 at 3000 s).
     """
-    sc = paper_case(2, method="displacement")
+    sc = paper_case(2, method="displacement", x_star=np.array(PAPER_X_STAR))
     ms = sc.manipulators
 
     def errors(qa):
