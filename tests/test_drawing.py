@@ -59,8 +59,11 @@ def test_procrustes_without_rotation_matches_centroids(rng):
 def test_fitted_shape_rotates_only_for_the_distance_method():
     x = paper_case(2).x_star @ _rotation(0.5).T + [0.3, 0.1]
     np.testing.assert_allclose(drawing.fitted_shape(paper_case(2), x), x, atol=1e-12)
-    displaced = drawing.fitted_shape(paper_case(2, "displacement"), x)
-    np.testing.assert_allclose(displaced[1] - displaced[0], [2.0, 0.0], atol=1e-12)  # x* not rotated
+    displacement = paper_case(2, "displacement")
+    displaced = drawing.fitted_shape(displacement, x)
+    np.testing.assert_allclose(displaced - displaced[0], displacement.x_star - displacement.x_star[0],
+                               atol=1e-12)  # x* translated, not rotated
+    np.testing.assert_allclose(displaced.mean(axis=0), x.mean(axis=0), atol=1e-12)
 
 
 def test_arm_points_are_base_elbow_and_end_effector():
