@@ -23,11 +23,9 @@ def _random_states(scenario, rng):
     return [np.concatenate([rng.uniform(-np.pi, np.pi, 2), rng.uniform(-2, 2, 2)]) for _ in scenario.manipulators]
 
 
-def _closed_loop_derivatives(scenario, implementation, states):
+def _closed_loop_derivatives(handles, states):
     """ẋ of every plant (N, 4) and Ẇ of every controller (N,) of the wired diagram at ``states``."""
-    handles = build_formation_diagram(scenario, implementation=implementation, log=False)
-    diagram = handles.diagram
-    root = diagram.CreateDefaultContext()
+    root = handles.diagram.CreateDefaultContext()
     for plant, s in zip(handles.plants, states, strict=True):
         plant.set_initial_state(plant.GetMyMutableContextFromRoot(root), q=s[:2], v=s[2:])
     # A subsystem's context inside the root evaluates its inputs through the diagram's wiring.
@@ -57,10 +55,12 @@ def scenario(request, case2, random_scenario):
 
 
 def test_closed_loop_derivatives_agree(scenario, rng):
+    python = build_formation_diagram(scenario, implementation="python", log=False)
+    symbolic = build_formation_diagram(scenario, implementation="symbolic", log=False)
     for _ in range(5):
         states = _random_states(scenario, rng)
-        xdot_py, wdot_py = _closed_loop_derivatives(scenario, "python", states)
-        xdot_sym, wdot_sym = _closed_loop_derivatives(scenario, "symbolic", states)
+        xdot_py, wdot_py = _closed_loop_derivatives(python, states)
+        xdot_sym, wdot_sym = _closed_loop_derivatives(symbolic, states)
         np.testing.assert_allclose(xdot_sym, xdot_py, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(wdot_sym, wdot_py, rtol=1e-12, atol=1e-14)
 
