@@ -297,7 +297,8 @@ class Classification:
         expected_dimension: n - (independent equations) of Remarks 3.1/3.2 (negative: overdetermined).
         dimension_counts: {local dimension: number of solutions}.
         starts_since_last_new: starts run after the one that found the last new solution.
-        possibly_incomplete: a finite set with a solution found by one start only.
+        possibly_incomplete: a finite set with a solution found by one start only (False otherwise;
+            "empty" is always only "none found in K starts").
         text: "empty (none found in K starts)", "finite: M isolated solutions" or "d-dimensional".
     """
 
@@ -504,15 +505,21 @@ def random_starts(scenario: Scenario, starts: int, seed: int) -> np.ndarray:
     return rng.uniform(-np.pi, np.pi, size=(starts, num_variables(scenario)))
 
 
-def _solve_chunk(scenario: Scenario, solver: str, formulation: str, starts: np.ndarray):
-    """Worker: (q found (k, n), max |e| (k,)) for a block of starts."""
-    program = MultistartProgram(scenario, solver, formulation)
+def _solve_block(program: MultistartProgram, starts: np.ndarray, on_each=None):
+    """(q found (k, n), max |e| (k,) re-evaluated with the float kinematics) for a block of starts."""
     qs = np.empty_like(starts)
     res = np.empty(len(starts))
     for k, q0 in enumerate(starts):
         qs[k], _ = program.solve(q0)
-        res[k] = _max_abs(residual(scenario, qs[k]))
+        res[k] = _max_abs(residual(program.scenario, qs[k]))
+        if on_each is not None:
+            on_each()
     return qs, res
+
+
+def _solve_chunk(scenario: Scenario, solver: str, formulation: str, starts: np.ndarray):
+    """Process-pool worker: builds its own program, then ``_solve_block``."""
+    return _solve_block(MultistartProgram(scenario, solver, formulation), starts)
 
 
 def _max_abs(e) -> float:
@@ -550,14 +557,7 @@ def _run_starts(scenario, solver, formulation, starts, workers, progress):
                delay=0.5, leave=False)
     try:
         if workers == 1:
-            program = MultistartProgram(scenario, solver, formulation)
-            qs = np.empty_like(starts)
-            res = np.empty(len(starts))
-            for k, q0 in enumerate(starts):
-                qs[k], _ = program.solve(q0)
-                res[k] = _max_abs(residual(scenario, qs[k]))
-                bar.update(1)
-            return qs, res
+            return _solve_block(MultistartProgram(scenario, solver, formulation), starts, lambda: bar.update(1))
         from concurrent.futures import ProcessPoolExecutor
 
         chunks = np.array_split(starts, min(len(starts), 8 * workers))
@@ -628,7 +628,7 @@ def _classify(scenario, solutions, num_starts) -> Classification:
     decisive = collections.Counter(known)
     if not solutions:
         return Classification(kind="empty", dimension=None, num_solutions=0, expected_dimension=expected,
-                              dimension_counts={}, starts_since_last_new=num_starts, possibly_incomplete=True,
+                              dimension_counts={}, starts_since_last_new=num_starts, possibly_incomplete=False,
                               text=f"empty (none found in {num_starts} starts)")
     # The most common local dimension (ties: the smaller).
     dim = min(decisive, key=lambda d: (-decisive[d], d))
