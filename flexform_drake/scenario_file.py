@@ -245,7 +245,7 @@ def _read_manipulator(r: _Reader, path: str, value) -> Manipulator:
     kind = r.checked(path, lambda: Kind.parse(r.text(f"{path}.kind", m["kind"])))
     base = r.numbers(f"{path}.base", m["base"], 2, "numbers [x, y]")
     beta = r.number(f"{path}.beta", m.get("beta", 0.0))
-    overrides = r.mapping(f"{path}.params", m.get("params", {}) or {}, PARAMETER_NAMES)
+    overrides = r.mapping(f"{path}.params", {} if m.get("params") is None else m["params"], PARAMETER_NAMES)
     overrides = {k: r.number(f"{path}.params.{k}", v) for k, v in overrides.items()}
     params = r.checked(f"{path}.params", lambda: LinkParameters(**overrides))
     q0 = r.numbers(f"{path}.q0", m["q0"], 2, "joint angles [q1, q2]")
@@ -255,8 +255,8 @@ def _read_manipulator(r: _Reader, path: str, value) -> Manipulator:
 
 def _read_manipulators(r: _Reader, value, fields: dict) -> None:
     items = r.sequence("manipulators", value, "manipulators")
-    if not items:
-        raise r.error("manipulators", "needs at least two manipulators, got none")
+    if len(items) < 2:
+        raise r.error("manipulators", f"a formation needs at least two manipulators, got {len(items) or 'none'}")
     fields["manipulators"] = tuple(_read_manipulator(r, f"manipulators[{k + 1}]", m) for k, m in enumerate(items))
 
 
