@@ -7,7 +7,7 @@ import functools
 import time
 
 import numpy as np
-from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator, SimulatorStatus
+from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import EventStatus
 
 from flexform_drake import formation, kinematics
@@ -216,13 +216,17 @@ def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: flo
     if use_dense:
         integ.StartDenseIntegration()
     start = time.perf_counter()
-    status = simulator.AdvanceTo(duration)
+    verdict = "ok"
+    try:
+        simulator.AdvanceTo(duration)
+    except RuntimeError:
+        # Drake raises (rather than returning kEventHandlerFailed) when a monitor fails.
+        if watcher is None or watcher.failure is None:
+            raise
+        verdict = watcher.failure
     wall = time.perf_counter() - start
     dense = integ.StopDenseIntegration() if use_dense else None
-    verdict = "ok"
-    if status.reason() == SimulatorStatus.ReturnReason.kEventHandlerFailed:
-        verdict = watcher.failure if watcher is not None and watcher.failure else status.FormatMessage()
-    elif watcher is not None:
+    if verdict == "ok" and watcher is not None:
         watcher.period = 0.0
         if watcher.check(root).severity() == EventStatus.Severity.kFailed:
             verdict = watcher.failure

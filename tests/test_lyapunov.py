@@ -176,9 +176,6 @@ def test_monitor_stops_a_wrong_controller(case2, variant):
     assert monitor.max_rise > monitor.tolerance
 
 
-@pytest.mark.xfail(raises=RuntimeError, strict=True,
-                   reason="simulation.simulate: Simulator.AdvanceTo raises RuntimeError when the monitor fails "
-                          "(Drake 1.51 never returns kEventHandlerFailed); simulate must catch it and report")
 @pytest.mark.parametrize("variant", ["no_spring_compensation", "negative_damping"])
 def test_simulate_reports_the_monitor_failure(case2, variant):
     result = simulate(case2, duration=20.0, implementation="python", controller_factory=_factory(variant))
