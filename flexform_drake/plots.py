@@ -18,6 +18,7 @@ Figures:
 
 from __future__ import annotations
 
+import math
 import re
 from pathlib import Path
 
@@ -33,8 +34,11 @@ from flexform_drake.parameters import Kind
 # File-name suffix -> figure function; ``save_figures`` writes them in this order.
 FIGURES = ("trajectories", "distance_errors", "joints", "lyapunov")
 DPI = 150
-# Uniform samples the time-series figures are drawn from (see ``save_figures``).
-DEFAULT_SAMPLES = 1000
+# The time-series figures are drawn from uniform samples (see ``make_figures``): one every
+# SAMPLE_SPACING seconds (the paper cases' transients oscillate with periods of 1-2 s), at least
+# MIN_SAMPLES and at most MAX_SAMPLES.
+SAMPLE_SPACING = 0.05
+MIN_SAMPLES, MAX_SAMPLES = 1000, 20001
 
 _KIND_LABEL = {Kind.FULLY_ACTUATED: "FA", Kind.AP: "AP", Kind.PA: "PA"}
 
@@ -47,9 +51,9 @@ def _edge_label(i: int, j: int) -> str:
     return f"$e_{{{i + 1},{j + 1}}}$"
 
 
-def _title(result, what: str) -> str:
+def _title(result, what: str, sep: str = ": ") -> str:
     sc = result.scenario
-    return f"{sc.name}: {what} ({sc.method.value}-based)"
+    return f"{sc.name} ({sc.method.value}-based){sep}{what}"
 
 
 def _manipulator_label(result, i: int) -> str:
@@ -109,7 +113,7 @@ def plot_trajectories(result) -> Figure:
     ax.set_xlabel("X (m)")
     ax.set_ylabel("Y (m)")
     ax.grid(True, alpha=0.3)
-    ax.set_title(_title(result, f"end-effector trajectories, t = 0 to {result.times[-1]:g} s"))
+    fig.suptitle(_title(result, f"end-effector trajectories from t = 0 (×) to {result.times[-1]:g} s (○)", "\n"))
     return fig
 
 
@@ -215,7 +219,7 @@ def plot_lyapunov(result) -> Figure:
     note = (f"$U(0)$ = {result.U[0]:.4g} J, $U(t_f)$ = {result.U[-1]:.3g} J, "
             f"largest rise {result.max_U_rise:.2g} J, monitor: {result.monitor[:60]}")
     ax.text(0.01, 0.01, note, transform=ax.transAxes, fontsize=8, va="bottom")
-    ax.set_title(_title(result, "Lyapunov function"))
+    fig.suptitle(_title(result, "Lyapunov function U of eq. (29)"))
     drift = np.abs(result.energy_balance - result.U[0]) / abs(result.U[0]) if result.U[0] else np.zeros_like(t)
     drift_ax.semilogy(t, _positive(drift), color="C4", lw=1.2)
     drift_ax.set_ylabel("$|U+\\sum W_i-U(0)|/U(0)$", fontsize=9)
@@ -242,22 +246,31 @@ def figure_stem(result) -> str:
     return safe_file_stem(result.scenario.name)
 
 
-def make_figures(result, *, samples: int | None = DEFAULT_SAMPLES) -> dict[str, Figure]:
+def auto_samples(result) -> int:
+    """Uniform samples for ``result``'s time-series figures: one per SAMPLE_SPACING seconds, clipped."""
+    span = float(result.times[-1] - result.times[0])
+    return int(np.clip(math.ceil(span / SAMPLE_SPACING) + 1, MIN_SAMPLES, MAX_SAMPLES))
+
+
+def make_figures(result, *, samples: int | str | None = "auto") -> dict[str, Figure]:
     """Every figure of FIGURES, by name.
 
     Args:
         result: a SimulationResult.
         samples: the trajectory, error and joint figures are drawn from ``result.resample(samples)``
             (uniform times, dense output or a spline through the steps), since the integrator's
-            steps grow to seconds once the arms settle; None draws the logged steps. The Lyapunov
+            steps grow to seconds once the arms settle; "auto": ``auto_samples(result)``; None
+            draws the logged steps. The Lyapunov
             figure always uses the logged steps: U is checked there, and an interpolant of the
             states need not keep U monotone between steps.
     """
+    if samples == "auto":
+        samples = auto_samples(result)
     smooth = result.resample(samples) if samples is not None and len(result.times) > 1 else result
     return {name: _PLOTTERS[name](result if name == "lyapunov" else smooth) for name in FIGURES}
 
 
-def save_figures(result, out_dir, *, dpi: int = DPI, samples: int | None = DEFAULT_SAMPLES) -> list[Path]:
+def save_figures(result, out_dir, *, dpi: int = DPI, samples: int | str | None = "auto") -> list[Path]:
     """Writes ``<scenario>_<figure>.png`` for every figure in FIGURES into ``out_dir`` (created).
 
     ``samples``: see ``make_figures``.

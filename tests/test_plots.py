@@ -1,5 +1,7 @@
 """The paper's figures (Figs. 5-7 and U(t)): what each figure draws, checked against the result's data."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -220,3 +222,9 @@ def test_samples_none_draws_the_logged_steps(short_run):
     figures = plots.make_figures(short_run, samples=None)
     t = _data_lines(figures["joints"].axes[0])[0].get_xdata()
     np.testing.assert_array_equal(t, short_run.times)
+
+
+def test_auto_samples_resolve_the_transient_of_long_runs(short_run, converged_run):
+    assert plots.auto_samples(short_run) == plots.MIN_SAMPLES  # 6 s
+    assert plots.auto_samples(converged_run) == 2001  # 100 s at 0.05 s
+    assert plots.auto_samples(dataclasses.replace(short_run, times=np.linspace(0, 1e4, 3))) == plots.MAX_SAMPLES
