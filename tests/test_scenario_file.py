@@ -1,5 +1,6 @@
 """Scenario files: YAML round trips, the committed diagrams/*.yaml, and files simulating like built-in cases."""
 
+import json
 import math
 from pathlib import Path
 
@@ -162,3 +163,18 @@ def test_cli_diagram_accepts_a_scenario_file(tmp_path):
     out = tmp_path / "c2.dot"
     assert main(["diagram", str(DIAGRAMS / "case2.yaml"), "--out", str(out)]) == 0
     assert "name=case2" in out.read_text()
+
+
+@pytest.mark.parametrize("name", ["case2", "case3"])
+def test_cli_simulate_of_the_file_prints_what_the_case_name_prints(name, capsys):
+    """`flexform simulate diagrams/case2.yaml` works like `flexform simulate case2` (full 100 s)."""
+
+    def run(spec):
+        assert main(["simulate", spec, "--json", "--no-figures", "--starts", "0"]) == 0
+        out = json.loads(capsys.readouterr().out)
+        out.pop("wall_seconds")
+        return out
+
+    from_file = run(str(DIAGRAMS / f"{name}.yaml"))
+    assert from_file["converged"] and from_file["duration"] == 100.0
+    assert from_file == run(name)
