@@ -69,14 +69,14 @@ class SimulationResult:
     dense: object = None  # PiecewisePolynomial of the diagram's continuous state (dense output)
     state_slices: tuple = ()  # per manipulator: (plant state index, controller W index) in ``dense``
 
-    def resample(self, num: int = 1000) -> "SimulationResult":
-        """The same run at ``num`` uniform times, for plotting: integrator steps grow long once
-        the arms settle. Uses the integrator's dense output where Drake provides it (explicit
-        Runge-Kutta schemes), otherwise a cubic spline through the logged steps.
+    def resample(self, num: int = 1000, times=None) -> "SimulationResult":
+        """The same run at ``times`` (default: ``num`` uniform times), for plotting: integrator
+        steps grow long once the arms settle. Uses the integrator's dense output where Drake
+        provides it (explicit Runge-Kutta schemes), otherwise a cubic spline through the steps.
         """
-        times = np.linspace(self.times[0], self.times[-1], num)
+        times = np.linspace(self.times[0], self.times[-1], num) if times is None else np.asarray(times, float)
         if self.dense is not None:
-            x = np.array([self.dense.value(t).ravel() for t in times])
+            x = self.dense.vector_values(times).T
             states = np.stack([x[:, i:i + 4] for i, _ in self.state_slices], axis=1)
             dissipated = np.stack([x[:, w] for _, w in self.state_slices], axis=1)
         else:
