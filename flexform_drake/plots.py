@@ -208,7 +208,7 @@ def plot_lyapunov(result) -> Figure:
     fig = Figure(figsize=(8, 6.5), layout="constrained")
     ax, drift_ax = fig.subplots(2, 1, sharex=True, height_ratios=(3, 1))
     ax.semilogy(t, _positive(result.U), color="k", lw=2.0, label="$U$, eq. (29)")
-    labels = (r"$V(\hat e)$, virtual springs", r"$\frac{1}{2}\dot q^T M \dot q$, kinetic",
+    labels = (r"$V(e)$, virtual springs, eq. (25)", r"$\frac{1}{2}\dot q^T M \dot q$, kinetic",
               r"$\frac{1}{2} K q_u^2$, passive joints")
     for k, label in enumerate(labels):
         if k == 2 and result.scenario.num_underactuated == 0:

@@ -755,7 +755,7 @@ def plot_projection(result: ReachableResult, ax=None, title: str | None = None):
                label=r"$\hat{x}_1$ of solutions")
     ax.plot([m1.base[0]], [m1.base[1]], marker="s", color="k", linestyle="none", label=r"$x_1^{\mathrm{base}}$")
     if not len(pts):
-        ax.text(0.5, 0.95, f"none found in {result.num_starts} starts", transform=ax.transAxes,
+        ax.text(0.5, 0.35, f"none found in {result.num_starts} starts", transform=ax.transAxes,
                 ha="center", va="top")
     ax.set_xlabel(r"$\hat{x}^{\mathrm{end}}_{1,X}$ (m)")
     ax.set_ylabel(r"$\hat{x}^{\mathrm{end}}_{1,Y}$ (m)")
