@@ -102,13 +102,15 @@ def markdown(one, peer_rows, table) -> str:
              f"| flexform-drake default | {one['ours_integrator']}, accuracy {one['ours_accuracy']:g} | "
              f"{one['ours_wall']:.3f} | {one['ours_evals']} | {one['ours_error']:.1e} |"]
     if "peer_wall" in one:
-        lines.append(f"| scipy RK45 peer (cheapest meeting 1e-9) | rtol {one['peer_rtol']:g}, atol {one['peer_atol']:g} | "
-                     f"{one['peer_wall']:.3f} | {one['peer_evals']} | {one['peer_error']:.1e} |")
+        lines.append(f"| scipy RK45 peer (cheapest meeting 1e-9) | rtol {one['peer_rtol']:g}, "
+                     f"atol {one['peer_atol']:g} | {one['peer_wall']:.3f} | {one['peer_evals']} | "
+                     f"{one['peer_error']:.1e} |")
         lines += ["", f"Ratio peer / flexform-drake: **{one['ratio']:.2f}x** (target >= 2x). "
                   f"Whole `simulate()` call including diagram build and logging: {one['ours_total']:.3f} s."]
-    lines += ["", "scipy RK45 peer at each tolerance:", "", "| rtol | atol | wall (s) | rhs evaluations | final error |",
-              "|---:|---:|---:|---:|---:|"]
-    lines += [f"| {r['rtol']:g} | {r['atol']:g} | {r['wall']:.3f} | {r['evals']} | {r['error']:.1e} |" for r in peer_rows]
+    lines += ["", "scipy RK45 peer at each tolerance:", "",
+              "| rtol | atol | wall (s) | rhs evaluations | final error |", "|---:|---:|---:|---:|---:|"]
+    lines += [f"| {r['rtol']:g} | {r['atol']:g} | {r['wall']:.3f} | {r['evals']} | {r['error']:.1e} |"
+              for r in peer_rows]
     lines += ["", "**Target 3** — Drake integrators on Case 2 (100 s); deviation = max |q(100) - q_ref(100)| against "
               "RK5 at accuracy 1e-11 (Case 2 has a one-dimensional S_W, so inaccurate transients end elsewhere on it):",
               "", "| integrator | accuracy | wall (s) | steps | derivative evaluations | final formation error | "

@@ -1,0 +1,44 @@
+"""Runs every benchmark in turn (`make bench`); each writes its tables under benchmarks/results/.
+
+    .venv/bin/python benchmarks/run_all.py            # all of them (about 15 minutes on 2 cores)
+    .venv/bin/python benchmarks/run_all.py simulate   # only the named ones
+
+The machine is shared and noisy: each benchmark interleaves the runs it compares and reports
+medians or ratios measured side by side in one run, never a number from another session.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+BENCHMARKS = {
+    "simulate": ["bench_simulate.py"],  # issue 5, targets 1 and 3
+    "scaling": ["bench_scaling.py"],  # issue 5, target 2
+    "reachable": ["bench_reachable.py"],  # issue 3
+    "sweep": ["bench_sweep.py"],  # issue 6
+}
+
+
+def main(argv: list[str]) -> int:
+    names = argv or list(BENCHMARKS)
+    unknown = [n for n in names if n not in BENCHMARKS]
+    if unknown:
+        print(f"run_all: unknown benchmark(s) {unknown}; choose from {list(BENCHMARKS)}", file=sys.stderr)
+        return 2
+    status = 0
+    for name in names:
+        script = HERE / BENCHMARKS[name][0]
+        if not script.exists():
+            print(f"== {name}: {script.name} is missing", flush=True)
+            status = 1
+            continue
+        print(f"== {name}: {script.name}", flush=True)
+        status |= subprocess.call([sys.executable, str(script), *BENCHMARKS[name][1:]])
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
