@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
+from pydrake.systems.primitives import LogVectorOutput, Saturation, VectorLogSink
 
+from flexform_drake import kinematics
 from flexform_drake.controller import FormationController, LocalFormation, neighbour_port_name
+from flexform_drake.disturbances import Camera, Disturbances, as_disturbances, camera_name, saturation_name
 from flexform_drake.lyapunov import LyapunovFunction, state_port_name
 from flexform_drake.plant import FlexibleJointManipulator
 from flexform_drake.scenario import Scenario
@@ -32,11 +35,18 @@ class FormationDiagram:
     lyapunov: object
     state_loggers: list[VectorLogSink]
     dissipation_loggers: list[VectorLogSink]
+    disturbances: Disturbances | None = None
+    cameras: list = dataclasses.field(default_factory=list)  # Camera or None per manipulator
+    saturations: list = dataclasses.field(default_factory=list)  # Saturation per manipulator (if any)
 
     def set_initial_state(self, root_context) -> None:
-        """Writes every manipulator's q(0), q̇(0) into ``root_context``."""
+        """Writes every manipulator's q(0), q̇(0) into ``root_context`` (and seeds/fills the cameras)."""
         for plant in self.plants:
             plant.set_initial_state(plant.GetMyMutableContextFromRoot(root_context))
+        for camera, m in zip(self.cameras, self.scenario.manipulators):
+            if camera is not None:
+                camera.set_initial_state(camera.GetMyMutableContextFromRoot(root_context),
+                                         kinematics.camera_measurement(m, m.q0))
 
 
 IMPLEMENTATIONS = ("symbolic", "python")
@@ -44,7 +54,8 @@ IMPLEMENTATIONS = ("symbolic", "python")
 
 def build_formation_diagram(scenario: Scenario, *, implementation: str = "symbolic", log: bool = True,
                             controller_models=None, controller_factory=None,
-                            builder: DiagramBuilder | None = None) -> FormationDiagram:
+                            builder: DiagramBuilder | None = None,
+                            disturbances: Disturbances | dict | None = None) -> FormationDiagram:
     """Builds the closed loop of ``scenario``: one plant and one controller per manipulator.
 
     Wiring: manipulator_i.state -> controller_i.state; manipulator_j.camera_measurement ->
@@ -62,6 +73,12 @@ def build_formation_diagram(scenario: Scenario, *, implementation: str = "symbol
             FormationController (tests use it to wire deliberately wrong controllers);
             default: the implementation's controller.
         builder: add into an existing builder (then the caller builds the diagram).
+        disturbances: non-idealities to add (see ``disturbances.py``); default: the scenario's
+            ``disturbances`` field. With none (or all off) the diagram is the paper's loop exactly.
+            Friction goes into the plants; a model mismatch gives the controllers scaled models
+            (not together with ``controller_models``); camera noise, rate or delay add a Camera
+            ``camera_<j>`` between manipulator_j.camera_measurement and every neighbour_j input;
+            a torque limit adds ``saturation_<i>`` between controller_i and manipulator_i.
 
     Returns:
         FormationDiagram with the diagram (named after the scenario) and system handles.
@@ -75,23 +92,48 @@ def build_formation_diagram(scenario: Scenario, *, implementation: str = "symbol
     else:
         raise ValueError(f"implementation: expected one of {IMPLEMENTATIONS}, got {implementation!r}")
     make_controller = controller_factory or make_controller
+    d = as_disturbances(scenario.disturbances if disturbances is None else disturbances)
+    if d is not None and d.is_off:
+        d = None
+    friction = d.friction if d is not None else None
+    if d is not None and d.has_mismatch:
+        if controller_models is not None:
+            raise ValueError("controller_models: give either controller_models or a model mismatch in "
+                             "disturbances, not both")
+        controller_models = d.controller_models(scenario)
     own_builder = builder is None
     builder = DiagramBuilder() if own_builder else builder
     n = scenario.num_manipulators
-    plants, controllers = [], []
+    plants, controllers, cameras, saturations = [], [], [], []
     for i, manipulator in enumerate(scenario.manipulators):
-        plants.append(builder.AddNamedSystem(plant_name(i), make_plant(manipulator)))
+        plant = make_plant(manipulator) if friction is None else make_plant(manipulator, friction=friction)
+        plants.append(builder.AddNamedSystem(plant_name(i), plant))
         model = None if controller_models is None else controller_models[i]
         local = LocalFormation.from_scenario(scenario, i, manipulator=model)
         controllers.append(builder.AddNamedSystem(controller_name(i), make_controller(local)))
     lyapunov = builder.AddNamedSystem("lyapunov", LyapunovFunction(scenario))
+    # What the neighbours of j read: j's plant directly, or j's camera.
+    seen = [plant.GetOutputPort("camera_measurement") for plant in plants]
+    for j in range(n):
+        camera = None
+        if d is not None and d.has_camera and scenario.graph.neighbours(j):
+            camera = builder.AddNamedSystem(camera_name(j), Camera(d, d.camera_seed(j)))
+            builder.Connect(plants[j].GetOutputPort("camera_measurement"), camera.GetInputPort("camera_measurement"))
+            seen[j] = camera.GetOutputPort("measurement")
+        cameras.append(camera)
     for i in range(n):
         builder.Connect(plants[i].GetOutputPort("state"), controllers[i].GetInputPort("state"))
-        builder.Connect(controllers[i].GetOutputPort("actuation"), plants[i].GetInputPort("actuation"))
+        actuation = controllers[i].GetOutputPort("actuation")
+        if d is not None and d.torque_limit is not None:
+            limit = np.full(scenario.manipulators[i].num_active, d.torque_limit)
+            saturation = builder.AddNamedSystem(saturation_name(i), Saturation(-limit, limit))
+            builder.Connect(actuation, saturation.get_input_port())
+            actuation = saturation.get_output_port()
+            saturations.append(saturation)
+        builder.Connect(actuation, plants[i].GetInputPort("actuation"))
         builder.Connect(plants[i].GetOutputPort("state"), lyapunov.GetInputPort(state_port_name(i)))
         for j in scenario.graph.neighbours(i):
-            builder.Connect(plants[j].GetOutputPort("camera_measurement"),
-                            controllers[i].GetInputPort(neighbour_port_name(j)))
+            builder.Connect(seen[j], controllers[i].GetInputPort(neighbour_port_name(j)))
     state_loggers, dissipation_loggers = [], []
     if log:
         for i in range(n):
@@ -105,4 +147,6 @@ def build_formation_diagram(scenario: Scenario, *, implementation: str = "symbol
     if own_builder:
         diagram = builder.Build()
         diagram.set_name(scenario.name)
-    return FormationDiagram(diagram, scenario, plants, controllers, lyapunov, state_loggers, dissipation_loggers)
+    return FormationDiagram(diagram, scenario, plants, controllers, lyapunov, state_loggers, dissipation_loggers,
+                            disturbances=d, cameras=cameras if d is not None and d.has_camera else [],
+                            saturations=saturations)

@@ -1,9 +1,14 @@
 """Dynamics of one flexible-joint two-link arm: M(q) q̈ + C(q, q̇) q̇ + K q = u, paper eq. (1).
 
 Written once for float, AutoDiffXd and symbolic.Expression scalars (``pydrake.math`` functions).
+Optional joint friction τ_f(q̇) (not in the paper: a disturbance, see ``disturbances.py``) enters as
+M q̈ + C q̇ + K q + τ_f(q̇) = u; without it the expressions are exactly those of eq. (1).
 """
 
 from __future__ import annotations
+
+import dataclasses
+import math
 
 import numpy as np
 import pydrake.math as dm
@@ -31,13 +36,61 @@ def spring_torque(params: LinkParameters, q) -> np.ndarray:
     return np.array([params.K1 * q[0], params.K2 * q[1]])
 
 
-def acceleration(params: LinkParameters, q, v, u) -> np.ndarray:
-    """q̈ = M^{-1}(q) (u - C(q, q̇) q̇ - K q), eq. (5); u has both joints (zero where passive).
+@dataclasses.dataclass(frozen=True)
+class JointFriction:
+    """Friction torque on both joints of an arm, passive ones included (a disturbance).
 
-    The 2x2 inverse is written out so that symbolic expressions stay small.
+    τ_f(q̇) = B q̇ + F tanh(q̇ / v_eps) per joint: viscous friction B (N m s/rad) plus Coulomb
+    friction of magnitude F (N m), smoothed by tanh with velocity scale v_eps (rad/s) so that
+    the dynamics stay smooth (|τ_f| reaches 76 % of F at |q̇| = v_eps, 99.5 % at 3 v_eps). Both
+    terms satisfy q̇ τ_f(q̇) >= 0: friction only removes energy. The smoothed Coulomb term is 0 at
+    q̇ = 0, so it has no stiction and does not move the equilibria.
+    """
+
+    viscous: float = 0.0
+    coulomb: float = 0.0
+    smoothing: float = 0.01
+
+    def __post_init__(self):
+        for name, value, positive in (("viscous", self.viscous, False), ("coulomb", self.coulomb, False),
+                                      ("smoothing", self.smoothing, True)):
+            try:
+                x = float(value)
+            except (TypeError, ValueError):
+                raise ValueError(f"{name}: expected a number, got {value!r}") from None
+            if not math.isfinite(x) or x < 0 or (positive and x == 0):
+                raise ValueError(f"{name}: must be {'positive' if positive else 'non-negative'} and finite, "
+                                 f"got {value!r}")
+            object.__setattr__(self, name, x)
+
+    @property
+    def is_zero(self) -> bool:
+        return self.viscous == 0.0 and self.coulomb == 0.0
+
+
+def friction_torque(friction: JointFriction, v) -> np.ndarray:
+    """τ_f(q̇) = B q̇ + F tanh(q̇ / v_eps), both joints (N m); terms with a zero coefficient are left out."""
+    terms = []
+    for vj in v:
+        t = 0.0
+        if friction.viscous:
+            t = friction.viscous * vj
+        if friction.coulomb:
+            t = t + friction.coulomb * dm.tanh(vj / friction.smoothing)
+        terms.append(t)
+    return np.array(terms)
+
+
+def acceleration(params: LinkParameters, q, v, u, friction: JointFriction | None = None) -> np.ndarray:
+    """q̈ = M^{-1}(q) (u - C(q, q̇) q̇ - K q - τ_f(q̇)), eq. (5); u has both joints (zero where passive).
+
+    ``friction`` None (the paper's model) or zero adds no term at all. The 2x2 inverse is
+    written out so that symbolic expressions stay small.
     """
     m = mass_matrix(params, q)
     rhs = np.asarray(u) - coriolis_matrix(params, q, v) @ np.asarray(v) - spring_torque(params, q)
+    if friction is not None and not friction.is_zero:
+        rhs = rhs - friction_torque(friction, v)
     det = m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]
     return np.array([(m[1, 1] * rhs[0] - m[0, 1] * rhs[1]) / det,
                      (m[0, 0] * rhs[1] - m[1, 0] * rhs[0]) / det])

@@ -11,7 +11,7 @@ from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from flexform_drake import kinematics
-from flexform_drake.dynamics import acceleration
+from flexform_drake.dynamics import JointFriction, acceleration
 from flexform_drake.parameters import Manipulator
 
 
@@ -50,11 +50,16 @@ def FlexibleJointManipulator_(T):
                 sees; neighbours' controllers read this port.
 
         No output depends on the input (no direct feedthrough).
+
+        Args:
+            manipulator: the arm (kind, base, beta, link parameters, q(0), q̇(0)).
+            friction: optional JointFriction on both joints (a disturbance; None: eq. (1) exactly).
         """
 
-        def _construct(self, manipulator: Manipulator, converter=None):
+        def _construct(self, manipulator: Manipulator, friction: JointFriction | None = None, converter=None):
             LeafSystem_[T].__init__(self, converter)
             self.manipulator = manipulator
+            self.friction = friction
             self._state_index = self.DeclareContinuousState(2, 2, 0)
             self._actuation_port = self.DeclareVectorInputPort("actuation", manipulator.num_active)
             self.DeclareStateOutputPort("state", self._state_index)
@@ -67,7 +72,7 @@ def FlexibleJointManipulator_(T):
                                          prerequisites_of_calc=state_only)
 
         def _construct_copy(self, other, converter=None):
-            Impl._construct(self, other.manipulator, converter=converter)
+            Impl._construct(self, other.manipulator, other.friction, converter=converter)
 
         def set_initial_state(self, context, q=None, v=None):
             """Writes (q, q̇) into ``context``; defaults to the manipulator's q(0), q̇(0)."""
@@ -82,7 +87,7 @@ def FlexibleJointManipulator_(T):
             x = context.get_continuous_state_vector().CopyToVector()
             q, v = x[:2], x[2:]
             u = full_torque(self.manipulator, self._actuation_port.Eval(context))
-            vdot = acceleration(self.manipulator.params, q, v, u)  # eq. (5)
+            vdot = acceleration(self.manipulator.params, q, v, u, self.friction)  # eq. (5)
             derivatives.get_mutable_vector().SetFromVector(np.concatenate([v, vdot]))
 
         def _calc_end_effector(self, context, output):

@@ -15,6 +15,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from flexform_drake.disturbances import Disturbances, as_disturbances
 from flexform_drake.formation import Method, edge_target
 from flexform_drake.graph import FormationGraph
 from flexform_drake.parameters import Kind, LinkParameters, Manipulator
@@ -69,6 +70,8 @@ class Scenario:
         duration: simulated time (s). accuracy: integrator accuracy (relative); None: the
             integrator's default (see ``simulation.default_accuracy``).
         name: a label used in file names and plots.
+        disturbances: optional ``Disturbances`` (friction, model mismatch, camera noise, rate and
+            delay, torque saturation) or a plain mapping of its fields; None: the paper's ideal loop.
 
     Raises:
         ValueError: one line naming the bad field, when any part is inconsistent.
@@ -84,6 +87,7 @@ class Scenario:
     duration: float = 100.0
     accuracy: float | None = None
     name: str = "scenario"
+    disturbances: Disturbances | None = None
 
     def __post_init__(self):
         manipulators = tuple(self.manipulators)
@@ -141,6 +145,7 @@ class Scenario:
             object.__setattr__(self, field, v)
         if self.accuracy is not None and not self.accuracy < 1:
             raise ValueError(f"accuracy: must lie in (0, 1), got {self.accuracy:g}")
+        object.__setattr__(self, "disturbances", as_disturbances(self.disturbances))
 
     @property
     def num_manipulators(self) -> int:

@@ -19,7 +19,7 @@ from pydrake.systems.primitives import Demultiplexer, Multiplexer, SymbolicVecto
 
 from flexform_drake import kinematics
 from flexform_drake.controller import LocalFormation, control_torque, dissipation_rate, neighbour_port_name
-from flexform_drake.dynamics import acceleration
+from flexform_drake.dynamics import JointFriction, acceleration
 from flexform_drake.parameters import Manipulator
 from flexform_drake.plant import full_torque
 
@@ -30,16 +30,18 @@ class SymbolicManipulator(Diagram):
     Same ports as the reference plant: input ``actuation`` (active joints, N m); outputs
     ``state`` (4), ``end_effector_position`` (2, m), ``mid_joint_position`` (2, m),
     ``camera_measurement`` (4, m). Inside: a SymbolicVectorSystem ``dynamics`` whose output is
-    [state, x_end, x_mid], and demultiplexers that split it.
+    [state, x_end, x_mid], and demultiplexers that split it. ``friction``: optional
+    JointFriction, as in the reference plant.
     """
 
-    def __init__(self, manipulator: Manipulator):
+    def __init__(self, manipulator: Manipulator, friction: JointFriction | None = None):
         Diagram.__init__(self)
         self.manipulator = manipulator
+        self.friction = friction
         x = MakeVectorVariable(4, "x")
         u = MakeVectorVariable(manipulator.num_active, "u")
         q, v = x[:2], x[2:]
-        vdot = acceleration(manipulator.params, q, v, full_torque(manipulator, u))  # eq. (5)
+        vdot = acceleration(manipulator.params, q, v, full_torque(manipulator, u), friction)  # eq. (5)
         output = np.concatenate([x, kinematics.camera_measurement(manipulator, q)])
         builder = DiagramBuilder()
         dynamics = builder.AddNamedSystem("dynamics", SymbolicVectorSystem(
