@@ -1,0 +1,177 @@
+"""``flexform sweep``: Monte Carlo sweeps on Dask, region of attraction and local stability.
+
+Exit codes: 0 done (every sample finished), 1 some samples failed on the cluster (rerun to
+retry them), 2 bad input, 130 interrupted (finished rows are kept; rerun the same command to resume).
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+from pathlib import Path
+
+from flexform_drake import disturbances as dist
+from flexform_drake import sweep
+from flexform_drake.cli import CommandError
+from flexform_drake.cli.common import add_scenario_argument, print_json, resolve_scenario
+
+RANGE_HELP = ("FIELD=RANGE with RANGE lo:hi (uniform), lo:hi:log (log-uniform), a,b,c (list) or lo:hi:n[:log] "
+              "(n evenly/log-spaced values); lists form a grid with --samples samples per grid point. "
+              "Fields: " + ", ".join(sweep.FIELDS))
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "sweep", help="Monte Carlo sweep over initial conditions, gains, disturbances or team size (Dask)",
+        description="Run many variations of a scenario on a Dask cluster (a LocalCluster by default) and write "
+                    "one row per sample (inputs, convergence, final and settling error, U rise, wall time) to "
+                    "a Parquet or CSV table. Rerunning with the same --out resumes. With --linearize: the local "
+                    "stability picture at the scenario's final equilibrium instead.")
+    add_scenario_argument(parser)
+    parser.add_argument("--vary", action="append", default=[], metavar="FIELD=RANGE", help=RANGE_HELP)
+    parser.add_argument("--samples", type=int, default=sweep.DEFAULT_SAMPLES, metavar="N",
+                        help=f"samples (per grid point) (default {sweep.DEFAULT_SAMPLES})")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the sweep (default 0)")
+    parser.add_argument("--out", metavar="PATH", default=None,
+                        help="result table, .parquet or .csv (default sweep_<scenario>.parquet)")
+    parser.add_argument("--overwrite", action="store_true", help="discard an existing table and journal at --out")
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, default=None, metavar="W",
+                       help="LocalCluster worker processes, one thread each (default: the number of CPUs)")
+    where.add_argument("--scheduler", metavar="tcp://HOST:PORT", default=None,
+                       help="use an existing Dask scheduler instead of a LocalCluster")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="simulated time per sample (default: the scenario's)")
+    parser.add_argument("--threshold", type=float, default=sweep.DEFAULT_THRESHOLD, metavar="E",
+                        help="converged / settled when max |e_k| and max |q̇| are below E "
+                             f"(default {sweep.DEFAULT_THRESHOLD:g})")
+    parser.add_argument("--integrator", default=None, help="integrator scheme (default: simulate's default)")
+    parser.add_argument("--accuracy", type=float, default=None, help="integrator accuracy (default: its default)")
+    parser.add_argument("--plot", action="store_true",
+                        help="write the figures that apply next to --out: <stem>_noise.png (final error vs "
+                             "camera_noise, log-log) and <stem>_roa.png (converged fraction vs initial error)")
+    parser.add_argument("--roa", action="store_true",
+                        help="region of attraction: write <stem>_roa.png and print the linearization at the "
+                             "scenario's final equilibrium")
+    parser.add_argument("--linearize", action="store_true",
+                        help="no sweep: linearize the closed loop at the scenario's final equilibrium "
+                             "(Drake Linearize) and print its eigenvalues")
+    parser.add_argument("--json", action="store_true", help="print one JSON object (no progress bar)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    dist.add_disturbance_arguments(parser)
+    parser.set_defaults(func=run)
+
+
+def _scenario(args):
+    scenario = resolve_scenario(args.scenario, args.method)
+    disturbances = dist.disturbances_from_args(args, scenario.disturbances)
+    if disturbances is not scenario.disturbances:
+        scenario = scenario.replace(disturbances=disturbances)
+    return scenario
+
+
+def _linearize(scenario, args) -> int:
+    from flexform_drake import stability
+
+    report = stability.analyse(scenario, duration=args.duration)
+    if args.json:
+        print_json(report.to_dict())
+    else:
+        print("\n".join(report.describe()))
+    return 0 if report.locally_asymptotically_stable else 1
+
+
+def _figures(output: Path, *, noise: bool, roa: bool) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from flexform_drake import stability
+
+    table = sweep.read_table(output)
+    written = []
+    if noise:
+        ax = sweep.plot_noise_scaling(table)
+        path = output.with_name(f"{output.stem}_noise.png")
+        ax.figure.savefig(path, dpi=120, bbox_inches="tight")
+        plt.close(ax.figure)
+        written.append(str(path))
+    if roa:
+        ax = stability.plot_region_of_attraction(table)
+        path = output.with_name(f"{output.stem}_roa.png")
+        ax.figure.savefig(path, dpi=120, bbox_inches="tight")
+        plt.close(ax.figure)
+        written.append(str(path))
+    return written
+
+
+def run(args) -> int:
+    scenario = _scenario(args)
+    if args.linearize:
+        if args.vary:
+            raise CommandError("--linearize: analyses one scenario; drop --vary")
+        return _linearize(scenario, args)
+    if not args.vary:
+        raise CommandError("--vary: give at least one FIELD=RANGE (e.g. --vary q0_perturbation=0:0.5)")
+    spec = sweep.SweepSpec(scenario, args.vary, samples=args.samples, seed=args.seed, duration=args.duration,
+                           threshold=args.threshold, integrator=args.integrator, accuracy=args.accuracy,
+                           source=args.scenario)
+    fields = {v.field for v in spec.vary}
+    if args.roa and "q0_perturbation" not in fields:
+        raise CommandError("--roa: needs --vary q0_perturbation=... (a sweep over initial conditions)")
+    output = Path(args.out or f"sweep_{scenario.name}.parquet")
+    if output.suffix.lower() not in (".parquet", ".csv"):
+        raise CommandError(f"--out: expected a .parquet or .csv path, got {str(output)!r}")
+    if args.workers is not None and args.workers <= 0:
+        raise CommandError(f"--workers: must be a positive integer, got {args.workers}")
+    progress = not (args.quiet or args.json)
+
+    def terminate(signum, frame):  # SIGTERM: stop like Ctrl-C, keeping the finished rows
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, terminate)
+    try:
+        report = sweep.run_sweep(spec, output, workers=args.workers, scheduler=args.scheduler, progress=progress,
+                                 overwrite=args.overwrite)
+    except KeyboardInterrupt:
+        print(f"flexform sweep: interrupted; finished rows are kept in {output} "
+              f"(and {sweep.journal_path(output).name}); rerun the same command to resume", file=sys.stderr)
+        return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    if report.interrupted:
+        print(f"flexform sweep: interrupted after {report.done} of {report.total} samples; finished rows are kept "
+              f"in {output}; rerun the same command to resume", file=sys.stderr)
+        if args.json:
+            print_json(report.to_dict())
+        return 130
+    table = sweep.read_table(output)
+    out = report.to_dict()
+    out.update(spec_id=spec.fingerprint, converged=int(table["converged"].sum()),
+               diverged=int(table["diverged"].sum()), errors=int((table["error"].astype(str) != "").sum()))
+    figures = []
+    if args.plot or args.roa:
+        figures = _figures(output, noise=args.plot and "camera_noise" in fields,
+                           roa=args.roa or (args.plot and "q0_perturbation" in fields))
+    out["figures"] = figures
+    local = None
+    if args.roa:
+        from flexform_drake import stability
+
+        local = stability.analyse(scenario, duration=args.duration)
+        out["linearization"] = local.to_dict()
+    if args.json:
+        print_json(out)
+    else:
+        print(f"{output}: {report.total} samples ({report.reused} reused, {report.computed} computed now) in "
+              f"{report.wall_seconds:.1f} s; converged {out['converged']}, diverged {out['diverged']}, "
+              f"errors {out['errors']}; spec {spec.fingerprint}")
+        for path in figures:
+            print(f"wrote {path}")
+        if local is not None:
+            print("\n".join(local.describe()))
+        if report.failed:
+            print(f"{len(report.failed)} samples failed on the cluster (not written): rerun to retry them",
+                  file=sys.stderr)
+    return 1 if report.failed else 0

@@ -1,0 +1,365 @@
+"""Sweeps: range syntax, deterministic samples, bad specs failing before any worker starts, a real
+LocalCluster run checked row by row, resuming after an interruption, and the stored results."""
+
+import json
+import os
+import pickle
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flexform_drake import sweep
+from flexform_drake.cli import main
+from flexform_drake.disturbances import Disturbances
+from flexform_drake.scenario import paper_case
+
+FLEXFORM = [str(Path(sys.executable).with_name("flexform"))]
+
+
+@pytest.fixture
+def no_cluster(monkeypatch):
+    """Fails the test if anything creates a Dask Client or LocalCluster."""
+    import distributed
+
+    created = []
+
+    def refuse(kind):
+        def init(self, *args, **kwargs):
+            created.append(kind)
+            raise AssertionError(f"a {kind} was created")
+        return init
+
+    monkeypatch.setattr(distributed.Client, "__init__", refuse("Client"))
+    monkeypatch.setattr(distributed.LocalCluster, "__init__", refuse("LocalCluster"))
+    return created
+
+
+# --- Ranges ----------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("text, kind, lo, hi, values", [
+    ("k_s=0.2:0.8", "uniform", 0.2, 0.8, ()),
+    ("camera_noise=1e-4:1e-2:log", "loguniform", 1e-4, 1e-2, ()),
+    ("k_d=0.3,0.6, 0.9", "list", None, None, (0.3, 0.6, 0.9)),
+    ("k_d=0.5", "list", None, None, (0.5,)),
+    ("q0_perturbation=0:1:3", "list", None, None, (0.0, 0.5, 1.0)),
+    ("camera_noise=1e-4:1e-2:3:log", "list", None, None, (1e-4, 1e-3, 1e-2)),
+    ("team_size=4:64", "uniform", 4, 64, ()),
+    ("team_size=4:16:3", "list", None, None, (4, 10, 16)),
+])
+def test_range_syntax(text, kind, lo, hi, values):
+    v = sweep.parse_variation(text)
+    assert (v.kind, v.lo, v.hi) == (kind, lo, hi)
+    np.testing.assert_allclose(v.values, values)
+    assert sweep.parse_variation(f"{v.field}={v.text}") == v  # the canonical text parses back
+
+
+def test_team_size_draws_integers_in_the_closed_range():
+    spec = sweep.SweepSpec(paper_case(2), ["team_size=4:6"], samples=60, seed=1)
+    drawn = {spec.sample_values(k)["team_size"] for k in range(60)}
+    assert drawn == {4, 5, 6} and all(isinstance(x, int) for x in drawn)
+
+
+def test_samples_are_deterministic_and_grid_ordered():
+    args = (paper_case(2), ["q0_perturbation=0:0.5", "k_d=0.3,0.6", "k_s=0.4,0.5,0.6"])
+    spec = sweep.SweepSpec(*args, samples=3, seed=5)
+    assert spec.total == 3 * 2 * 3
+    again = sweep.SweepSpec(*args, samples=3, seed=5)
+    other = sweep.SweepSpec(*args, samples=3, seed=6)
+    values = [spec.sample_values(k) for k in range(spec.total)]
+    assert values == [again.sample_values(k) for k in range(spec.total)]
+    assert spec.fingerprint == again.fingerprint != other.fingerprint
+    assert [v["q0_perturbation"] for v in values] != [other.sample_values(k)["q0_perturbation"]
+                                                      for k in range(spec.total)]
+    # samples run fastest, then the last grid field: (k_d, k_s) = (0.3, 0.4) x3, (0.3, 0.5) x3, ...
+    assert [(v["k_d"], v["k_s"]) for v in values[:7]] == [(0.3, 0.4)] * 3 + [(0.3, 0.5)] * 3 + [(0.3, 0.6)]
+    assert values[-1]["k_d"] == 0.6 and values[-1]["k_s"] == 0.6
+    radii = [v["q0_perturbation"] for v in values]
+    assert len(set(radii)) == len(radii) and 0 <= min(radii) and max(radii) <= 0.5
+
+
+def test_a_sample_scenario_has_its_values():
+    base = paper_case(2, disturbances=Disturbances(viscous_friction=0.01))
+    values = {"q0_perturbation": 0.3, "k_s": 0.7, "camera_noise": 1e-3}
+    sc = sweep.sample_scenario(base, values, seed=42)
+    dq = np.concatenate([m.q0 - b.q0 for m, b in zip(sc.manipulators, base.manipulators)])
+    assert np.linalg.norm(dq) == pytest.approx(0.3, rel=1e-12)
+    np.testing.assert_array_equal(sc.k_s, 0.7)
+    assert sc.disturbances.camera_noise == 1e-3 and sc.disturbances.viscous_friction == 0.01
+    again = sweep.sample_scenario(base, values, seed=42)
+    assert again.disturbances == sc.disturbances
+    np.testing.assert_array_equal(again.initial_state, sc.initial_state)
+    assert sweep.sample_scenario(base, values, seed=43).disturbances.noise_seed != sc.disturbances.noise_seed
+
+
+def test_team_size_builds_a_strip_with_the_bases_share_of_underactuated_arms():
+    sc = sweep.sample_scenario(paper_case(2, k_d=0.6), {"team_size": 8}, seed=3)
+    assert sc.num_manipulators == 8 and sc.num_underactuated == 4
+    np.testing.assert_array_equal(sc.k_d, 0.6)
+
+
+def test_scenario_and_tasks_pickle():
+    base = paper_case(3, disturbances=Disturbances(camera_noise=1e-3, torque_limit=2.0))
+    spec = sweep.SweepSpec(base, ["k_s=0.2:0.8"], samples=2)
+    task = pickle.loads(pickle.dumps(spec.task(1)))
+    assert (task.sample_id, task.seed, task.values) == (1, spec.sample_seed(1), spec.sample_values(1))
+    assert task.scenario.disturbances == base.disturbances
+    np.testing.assert_array_equal(task.scenario.x_star, base.x_star)
+
+
+# --- Bad specs fail at once -------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--vary", "k_q=0:1"], "--vary k_q=0:1: unknown field 'k_q' (did you mean 'k_s'?)"),
+    (["--vary", "q0_perturbation=0.5:0.1"], "--vary q0_perturbation=0.5:0.1: empty range: hi 0.1 < lo 0.5"),
+    (["--vary", "k_s="], "--vary k_s=: empty range"),
+    (["--vary", "k_s=0.1:0.5", "--samples", "0"], "--samples: must be a positive integer, got 0"),
+    (["--vary", "k_s=0.1:0.5", "--samples", "-3"], "--samples: must be a positive integer, got -3"),
+    (["--vary", "k_s=a:b"], "--vary k_s=a:b: 'a' is not a number"),
+    (["--vary", "k_s=0.1:0.5:2:3"], "--vary k_s=0.1:0.5:2:3: malformed range"),
+    (["--vary", "k_d=0.3,,0.5"], "--vary k_d=0.3,,0.5: malformed list"),
+    (["--vary", "k_s"], "--vary k_s: expected FIELD=RANGE"),
+    (["--vary", "team_size=2:8"], "--vary team_size=2:8: team_size must be >= 3, got 2"),
+    (["--vary", "team_size=4.5:8"], "--vary team_size=4.5:8: team_size takes integers"),
+    (["--vary", "camera_noise=0:1e-2:log"], "--vary camera_noise=0:1e-2:log: a log range needs lo > 0"),
+    (["--vary", "k_s=0.1:0.5", "--vary", "k_s=1"], "--vary: field(s) given more than once: k_s"),
+    (["--vary", "camera_delay=0.1,0.2"], "--vary: the sample with camera_delay=0.1 is invalid: camera_delay: "
+                                         "needs camera_rate"),
+    ([], "--vary: give at least one FIELD=RANGE"),
+    (["--vary", "k_s=0.1:0.5", "--workers", "0"], "--workers: must be a positive integer, got 0"),
+])
+def test_bad_specs_fail_fast_without_a_cluster(argv, message, tmp_path, capsys, no_cluster):
+    start = time.perf_counter()
+    code = main(["sweep", "case2", "--out", str(tmp_path / "s.parquet")] + argv)
+    elapsed = time.perf_counter() - start
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.startswith(f"flexform sweep: error: {message}"), err
+    assert err.count("\n") == 1
+    assert elapsed < 2.0
+    assert no_cluster == []
+    assert not list(tmp_path.iterdir())  # nothing written
+
+
+def test_resuming_with_a_different_spec_is_refused(tmp_path, capsys, no_cluster):
+    out = tmp_path / "s.csv"
+    store = sweep.ResultStore(out, sweep.SweepSpec(paper_case(2), ["k_s=0.2:0.8"], samples=4))
+    store.close()
+    code = main(["sweep", "case2", "--vary", "k_s=0.2:0.8", "--samples", "5", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "holds a different sweep (spec differs in: samples, total)" in err and err.count("\n") == 1
+    code = main(["sweep", "case2", "--vary", "k_s=0.2:0.9", "--samples", "4", "--out", str(out)])
+    assert "spec differs in: vary.k_s" in capsys.readouterr().err and code == 2
+    assert no_cluster == []
+
+
+def test_an_output_not_written_by_a_sweep_is_not_touched(tmp_path, capsys, no_cluster):
+    out = tmp_path / "mine.csv"
+    out.write_text("precious\n")
+    assert main(["sweep", "case2", "--vary", "k_s=0.2:0.8", "--out", str(out)]) == 2
+    assert "exists but has no mine.csv.sweep.jsonl" in capsys.readouterr().err
+    assert out.read_text() == "precious\n"
+
+
+# --- Storage ---------------------------------------------------------------------------------------------
+
+
+def _row(k, **extra):
+    return {"sample_id": k, "k_s": 0.5, "converged": True, "final_formation_error": 1e-5 * k, "error": "",
+            "run_id": "r", **extra}
+
+
+def test_journal_keeps_complete_rows_and_drops_a_torn_last_line(tmp_path):
+    spec = sweep.SweepSpec(paper_case(2), ["k_s=0.2:0.8"], samples=6)
+    out = tmp_path / "s.parquet"
+    store = sweep.ResultStore(out, spec)
+    for k in (0, 3, 4):
+        store.add(_row(k))
+    store.close()
+    journal = sweep.journal_path(out)
+    with open(journal, "a") as f:
+        f.write('{"sample_id": 5, "k_s": 0.5, "conv')  # a write cut short by a kill
+    store = sweep.ResultStore(out, spec)
+    assert sorted(store.rows) == [0, 3, 4]
+    store.add(_row(5))
+    store.write_table()
+    store.close()
+    lines = journal.read_text().splitlines()
+    assert len(lines) == 5 and all(json.loads(line) for line in lines)
+    table = sweep.read_table(out)
+    assert table["sample_id"].tolist() == [0, 3, 4, 5]
+    assert json.loads(__import__("pyarrow.parquet").parquet.read_schema(out).metadata[b"flexform_sweep"])[
+        "spec_id"] == spec.fingerprint
+
+
+def test_a_second_sweep_on_the_same_output_is_refused(tmp_path):
+    spec = sweep.SweepSpec(paper_case(2), ["k_s=0.2:0.8"], samples=2)
+    first = sweep.ResultStore(tmp_path / "s.csv", spec)
+    try:
+        with pytest.raises(ValueError, match="another sweep is writing"):
+            sweep.ResultStore(tmp_path / "s.csv", spec)
+    finally:
+        first.close()
+
+
+def test_settling_time_and_tail_average():
+    t = np.linspace(0, 10, 11)
+    e = np.array([5, 4, 3, 2e-3, 5e-4, 2e-3, 9e-4, 8e-4, 5e-4, 1e-4, 1e-5])
+    assert sweep.settling_time(t, e, 1e-3) == 6.0  # 2e-3 at t = 5 is the last excursion
+    assert np.isnan(sweep.settling_time(t, np.r_[e[:-1], 2e-3], 1e-3))
+    assert sweep.settling_time(t, np.full(11, 1e-6), 1e-3) == 0.0
+    assert sweep.tail_average(t, np.ones(11) * 3.0) == pytest.approx(3.0)
+    assert sweep.tail_average(t, t, fraction=0.2) == pytest.approx(9.0)
+
+
+def test_monitor_verdict_uses_the_monitors_tolerance():
+    assert sweep.monitor_verdict(0.0, 4.0, 1e-2) == "ok"
+    assert sweep.monitor_verdict(0.039, 4.0, 1e-2) == "ok"
+    assert sweep.monitor_verdict(0.041, 4.0, 1e-2).startswith("U rose by 4.100e-02 J")
+
+
+# --- On a real LocalCluster ----------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_sweep_on_a_local_cluster_of_two_workers(tmp_path):
+    """8 samples of Case 2 (30 s) through the default path: a new LocalCluster with 2 workers."""
+    spec = sweep.SweepSpec(paper_case(2), ["q0_perturbation=0:0.2", "k_d=0.4,0.6"], samples=4, seed=3,
+                           duration=30.0)
+    out = tmp_path / "case2.parquet"
+    report = sweep.run_sweep(spec, out, workers=2, progress=False)
+    assert (report.total, report.reused, report.computed, report.failed, report.interrupted) == (8, 0, 8, [], False)
+    table = sweep.read_table(out)
+    assert table["sample_id"].tolist() == list(range(8))
+    for column in ("q0_perturbation", "k_d", "converged", "initial_formation_error", "final_formation_error",
+                   "settling_time", "max_U_rise", "monitor", "wall_seconds", "seed", "error"):
+        assert column in table.columns
+    for _, row in table.iterrows():
+        assert row["q0_perturbation"] == spec.sample_values(row["sample_id"])["q0_perturbation"]
+        assert row["k_d"] == spec.sample_values(row["sample_id"])["k_d"]
+    assert (table["error"] == "").all() and not table["diverged"].any()
+    # The flags follow from the numbers: converged = final max|e| and max|q̇| below the threshold.
+    below = (table["final_formation_error"] < spec.threshold) & (table["final_velocity"] < spec.threshold)
+    assert (table["converged"] == below).all()
+    assert (table["settling_time"].isna() == ~below).all()
+    assert ((table["settling_time"][below] > 0) & (table["settling_time"][below] <= 30.0)).all()
+    assert table.loc[table["k_d"] == 0.4, "converged"].all()
+    assert (table["final_formation_error"] < 1e-3 * table["initial_formation_error"]).all()
+    assert (table["monitor"] == "ok").all() and (table["max_U_rise"] <= 1e-2 * table["U_initial"]).all()
+    assert (table["U_final"] < 1e-6 * table["U_initial"]).all()
+    assert (table["simulated_time"] == 30.0).all() and (table["wall_seconds"] > 0).all()
+    # k_D = 0.6 over-damps Case 2: its runs settle later than with k_D = 0.4, as the slowest eigenvalue
+    # of the linearization at S_W predicts (a check of the sweep against an independent computation).
+    from flexform_drake import stability
+
+    slowest = {kd: stability.analyse(paper_case(2, k_d=kd)).max_real_nonzero for kd in (0.4, 0.6)}
+    assert slowest[0.6] > slowest[0.4]
+    final = table.groupby("k_d")["final_formation_error"].median()
+    assert final[0.6] > final[0.4]
+    # Two worker processes shared the work, one thread each.
+    assert table["worker"].nunique() == 2
+    # A worker computed what this process computes for the same sample.
+    again = sweep.run_sample(spec.task(5))
+    assert again["final_formation_error"] == pytest.approx(table.loc[5, "final_formation_error"], rel=1e-9)
+    # Rerunning finds everything done: nothing is computed twice.
+    assert sweep.run_sweep(spec, out, workers=2, progress=False).computed == 0
+
+
+def _journal_rows(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    rows = []
+    for line in path.read_text().split("\n")[1:]:
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            break
+    return rows
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("how", [signal.SIGINT, signal.SIGKILL], ids=["sigint", "sigkill"])
+def test_interrupted_sweep_resumes_without_recomputing(tmp_path, how):
+    out = tmp_path / "resume.csv"
+    cmd = FLEXFORM + ["sweep", "case2", "--vary", "q0_perturbation=0:0.3", "--samples", "16", "--duration", "10",
+                      "--workers", "2", "--out", str(out), "--quiet", "--json"]
+    env = dict(os.environ, MPLBACKEND="Agg")
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            start_new_session=True)
+    journal = sweep.journal_path(out)
+    try:
+        deadline = time.monotonic() + 120
+        while len(_journal_rows(journal)) < 3:
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline
+            time.sleep(0.1)
+        proc.send_signal(how)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    if how == signal.SIGINT:
+        assert proc.returncode == 130 and "rerun the same command to resume" in err
+    else:
+        assert proc.returncode == -signal.SIGKILL
+    kept = {r["sample_id"]: r for r in _journal_rows(journal)}
+    assert 3 <= len(kept) < 16
+    first_run = {r["run_id"] for r in kept.values()}
+    assert len(first_run) == 1
+    done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert (report["reused"], report["computed"], report["total"]) == (len(kept), 16 - len(kept), 16)
+    table = sweep.read_table(out)
+    assert sorted(table["sample_id"]) == list(range(16))  # none lost, none twice
+    second = table[table["run_id"] == report["run_id"]]
+    assert len(second) == 16 - len(kept) and set(second["sample_id"]).isdisjoint(kept)
+    for k, row in kept.items():  # the rows kept at the interruption are the ones in the table
+        stored = table[table["sample_id"] == k].iloc[0]
+        assert stored["run_id"] in first_run and stored["finished_at"] == pytest.approx(row["finished_at"])
+        assert stored["final_formation_error"] == pytest.approx(row["final_formation_error"], rel=1e-12)
+    assert len(_journal_rows(journal)) == 16
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """One LocalCluster (2 workers) shared by the tests that connect with --scheduler."""
+    import logging
+
+    from distributed import LocalCluster
+
+    c = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                     silence_logs=logging.ERROR)
+    yield c
+    c.close()
+
+
+@pytest.mark.slow
+def test_noise_sweep_on_an_existing_scheduler_writes_the_log_log_plot(tmp_path, cluster, capsys):
+    """``--scheduler`` (the code path for a user's own cluster): a camera-noise sweep near S_W and its plot."""
+    from flexform_drake import stability
+    from flexform_drake.scenario_file import save_scenario
+    from flexform_drake.simulation import simulate
+
+    sc = paper_case(2)
+    eq = stability.polish_equilibrium(sc, simulate(sc).states[-1])
+    at_rest = sc.replace(name="case2-at-rest",
+                         manipulators=tuple(m.replace(q0=e[:2]) for m, e in zip(sc.manipulators, eq)))
+    path = save_scenario(at_rest, tmp_path / "case2-at-rest.yaml")
+    out = tmp_path / "noise.csv"
+    code = main(["sweep", str(path), "--vary", "camera_noise=1e-4:1e-2:3:log", "--samples", "2", "--duration", "5",
+                 "--scheduler", cluster.scheduler_address, "--out", str(out), "--plot", "--json"])
+    report = json.loads(capsys.readouterr().out)
+    assert code == 0 and report["computed"] == 6
+    assert report["figures"] == [str(tmp_path / "noise_noise.png")] and Path(report["figures"][0]).stat().st_size
+    table = sweep.read_table(out)
+    median = table.groupby("camera_noise")["tail_formation_error"].median()
+    assert np.all(np.diff(median.to_numpy()) > 0)
+    assert 0.8 < sweep.log_log_slope(table) < 1.2
