@@ -337,14 +337,16 @@ def plot_region_of_attraction(table, x: str = "initial_formation_error", bins: i
     ax.step(np.r_[roa["lo"][have], roa["hi"][have].iloc[-1]],
             np.r_[roa["fraction"][have], roa["fraction"][have].iloc[-1]], where="post", color="k",
             label="fraction converged")
-    for _, r in roa[have].iterrows():
-        ax.annotate(f"{r['converged']}/{r['samples']}", (r["centre"], r["fraction"]), textcoords="offset points",
-                    xytext=(0, 5), ha="center", fontsize=7)
+    for centre, fraction, n_conv, n in zip(roa["centre"][have], roa["fraction"][have], roa["converged"][have],
+                                           roa["samples"][have]):
+        ax.annotate(f"{int(n_conv)}/{int(n)}", (centre, fraction), textcoords="offset points", xytext=(0, 5),
+                    ha="center", fontsize=7)
     ax.set_ylim(-0.1, 1.15)
     ax.set_xlabel({"initial_formation_error": "initial formation error max |e_k(0)|",
                    "q0_perturbation": "perturbation radius ||Δq(0)|| (rad)"}.get(x, x))
     ax.set_ylabel("converged to S_W")
-    ax.set_title("region of attraction (sampled)")
+    within = f" within {df['simulated_time'].max():g} s" if "simulated_time" in df.columns else ""
+    ax.set_title(f"region of attraction (sampled): converged{within}")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="lower left", fontsize=8)
+    ax.legend(loc="center left", fontsize=8)
     return ax

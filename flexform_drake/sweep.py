@@ -68,6 +68,15 @@ TAIL_FRACTION = 0.25  # tail_formation_error: time average of max |e_k| over thi
 MAX_ERROR_SAMPLES = 4000  # formation errors are evaluated on at most this many logged samples
 TABLE_INTERVAL = 5.0  # s between atomic rewrites of the table while a sweep runs
 THREAD_ENVIRONMENT = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+# Background work of a LocalCluster (event-loop ticks, system and memory monitors, work stealing)
+# took ~13 % of one core on the 2-core machine even when idle, and the workers' statistical
+# profiler (a thread sampling the task's stack every 10 ms) slowed each sample by ~20 %. Sweep
+# tasks are uniform and queued by the scheduler, so these settings cost nothing.
+LOCAL_CLUSTER_CONFIG = {"distributed.admin.system-monitor.interval": "2s",
+                        "distributed.admin.tick.interval": "200ms",
+                        "distributed.worker.memory.monitor-interval": "1s",
+                        "distributed.worker.profile.enabled": False,
+                        "distributed.scheduler.work-stealing": False}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -729,7 +738,7 @@ def connect(workers: int | None = None, scheduler: str | None = None):
     workers = workers or os.cpu_count() or 1
     environ = dict(dask.config.get("distributed.nanny.pre-spawn-environ", {}) or {})
     environ.update(THREAD_ENVIRONMENT)
-    with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": environ, **LOCAL_CLUSTER_CONFIG}):
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
                                silence_logs=logging.ERROR)
     try:

@@ -55,10 +55,11 @@ def test_default_is_off_and_the_diagram_is_the_papers(case2):
 def test_no_friction_leaves_the_symbolic_dynamics_unchanged():
     p = paper_case(2).manipulators[0].params
     x, u = MakeVectorVariable(4, "x"), MakeVectorVariable(2, "u")
-    plain = acceleration(p, x[:2], x[2:], u)
-    for friction in (None, JointFriction()):
-        same = acceleration(p, x[:2], x[2:], u, friction)
-        assert all(a.EqualTo(b) for a, b in zip(plain, same))
+    with np.errstate(invalid="ignore"):  # numpy probes object products of Expressions with isnan
+        plain = acceleration(p, x[:2], x[2:], u)
+        for friction in (None, JointFriction()):
+            same = acceleration(p, x[:2], x[2:], u, friction)
+            assert all(a.EqualTo(b) for a, b in zip(plain, same))
 
 
 # --- Friction -----------------------------------------------------------------------------------
@@ -381,3 +382,20 @@ def test_command_line_flags_override_field_by_field():
     assert dist.disturbances_from_args(parser.parse_args([]), base) is base
     with pytest.raises(ValueError, match="^--torque-limit: must be positive"):
         dist.disturbances_from_args(parser.parse_args(["--torque-limit", "-1"]))
+
+
+def test_simulate_command_takes_the_disturbance_flags(capsys):
+    import json
+
+    from flexform_drake.cli import main
+
+    base = ["simulate", "case2", "--duration", "5", "--starts", "0", "--no-figures", "--json"]
+    main(base)
+    plain = json.loads(capsys.readouterr().out)
+    main(base + ["--viscous-friction", "0.05"])
+    rubbed = json.loads(capsys.readouterr().out)
+    expected = simulate(paper_case(2, duration=5.0, disturbances=Disturbances(viscous_friction=0.05))).summary()
+    np.testing.assert_allclose(rubbed["final_q"], expected["final_q"], rtol=1e-12)
+    assert not np.allclose(rubbed["final_q"], plain["final_q"], atol=1e-6)
+    assert main(base + ["--camera-delay", "0.1"]) == 2
+    assert "flexform simulate: error: --camera-delay: needs camera_rate" in capsys.readouterr().err

@@ -57,6 +57,11 @@ def register(subparsers) -> None:
                    help=f"random starts of the S_W check and of --reference-shape (default {DEFAULT_FIND_STARTS}; "
                         "0 skips the check)")
     p.add_argument("--seed", metavar="N", default="0", help="seed of those starts (default 0)")
+    # --- Disturbances (issue 6, flexform_drake.disturbances): --viscous-friction, --camera-noise, ... ---
+    from flexform_drake.disturbances import add_disturbance_arguments
+
+    add_disturbance_arguments(p)
+    # --- end of disturbances ---
     p.set_defaults(func=run)
 
 
@@ -300,6 +305,13 @@ def run(args) -> int:
     seed = _count("seed", args.seed, 0)
     animation = _animation_path(args.animate)
     scenario = resolve_scenario(args.scenario, args.method)
+    # --- Disturbances (issue 6): the flags override the scenario's disturbances field by field. ---
+    from flexform_drake.disturbances import disturbances_from_args
+
+    disturbances = disturbances_from_args(args, scenario.disturbances)
+    if disturbances is not scenario.disturbances:
+        scenario = scenario.replace(disturbances=disturbances)
+    # --- end of disturbances ---
     out_dir = _out_dir(args, scenario)
 
     reference = None

@@ -1,0 +1,185 @@
+"""Issue 6: sweep throughput on Dask, 2 workers against 1 (target: >= 1.7x on a 2-core machine).
+
+Run:  .venv/bin/python benchmarks/bench_sweep.py [--samples 64] [--duration 30] [--repeats 2] [--out benchmarks/results]
+
+The sweep is 64 samples of paper Case 2 (30 s simulated each, q(0) perturbed by a radius drawn in
+[0, 0.1] rad so that every sample is a distinct run of similar cost), through the same code path
+as ``flexform sweep`` (``sweep.run_sweep``: journal, table, progress bookkeeping). For each worker
+count a LocalCluster is started and warmed up (every worker imports pydrake and simulates once),
+then ``run_sweep`` is timed against it via its scheduler address; cluster start-up is reported
+separately. Worker counts are interleaved (1, 2, 1, 2, ...) so both see the same machine load,
+and the median over repeats is reported. ``parallelism`` is the sum of the samples' own wall
+times divided by the sweep's wall time (how many samples ran at once, on average); the workers'
+and the parent's (scheduler, client, journal) CPU seconds show where the time went: the same
+samples cost more CPU when both cores are busy (shared caches and memory bandwidth of the VM).
+A plain multiprocessing pool running the same samples gives the machine's own ceiling.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from flexform_drake import sweep
+from flexform_drake.scenario import paper_case
+
+TARGET = 1.7
+
+
+def _warm_up():
+    from flexform_drake.scenario import paper_case
+    from flexform_drake.simulation import simulate
+
+    simulate(paper_case(2, duration=1.0))
+    return os.getpid()
+
+
+def cpu_times() -> list[int]:
+    """The aggregate 'cpu' line of /proc/stat (user nice system idle iowait irq softirq steal ...)."""
+    try:
+        with open("/proc/stat") as f:
+            return [int(x) for x in f.readline().split()[1:]]
+    except OSError:
+        return []
+
+
+def steal_share(before: list[int], after: list[int]) -> float:
+    """Share of CPU time the hypervisor gave to other guests (steal) between two cpu_times()."""
+    if len(before) < 8 or len(after) < 8:
+        return float("nan")
+    delta = [a - b for a, b in zip(after, before)]
+    return delta[7] / max(sum(delta[:8]), 1)
+
+
+def plain_processes(spec: sweep.SweepSpec, workers: int) -> dict:
+    """The machine's own ceiling: the same samples in a multiprocessing pool, no Dask, no storage."""
+    import multiprocessing
+
+    tasks = [spec.task(k) for k in range(spec.total)]
+    with multiprocessing.get_context("spawn").Pool(workers) as pool:
+        pool.map(_warm_up_index, range(workers))
+        stat = cpu_times()
+        start = time.perf_counter()
+        rows = pool.map(sweep.run_sample, tasks, chunksize=1)
+        wall = time.perf_counter() - start
+    return {"workers": workers, "wall": wall, "throughput": spec.total / wall, "steal": steal_share(stat, cpu_times()),
+            "sample_wall_mean": sum(r["wall_seconds"] for r in rows) / len(rows)}
+
+
+def _cpu_seconds() -> float:
+    import resource
+
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+def _warm_up_index(_):
+    return _warm_up()
+
+
+def measure(spec: sweep.SweepSpec, workers: int, directory: Path, tag: str) -> dict:
+    start = time.perf_counter()
+    with sweep.connect(workers) as client:
+        pids = client.run(_warm_up)
+        startup = time.perf_counter() - start
+        load = os.getloadavg()[0]
+        out = directory / f"bench_{tag}_{workers}w.parquet"
+        stat = cpu_times()
+        workers_cpu, parent_cpu = client.run(_cpu_seconds), _cpu_seconds()
+        report = sweep.run_sweep(spec, out, scheduler=client.scheduler.address, progress=False)
+        parent_cpu = _cpu_seconds() - parent_cpu
+        workers_cpu = sum(client.run(_cpu_seconds)[k] - workers_cpu[k] for k in workers_cpu)
+        steal = steal_share(stat, cpu_times())
+    table = sweep.read_table(out)
+    assert report.computed == spec.total and (table["error"] == "").all(), "a sample failed"
+    return {"workers": workers, "worker_pids": len(set(pids.values())), "wall": report.wall_seconds,
+            "throughput": spec.total / report.wall_seconds, "startup": startup, "load_before": load,
+            "load_after": os.getloadavg()[0], "steal": steal, "workers_cpu": workers_cpu, "parent_cpu": parent_cpu,
+            "sample_wall_mean": float(table["wall_seconds"].mean()),
+            "parallelism": float(table["wall_seconds"].sum() / report.wall_seconds),
+            "converged": int(table["converged"].sum())}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--samples", type=int, default=64)
+    parser.add_argument("--duration", type=float, default=30.0)
+    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
+    parser.add_argument("--no-plain", dest="plain", action="store_false",
+                        help="skip the plain multiprocessing ceiling measurement")
+    args = parser.parse_args(argv)
+    spec = sweep.SweepSpec(paper_case(2), ["q0_perturbation=0:0.1"], samples=args.samples, seed=2024,
+                           duration=args.duration)
+    runs = {1: [], 2: []}
+    plain = {1: [], 2: []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in range(args.repeats):
+            for workers in (1, 2):
+                m = measure(spec, workers, Path(tmp), f"r{r}")
+                runs[workers].append(m)
+                print(f"repeat {r + 1}, Dask, {workers} worker(s): {m['wall']:.2f} s, {m['throughput']:.2f} samples/s, "
+                      f"parallelism {m['parallelism']:.2f}, load {m['load_before']:.2f} -> {m['load_after']:.2f}, "
+                      f"steal {100 * m['steal']:.0f} %", flush=True)
+            if args.plain:
+                for workers in (1, 2):
+                    m = plain_processes(spec, workers)
+                    plain[workers].append(m)
+                    print(f"repeat {r + 1}, plain pool, {workers} process(es): {m['wall']:.2f} s, "
+                          f"{m['throughput']:.2f} samples/s, steal {100 * m['steal']:.0f} %", flush=True)
+    med = {w: {k: statistics.median(m[k] for m in runs[w]) for k in ("wall", "throughput", "startup",
+                                                                       "sample_wall_mean", "parallelism", "steal",
+                                                                       "workers_cpu", "parent_cpu")}
+           for w in runs}
+    ratios = [b["throughput"] / a["throughput"] for a, b in zip(runs[1], runs[2])]
+    ratio = statistics.median(ratios)
+    plain_ratios = [b["throughput"] / a["throughput"] for a, b in zip(plain[1], plain[2])]
+    stamp = datetime.datetime.now().strftime("%Y-%m-%d %H:%M")
+    machine = f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    loads = ", ".join(f"{m['load_before']:.2f}" for w in (1, 2) for m in runs[w])
+    lines = [f"Machine: {machine}; measured {stamp}; 1-minute load average before each run: {loads}.",
+             "",
+             f"{spec.total} samples of paper Case 2 ({args.duration:g} s simulated each, q(0) perturbed by up to "
+             f"0.1 rad), `sweep.run_sweep` on a warmed-up LocalCluster; medians of {args.repeats} interleaved "
+             "repeats:",
+             "",
+             "| workers | wall (s) | samples/s | mean sample wall (s) | parallelism | workers' CPU (s) | "
+             "parent's CPU (s) | CPU steal | cluster start-up + warm-up (s) |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for w in (1, 2):
+        m = med[w]
+        lines.append(f"| {w} | {m['wall']:.2f} | {m['throughput']:.2f} | {m['sample_wall_mean']:.3f} | "
+                     f"{m['parallelism']:.2f} | {m['workers_cpu']:.1f} | {m['parent_cpu']:.2f} | "
+                     f"{100 * m['steal']:.0f} % | {m['startup']:.2f} |")
+    lines += ["", f"Throughput ratio 2 / 1 workers: **{ratio:.2f}x** (per repeat: "
+              f"{', '.join(f'{x:.2f}' for x in ratios)}; target >= {TARGET}x)."]
+    if plain_ratios:
+        lines += ["", "The machine's own ceiling, the same samples in a plain multiprocessing pool (no Dask, no "
+                  f"storage): 2 / 1 processes **{statistics.median(plain_ratios):.2f}x** (per repeat: "
+                  f"{', '.join(f'{x:.2f}' for x in plain_ratios)}); mean sample wall "
+                  f"{statistics.median(m['sample_wall_mean'] for m in plain[1]):.3f} s with 1 process, "
+                  f"{statistics.median(m['sample_wall_mean'] for m in plain[2]):.3f} s with 2."]
+    lines += ["", "CPU steal is the share of time the hypervisor ran other guests on this VM's CPUs "
+              "(/proc/stat); with steal above a few per cent the ratio measures the host's load, not the sweep."]
+    text = "\n".join(lines)
+    print()
+    print(text)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "sweep.md").write_text(text + "\n")
+    (args.out / "sweep.json").write_text(json.dumps(
+        {"machine": machine, "measured": stamp, "samples": spec.total, "duration": args.duration,
+         "runs": runs, "median": med, "ratio": ratio, "ratios": ratios, "plain": plain, "plain_ratios": plain_ratios,
+         "target": TARGET}, indent=1) + "\n")
+    return 0 if ratio >= TARGET else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
