@@ -363,3 +363,24 @@ def test_noise_sweep_on_an_existing_scheduler_writes_the_log_log_plot(tmp_path, 
     median = table.groupby("camera_noise")["tail_formation_error"].median()
     assert np.all(np.diff(median.to_numpy()) > 0)
     assert 0.8 < sweep.log_log_slope(table) < 1.2
+
+
+def test_a_team_size_sample_runs_a_strip():
+    spec = sweep.SweepSpec(paper_case(2), ["team_size=4,5"], samples=1, duration=5.0)
+    rows = [sweep.run_sample(spec.task(k)) for k in range(2)]
+    assert [(r["team_size"], r["num_manipulators"], r["error"]) for r in rows] == [(4, 4, ""), (5, 5, "")]
+    assert all(r["final_formation_error"] < r["initial_formation_error"] for r in rows)
+
+
+@pytest.mark.slow
+def test_roa_command_writes_the_plot_and_the_local_picture(tmp_path, cluster, capsys):
+    out = tmp_path / "roa.parquet"
+    code = main(["sweep", "case3", "--vary", "q0_perturbation=0:1", "--samples", "4", "--duration", "40",
+                 "--scheduler", cluster.scheduler_address, "--out", str(out), "--roa", "--json"])
+    report = json.loads(capsys.readouterr().out)
+    assert code == 0 and report["computed"] == 4
+    assert report["figures"] == [str(tmp_path / "roa_roa.png")] and Path(report["figures"][0]).stat().st_size
+    local = report["linearization"]
+    assert local["locally_asymptotically_stable"] and local["sw_dimension"] == 0
+    table = sweep.read_table(out)
+    assert table["converged"].sum() == report["converged"]

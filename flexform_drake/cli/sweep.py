@@ -156,11 +156,15 @@ def run(args) -> int:
                            roa=args.roa or (args.plot and "q0_perturbation" in fields))
     out["figures"] = figures
     local = None
-    if args.roa:
+    if args.roa:  # the local picture at the base scenario's final equilibrium (its own duration)
         from flexform_drake import stability
 
-        local = stability.analyse(scenario, duration=args.duration)
-        out["linearization"] = local.to_dict()
+        try:
+            local = stability.analyse(scenario)
+            out["linearization"] = local.to_dict()
+        except ValueError as exc:
+            out["linearization"] = {"skipped": str(exc)}
+            print(f"flexform sweep: linearization skipped: {exc}", file=sys.stderr)
     if args.json:
         print_json(out)
     else:
