@@ -60,7 +60,9 @@ def FlexibleJointManipulator_(T):
             LeafSystem_[T].__init__(self, converter)
             self.manipulator = manipulator
             self.friction = friction
-            self._state_index = self.DeclareContinuousState(2, 2, 0)
+            # Four plain state variables, as in SymbolicManipulator: Drake's error control weighs
+            # declared (q, v) pairs differently from plain ones, and both twins must step alike.
+            self._state_index = self.DeclareContinuousState(4)
             self._actuation_port = self.DeclareVectorInputPort("actuation", manipulator.num_active)
             self.DeclareStateOutputPort("state", self._state_index)
             state_only = {self.all_state_ticket()}

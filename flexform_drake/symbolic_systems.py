@@ -12,6 +12,8 @@ named ports as its reference twin, so the formation diagram keeps its shape: one
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from pydrake.symbolic import MakeVectorVariable
 from pydrake.systems.framework import Diagram, DiagramBuilder
@@ -24,6 +26,18 @@ from flexform_drake.parameters import Manipulator
 from flexform_drake.plant import full_torque
 
 
+def _quiet_numpy(build):
+    """numpy warns "invalid value" when it multiplies object arrays of Expressions (it probes the
+    result with isnan); the expressions are fine, so the warning is silenced while building."""
+
+    @functools.wraps(build)
+    def wrapped(*args, **kwargs):
+        with np.errstate(invalid="ignore"):
+            return build(*args, **kwargs)
+
+    return wrapped
+
+
 class SymbolicManipulator(Diagram):
     """The flexible-joint arm of ``plant.FlexibleJointManipulator``, evaluated in C++.
 
@@ -34,6 +48,7 @@ class SymbolicManipulator(Diagram):
     JointFriction, as in the reference plant.
     """
 
+    @_quiet_numpy
     def __init__(self, manipulator: Manipulator, friction: JointFriction | None = None):
         Diagram.__init__(self)
         self.manipulator = manipulator
@@ -74,6 +89,7 @@ class SymbolicController(Diagram):
     as constants; its state is the dissipated energy W_i, as in the reference controller.
     """
 
+    @_quiet_numpy
     def __init__(self, local: LocalFormation):
         Diagram.__init__(self)
         self.local = local
