@@ -102,6 +102,9 @@ class LyapunovMonitor:
     ``rtol`` defaulting to the integrator's target accuracy: an error-controlled integrator keeps
     each step's relative error near it, and the honest drift measured in the tests is far below.
 
+    With ``enforce=False`` (the verdict is *reported*, e.g. under camera noise, where U need not
+    decrease) a rise is recorded in ``failure`` but the run goes on; a non-finite U always stops it.
+
     Attributes after a run: ``max_rise`` (J), ``U_initial``, ``U_last``, ``checks``, ``failure``.
     """
 
@@ -111,6 +114,7 @@ class LyapunovMonitor:
     rtol: float | None = None
     atol: float = 1e-14
     period: float = 0.0
+    enforce: bool = True
     max_rise: float = 0.0
     U_initial: float | None = None
     U_min: float = np.inf
@@ -144,10 +148,11 @@ class LyapunovMonitor:
         rise = U - self.U_min
         if rise > self.max_rise:
             self.max_rise = rise
-        if rise > self.tolerance:
+        if rise > self.tolerance and (self.enforce or self.failure is None):
             self.failure = (f"Lyapunov function rose by {rise:.3e} J (tolerance {self.tolerance:.1e} J) "
                             f"at t = {t:.6g} s: U = {U:.6e} J")
-            return EventStatus.Failed(None, self.failure)
+            if self.enforce:
+                return EventStatus.Failed(None, self.failure)
         self.U_min = min(self.U_min, U)
         return EventStatus.Succeeded()
 

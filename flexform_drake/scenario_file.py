@@ -43,6 +43,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from flexform_drake.disturbances import FIELDS as DISTURBANCE_FIELDS
+from flexform_drake.disturbances import Disturbances
 from flexform_drake.formation import Method
 from flexform_drake.graph import FormationGraph
 from flexform_drake.parameters import Kind, LinkParameters, Manipulator
@@ -358,6 +360,13 @@ class Section:
     required: bool = False
 
 
+def _read_disturbances(r, value, fields) -> None:
+    if value is None:
+        return
+    r.mapping("disturbances", value, tuple(DISTURBANCE_FIELDS))
+    fields["disturbances"] = r.checked("disturbances", lambda: Disturbances.from_dict(value, where=""))
+
+
 SECTIONS: dict[str, Section] = {
     "name": Section(_read_name, lambda s: s.name),
     "method": Section(_read_method, lambda s: s.method.value),
@@ -367,6 +376,8 @@ SECTIONS: dict[str, Section] = {
     "gains": Section(_read_gains, lambda s: {"k_s": _one_or_all(s.k_s), "k_d": _one_or_all(s.k_d)}),
     "duration": Section(_read_positive("duration"), lambda s: float(s.duration)),
     "accuracy": Section(_read_positive("accuracy"), lambda s: None if s.accuracy is None else float(s.accuracy)),
+    "disturbances": Section(_read_disturbances,
+                            lambda s: None if s.disturbances is None else s.disturbances.to_dict()),
 }
 # Scenario's own messages name its fields; in a file they live at these paths.
 _SCENARIO_PATHS = {"x_star": "shape.x_star", "edge_lengths": "shape.edge_lengths",

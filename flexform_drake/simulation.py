@@ -12,6 +12,7 @@ from pydrake.systems.framework import EventStatus
 
 from flexform_drake import formation, kinematics
 from flexform_drake.diagram import build_formation_diagram
+from flexform_drake.disturbances import as_disturbances
 from flexform_drake.lyapunov import LyapunovMonitor, lyapunov_value, virtual_end_effectors
 from flexform_drake.scenario import Scenario
 
@@ -49,7 +50,8 @@ class SimulationResult:
         scenario: the Scenario simulated.
         times: (T,) s, one sample per integrator step. states: (T, N, 4) [q (rad), q̇ (rad/s)].
         dissipated: (T, N) J, each controller's dissipated energy W_i.
-        monitor: "ok" or the Lyapunov monitor's failure message.
+        monitor: "ok", the Lyapunov monitor's failure message, or "reported: <message>" when a
+            rise was only reported (report-only mode under disturbances).
         max_U_rise: largest rise of U over its running minimum seen by the monitor (J).
         wall_seconds: wall time of ``AdvanceTo``. steps: integrator steps taken.
         derivative_evaluations: number of time-derivative evaluations.
@@ -148,7 +150,7 @@ class SimulationResult:
             "max_distance_error": float(np.max(np.abs(self.distance_errors()[-1]))),
             "max_final_velocity": max_v,
             "max_final_passive_angle": float(np.max(np.abs(passive))) if passive else 0.0,
-            "converged": bool(converged and self.monitor == "ok"),
+            "converged": bool(converged and (self.monitor == "ok" or self.monitor.startswith("reported"))),
             "U_initial": float(U_initial),
             "U_final": float(U_final),
             "max_U_rise": float(self.max_U_rise),
@@ -163,8 +165,8 @@ class SimulationResult:
 
 def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: float | None = None,
              integrator: str | None = None, max_step: float = DEFAULT_MAX_STEP, monitor: bool = True,
-             monitor_period: float | None = None,
-             monitor_rtol: float | None = None, build=build_formation_diagram, **build_kwargs) -> SimulationResult:
+             monitor_period: float | None = None, monitor_rtol: float | None = None,
+             monitor_enforce: bool | None = None, build=build_formation_diagram, **build_kwargs) -> SimulationResult:
     """Runs ``scenario`` with an error-controlled integrator and returns the logged result.
 
     Args:
@@ -174,7 +176,9 @@ def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: flo
         max_step: largest integrator step (s).
         monitor: stop with a failure when U rises (LyapunovMonitor), checking U every
             ``monitor_period`` simulated seconds (default duration / MONITOR_CHECKS) with relative
-            tolerance ``monitor_rtol`` (default: the accuracy).
+            tolerance ``monitor_rtol`` (default: the accuracy). ``monitor_enforce``: stop on a rise
+            (default), or only report it — the default when disturbances other than friction
+            are on (noise, sampling, delay, saturation, model mismatch: U need not decrease).
         build: diagram factory with the signature of ``build_formation_diagram``; ``build_kwargs``
             are passed to it (e.g. ``implementation="python"``).
 
@@ -201,12 +205,15 @@ def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: flo
         raise ValueError(f"integrator: unknown scheme {integrator!r} "
                          "(e.g. radau3, runge_kutta5, runge_kutta3)") from None
     simulator.get_mutable_integrator().set_target_accuracy(accuracy)
+    if monitor_enforce is None:
+        d = build_kwargs.get("disturbances", scenario.disturbances)
+        monitor_enforce = d is None or as_disturbances(d) is None or as_disturbances(d).only_dissipative
     watcher = None
     if monitor:
         period = duration / MONITOR_CHECKS if monitor_period is None else float(monitor_period)
         watcher = LyapunovMonitor(port=handles.lyapunov.GetOutputPort("U"),
                                   subcontext_of=handles.lyapunov.GetMyContextFromRoot,
-                                  accuracy=accuracy, rtol=monitor_rtol, period=period)
+                                  accuracy=accuracy, rtol=monitor_rtol, period=period, enforce=monitor_enforce)
         watcher.attach(simulator)
     simulator.Initialize()
     integ = simulator.get_mutable_integrator()
@@ -230,6 +237,8 @@ def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: flo
         watcher.period = 0.0
         if watcher.check(root).severity() == EventStatus.Severity.kFailed:
             verdict = watcher.failure
+        elif watcher.failure is not None:  # report-only mode
+            verdict = f"reported: {watcher.failure}"
     logs = [lg.FindLog(root) for lg in handles.state_loggers]
     times = logs[0].sample_times()
     states = np.stack([lg.data().T for lg in logs], axis=1)

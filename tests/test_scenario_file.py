@@ -178,3 +178,19 @@ def test_cli_simulate_of_the_file_prints_what_the_case_name_prints(name, capsys)
     from_file = run(str(DIAGRAMS / f"{name}.yaml"))
     assert from_file["converged"] and from_file["duration"] == 100.0
     assert from_file == run(name)
+
+
+def test_disturbances_section_round_trips():
+    from flexform_drake.disturbances import Disturbances
+
+    scenario = paper_case(2, disturbances=Disturbances(viscous_friction=0.02, camera_noise=0.01, camera_rate=50.0,
+                                                       noise_seed=3))
+    again = loads_scenario(dumps_scenario(scenario))
+    assert scenario_differences(scenario, again) == []
+    assert again.disturbances.to_dict() == scenario.disturbances.to_dict()
+
+
+def test_disturbances_section_rejects_a_misspelt_key():
+    text = dumps_scenario(paper_case(2)) + "disturbances: {viscous_frcition: 0.02}\n"
+    with pytest.raises(ValueError, match=r"disturbances\.viscous_frcition: unknown key .*did you mean 'viscous_friction'"):
+        loads_scenario(text)
