@@ -192,5 +192,6 @@ def test_disturbances_section_round_trips():
 
 def test_disturbances_section_rejects_a_misspelt_key():
     text = dumps_scenario(paper_case(2)) + "disturbances: {viscous_frcition: 0.02}\n"
-    with pytest.raises(ValueError, match=r"disturbances\.viscous_frcition: unknown key .*did you mean 'viscous_friction'"):
+    expected = r"disturbances\.viscous_frcition: unknown key .*did you mean 'viscous_friction'"
+    with pytest.raises(ValueError, match=expected):
         loads_scenario(text)
