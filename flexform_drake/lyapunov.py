@@ -38,12 +38,6 @@ def lyapunov_value(scenario, states):
     return V + T + P
 
 
-def dissipation_rate(scenario, states):
-    """Σ_i k_D,i ||q̇_i^a||^2 = -U̇ along closed-loop trajectories (eq. (31))."""
-    return sum(scenario.k_d[i] * s[2 + j] * s[2 + j]
-               for i, (m, s) in enumerate(zip(scenario.manipulators, states)) for j in m.active_joints)
-
-
 def state_port_name(i: int) -> str:
     return f"manipulator_{i + 1}_state"
 

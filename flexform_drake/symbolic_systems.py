@@ -1,13 +1,18 @@
 """The fast evaluation path: the same equations as Drake symbolic systems evaluated in C++.
 
-``plant.py``, ``controller.py`` and ``lyapunov.py`` are the reference Python LeafSystems. Each
-callback of a Python system crosses into the interpreter; a formation diagram spends nearly all
-its time there. Here the very same functions (``dynamics.acceleration``,
-``controller.control_torque``) are called once with
-``pydrake.symbolic`` variables, and the resulting expressions become ``SymbolicVectorSystem``s,
-which Drake evaluates without Python. Each is wrapped in a small Diagram that exports the same
-named ports as its reference twin, so the formation diagram keeps its shape: one
-``manipulator_i`` and one ``controller_i`` per arm, wired along the graph edges.
+``plant.py`` and ``controller.py`` are the reference Python LeafSystems. Each callback of a
+Python system crosses into the interpreter; a formation diagram spends nearly all its time there.
+Here the very same functions (``dynamics.acceleration``, ``controller.control_torque``) are called
+once with ``pydrake.symbolic`` variables, and the resulting expressions become
+``SymbolicVectorSystem``s, which Drake evaluates without Python. Each is wrapped in a small Diagram
+that exports the same named ports as its reference twin, so the formation diagram keeps its shape:
+one ``manipulator_i`` and one ``controller_i`` per arm, wired along the graph edges. (The Lyapunov
+function stays a Python system in both paths: it is evaluated only when the monitor asks.)
+
+Why the wrappers: Drake 1.51 aborts when a *stateless* SymbolicVectorSystem sits in a continuous
+diagram (``DoCalcTimeDerivatives``: 'dynamics_.size() > 0'), and a SymbolicVectorSystem has one
+unnamed port each way. So each controller carries one meaningful state, the energy W_i its damping
+removed, and a Multiplexer / Demultiplexer give the named ports.
 """
 
 from __future__ import annotations
