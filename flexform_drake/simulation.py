@@ -107,11 +107,19 @@ class SimulationResult:
     def v(self) -> np.ndarray:
         return self.states[:, :, 2:]
 
+    def _end_effectors(self, states) -> np.ndarray:
+        """(T, N, 2) x_end of the rows of ``states`` (T, N, 4)."""
+        ms = self.scenario.manipulators
+        return np.array([[kinematics.end_effector_position(m, s[:2]) for m, s in zip(ms, row)] for row in states])
+
+    def _distance_errors(self, x) -> np.ndarray:
+        lengths = np.stack([np.linalg.norm(x[:, i] - x[:, j], axis=1) for i, j in self.scenario.graph.edges], axis=1)
+        return lengths - self.scenario.desired_lengths
+
     @property
     def x_end(self) -> np.ndarray:
         """(T, N, 2) actual end-effector positions (m)."""
-        ms = self.scenario.manipulators
-        return np.array([[kinematics.end_effector_position(m, s[:2]) for m, s in zip(ms, row)] for row in self.states])
+        return self._end_effectors(self.states)
 
     @property
     def x_hat(self) -> np.ndarray:
@@ -126,16 +134,16 @@ class SimulationResult:
 
     def distance_errors(self) -> np.ndarray:
         """(T, |E|) ||x_i^end - x_j^end|| - d_k, the inner-distance errors of Fig. 6 (m)."""
-        x = self.x_end
-        lengths = np.stack([np.linalg.norm(x[:, i] - x[:, j], axis=1) for i, j in self.scenario.graph.edges], axis=1)
-        return lengths - self.scenario.desired_lengths
+        return self._distance_errors(self.x_end)
 
     def summary(self) -> dict:
         """Plain-data summary (JSON-serialisable)."""
+        sc = self.scenario
         final = self.states[-1]
-        U_initial = lyapunov_value(self.scenario, self.states[0])
-        U_final = lyapunov_value(self.scenario, final)
-        max_e = float(np.max(np.abs(self.formation_errors()[-1])))
+        final_x_end = self._end_effectors(final[None])[0]  # only the last sample: no full time series
+        U_initial = lyapunov_value(sc, self.states[0])
+        U_final = lyapunov_value(sc, final)
+        max_e = float(np.max(np.abs(formation.formation_error(sc.method, final_x_end, sc.graph.edges, sc.target))))
         max_v = float(np.max(np.abs(final[:, 2:])))
         passive = [float(final[i, j]) for i, m in enumerate(self.scenario.manipulators) for j in m.passive_joints]
         converged = max_e < CONVERGED_FORMATION_ERROR and max_v < CONVERGED_VELOCITY
@@ -144,10 +152,10 @@ class SimulationResult:
             "method": self.scenario.method.value,
             "duration": float(self.times[-1]),
             "final_q": final[:, :2].tolist(),
-            "final_x_end": self.x_end[-1].tolist(),
-            "final_x_hat": self.x_hat[-1].tolist(),
+            "final_x_end": final_x_end.tolist(),
+            "final_x_hat": virtual_end_effectors(sc, final).tolist(),
             "max_formation_error": max_e,
-            "max_distance_error": float(np.max(np.abs(self.distance_errors()[-1]))),
+            "max_distance_error": float(np.max(np.abs(self._distance_errors(final_x_end[None])[0]))),
             "max_final_velocity": max_v,
             "max_final_passive_angle": float(np.max(np.abs(passive))) if passive else 0.0,
             "converged": bool(converged and (self.monitor == "ok" or self.monitor.startswith("reported"))),
