@@ -8,6 +8,7 @@ from pathlib import Path
 
 from flexform_drake.cli import CommandError
 from flexform_drake.cli.common import add_scenario_argument, resolve_scenario
+from flexform_drake.diagram import IMPLEMENTATIONS
 
 
 def register(subparsers) -> None:
@@ -22,7 +23,7 @@ def register(subparsers) -> None:
     p.add_argument("--max-depth", type=_depth, default=1, metavar="N",
                    help="levels of nested diagrams to expand: 0 = one block, 1 (default) = manipulators, "
                         "controllers, Lyapunov function and loggers as blocks, 'all' = everything")
-    p.add_argument("--implementation", choices=("symbolic", "python"), default="symbolic",
+    p.add_argument("--implementation", choices=IMPLEMENTATIONS, default="symbolic",
                    help="which systems to build (default: symbolic)")
     p.add_argument("--out", required=True, metavar="FILE", help="output file ('-' writes dot text to stdout)")
     p.set_defaults(func=run_diagram)

@@ -14,8 +14,7 @@ from pathlib import Path
 
 from flexform_drake.cli import CommandError
 from flexform_drake.cli.common import add_scenario_argument, print_json, resolve_scenario
-
-IMPLEMENTATIONS = ("symbolic", "python")
+from flexform_drake.diagram import IMPLEMENTATIONS
 
 
 def register(subparsers) -> None:
