@@ -12,7 +12,6 @@ from pydrake.systems.framework import EventStatus
 
 from flexform_drake import formation, kinematics
 from flexform_drake.diagram import build_formation_diagram
-from flexform_drake.disturbances import as_disturbances
 from flexform_drake.lyapunov import LyapunovMonitor, lyapunov_value, virtual_end_effectors
 from flexform_drake.scenario import Scenario
 
@@ -213,9 +212,9 @@ def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: flo
         raise ValueError(f"integrator: unknown scheme {integrator!r} "
                          "(e.g. radau3, runge_kutta5, runge_kutta3)") from None
     simulator.get_mutable_integrator().set_target_accuracy(accuracy)
-    if monitor_enforce is None:
-        d = build_kwargs.get("disturbances", scenario.disturbances)
-        monitor_enforce = d is None or as_disturbances(d) is None or as_disturbances(d).only_dissipative
+    if monitor_enforce is None:  # the disturbances the factory actually wired (None: the paper's loop)
+        d = handles.disturbances
+        monitor_enforce = d is None or d.only_dissipative
     watcher = None
     if monitor:
         period = duration / MONITOR_CHECKS if monitor_period is None else float(monitor_period)
