@@ -83,15 +83,8 @@ def build_formation_diagram(scenario: Scenario, *, implementation: str = "symbol
     Returns:
         FormationDiagram with the diagram (named after the scenario) and system handles.
     """
-    if implementation == "symbolic":
-        from flexform_drake.symbolic_systems import SymbolicController, SymbolicManipulator
-
-        make_plant, make_controller = SymbolicManipulator, SymbolicController
-    elif implementation == "python":
-        make_plant, make_controller = FlexibleJointManipulator, FormationController
-    else:
+    if implementation not in IMPLEMENTATIONS:
         raise ValueError(f"implementation: expected one of {IMPLEMENTATIONS}, got {implementation!r}")
-    make_controller = controller_factory or make_controller
     d = as_disturbances(scenario.disturbances if disturbances is None else disturbances)
     if d is not None and d.is_off:
         d = None
@@ -101,6 +94,15 @@ def build_formation_diagram(scenario: Scenario, *, implementation: str = "symbol
             raise ValueError("controller_models: give either controller_models or a model mismatch in "
                              "disturbances, not both")
         controller_models = d.controller_models(scenario)
+    models = controller_models or [None] * scenario.num_manipulators
+    locals_ = [LocalFormation.from_scenario(scenario, i, manipulator=model) for i, model in enumerate(models)]
+    if implementation == "symbolic":
+        from flexform_drake import symbolic_systems
+
+        make_plant = symbolic_systems.SymbolicManipulator
+        make_controller = controller_factory or symbolic_systems.controller_factory(locals_)
+    else:
+        make_plant, make_controller = FlexibleJointManipulator, controller_factory or FormationController
     own_builder = builder is None
     builder = DiagramBuilder() if own_builder else builder
     n = scenario.num_manipulators
@@ -108,9 +110,7 @@ def build_formation_diagram(scenario: Scenario, *, implementation: str = "symbol
     for i, manipulator in enumerate(scenario.manipulators):
         plant = make_plant(manipulator) if friction is None else make_plant(manipulator, friction=friction)
         plants.append(builder.AddNamedSystem(plant_name(i), plant))
-        model = None if controller_models is None else controller_models[i]
-        local = LocalFormation.from_scenario(scenario, i, manipulator=model)
-        controllers.append(builder.AddNamedSystem(controller_name(i), make_controller(local)))
+        controllers.append(builder.AddNamedSystem(controller_name(i), make_controller(locals_[i])))
     lyapunov = builder.AddNamedSystem("lyapunov", LyapunovFunction(scenario))
     # What the neighbours of j read: j's plant directly, or j's camera.
     seen = [plant.GetOutputPort("camera_measurement") for plant in plants]

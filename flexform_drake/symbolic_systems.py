@@ -9,6 +9,15 @@ that exports the same named ports as its reference twin, so the formation diagra
 one ``manipulator_i`` and one ``controller_i`` per arm, wired along the graph edges. (The Lyapunov
 function stays a Python system in both paths: it is evaluated only when the monitor asks.)
 
+Shared expressions: every arm stands somewhere else, but in a large team most arms have the
+same kind, links and β, and most controllers the same neighbour kinds, edge signs, targets and
+gains. So the bases are variables, not constants: the plant adds its base to an arm-relative
+camera measurement, and each controller reads the bases it needs from a ConstantVectorSource
+``constants``. Arms and controllers of the same shape then share one set of expression trees
+(Drake's expressions are immutable and reference counted; ``plant_expressions`` and
+``controller_expressions`` are cached per shape), so a team of 256 evaluates a few shapes' trees
+instead of 512 private copies that no longer fit in the processor's cache (issue 5).
+
 Why the wrappers: Drake 1.51 aborts when a *stateless* SymbolicVectorSystem sits in a continuous
 diagram (``DoCalcTimeDerivatives``: 'dynamics_.size() > 0'), and a SymbolicVectorSystem has one
 unnamed port each way. So each controller carries one meaningful state, the energy W_i its damping
@@ -17,18 +26,55 @@ removed, and a Multiplexer / Demultiplexer give the named ports.
 
 from __future__ import annotations
 
+import collections
+import dataclasses
 import functools
 
 import numpy as np
-from pydrake.symbolic import MakeVectorVariable
+from pydrake.symbolic import MakeVectorVariable, Variables
 from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import Demultiplexer, Multiplexer, SymbolicVectorSystem
+from pydrake.systems.primitives import ConstantVectorSource, Demultiplexer, Multiplexer, SymbolicVectorSystem
 
 from flexform_drake import kinematics
 from flexform_drake.controller import LocalFormation, control_torque, dissipation_rate, neighbour_port_name
 from flexform_drake.dynamics import JointFriction, acceleration
-from flexform_drake.parameters import Manipulator
+from flexform_drake.formation import Method
+from flexform_drake.parameters import Kind, LinkParameters, Manipulator
 from flexform_drake.plant import full_torque
+
+# Distinct expression sets kept alive for reuse (a team has a handful of arm and controller shapes).
+CACHE_SIZE = 256
+
+
+@dataclasses.dataclass(frozen=True)
+class ArmShape:
+    """What fixes the form of an arm's expressions: everything of a Manipulator but its base and q(0)."""
+
+    kind: Kind
+    beta: float
+    params: LinkParameters
+
+    @classmethod
+    def of(cls, manipulator: Manipulator) -> "ArmShape":
+        return cls(manipulator.kind, manipulator.beta, manipulator.params)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class _PlacedArm:
+    """An ArmShape at a (symbolic) base: the attributes the kinematics functions read of a Manipulator."""
+
+    kind: Kind
+    base: np.ndarray
+    beta: float
+    params: LinkParameters
+
+    @classmethod
+    def at(cls, shape: ArmShape, base) -> "_PlacedArm":
+        return cls(shape.kind, base, shape.beta, shape.params)
+
+    @property
+    def active_joints(self) -> tuple[int, ...]:
+        return self.kind.active_joints
 
 
 def _quiet_numpy(build):
@@ -41,6 +87,60 @@ def _quiet_numpy(build):
             return build(*args, **kwargs)
 
     return wrapped
+
+
+@functools.lru_cache(maxsize=CACHE_SIZE)
+@_quiet_numpy
+def plant_expressions(shape: ArmShape, friction: JointFriction | None):
+    """(x, u, [q̇, q̈] of eq. (5), [x, camera measurement relative to the base]) for one arm shape."""
+    x = MakeVectorVariable(4, "x")
+    u = MakeVectorVariable(len(shape.kind.active_joints), "u")
+    q, v = x[:2], x[2:]
+    arm = _PlacedArm.at(shape, np.zeros(2))
+    vdot = acceleration(shape.params, q, v, full_torque(arm, u), friction)
+    return x, u, np.concatenate([v, vdot]), np.concatenate([x, kinematics.camera_measurement(arm, q)])
+
+
+@functools.lru_cache(maxsize=CACHE_SIZE)
+@_quiet_numpy
+def controller_expressions(method: Method, own: ArmShape, neighbours: tuple[ArmShape, ...],
+                           edges: tuple[tuple[int, int], ...], targets: tuple[tuple[float, ...], ...],
+                           k_s: tuple[float, ...], k_d: float, bases: tuple[tuple[float, float], ...] | None = None):
+    """(y, c, W, torque of eq. (27), k_D |q̇^a|², which) for one controller shape.
+
+    ``neighbours``: the shape of each neighbour, in port order; ``edges``: (neighbour slot, sign
+    b_ik) per incident edge, with its ``targets`` f_k(z*_k) and ``k_s``. Inputs y = [own state,
+    measurement of each neighbour]. ``bases`` (own, then each neighbour's) are constants if given;
+    if None they are the variables c, and ``which`` lists whose base (0 own, 1 + s neighbour slot
+    s) each pair of c is: only those the law reads (a fully actuated neighbour's x̂ is its
+    measured x_end, which needs no base).
+    """
+    n = len(neighbours)
+    y = MakeVectorVariable(4 + 4 * n, "y")
+    base = MakeVectorVariable(2 + 2 * n, "base").reshape(n + 1, 2) if bases is None else np.array(bases)
+    local = LocalFormation(index=0, manipulator=_PlacedArm.at(own, base[0]),
+                           neighbours=tuple((s, _PlacedArm.at(shape, base[1 + s])) for s, shape in enumerate(neighbours)),
+                           edges=tuple((k, s, sign) for k, (s, sign) in enumerate(edges)), method=method,
+                           targets=np.array(targets), k_s=np.array(k_s), k_d=k_d)
+    torque = control_torque(local, y[:4], {s: y[4 + 4 * s:8 + 4 * s] for s in range(n)})
+    which = ()
+    if bases is None:
+        used = Variables()
+        for expression in torque:
+            used.insert(expression.GetVariables())
+        which = tuple(a for a in range(n + 1) if used.include(base[a, 0]) or used.include(base[a, 1]))
+    c = np.concatenate([base[a] for a in which]) if which else np.zeros(0, dtype=object)
+    w = MakeVectorVariable(1, "W")
+    return y, c, w, torque, dissipation_rate(local, y[:4]), which
+
+
+def controller_shape(local: LocalFormation) -> tuple:
+    """The arguments of ``controller_expressions`` for ``local``, all but the bases."""
+    slot = {j: s for s, (j, _) in enumerate(local.neighbours)}
+    return (local.method, ArmShape.of(local.manipulator), tuple(ArmShape.of(m) for _, m in local.neighbours),
+            tuple((slot[j], sign) for _, j, sign in local.edges),
+            tuple(tuple(float(v) for v in np.atleast_1d(t)) for t in local.targets),
+            tuple(float(v) for v in local.k_s), float(local.k_d))
 
 
 class SymbolicManipulator(Diagram):
@@ -58,14 +158,11 @@ class SymbolicManipulator(Diagram):
         Diagram.__init__(self)
         self.manipulator = manipulator
         self.friction = friction
-        x = MakeVectorVariable(4, "x")
-        u = MakeVectorVariable(manipulator.num_active, "u")
-        q, v = x[:2], x[2:]
-        vdot = acceleration(manipulator.params, q, v, full_torque(manipulator, u), friction)  # eq. (5)
-        output = np.concatenate([x, kinematics.camera_measurement(manipulator, q)])
+        x, u, dynamics, relative = plant_expressions(ArmShape.of(manipulator), friction)
+        output = np.concatenate([relative[:4], relative[4:] + np.tile(manipulator.base, 2)])
         builder = DiagramBuilder()
         dynamics = builder.AddNamedSystem("dynamics", SymbolicVectorSystem(
-            state=x, input=u, dynamics=np.concatenate([v, vdot]), output=output))
+            state=x, input=u, dynamics=dynamics, output=output))
         split = builder.AddNamedSystem("split", Demultiplexer([4, 4]))
         camera = builder.AddNamedSystem("camera", Demultiplexer([2, 2]))
         builder.Connect(dynamics.get_output_port(), split.get_input_port())
@@ -90,24 +187,30 @@ class SymbolicController(Diagram):
 
     Same ports: inputs ``state`` (4) and ``neighbour_<j>`` (4, m) per neighbour; outputs
     ``actuation`` (active joints, N m) and ``dissipated_energy`` (1, J). Inside: a Multiplexer
-    gathering the inputs and a SymbolicVectorSystem ``law`` computing eq. (27), with the gains
-    as constants; its state is the dissipated energy W_i, as in the reference controller.
+    ``inputs`` gathering the inputs and the ConstantVectorSource ``constants`` (the bases the law
+    reads, see ``controller_expressions``), and a SymbolicVectorSystem ``law`` computing eq. (27)
+    with the targets and gains as constants; its state is the dissipated energy W_i, as in the
+    reference controller. ``shared``: take the law's expressions from the cache, with the bases as
+    variables fed by ``constants``; otherwise the bases are constants too (cheaper to evaluate by
+    one leaf and a few variables, so it is the choice for a controller of a shape seen once).
     """
 
-    @_quiet_numpy
-    def __init__(self, local: LocalFormation):
+    def __init__(self, local: LocalFormation, shared: bool = False):
         Diagram.__init__(self)
         self.local = local
+        arms = [local.manipulator] + [m for _, m in local.neighbours]
+        constant_bases = None if shared else tuple(tuple(float(v) for v in m.base) for m in arms)
+        y, c, w, torque, rate, bases = controller_expressions(*controller_shape(local), constant_bases)
         neighbours = [j for j, _ in local.neighbours]
-        y = MakeVectorVariable(4 + 4 * len(neighbours), "y")
-        measurements = {j: y[4 + 4 * slot: 8 + 4 * slot] for slot, j in enumerate(neighbours)}
-        w = MakeVectorVariable(1, "W")
-        torque = control_torque(local, y[:4], measurements)
         builder = DiagramBuilder()
-        mux = builder.AddNamedSystem("inputs", Multiplexer([4] * (1 + len(neighbours))))
+        mux = builder.AddNamedSystem("inputs", Multiplexer([4] * (1 + len(neighbours)) + [len(c)] * bool(bases)))
         law = builder.AddNamedSystem("law", SymbolicVectorSystem(
-            state=w, input=y, dynamics=[dissipation_rate(local, y[:4])], output=np.concatenate([torque, w])))
+            state=w, input=np.concatenate([y, c]), dynamics=[rate], output=np.concatenate([torque, w])))
         split = builder.AddNamedSystem("split", Demultiplexer([len(torque), 1]))
+        if bases:
+            constants = builder.AddNamedSystem("constants", ConstantVectorSource(
+                np.concatenate([arms[a].base for a in bases])))
+            builder.Connect(constants.get_output_port(), mux.get_input_port(1 + len(neighbours)))
         builder.Connect(mux.get_output_port(0), law.get_input_port())
         builder.Connect(law.get_output_port(), split.get_input_port())
         builder.ExportInput(mux.get_input_port(0), "state")
@@ -116,3 +219,9 @@ class SymbolicController(Diagram):
         builder.ExportOutput(split.get_output_port(0), "actuation")
         builder.ExportOutput(split.get_output_port(1), "dissipated_energy")
         builder.BuildInto(self)
+
+
+def controller_factory(locals_: list[LocalFormation]):
+    """A SymbolicController factory for a team: shared expressions for the shapes seen more than once."""
+    counts = collections.Counter(controller_shape(local) for local in locals_)
+    return lambda local: SymbolicController(local, shared=counts[controller_shape(local)] > 1)

@@ -10,11 +10,16 @@ weights differently, so the two take different step sequences (measured: RK5 at 
 841 steps in 5 s).
 """
 
+import collections
+
 import numpy as np
 import pytest
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 
 from flexform_drake.diagram import build_formation_diagram
+from flexform_drake.controller import LocalFormation
+from flexform_drake.symbolic_systems import controller_expressions, controller_shape, plant_expressions
+from flexform_drake.teams import triangulated_strip
 
 FIXED_STEP = 2e-3  # s, runge_kutta2 (fixed step in Drake)
 
@@ -104,3 +109,27 @@ def test_both_implementations_have_the_same_diagram_shape(case2):
         return systems, wires
 
     assert shape("python") == shape("symbolic")
+
+
+def test_arms_of_one_shape_share_expressions_and_still_agree(rng):
+    """A strip's arms stand at different bases but share their expression trees (issue 5); the
+    derivatives stay those of the reference systems."""
+    scenario = triangulated_strip(24, num_underactuated=2)
+    counts = collections.Counter(controller_shape(LocalFormation.from_scenario(scenario, i))
+                                 for i in range(scenario.num_manipulators))
+    repeated = [shape for shape, count in counts.items() if count > 1]
+    # The middle arms (away from the ends and from the underactuated arms) look alike.
+    assert sum(counts[shape] for shape in repeated) >= scenario.num_manipulators / 3
+    plant_expressions.cache_clear()
+    controller_expressions.cache_clear()
+    symbolic = build_formation_diagram(scenario, implementation="symbolic", log=False)
+    assert plant_expressions.cache_info().currsize == 3  # fa, AP, PA
+    # One entry per shape: the repeated ones shared, the others each with its bases as constants.
+    assert controller_expressions.cache_info().currsize == len(counts)
+    python = build_formation_diagram(scenario, implementation="python", log=False)
+    for _ in range(3):
+        states = _random_states(scenario, rng)
+        xdot_py, wdot_py = _closed_loop_derivatives(python, states)
+        xdot_sym, wdot_sym = _closed_loop_derivatives(symbolic, states)
+        np.testing.assert_allclose(xdot_sym, xdot_py, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(wdot_sym, wdot_py, rtol=1e-12, atol=1e-14)
