@@ -118,8 +118,8 @@ def controller_expressions(method: Method, own: ArmShape, neighbours: tuple[ArmS
     n = len(neighbours)
     y = MakeVectorVariable(4 + 4 * n, "y")
     base = MakeVectorVariable(2 + 2 * n, "base").reshape(n + 1, 2) if bases is None else np.array(bases)
-    local = LocalFormation(index=0, manipulator=_PlacedArm.at(own, base[0]),
-                           neighbours=tuple((s, _PlacedArm.at(shape, base[1 + s])) for s, shape in enumerate(neighbours)),
+    placed = tuple((s, _PlacedArm.at(shape, base[1 + s])) for s, shape in enumerate(neighbours))
+    local = LocalFormation(index=0, manipulator=_PlacedArm.at(own, base[0]), neighbours=placed,
                            edges=tuple((k, s, sign) for k, (s, sign) in enumerate(edges)), method=method,
                            targets=np.array(targets), k_s=np.array(k_s), k_d=k_d)
     torque = control_torque(local, y[:4], {s: y[4 + 4 * s:8 + 4 * s] for s in range(n)})

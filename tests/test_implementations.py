@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 
-from flexform_drake.diagram import build_formation_diagram
 from flexform_drake.controller import LocalFormation
+from flexform_drake.diagram import build_formation_diagram
 from flexform_drake.symbolic_systems import controller_expressions, controller_shape, plant_expressions
 from flexform_drake.teams import triangulated_strip
 
@@ -38,6 +38,15 @@ def _closed_loop_derivatives(handles, states):
     wdot = np.array([c.EvalTimeDerivatives(c.GetMyContextFromRoot(root)).CopyToVector()[0]
                      for c in handles.controllers])
     return xdot, wdot
+
+
+def _assert_derivatives_agree(python, symbolic, rng, samples=4):
+    for _ in range(samples):
+        states = _random_states(python.scenario, rng)
+        xdot_py, wdot_py = _closed_loop_derivatives(python, states)
+        xdot_sym, wdot_sym = _closed_loop_derivatives(symbolic, states)
+        np.testing.assert_allclose(xdot_sym, xdot_py, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(wdot_sym, wdot_py, rtol=1e-12, atol=1e-14)
 
 
 def _fixed_step_run(scenario, implementation, duration):
@@ -62,12 +71,7 @@ def scenario(request, case2, random_scenario):
 def test_closed_loop_derivatives_agree(scenario, rng):
     python = build_formation_diagram(scenario, implementation="python", log=False)
     symbolic = build_formation_diagram(scenario, implementation="symbolic", log=False)
-    for _ in range(5):
-        states = _random_states(scenario, rng)
-        xdot_py, wdot_py = _closed_loop_derivatives(python, states)
-        xdot_sym, wdot_sym = _closed_loop_derivatives(symbolic, states)
-        np.testing.assert_allclose(xdot_sym, xdot_py, rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(wdot_sym, wdot_py, rtol=1e-12, atol=1e-14)
+    _assert_derivatives_agree(python, symbolic, rng)
 
 
 def test_random_team_is_mixed(random_scenario):
@@ -127,9 +131,4 @@ def test_arms_of_one_shape_share_expressions_and_still_agree(rng):
     # One entry per shape: the repeated ones shared, the others each with its bases as constants.
     assert controller_expressions.cache_info().currsize == len(counts)
     python = build_formation_diagram(scenario, implementation="python", log=False)
-    for _ in range(3):
-        states = _random_states(scenario, rng)
-        xdot_py, wdot_py = _closed_loop_derivatives(python, states)
-        xdot_sym, wdot_sym = _closed_loop_derivatives(symbolic, states)
-        np.testing.assert_allclose(xdot_sym, xdot_py, rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(wdot_sym, wdot_py, rtol=1e-12, atol=1e-14)
+    _assert_derivatives_agree(python, symbolic, rng)
