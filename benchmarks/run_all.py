@@ -17,6 +17,7 @@ HERE = Path(__file__).resolve().parent
 BENCHMARKS = {
     "simulate": ["bench_simulate.py"],  # issue 5, targets 1 and 3
     "scaling": ["bench_scaling.py"],  # issue 5, target 2
+    "nesting": ["bench_nesting.py"],  # issue 5, target 2: where the growth comes from
     "reachable": ["bench_reachable.py"],  # issue 3
     "sweep": ["bench_sweep.py"],  # issue 6
 }
