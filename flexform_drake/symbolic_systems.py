@@ -200,16 +200,17 @@ class SymbolicController(Diagram):
         self.local = local
         arms = [local.manipulator] + [m for _, m in local.neighbours]
         constant_bases = None if shared else tuple(tuple(float(v) for v in m.base) for m in arms)
-        y, c, w, torque, rate, bases = controller_expressions(*controller_shape(local), constant_bases)
+        y, c, w, torque, rate, which = controller_expressions(*controller_shape(local), constant_bases)
         neighbours = [j for j, _ in local.neighbours]
         builder = DiagramBuilder()
-        mux = builder.AddNamedSystem("inputs", Multiplexer([4] * (1 + len(neighbours)) + [len(c)] * bool(bases)))
+        sizes = [4] * (1 + len(neighbours)) + ([len(c)] if which else [])
+        mux = builder.AddNamedSystem("inputs", Multiplexer(sizes))
         law = builder.AddNamedSystem("law", SymbolicVectorSystem(
             state=w, input=np.concatenate([y, c]), dynamics=[rate], output=np.concatenate([torque, w])))
         split = builder.AddNamedSystem("split", Demultiplexer([len(torque), 1]))
-        if bases:
+        if which:
             constants = builder.AddNamedSystem("constants", ConstantVectorSource(
-                np.concatenate([arms[a].base for a in bases])))
+                np.concatenate([arms[a].base for a in which])))
             builder.Connect(constants.get_output_port(), mux.get_input_port(1 + len(neighbours)))
         builder.Connect(mux.get_output_port(0), law.get_input_port())
         builder.Connect(law.get_output_port(), split.get_input_port())

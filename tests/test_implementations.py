@@ -115,10 +115,11 @@ def test_both_implementations_have_the_same_diagram_shape(case2):
     assert shape("python") == shape("symbolic")
 
 
-def test_arms_of_one_shape_share_expressions_and_still_agree(rng):
+@pytest.mark.parametrize("method", ["distance", "displacement"])
+def test_arms_of_one_shape_share_expressions_and_still_agree(rng, method):
     """A strip's arms stand at different bases but share their expression trees (issue 5); the
     derivatives stay those of the reference systems."""
-    scenario = triangulated_strip(24, num_underactuated=2)
+    scenario = triangulated_strip(24, num_underactuated=2, method=method)
     counts = collections.Counter(controller_shape(LocalFormation.from_scenario(scenario, i))
                                  for i in range(scenario.num_manipulators))
     repeated = [shape for shape, count in counts.items() if count > 1]
