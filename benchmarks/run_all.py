@@ -1,6 +1,6 @@
 """Runs every benchmark in turn (`make bench`); each writes its tables under benchmarks/results/.
 
-    .venv/bin/python benchmarks/run_all.py            # all of them (about 15 minutes on 2 cores)
+    .venv/bin/python benchmarks/run_all.py            # all of them (about 17 minutes on 2 cores)
     .venv/bin/python benchmarks/run_all.py simulate   # only the named ones
 
 The machine is shared and noisy: each benchmark interleaves the runs it compares and reports
