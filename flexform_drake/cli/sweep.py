@@ -91,18 +91,14 @@ def _figures(output: Path, *, noise: bool, roa: bool) -> list[str]:
 
     table = sweep.read_table(output)
     written = []
-    if noise:
-        ax = sweep.plot_noise_scaling(table)
-        path = output.with_name(f"{output.stem}_noise.png")
-        ax.figure.savefig(path, dpi=120, bbox_inches="tight")
-        plt.close(ax.figure)
-        written.append(str(path))
-    if roa:
-        ax = stability.plot_region_of_attraction(table)
-        path = output.with_name(f"{output.stem}_roa.png")
-        ax.figure.savefig(path, dpi=120, bbox_inches="tight")
-        plt.close(ax.figure)
-        written.append(str(path))
+    for wanted, plot, suffix in ((noise, sweep.plot_noise_scaling, "noise"),
+                                 (roa, stability.plot_region_of_attraction, "roa")):
+        if wanted:
+            ax = plot(table)
+            path = output.with_name(f"{output.stem}_{suffix}.png")
+            ax.figure.savefig(path, dpi=120, bbox_inches="tight")
+            plt.close(ax.figure)
+            written.append(str(path))
     return written
 
 
