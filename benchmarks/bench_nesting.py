@@ -37,8 +37,8 @@ def flat_diagram(scenario):
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantVectorSource, Demultiplexer, Multiplexer, SymbolicVectorSystem
 
-    from flexform_drake.controller import LocalFormation
-    from flexform_drake.symbolic_systems import ArmShape, controller_expressions, controller_shape, plant_expressions
+    from flexform_drake.systems.controller import LocalFormation
+    from flexform_drake.systems.symbolic import ArmShape, controller_expressions, controller_shape, plant_expressions
 
     builder = DiagramBuilder()
     state, camera, actuation = [], [], []
@@ -91,8 +91,8 @@ def drake_ring(n: int):
 
 
 def child(n: int, layout: str) -> dict:
-    from flexform_drake.diagram import build_formation_diagram
-    from flexform_drake.teams import triangulated_strip
+    from flexform_drake.scenario.teams import triangulated_strip
+    from flexform_drake.sim.diagram import build_formation_diagram
 
     if layout == "drake":
         diagram = drake_ring(n)

@@ -28,8 +28,8 @@ import time
 import numpy as np
 from pydrake.solvers import MathematicalProgram
 
-from flexform_drake import reachable
-from flexform_drake.scenario import paper_case
+from flexform_drake.analysis import reachable
+from flexform_drake.scenario.paper import paper_case
 
 RESIDUAL_TOL = reachable.RESIDUAL_TOL
 DEDUP_TOL = reachable.DEDUP_TOL

@@ -1,6 +1,6 @@
 """Issue 5, target 2: cost per simulated second per manipulator for teams of N = 4 ... 256.
 
-Teams are rigid triangulated strips (``flexform_drake.teams.triangulated_strip``): a mixed
+Teams are rigid triangulated strips (``flexform_drake.scenario.teams.triangulated_strip``): a mixed
 team with 3 underactuated arms for the distance method and 2 for the displacement method,
 10 s simulated with the default ``simulate`` path (monitor on). Each run is a fresh
 subprocess, so its peak memory (ru_maxrss) and diagram build time are its own. The scipy
@@ -36,9 +36,9 @@ UNDERACTUATED = {"distance": 3, "displacement": 2}
 
 def child(method: str, n: int, which: str, seed: int) -> dict:
     """Runs one measurement in this process and returns its figures."""
-    from flexform_drake.diagram import build_formation_diagram
-    from flexform_drake.simulation import simulate
-    from flexform_drake.teams import triangulated_strip
+    from flexform_drake.scenario.teams import triangulated_strip
+    from flexform_drake.sim.diagram import build_formation_diagram
+    from flexform_drake.sim.simulation import simulate
 
     scenario = triangulated_strip(n, num_underactuated=UNDERACTUATED[method], method=method, duration=DURATION,
                                   seed=seed)

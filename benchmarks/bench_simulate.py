@@ -22,8 +22,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import scipy_peer  # noqa: E402
 
-from flexform_drake.scenario import paper_case  # noqa: E402
-from flexform_drake.simulation import simulate  # noqa: E402
+from flexform_drake.scenario.paper import paper_case  # noqa: E402
+from flexform_drake.sim.simulation import simulate  # noqa: E402
 
 TARGET_ERROR = 1e-9
 PEER_TOLERANCES = [(1e-4, 1e-7), (1e-5, 1e-8), (1e-6, 1e-9), (1e-7, 1e-10), (1e-8, 1e-11)]

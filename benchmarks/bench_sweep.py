@@ -28,15 +28,15 @@ import tempfile
 import time
 from pathlib import Path
 
-from flexform_drake import sweep
-from flexform_drake.scenario import paper_case
+from flexform_drake.scenario.paper import paper_case
+from flexform_drake.sweep import runner as sweep
 
 TARGET = 1.7
 
 
 def _warm_up():
-    from flexform_drake.scenario import paper_case
-    from flexform_drake.simulation import simulate
+    from flexform_drake.scenario.paper import paper_case
+    from flexform_drake.sim.simulation import simulate
 
     simulate(paper_case(2, duration=1.0))
     return os.getpid()

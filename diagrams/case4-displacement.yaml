@@ -1,4 +1,4 @@
-# Paper Section 4, case4-displacement (generated from flexform_drake.scenario.paper_case;
+# Paper Section 4, case4-displacement (generated from flexform_drake.scenario.paper.paper_case;
 # regenerate with `python diagrams/regenerate.py`). Schema: docs/scenarios.md
 name: case4-displacement
 method: displacement

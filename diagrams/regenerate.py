@@ -3,7 +3,7 @@
     python diagrams/regenerate.py
 
 writes case1..case4.yaml and case1-displacement..case4-displacement.yaml from
-``flexform_drake.scenario.paper_case`` (via ``save_scenario``), then <name>.dot (and <name>.svg
+``flexform_drake.scenario.paper.paper_case`` (via ``save_scenario``), then <name>.dot (and <name>.svg
 when Graphviz's ``dot`` is installed) from each YAML as loaded, at ``--max-depth 1``, i.e. what
 ``flexform diagram diagrams/<name>.yaml --out diagrams/<name>.dot`` writes.
 tests/test_graphviz.py fails when a committed .dot differs from what the code builds now.
@@ -11,8 +11,8 @@ tests/test_graphviz.py fails when a committed .dot differs from what the code bu
 
 from pathlib import Path
 
-from flexform_drake.graphviz import write_paper_diagrams
-from flexform_drake.scenario_file import write_paper_scenarios
+from flexform_drake.scenario.files import write_paper_scenarios
+from flexform_drake.viz.graphviz import write_paper_diagrams
 
 HERE = Path(__file__).resolve().parent
 

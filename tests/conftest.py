@@ -7,8 +7,8 @@ os.environ.setdefault("MPLBACKEND", "Agg")  # before anything imports matplotlib
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from flexform_drake.parameters import Kind, LinkParameters, Manipulator  # noqa: E402
-from flexform_drake.scenario import paper_case  # noqa: E402
+from flexform_drake.model.parameters import Kind, LinkParameters, Manipulator  # noqa: E402
+from flexform_drake.scenario.paper import paper_case  # noqa: E402
 
 KINDS = (Kind.FULLY_ACTUATED, Kind.AP, Kind.PA)
 
@@ -53,7 +53,7 @@ def case3():
 
 def henneberg_graph(num_nodes, rng):
     """A generically minimally rigid graph: a triangle, then each node joined to two earlier ones."""
-    from flexform_drake.graph import FormationGraph
+    from flexform_drake.model.graph import FormationGraph
 
     edges = [(0, 1), (1, 2), (2, 0)]
     for k in range(3, num_nodes):
@@ -65,7 +65,7 @@ def henneberg_graph(num_nodes, rng):
 @pytest.fixture
 def random_scenario(rng, random_manipulator):
     """A factory: a random mixed team (random kinds, arms, bases, beta, q0, v0) on a rigid graph."""
-    from flexform_drake.scenario import Scenario
+    from flexform_drake.scenario.scenario import Scenario
 
     def make(num_nodes=6, method="distance", kinds=None):
         kinds = kinds or [KINDS[k] for k in rng.integers(0, 3, num_nodes)]

@@ -10,9 +10,10 @@ import pytest
 from pydrake.common.eigen_geometry import Quaternion
 from pydrake.math import RigidTransform, RotationMatrix
 
-from flexform_drake import animation, kinematics
-from flexform_drake.scenario import paper_case
-from flexform_drake.simulation import simulate
+from flexform_drake.model import kinematics
+from flexform_drake.scenario.paper import paper_case
+from flexform_drake.sim.simulation import simulate
+from flexform_drake.viz import animation
 
 FRAMES = 120
 

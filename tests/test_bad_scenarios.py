@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from flexform_drake.cli import main
-from flexform_drake.scenario_file import load_scenario
+from flexform_drake.scenario.files import load_scenario
 
 GOOD = """\
 name: good

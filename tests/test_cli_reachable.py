@@ -5,8 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from flexform_drake import cli, reachable
-from flexform_drake.scenario import paper_case
+from flexform_drake import cli
+from flexform_drake.analysis import reachable
+from flexform_drake.scenario.paper import paper_case
 
 
 def _run(capsys, *argv):

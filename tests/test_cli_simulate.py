@@ -12,12 +12,13 @@ import msgpack
 import numpy as np
 import pytest
 
-from flexform_drake import kinematics, simulation
 from flexform_drake.cli import main
 from flexform_drake.cli import simulate as cli_simulate
-from flexform_drake.controller import FormationController
-from flexform_drake.lyapunov import lyapunov_value
-from flexform_drake.scenario import paper_case
+from flexform_drake.model import kinematics
+from flexform_drake.scenario.paper import paper_case
+from flexform_drake.sim import simulation
+from flexform_drake.systems.controller import FormationController
+from flexform_drake.systems.lyapunov import lyapunov_value
 
 FLEXFORM = Path(sys.executable).with_name("flexform")
 REQUIRED = ("final_q", "final_x_end", "max_formation_error", "U_initial", "U_final", "max_U_rise", "monitor",

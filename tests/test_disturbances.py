@@ -11,17 +11,19 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput, Sine
 
-from flexform_drake import disturbances as dist
-from flexform_drake import kinematics, stability
-from flexform_drake.controller import control_torque
-from flexform_drake.diagram import build_formation_diagram
-from flexform_drake.disturbances import Camera, Disturbances
-from flexform_drake.dynamics import JointFriction, acceleration, coriolis_matrix, friction_torque, mass_matrix
-from flexform_drake.lyapunov import lyapunov_value
-from flexform_drake.plant import FlexibleJointManipulator, full_torque
-from flexform_drake.scenario import paper_case
-from flexform_drake.simulation import simulate
-from flexform_drake.symbolic_systems import SymbolicManipulator
+from flexform_drake.analysis import stability
+from flexform_drake.cli import disturbance_flags
+from flexform_drake.model import kinematics
+from flexform_drake.model.dynamics import JointFriction, acceleration, coriolis_matrix, friction_torque, mass_matrix
+from flexform_drake.scenario.disturbances import Disturbances
+from flexform_drake.scenario.paper import paper_case
+from flexform_drake.sim.diagram import build_formation_diagram
+from flexform_drake.sim.simulation import simulate
+from flexform_drake.systems.camera import Camera
+from flexform_drake.systems.controller import control_torque
+from flexform_drake.systems.lyapunov import lyapunov_value
+from flexform_drake.systems.plant import FlexibleJointManipulator, full_torque
+from flexform_drake.systems.symbolic import SymbolicManipulator
 
 
 def _system_names(handles):
@@ -297,7 +299,7 @@ def test_saturation_clips_the_torque_the_plant_receives(case2):
 
 
 def test_final_error_grows_in_proportion_to_camera_noise(case2_at_rest):
-    from flexform_drake import sweep
+    from flexform_drake.sweep import runner as sweep
 
     table = sweep.noise_scaling(case2_at_rest, [1e-4, 1e-3, 1e-2], seeds=[0], duration=5.0)
     tail = table["tail_formation_error"].to_numpy()
@@ -311,7 +313,7 @@ def test_final_error_grows_in_proportion_to_camera_noise(case2_at_rest):
 def test_noise_scaling_plot_draws_every_level(case2_at_rest):
     import pandas as pd
 
-    from flexform_drake import sweep
+    from flexform_drake.sweep import runner as sweep
 
     table = pd.DataFrame({"camera_noise": [1e-4, 1e-4, 1e-3, 1e-3, 0.0],
                           "tail_formation_error": [1e-4, 2e-4, 1e-3, 2e-3, 1e-9]})
@@ -373,15 +375,15 @@ def test_scenario_disturbances_are_what_the_diagram_builds(case2):
 
 def test_command_line_flags_override_field_by_field():
     parser = argparse.ArgumentParser()
-    dist.add_disturbance_arguments(parser)
+    disturbance_flags.add_disturbance_arguments(parser)
     base = Disturbances(viscous_friction=0.01, camera_rate=30.0)
     args = parser.parse_args(["--camera-noise", "0.002", "--noise-seed", "9", "--camera-delay", "0.1"])
-    d = dist.disturbances_from_args(args, base)
+    d = disturbance_flags.disturbances_from_args(args, base)
     assert d == Disturbances(viscous_friction=0.01, camera_rate=30.0, camera_noise=0.002, noise_seed=9,
                              camera_delay=0.1)
-    assert dist.disturbances_from_args(parser.parse_args([]), base) is base
+    assert disturbance_flags.disturbances_from_args(parser.parse_args([]), base) is base
     with pytest.raises(ValueError, match="^--torque-limit: must be positive"):
-        dist.disturbances_from_args(parser.parse_args(["--torque-limit", "-1"]))
+        disturbance_flags.disturbances_from_args(parser.parse_args(["--torque-limit", "-1"]))
 
 
 def test_simulate_command_takes_the_disturbance_flags(capsys):

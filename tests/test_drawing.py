@@ -8,10 +8,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from flexform_drake import drawing, kinematics  # noqa: E402
+from flexform_drake.model import kinematics  # noqa: E402
 from flexform_drake.cli import main  # noqa: E402
-from flexform_drake.scenario import paper_case  # noqa: E402
-from flexform_drake.simulation import simulate  # noqa: E402
+from flexform_drake.scenario.paper import paper_case  # noqa: E402
+from flexform_drake.sim.simulation import simulate  # noqa: E402
+from flexform_drake.viz import drawing
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

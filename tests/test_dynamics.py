@@ -12,10 +12,10 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import FixedOffsetFrame, RevoluteJoint, RevoluteSpring, RotationalInertia, SpatialInertia
 
-from flexform_drake import dynamics, kinematics
-from flexform_drake.parameters import Kind, LinkParameters, Manipulator
-from flexform_drake.plant import FlexibleJointManipulator
-from flexform_drake.symbolic_systems import SymbolicManipulator
+from flexform_drake.model import dynamics, kinematics
+from flexform_drake.model.parameters import Kind, LinkParameters, Manipulator
+from flexform_drake.systems.plant import FlexibleJointManipulator
+from flexform_drake.systems.symbolic import SymbolicManipulator
 
 SAMPLES = 25
 TOL = 1e-9

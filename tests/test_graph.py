@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from flexform_drake.graph import FormationGraph
-from flexform_drake.scenario import PAPER_INCIDENCE, PAPER_X_STAR
+from flexform_drake.model.graph import FormationGraph
+from flexform_drake.scenario.paper import PAPER_INCIDENCE, PAPER_X_STAR
 
 PAPER_B = np.array([[1, 0, 0, -1, 1],
                     [-1, 1, 0, 0, 0],

@@ -6,11 +6,11 @@ from pathlib import Path
 import pydot
 import pytest
 
-from flexform_drake import graphviz
 from flexform_drake.cli import main
-from flexform_drake.diagram import build_formation_diagram
-from flexform_drake.scenario import paper_case
-from flexform_drake.scenario_file import load_scenario, paper_scenarios
+from flexform_drake.scenario.files import load_scenario, paper_scenarios
+from flexform_drake.scenario.paper import paper_case
+from flexform_drake.sim.diagram import build_formation_diagram
+from flexform_drake.viz import graphviz
 
 DIAGRAMS = Path(__file__).resolve().parent.parent / "diagrams"
 HAVE_DOT = graphviz.dot_program() is not None

@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 
-from flexform_drake.controller import LocalFormation
-from flexform_drake.diagram import build_formation_diagram
-from flexform_drake.symbolic_systems import controller_expressions, controller_shape, plant_expressions
-from flexform_drake.teams import triangulated_strip
+from flexform_drake.scenario.teams import triangulated_strip
+from flexform_drake.sim.diagram import build_formation_diagram
+from flexform_drake.systems.controller import LocalFormation
+from flexform_drake.systems.symbolic import controller_expressions, controller_shape, plant_expressions
 
 FIXED_STEP = 2e-3  # s, runge_kutta2 (fixed step in Drake)
 

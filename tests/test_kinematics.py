@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 
-from flexform_drake import kinematics
-from flexform_drake.parameters import Kind, Manipulator
+from flexform_drake.model import kinematics
+from flexform_drake.model.parameters import Kind, Manipulator
 
 SAMPLES = 20
 

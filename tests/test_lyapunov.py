@@ -5,11 +5,17 @@ import pytest
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import LeafSystem
 
-from flexform_drake import kinematics
-from flexform_drake.controller import control_torque, dissipation_rate, neighbour_port_name
-from flexform_drake.diagram import build_formation_diagram
-from flexform_drake.lyapunov import LyapunovFunction, LyapunovMonitor, lyapunov_terms, lyapunov_value, state_port_name
-from flexform_drake.simulation import simulate
+from flexform_drake.model import kinematics
+from flexform_drake.sim.diagram import build_formation_diagram
+from flexform_drake.sim.simulation import simulate
+from flexform_drake.systems.controller import control_torque, dissipation_rate, neighbour_port_name
+from flexform_drake.systems.lyapunov import (
+    LyapunovFunction,
+    LyapunovMonitor,
+    lyapunov_terms,
+    lyapunov_value,
+    state_port_name,
+)
 
 
 def _random_states(scenario, rng):
@@ -41,7 +47,7 @@ def _U_by_hand(scenario, states):
 
 @pytest.mark.parametrize("method", ["distance", "displacement"])
 def test_lyapunov_value_is_eq_29(method, rng):
-    from flexform_drake.scenario import paper_case
+    from flexform_drake.scenario.paper import paper_case
 
     sc = paper_case(2, method=method)
     for _ in range(10):

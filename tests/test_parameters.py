@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from flexform_drake import parameters
-from flexform_drake.parameters import Kind, LinkParameters, Manipulator
+from flexform_drake.model import parameters
+from flexform_drake.model.parameters import Kind, LinkParameters, Manipulator
 
 FIELDS = ("m1", "m2", "I1", "I2", "L1", "L2", "l1", "l2", "K1", "K2")
 

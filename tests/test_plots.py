@@ -5,9 +5,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from flexform_drake import kinematics, plots
-from flexform_drake.scenario import paper_case
-from flexform_drake.simulation import simulate
+from flexform_drake.model import kinematics
+from flexform_drake.scenario.paper import paper_case
+from flexform_drake.sim.simulation import simulate
+from flexform_drake.viz import figures as plots
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 

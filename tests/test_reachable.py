@@ -5,10 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from flexform_drake import formation, kinematics, reachable
-from flexform_drake.parameters import Kind
-from flexform_drake.plant import FlexibleJointManipulator
-from flexform_drake.scenario import PAPER_X_STAR, paper_case
+from flexform_drake.analysis import reachable
+from flexform_drake.model import formation, kinematics
+from flexform_drake.model.parameters import Kind
+from flexform_drake.scenario.paper import PAPER_X_STAR, paper_case
+from flexform_drake.systems.plant import FlexibleJointManipulator
 
 # The paper's desired square, axis-aligned (manipulator i at the corner nearest its base). The
 # displacement tests pin it: for that method S_W depends on the orientation of x*.
@@ -65,7 +66,7 @@ def test_case3_distance_is_finite_and_each_solution_found_repeatedly(case3_resul
 
 
 def test_case3_simulation_ends_at_one_of_its_solutions(case3_result):
-    from flexform_drake.simulation import simulate
+    from flexform_drake.sim.simulation import simulate
 
     final = simulate(paper_case(3)).x_hat[-1]
     gaps = [np.max(np.abs(s.x_hat - final)) for s in case3_result.solutions]

@@ -5,10 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from flexform_drake.formation import Method
-from flexform_drake.graph import FormationGraph
-from flexform_drake.parameters import Kind, LinkParameters, Manipulator
-from flexform_drake.scenario import Scenario, paper_case, paper_cases
+from flexform_drake.model.formation import Method
+from flexform_drake.model.graph import FormationGraph
+from flexform_drake.model.parameters import Kind, LinkParameters, Manipulator
+from flexform_drake.scenario.paper import paper_case, paper_cases
+from flexform_drake.scenario.scenario import Scenario
 
 FA, AP, PA = Kind.FULLY_ACTUATED, Kind.AP, Kind.PA
 SQUARE = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]])

@@ -9,10 +9,9 @@ import pytest
 
 from flexform_drake.cli import main
 from flexform_drake.cli.common import resolve_scenario
-from flexform_drake.formation import Method
-from flexform_drake.parameters import LinkParameters
-from flexform_drake.scenario import Scenario, paper_case
-from flexform_drake.scenario_file import (
+from flexform_drake.model.formation import Method
+from flexform_drake.model.parameters import LinkParameters
+from flexform_drake.scenario.files import (
     dumps_scenario,
     load_scenario,
     loads_scenario,
@@ -21,7 +20,9 @@ from flexform_drake.scenario_file import (
     scenario_differences,
     scenario_to_dict,
 )
-from flexform_drake.simulation import simulate
+from flexform_drake.scenario.paper import paper_case
+from flexform_drake.scenario.scenario import Scenario
+from flexform_drake.sim.simulation import simulate
 
 DIAGRAMS = Path(__file__).resolve().parent.parent / "diagrams"
 PAPER_NAMES = sorted(paper_scenarios())
@@ -181,7 +182,7 @@ def test_cli_simulate_of_the_file_prints_what_the_case_name_prints(name, capsys)
 
 
 def test_disturbances_section_round_trips():
-    from flexform_drake.disturbances import Disturbances
+    from flexform_drake.scenario.disturbances import Disturbances
 
     scenario = paper_case(2, disturbances=Disturbances(viscous_friction=0.02, camera_noise=0.01, camera_rate=50.0,
                                                        noise_seed=3))

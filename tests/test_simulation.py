@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from scipy.optimize import least_squares
 
-from flexform_drake import formation, kinematics
-from flexform_drake.scenario import PAPER_X_STAR, paper_case
-from flexform_drake.simulation import simulate
+from flexform_drake.model import formation, kinematics
+from flexform_drake.scenario.paper import PAPER_X_STAR, paper_case
+from flexform_drake.sim.simulation import simulate
 
 CONVERGED = 1e-6
 

@@ -6,12 +6,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from flexform_drake import stability
+from flexform_drake.analysis import stability
 from flexform_drake.cli import main
-from flexform_drake.diagram import build_formation_diagram
-from flexform_drake.disturbances import Disturbances
-from flexform_drake.scenario import paper_case
-from flexform_drake.simulation import simulate
+from flexform_drake.scenario.disturbances import Disturbances
+from flexform_drake.scenario.paper import paper_case
+from flexform_drake.sim.diagram import build_formation_diagram
+from flexform_drake.sim.simulation import simulate
 
 
 @pytest.fixture(scope="module")

@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flexform_drake import sweep
 from flexform_drake.cli import main
-from flexform_drake.disturbances import Disturbances
-from flexform_drake.scenario import paper_case
+from flexform_drake.scenario.disturbances import Disturbances
+from flexform_drake.scenario.paper import paper_case
+from flexform_drake.sweep import runner as sweep
 
 FLEXFORM = [str(Path(sys.executable).with_name("flexform"))]
 
@@ -257,7 +257,7 @@ def test_sweep_on_a_local_cluster_of_two_workers(tmp_path):
     assert (table["simulated_time"] == 30.0).all() and (table["wall_seconds"] > 0).all()
     # k_D = 0.6 over-damps Case 2: its runs settle later than with k_D = 0.4, as the slowest eigenvalue
     # of the linearization at S_W predicts (a check of the sweep against an independent computation).
-    from flexform_drake import stability
+    from flexform_drake.analysis import stability
 
     slowest = {kd: stability.analyse(paper_case(2, k_d=kd)).max_real_nonzero for kd in (0.4, 0.6)}
     assert slowest[0.6] > slowest[0.4]
@@ -344,9 +344,9 @@ def cluster():
 @pytest.mark.slow
 def test_noise_sweep_on_an_existing_scheduler_writes_the_log_log_plot(tmp_path, cluster, capsys):
     """``--scheduler`` (the code path for a user's own cluster): a camera-noise sweep near S_W and its plot."""
-    from flexform_drake import stability
-    from flexform_drake.scenario_file import save_scenario
-    from flexform_drake.simulation import simulate
+    from flexform_drake.analysis import stability
+    from flexform_drake.scenario.files import save_scenario
+    from flexform_drake.sim.simulation import simulate
 
     sc = paper_case(2)
     eq = stability.polish_equilibrium(sc, simulate(sc).states[-1])

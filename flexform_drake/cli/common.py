@@ -6,7 +6,8 @@ import json
 import sys
 from pathlib import Path
 
-from flexform_drake.scenario import Scenario, paper_case, paper_cases
+from flexform_drake.scenario.paper import paper_case, paper_cases
+from flexform_drake.scenario.scenario import Scenario
 
 
 def add_scenario_argument(parser, help_extra: str = "") -> None:
@@ -21,7 +22,7 @@ def resolve_scenario(spec: str, method: str | None = None) -> Scenario:
         return paper_case(spec, method or "distance")
     path = Path(spec)
     if path.suffix.lower() in (".yaml", ".yml") or path.exists():
-        from flexform_drake.scenario_file import load_scenario
+        from flexform_drake.scenario.files import load_scenario
 
         scenario = load_scenario(path)
         if method is not None and method != scenario.method.value:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from flexform_drake.cli import CommandError
 from flexform_drake.cli.common import add_scenario_argument, resolve_scenario
-from flexform_drake.diagram import IMPLEMENTATIONS
+from flexform_drake.sim.diagram import IMPLEMENTATIONS
 
 
 def register(subparsers) -> None:
@@ -53,7 +53,7 @@ def _depth(text: str) -> int | None:
 
 
 def run_diagram(args) -> int:
-    from flexform_drake.graphviz import GraphvizNotFoundError, diagram_graphviz, write_graphviz
+    from flexform_drake.viz.graphviz import GraphvizNotFoundError, diagram_graphviz, write_graphviz
 
     scenario = resolve_scenario(args.scenario, args.method)
     fmt = args.format
@@ -77,7 +77,7 @@ def run_diagram(args) -> int:
 
 
 def run_draw(args) -> int:
-    from flexform_drake.drawing import save_formation_drawing
+    from flexform_drake.viz.drawing import save_formation_drawing
 
     scenario = resolve_scenario(args.scenario, args.method)
     suffix = Path(args.out).suffix.lower()
@@ -87,7 +87,7 @@ def run_draw(args) -> int:
         raise CommandError("--duration needs --simulate")
     result = None
     if args.simulate:
-        from flexform_drake.simulation import simulate
+        from flexform_drake.sim.simulation import simulate
 
         result = simulate(scenario, duration=args.duration)
     save_formation_drawing(scenario, args.out, result, show_reachable=args.reachable)

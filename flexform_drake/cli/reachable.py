@@ -8,10 +8,10 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from flexform_drake import reachable
+from flexform_drake.analysis import reachable
 from flexform_drake.cli import CommandError
 from flexform_drake.cli.common import print_json, resolve_scenario
-from flexform_drake.scenario import paper_case, paper_cases
+from flexform_drake.scenario.paper import paper_case, paper_cases
 
 FIGURE_2_NAME = "fig2_reachable.png"
 

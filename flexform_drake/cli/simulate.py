@@ -14,11 +14,11 @@ from pathlib import Path
 
 from flexform_drake.cli import CommandError
 from flexform_drake.cli.common import add_scenario_argument, print_json, resolve_scenario
-from flexform_drake.diagram import IMPLEMENTATIONS
+from flexform_drake.sim.diagram import IMPLEMENTATIONS
 
 
 def register(subparsers) -> None:
-    from flexform_drake.reachable import DEFAULT_FIND_STARTS
+    from flexform_drake.analysis.reachable import DEFAULT_FIND_STARTS
 
     p = subparsers.add_parser(
         "simulate", help="simulate a scenario, print a summary and write the paper's figures (Figs. 5-7, U)",
@@ -56,8 +56,8 @@ def register(subparsers) -> None:
                    help=f"random starts of the S_W check and of --reference-shape (default {DEFAULT_FIND_STARTS}; "
                         "0 skips the check)")
     p.add_argument("--seed", metavar="N", default="0", help="seed of those starts (default 0)")
-    # --- Disturbances (issue 6, flexform_drake.disturbances): --viscous-friction, --camera-noise, ... ---
-    from flexform_drake.disturbances import add_disturbance_arguments
+    # --- Disturbances (issue 6, flexform_drake.scenario.disturbances): --viscous-friction, --camera-noise, ... ---
+    from flexform_drake.cli.disturbance_flags import add_disturbance_arguments
 
     add_disturbance_arguments(p)
     # --- end of disturbances ---
@@ -150,7 +150,7 @@ def _out_dir(args, scenario) -> Path | None:
         if args.out is not None:
             raise CommandError("out: give either --out or --no-figures, not both")
         return None
-    from flexform_drake.plots import safe_file_stem
+    from flexform_drake.viz.figures import safe_file_stem
 
     out = Path(args.out) if args.out is not None else Path("out") / safe_file_stem(scenario.name)
     if out.exists() and not out.is_dir():
@@ -159,7 +159,7 @@ def _out_dir(args, scenario) -> Path | None:
 
 
 # ---------------------------------------------------------------------------------------------
-# S_W: the reachability check and the reference shape (flexform_drake.reachable).
+# S_W: the reachability check and the reference shape (flexform_drake.analysis.reachable).
 
 
 def check_reachable(scenario, starts: int, seed: int, force: bool) -> dict | None:
@@ -169,7 +169,7 @@ def check_reachable(scenario, starts: int, seed: int, force: bool) -> dict | Non
     """
     if starts == 0:
         return None
-    from flexform_drake import reachable
+    from flexform_drake.analysis import reachable
 
     t0 = time.perf_counter()
     solution = reachable.find_one(scenario, starts=starts, seed=seed)
@@ -194,7 +194,7 @@ def use_reference_shape(scenario, starts: int, seed: int):
     adds is a desired shape in absolute coordinates that the team can reach with A1-A3 holding,
     against which the final virtual end-effectors are compared.
     """
-    from flexform_drake import reachable
+    from flexform_drake.analysis import reachable
 
     if starts == 0:
         raise CommandError("starts: --reference-shape needs at least 1 start")
@@ -223,7 +223,7 @@ def use_reference_shape(scenario, starts: int, seed: int):
 
 def verdict(summary: dict) -> str:
     """'formation reached' or 'formation NOT reached: <why>' from a SimulationResult summary."""
-    from flexform_drake.simulation import CONVERGED_FORMATION_ERROR, CONVERGED_VELOCITY
+    from flexform_drake.sim.simulation import CONVERGED_FORMATION_ERROR, CONVERGED_VELOCITY
 
     if summary["converged"]:
         return "formation reached"
@@ -305,7 +305,7 @@ def run(args) -> int:
     animation = _animation_path(args.animate)
     scenario = resolve_scenario(args.scenario, args.method)
     # --- Disturbances (issue 6): the flags override the scenario's disturbances field by field. ---
-    from flexform_drake.disturbances import disturbances_from_args
+    from flexform_drake.cli.disturbance_flags import disturbances_from_args
 
     disturbances = disturbances_from_args(args, scenario.disturbances)
     if disturbances is not scenario.disturbances:
@@ -319,7 +319,7 @@ def run(args) -> int:
     else:
         reach = check_reachable(scenario, starts, seed, args.force)
 
-    from flexform_drake.simulation import simulate
+    from flexform_drake.sim.simulation import simulate
 
     try:
         result = simulate(scenario, duration=duration, accuracy=accuracy, integrator=integrator,
@@ -339,13 +339,13 @@ def run(args) -> int:
     summary["reference_shape"] = reference
     figures = []
     if out_dir is not None:
-        from flexform_drake.plots import save_figures
+        from flexform_drake.viz.figures import save_figures
 
         figures = [str(p) for p in save_figures(result, out_dir)]
     summary["figures"] = figures
     summary["animation"] = None
     if animation is not None:
-        from flexform_drake.animation import save_animation
+        from flexform_drake.viz.animation import save_animation
 
         animation.parent.mkdir(parents=True, exist_ok=True)
         try:

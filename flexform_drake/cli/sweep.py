@@ -10,10 +10,9 @@ import signal
 import sys
 from pathlib import Path
 
-from flexform_drake import disturbances as dist
-from flexform_drake import sweep
-from flexform_drake.cli import CommandError
+from flexform_drake.cli import CommandError, disturbance_flags
 from flexform_drake.cli.common import add_scenario_argument, print_json, resolve_scenario
+from flexform_drake.sweep import runner as sweep
 
 RANGE_HELP = ("FIELD=RANGE with RANGE lo:hi (uniform), lo:hi:log (log-uniform), a,b,c (list) or lo:hi:n[:log] "
               "(n evenly/log-spaced values); lists form a grid with --samples samples per grid point. "
@@ -58,20 +57,20 @@ def register(subparsers) -> None:
                              "(Drake Linearize) and print its eigenvalues")
     parser.add_argument("--json", action="store_true", help="print one JSON object (no progress bar)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    dist.add_disturbance_arguments(parser)
+    disturbance_flags.add_disturbance_arguments(parser)
     parser.set_defaults(func=run)
 
 
 def _scenario(args):
     scenario = resolve_scenario(args.scenario, args.method)
-    disturbances = dist.disturbances_from_args(args, scenario.disturbances)
+    disturbances = disturbance_flags.disturbances_from_args(args, scenario.disturbances)
     if disturbances is not scenario.disturbances:
         scenario = scenario.replace(disturbances=disturbances)
     return scenario
 
 
 def _linearize(scenario, args) -> int:
-    from flexform_drake import stability
+    from flexform_drake.analysis import stability
 
     report = stability.analyse(scenario, duration=args.duration)
     if args.json:
@@ -87,7 +86,7 @@ def _figures(output: Path, *, noise: bool, roa: bool) -> list[str]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from flexform_drake import stability
+    from flexform_drake.analysis import stability
 
     table = sweep.read_table(output)
     written = []
@@ -153,7 +152,7 @@ def run(args) -> int:
     out["figures"] = figures
     local = None
     if args.roa:  # the local picture at the base scenario's final equilibrium (its own duration)
-        from flexform_drake import stability
+        from flexform_drake.analysis import stability
 
         try:
             local = stability.analyse(scenario)

@@ -35,12 +35,12 @@ from pydrake.symbolic import MakeVectorVariable, Variables
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, Demultiplexer, Multiplexer, SymbolicVectorSystem
 
-from flexform_drake import kinematics
-from flexform_drake.controller import LocalFormation, control_torque, dissipation_rate, neighbour_port_name
-from flexform_drake.dynamics import JointFriction, acceleration
-from flexform_drake.formation import Method
-from flexform_drake.parameters import Kind, LinkParameters, Manipulator
-from flexform_drake.plant import full_torque
+from flexform_drake.model import kinematics
+from flexform_drake.model.dynamics import JointFriction, acceleration
+from flexform_drake.model.formation import Method
+from flexform_drake.model.parameters import Kind, LinkParameters, Manipulator
+from flexform_drake.systems.controller import LocalFormation, control_torque, dissipation_rate, neighbour_port_name
+from flexform_drake.systems.plant import full_torque
 
 # Distinct expression sets kept alive for reuse (a team has a handful of arm and controller shapes).
 CACHE_SIZE = 256

@@ -13,8 +13,8 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from flexform_drake import formation, kinematics
-from flexform_drake.dynamics import kinetic_energy
+from flexform_drake.model import formation, kinematics
+from flexform_drake.model.dynamics import kinetic_energy
 
 
 def virtual_end_effectors(scenario, states) -> np.ndarray:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pydrake.math as dm
 
-from flexform_drake.parameters import Kind, Manipulator
+from flexform_drake.model.parameters import Kind, Manipulator
 
 
 def _array(values) -> np.ndarray:

@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pydrake.math as dm
 
-from flexform_drake.parameters import LinkParameters
+from flexform_drake.model.parameters import LinkParameters
 
 
 def mass_matrix(params: LinkParameters, q) -> np.ndarray:

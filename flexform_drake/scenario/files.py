@@ -43,12 +43,13 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from flexform_drake.disturbances import FIELDS as DISTURBANCE_FIELDS
-from flexform_drake.disturbances import Disturbances
-from flexform_drake.formation import Method
-from flexform_drake.graph import FormationGraph
-from flexform_drake.parameters import Kind, LinkParameters, Manipulator
-from flexform_drake.scenario import Scenario, paper_case, paper_cases
+from flexform_drake.model.formation import Method
+from flexform_drake.model.graph import FormationGraph
+from flexform_drake.model.parameters import Kind, LinkParameters, Manipulator
+from flexform_drake.scenario.disturbances import FIELDS as DISTURBANCE_FIELDS
+from flexform_drake.scenario.disturbances import Disturbances
+from flexform_drake.scenario.paper import paper_case, paper_cases
+from flexform_drake.scenario.scenario import Scenario
 
 PARAMETER_NAMES = tuple(f.name for f in dataclasses.fields(LinkParameters))
 MANIPULATOR_KEYS = ("kind", "base", "beta", "params", "q0", "v0")
@@ -507,7 +508,7 @@ def write_paper_scenarios(directory: str | Path) -> list[Path]:
     directory.mkdir(parents=True, exist_ok=True)
     paths = []
     for name, scenario in paper_scenarios().items():
-        header = (f"Paper Section 4, {name} (generated from flexform_drake.scenario.paper_case;\n"
+        header = (f"Paper Section 4, {name} (generated from flexform_drake.scenario.paper.paper_case;\n"
                   "regenerate with `python diagrams/regenerate.py`). Schema: docs/scenarios.md")
         paths.append(save_scenario(scenario, directory / f"{name}.yaml", header))
     return paths

@@ -16,8 +16,8 @@ import shutil
 import subprocess
 from pathlib import Path
 
-from flexform_drake.diagram import build_formation_diagram
-from flexform_drake.scenario import Scenario
+from flexform_drake.scenario.scenario import Scenario
+from flexform_drake.sim.diagram import build_formation_diagram
 
 FORMATS = ("dot", "svg", "png")
 DEFAULT_MAX_DEPTH = 1
@@ -118,7 +118,7 @@ def write_graphviz(dot_text: str, path: str | Path, fmt: str | None = None) -> P
 def write_paper_diagrams(directory: str | Path, svg: bool | None = None) -> list[Path]:
     """(Re)writes ``<name>.dot`` (and ``<name>.svg`` when ``dot`` exists, or ``svg=True``) for every
     paper scenario file ``<directory>/<name>.yaml``, from the YAML as loaded now."""
-    from flexform_drake.scenario_file import load_scenario, paper_scenarios
+    from flexform_drake.scenario.files import load_scenario, paper_scenarios
 
     directory = Path(directory)
     svg = dot_program() is not None if svg is None else svg

@@ -12,10 +12,10 @@ import math
 
 import numpy as np
 
-from flexform_drake.formation import Method
-from flexform_drake.graph import FormationGraph
-from flexform_drake.parameters import Kind, LinkParameters, Manipulator
-from flexform_drake.scenario import Scenario
+from flexform_drake.model.formation import Method
+from flexform_drake.model.graph import FormationGraph
+from flexform_drake.model.parameters import Kind, LinkParameters, Manipulator
+from flexform_drake.scenario.scenario import Scenario
 
 
 def _wrap(angle: float) -> float:

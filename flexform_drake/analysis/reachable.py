@@ -33,9 +33,9 @@ from pydrake.autodiffutils import ExtractGradient, InitializeAutoDiff
 from pydrake.math import eq
 from pydrake.solvers import IpoptSolver, MathematicalProgram, NloptSolver, SnoptSolver, SolverOptions
 
-from flexform_drake import formation, kinematics
-from flexform_drake.parameters import Kind
-from flexform_drake.scenario import Scenario
+from flexform_drake.model import formation, kinematics
+from flexform_drake.model.parameters import Kind
+from flexform_drake.scenario.scenario import Scenario
 
 # Default tolerances (all stated in every result).
 RESIDUAL_TOL = 1e-9  # max |e_k| accepted as a solution (m^2 for distance, m for displacement)

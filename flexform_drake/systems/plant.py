@@ -10,9 +10,9 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from flexform_drake import kinematics
-from flexform_drake.dynamics import JointFriction, acceleration
-from flexform_drake.parameters import Manipulator
+from flexform_drake.model import kinematics
+from flexform_drake.model.dynamics import JointFriction, acceleration
+from flexform_drake.model.parameters import Manipulator
 
 
 def full_torque(manipulator: Manipulator, active_torque) -> list:

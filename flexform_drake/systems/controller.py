@@ -13,9 +13,9 @@ import numpy as np
 from pydrake.systems.framework import BasicVector_, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from flexform_drake import kinematics
-from flexform_drake.formation import Method, edge_force
-from flexform_drake.parameters import Manipulator
+from flexform_drake.model import kinematics
+from flexform_drake.model.formation import Method, edge_force
+from flexform_drake.model.parameters import Manipulator
 
 
 @dataclasses.dataclass(frozen=True)

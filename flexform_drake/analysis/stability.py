@@ -35,9 +35,9 @@ import numpy as np
 from pydrake.systems.framework import InputPortSelection, OutputPortSelection
 from pydrake.systems.primitives import Linearize
 
-from flexform_drake import reachable
-from flexform_drake.diagram import build_formation_diagram
-from flexform_drake.scenario import Scenario
+from flexform_drake.analysis import reachable
+from flexform_drake.scenario.scenario import Scenario
+from flexform_drake.sim.diagram import build_formation_diagram
 
 # An eigenvalue of A_mm counts as zero when |lambda| <= ZERO_RTOL * max |lambda|.
 ZERO_RTOL = 1e-7
@@ -234,7 +234,7 @@ def analyse(scenario: Scenario, *, states=None, duration: float | None = None, i
         raise ValueError("linearize: camera noise, rate or delay add discrete states; Linearize needs a "
                          "continuous-time closed loop (drop the camera disturbances)")
     if states is None:
-        from flexform_drake.simulation import simulate
+        from flexform_drake.sim.simulation import simulate
 
         result = simulate(scenario, duration=duration, monitor=False, implementation=implementation)
         states = result.states[-1]

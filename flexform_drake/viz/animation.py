@@ -21,8 +21,8 @@ import numpy as np
 from pydrake.geometry import Box, Meshcat, MeshcatParams, Rgba, Sphere
 from pydrake.math import RigidTransform, RotationMatrix
 
-from flexform_drake import kinematics
-from flexform_drake.drawing import fitted_shape
+from flexform_drake.model import kinematics
+from flexform_drake.viz.drawing import fitted_shape
 
 ROOT = "/formation"
 DEFAULT_FRAMES = 300

@@ -26,10 +26,10 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from flexform_drake import kinematics
-from flexform_drake.formation import Method
-from flexform_drake.lyapunov import lyapunov_terms
-from flexform_drake.parameters import Kind
+from flexform_drake.model import kinematics
+from flexform_drake.model.formation import Method
+from flexform_drake.model.parameters import Kind
+from flexform_drake.systems.lyapunov import lyapunov_terms
 
 # File-name suffix -> figure function; ``save_figures`` writes them in this order.
 FIGURES = ("trajectories", "distance_errors", "joints", "lyapunov")

@@ -54,9 +54,9 @@ from pathlib import Path
 
 import numpy as np
 
-from flexform_drake import disturbances as dist
-from flexform_drake import formation, kinematics
-from flexform_drake.scenario import Scenario
+from flexform_drake.model import formation, kinematics
+from flexform_drake.scenario import disturbances as dist
+from flexform_drake.scenario.scenario import Scenario
 
 SPEC_VERSION = 1
 DEFAULT_THRESHOLD = 1e-3  # max |e_k| (m^2 distance, m displacement) and max |q̇| (rad/s)
@@ -290,7 +290,7 @@ class SweepSpec:
 
     def to_dict(self) -> dict:
         """Plain data identifying the sweep (stored with its results, compared on resume)."""
-        from flexform_drake.scenario_file import scenario_to_dict
+        from flexform_drake.scenario.files import scenario_to_dict
 
         d = self.scenario.disturbances
         return {
@@ -382,7 +382,7 @@ def sample_scenario(base: Scenario, values: dict, seed: int) -> Scenario:
     team_seed, noise_seed = (int(s) for s in rng.integers(0, 2**31, 2))
     scenario = base
     if "team_size" in values:
-        from flexform_drake.teams import triangulated_strip
+        from flexform_drake.scenario.teams import triangulated_strip
 
         n = int(values["team_size"])
         share = base.num_underactuated / base.num_manipulators
@@ -450,7 +450,7 @@ def monitor_verdict(max_rise: float, U_initial: float, accuracy: float, atol: fl
 
 def outcome(result, threshold: float) -> dict:
     """The outcome columns of a row from a SimulationResult."""
-    from flexform_drake.lyapunov import lyapunov_value
+    from flexform_drake.systems.lyapunov import lyapunov_value
 
     sc, times, states = result.scenario, result.times, result.states
     finite = bool(np.all(np.isfinite(states)))
@@ -498,7 +498,7 @@ def divergence_guard(scenario: Scenario) -> tuple[float, float]:
     The monitor's tolerance is rtol U(0) + atol; the rtol returned makes it DIVERGENCE_FACTOR x
     max(U(0), E_ref), so a run that starts at rest on S_W (U(0) = 0) is guarded too.
     """
-    from flexform_drake.lyapunov import lyapunov_value
+    from flexform_drake.systems.lyapunov import lyapunov_value
 
     U0 = float(lyapunov_value(scenario, scenario.initial_state.reshape(-1, 4)))
     reference = sum(0.5 * (m.params.K1 + m.params.K2) for m in scenario.manipulators)
@@ -508,7 +508,7 @@ def divergence_guard(scenario: Scenario) -> tuple[float, float]:
 
 def simulate_guarded(scenario: Scenario, **kwargs):
     """``simulation.simulate`` with the Lyapunov monitor as a divergence guard only (see ``outcome``)."""
-    from flexform_drake.simulation import simulate
+    from flexform_drake.sim.simulation import simulate
 
     _, rtol = divergence_guard(scenario)
     return simulate(scenario, monitor=True, monitor_rtol=rtol, **kwargs)

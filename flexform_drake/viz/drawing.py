@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from flexform_drake import kinematics
-from flexform_drake.formation import Method
-from flexform_drake.parameters import Kind, Manipulator
-from flexform_drake.scenario import Scenario
+from flexform_drake.model import kinematics
+from flexform_drake.model.formation import Method
+from flexform_drake.model.parameters import Kind, Manipulator
+from flexform_drake.scenario.scenario import Scenario
 
 FIGSIZE = (10, 6)
 PATH_SAMPLES = 500  # points per drawn end-effector path

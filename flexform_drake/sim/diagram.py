@@ -8,12 +8,13 @@ import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, Saturation, VectorLogSink
 
-from flexform_drake import kinematics
-from flexform_drake.controller import FormationController, LocalFormation, neighbour_port_name
-from flexform_drake.disturbances import Camera, Disturbances, as_disturbances, camera_name, saturation_name
-from flexform_drake.lyapunov import LyapunovFunction, state_port_name
-from flexform_drake.plant import FlexibleJointManipulator
-from flexform_drake.scenario import Scenario
+from flexform_drake.model import kinematics
+from flexform_drake.scenario.disturbances import Disturbances, as_disturbances
+from flexform_drake.scenario.scenario import Scenario
+from flexform_drake.systems.camera import Camera, camera_name, saturation_name
+from flexform_drake.systems.controller import FormationController, LocalFormation, neighbour_port_name
+from flexform_drake.systems.lyapunov import LyapunovFunction, state_port_name
+from flexform_drake.systems.plant import FlexibleJointManipulator
 
 
 def plant_name(i: int) -> str:
@@ -97,7 +98,7 @@ def build_formation_diagram(scenario: Scenario, *, implementation: str = "symbol
     models = controller_models or [None] * scenario.num_manipulators
     locals_ = [LocalFormation.from_scenario(scenario, i, manipulator=model) for i, model in enumerate(models)]
     if implementation == "symbolic":
-        from flexform_drake import symbolic_systems
+        from flexform_drake.systems import symbolic as symbolic_systems
 
         make_plant = symbolic_systems.SymbolicManipulator
         make_controller = controller_factory or symbolic_systems.controller_factory(locals_)

@@ -10,10 +10,10 @@ import numpy as np
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import EventStatus
 
-from flexform_drake import formation, kinematics
-from flexform_drake.diagram import build_formation_diagram
-from flexform_drake.lyapunov import LyapunovMonitor, lyapunov_value, virtual_end_effectors
-from flexform_drake.scenario import Scenario
+from flexform_drake.model import formation, kinematics
+from flexform_drake.scenario.scenario import Scenario
+from flexform_drake.sim.diagram import build_formation_diagram
+from flexform_drake.systems.lyapunov import LyapunovMonitor, lyapunov_value, virtual_end_effectors
 
 # Integrator defaults, chosen by benchmarks/bench_simulate.py (see the README): Radau IIA (order
 # 3, L-stable) reaches the equilibrium to ~1e-11 even at accuracy 1e-2 (1 %, the loosest we
