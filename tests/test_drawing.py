@@ -8,17 +8,13 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from flexform_drake.model import kinematics  # noqa: E402
 from flexform_drake.cli import main  # noqa: E402
+from flexform_drake.model import kinematics  # noqa: E402
 from flexform_drake.scenario.paper import paper_case  # noqa: E402
 from flexform_drake.sim.simulation import simulate  # noqa: E402
-from flexform_drake.viz import drawing
+from flexform_drake.viz import drawing, geometry  # noqa: E402
 
 PNG = b"\x89PNG\r\n\x1a\n"
-
-
-def _rotation(angle):
-    return np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
 
 
 @pytest.fixture(scope="module")
@@ -30,50 +26,6 @@ def short_run():
 def _close_figures():
     yield
     plt.close("all")
-
-
-def test_procrustes_recovers_a_rotation_and_translation(rng):
-    ref = rng.uniform(-1, 1, (5, 2))
-    moved = ref @ _rotation(2.1).T + [3.0, -1.0]
-    np.testing.assert_allclose(drawing.procrustes_fit(ref, moved), moved, atol=1e-12)
-
-
-def test_procrustes_never_reflects(rng):
-    ref = rng.uniform(-1, 1, (5, 2))
-    mirrored = ref * [-1.0, 1.0]
-    fit = drawing.procrustes_fit(ref, mirrored)
-    def turns(p):  # signed areas of the triangles (p0, p1, pk): their signs are the orientation
-        a = p[1:] - p[0]
-        return a[0, 0] * a[1:, 1] - a[0, 1] * a[1:, 0]
-
-    np.testing.assert_allclose(turns(fit), turns(ref), atol=1e-12)
-    assert not np.allclose(fit, mirrored, atol=1e-3)
-
-
-def test_procrustes_without_rotation_matches_centroids(rng):
-    ref = rng.uniform(-1, 1, (4, 2))
-    moved = ref @ _rotation(0.7).T + [1.0, 2.0]
-    fit = drawing.procrustes_fit(ref, moved, rotate=False)
-    np.testing.assert_allclose(fit - ref, np.tile(moved.mean(0) - ref.mean(0), (4, 1)), atol=1e-12)
-
-
-def test_fitted_shape_rotates_only_for_the_distance_method():
-    x = paper_case(2).x_star @ _rotation(0.5).T + [0.3, 0.1]
-    np.testing.assert_allclose(drawing.fitted_shape(paper_case(2), x), x, atol=1e-12)
-    displacement = paper_case(2, "displacement")
-    displaced = drawing.fitted_shape(displacement, x)
-    np.testing.assert_allclose(displaced - displaced[0], displacement.x_star - displacement.x_star[0],
-                               atol=1e-12)  # x* translated, not rotated
-    np.testing.assert_allclose(displaced.mean(axis=0), x.mean(axis=0), atol=1e-12)
-
-
-def test_arm_points_are_base_elbow_and_end_effector():
-    m = paper_case(3).manipulators[3]
-    q = np.array([0.4, -1.1])
-    pts = drawing.arm_points(m, q)
-    np.testing.assert_array_equal(pts[0], m.base)
-    np.testing.assert_allclose(pts[1], kinematics.mid_joint_position(m, q))
-    np.testing.assert_allclose(pts[2], kinematics.end_effector_position(m, q))
 
 
 def _lines_with(ax, points, **props):
@@ -91,7 +43,7 @@ def test_scenario_drawing_shows_every_arm_at_q0():
     scenario = paper_case(2)
     ax = drawing.draw_formation(scenario)
     for m in scenario.manipulators:
-        assert _lines_with(ax, drawing.arm_points(m, m.q0), linestyle="--")
+        assert _lines_with(ax, geometry.arm_points(m, m.q0), linestyle="--")
         assert _lines_with(ax, [kinematics.end_effector_position(m, m.q0)], marker="x")
 
 
@@ -99,7 +51,7 @@ def test_scenario_drawing_shows_graph_edges_and_fitted_shape():
     scenario = paper_case(2)
     ax = drawing.draw_formation(scenario)
     x0 = np.array([kinematics.end_effector_position(m, m.q0) for m in scenario.manipulators])
-    shape = drawing.fitted_shape(scenario, x0)
+    shape = geometry.desired_shape(scenario, x0)
     for i, j in scenario.graph.edges:
         assert _lines_with(ax, x0[[i, j]], color=drawing.EDGE_COLOR)
         assert _lines_with(ax, shape[[i, j]], color=drawing.SHAPE_COLOR)
@@ -112,10 +64,10 @@ def test_result_drawing_adds_the_final_arms_paths_and_fits_x_star_to_the_end(sho
     ax = drawing.draw_formation(scenario, short_run)
     final = short_run.states[-1]
     for i, m in enumerate(scenario.manipulators):
-        assert _lines_with(ax, drawing.arm_points(m, final[i, :2]), linestyle="-", linewidth=drawing.FINAL_STYLE[
+        assert _lines_with(ax, geometry.arm_points(m, final[i, :2]), linestyle="-", linewidth=drawing.FINAL_STYLE[
             "linewidth"])
         assert _lines_with(ax, short_run.resample(drawing.PATH_SAMPLES).x_end[:, i])
-    shape = drawing.fitted_shape(scenario, short_run.x_end[-1])
+    shape = geometry.desired_shape(scenario, short_run.x_end[-1])
     assert _lines_with(ax, shape, marker="*")
     assert any("t = 3 s" in t.get_text() for t in ax.get_legend().get_texts())
 
@@ -123,16 +75,6 @@ def test_result_drawing_adds_the_final_arms_paths_and_fits_x_star_to_the_end(sho
 def test_result_of_another_team_size_is_refused(short_run, random_scenario):
     with pytest.raises(ValueError, match="^result:"):
         drawing.draw_formation(random_scenario(num_nodes=5), short_run)
-
-
-def test_reachable_curves_are_the_papers_circles():
-    m_ap, m_pa = paper_case(3).manipulators[1], paper_case(3).manipulators[3]
-    (ap,) = drawing.reachable_curves(m_ap)
-    np.testing.assert_allclose(np.linalg.norm(ap - m_ap.base, axis=1), 0.8, rtol=1e-12)  # r = L1 + L2
-    (pa,) = drawing.reachable_curves(m_pa)
-    np.testing.assert_allclose(np.linalg.norm(pa - (m_pa.base + [0.0, 0.3]), axis=1), 0.5, rtol=1e-12)  # r = L2
-    outer, inner = drawing.reachable_curves(paper_case(3).manipulators[0])
-    np.testing.assert_allclose(np.linalg.norm(inner, axis=1), 0.2, rtol=1e-12)  # |L1 - L2|
 
 
 def test_cli_draw_writes_a_png(tmp_path):

@@ -76,24 +76,6 @@ def test_trajectories_draw_every_graph_edge_between_the_final_end_effectors(shor
         np.testing.assert_allclose(seg, x[[i, j]], atol=1e-12)
 
 
-def test_fitted_desired_shape_is_a_rigid_copy_of_x_star(short_run):
-    fit = plots.fit_desired_shape(short_run)
-    x_star = short_run.scenario.x_star
-    pairwise = lambda x: np.linalg.norm(x[:, None] - x[None], axis=2)  # noqa: E731
-    np.testing.assert_allclose(pairwise(fit), pairwise(x_star), atol=1e-12)
-    np.testing.assert_allclose(fit.mean(axis=0), short_run.x_end[-1].mean(axis=0), atol=1e-12)
-
-
-def test_fitted_desired_shape_lies_on_the_final_positions_once_converged(converged_run):
-    np.testing.assert_allclose(plots.fit_desired_shape(converged_run), converged_run.x_end[-1], atol=1e-6)
-
-
-def test_fitted_shape_of_the_displacement_method_is_only_translated(displacement_run):
-    fit = plots.fit_desired_shape(displacement_run)
-    shift = fit - displacement_run.scenario.x_star
-    np.testing.assert_allclose(shift, np.broadcast_to(shift[0], shift.shape), atol=1e-12)
-
-
 # --- Fig. 6: distance errors ------------------------------------------------------------------
 
 

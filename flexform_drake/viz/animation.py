@@ -22,7 +22,7 @@ from pydrake.geometry import Box, Meshcat, MeshcatParams, Rgba, Sphere
 from pydrake.math import RigidTransform, RotationMatrix
 
 from flexform_drake.model import kinematics
-from flexform_drake.viz.drawing import fitted_shape
+from flexform_drake.viz.geometry import arm_points, desired_shape
 
 ROOT = "/formation"
 DEFAULT_FRAMES = 300
@@ -90,11 +90,6 @@ def _rgba(i: int, alpha: float = 1.0) -> Rgba:
     return Rgba(r, g, b, alpha)
 
 
-def _arm(manipulator, q):
-    return (manipulator.base, kinematics.mid_joint_position(manipulator, q),
-            kinematics.end_effector_position(manipulator, q))
-
-
 def show_in_meshcat(result, meshcat: Meshcat, *, frames: int = DEFAULT_FRAMES,
                     playback_seconds: float | None = None) -> Meshcat:
     """Draws ``result``'s formation in ``meshcat`` and publishes the recorded animation.
@@ -121,7 +116,7 @@ def show_in_meshcat(result, meshcat: Meshcat, *, frames: int = DEFAULT_FRAMES,
 
     meshcat.Delete(ROOT)
     meshcat.DeleteRecording()
-    points = np.concatenate([np.array(_arm(m, s[:2])) for row in states for m, s in zip(ms, row, strict=True)])
+    points = np.concatenate([arm_points(m, s[:2]) for row in states for m, s in zip(ms, row, strict=True)])
     lo, hi = points.min(axis=0) - 0.3, points.max(axis=0) + 0.3
     meshcat.Set2dRenderMode(xmin=float(lo[0]), xmax=float(hi[0]), ymin=float(lo[1]), ymax=float(hi[1]))
 
@@ -138,7 +133,7 @@ def show_in_meshcat(result, meshcat: Meshcat, *, frames: int = DEFAULT_FRAMES,
     for k in range(scenario.graph.num_edges):
         meshcat.SetObject(edge_path(k), Box(1.0, EDGE_WIDTH, EDGE_WIDTH), Rgba(0.45, 0.45, 0.45, 0.8))
     x_final = np.array([kinematics.end_effector_position(m, s[:2]) for m, s in zip(ms, states[-1], strict=True)])
-    shape = fitted_shape(scenario, x_final)
+    shape = desired_shape(scenario, x_final)
     starts = np.array([to_world(shape[i]) for i, _ in scenario.graph.edges]).T
     ends = np.array([to_world(shape[j]) for _, j in scenario.graph.edges]).T
     meshcat.SetLineSegments(f"{ROOT}/desired_shape", starts, ends, 3.0, Rgba(0.58, 0.40, 0.74, 0.6))
@@ -150,7 +145,7 @@ def show_in_meshcat(result, meshcat: Meshcat, *, frames: int = DEFAULT_FRAMES,
         t = (f + 0.25) / fps
         ends_now = []
         for i, (m, s) in enumerate(zip(ms, row, strict=True)):
-            base, mid, end = _arm(m, s[:2])
+            base, mid, end = arm_points(m, s[:2])
             path = manipulator_path(i)
             meshcat.SetTransform(f"{path}/link_1", segment_transform(base, mid), t)
             meshcat.SetTransform(f"{path}/link_2", segment_transform(mid, end), t)

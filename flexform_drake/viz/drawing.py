@@ -2,20 +2,18 @@
 
 ``draw_formation(scenario)`` shows the arms at q(0); given a SimulationResult it adds the
 end-effector paths and the arms at the end (initial end-effectors ×, final ○, as the paper's
-Figs. 5 and 8). The desired shape x* is drawn where it fits best: for the distance method x* is
-defined up to rotation and translation (the set S of eq. (10)), so it is placed by a Procrustes
-fit (rotation in SO(2) and translation) onto the end-effectors shown; for the displacement method
-only a translation is free, so the centroids are matched.
+Figs. 5 and 8). The desired shape x* is drawn where it fits best onto the end-effectors shown
+(``geometry.desired_shape``: rotation in SO(2) and translation for the distance method, the set S
+of eq. (14); translation only for the displacement method).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from flexform_drake.model import kinematics
 from flexform_drake.model.formation import Method
-from flexform_drake.model.parameters import Kind, Manipulator
 from flexform_drake.scenario.scenario import Scenario
+from flexform_drake.viz.geometry import arm_points, desired_shape, kind_label, reachable_outline
 
 FIGSIZE = (10, 6)
 PATH_SAMPLES = 500  # points per drawn end-effector path
@@ -23,45 +21,6 @@ INITIAL_STYLE = dict(linestyle="--", linewidth=1.5, alpha=0.55)
 FINAL_STYLE = dict(linestyle="-", linewidth=2.5, alpha=1.0)
 SHAPE_COLOR = "tab:purple"
 EDGE_COLOR = "0.45"
-_KIND_LABELS = {Kind.FULLY_ACTUATED: "FA", Kind.AP: "AP", Kind.PA: "PA"}
-
-
-def arm_points(manipulator: Manipulator, q) -> np.ndarray:
-    """(3, 2) base, elbow and end-effector positions of an arm at joint angles q (m)."""
-    q = np.asarray(q, dtype=float)
-    return np.array([manipulator.base, kinematics.mid_joint_position(manipulator, q),
-                     kinematics.end_effector_position(manipulator, q)], dtype=float)
-
-
-def procrustes_fit(reference, points, rotate: bool = True) -> np.ndarray:
-    """``reference`` (N, 2) moved rigidly to best match ``points`` (N, 2) in least squares.
-
-    With ``rotate`` the motion is a rotation in SO(2) (no reflection) plus a translation (Kabsch);
-    without, a translation only (centroids matched).
-    """
-    reference, points = np.asarray(reference, dtype=float), np.asarray(points, dtype=float)
-    a, b = reference - reference.mean(axis=0), points - points.mean(axis=0)
-    R = np.eye(2)
-    if rotate:
-        U, _, Vt = np.linalg.svd(a.T @ b)
-        D = np.diag([1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0])
-        R = (U @ D @ Vt).T
-    return a @ R.T + points.mean(axis=0)
-
-
-def fitted_shape(scenario: Scenario, x_end) -> np.ndarray:
-    """x* placed onto the end-effectors ``x_end`` (N, 2) as the scenario's method allows."""
-    return procrustes_fit(scenario.x_star, x_end, rotate=scenario.method is Method.DISTANCE)
-
-
-def reachable_curves(manipulator: Manipulator, samples: int = 181) -> list[np.ndarray]:
-    """Boundary curves of W_i (eqs. (32)-(34)): a circle for AP/PA arms; for a fully actuated arm
-    the outer (q2 = 0) and inner (q2 = pi) circles of its annulus. Each curve is (samples, 2)."""
-    t = np.linspace(0.0, 2.0 * np.pi, samples)
-    curve = kinematics.virtual_end_effector_of_active
-    if manipulator.kind is Kind.FULLY_ACTUATED:
-        return [np.array([curve(manipulator, [s, q2]) for s in t], dtype=float) for q2 in (0.0, np.pi)]
-    return [np.array([curve(manipulator, [s]) for s in t], dtype=float)]
 
 
 def draw_formation(scenario: Scenario, result=None, ax=None, *, show_reachable: bool = False,
@@ -105,7 +64,7 @@ def draw_formation(scenario: Scenario, result=None, ax=None, *, show_reachable: 
     for i, m in enumerate(ms):
         c = colors[i % len(colors)]
         if show_reachable:
-            for curve in reachable_curves(m):
+            for curve in reachable_outline(m):
                 ax.plot(curve[:, 0], curve[:, 1], ":", color=c, linewidth=0.8, alpha=0.6)
         if result is not None and show_paths:
             path = paths[:, i]
@@ -118,7 +77,7 @@ def draw_formation(scenario: Scenario, result=None, ax=None, *, show_reachable: 
             ax.plot(*final[i][1], "o", color=c, markersize=4)
             ax.plot(*final[i][2], "o", color=c, markersize=9, markerfacecolor="none", markeredgewidth=2)
         ax.plot(*m.base, "s", color="black", markersize=9)
-        ax.annotate(f"{i + 1} ({_KIND_LABELS[m.kind]})", m.base, textcoords="offset points", xytext=(8, -14),
+        ax.annotate(f"{i + 1} ({kind_label(m.kind)})", m.base, textcoords="offset points", xytext=(8, -14),
                     color=c, fontsize=9, fontweight="bold")
 
     for k, (i, j) in enumerate(scenario.graph.edges):
@@ -127,7 +86,7 @@ def draw_formation(scenario: Scenario, result=None, ax=None, *, show_reachable: 
         ax.annotate(str(k + 1), (a + b) / 2, color=EDGE_COLOR, fontsize=8, ha="center", va="center",
                     bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.8))
 
-    shape = fitted_shape(scenario, shown)
+    shape = desired_shape(scenario, shown)
     for i, j in scenario.graph.edges:
         ax.plot(*shape[[i, j]].T, "-", color=SHAPE_COLOR, linewidth=5, alpha=0.25, solid_capstyle="round", zorder=0)
     ax.plot(shape[:, 0], shape[:, 1], "*", color=SHAPE_COLOR, markersize=11, alpha=0.8, linestyle="none")

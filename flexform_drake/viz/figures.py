@@ -26,10 +26,9 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from flexform_drake.model import kinematics
 from flexform_drake.model.formation import Method
-from flexform_drake.model.parameters import Kind
 from flexform_drake.systems.lyapunov import lyapunov_terms
+from flexform_drake.viz.geometry import arm_points, desired_shape, manipulator_label
 
 # File-name suffix -> figure function; ``save_figures`` writes them in this order.
 FIGURES = ("trajectories", "distance_errors", "joints", "lyapunov")
@@ -39,9 +38,6 @@ DPI = 150
 # MIN_SAMPLES and at most MAX_SAMPLES.
 SAMPLE_SPACING = 0.05
 MIN_SAMPLES, MAX_SAMPLES = 1000, 20001
-
-_KIND_LABEL = {Kind.FULLY_ACTUATED: "FA", Kind.AP: "AP", Kind.PA: "PA"}
-
 
 def _colour(i: int) -> str:
     return f"C{i % 10}"
@@ -57,23 +53,16 @@ def _title(result, what: str, sep: str = ": ") -> str:
 
 
 def _manipulator_label(result, i: int) -> str:
-    return f"manipulator {i + 1} ({_KIND_LABEL[result.scenario.manipulators[i].kind]})"
+    return manipulator_label(i, result.scenario.manipulators[i])
 
 
-def fit_desired_shape(result) -> np.ndarray:
-    """x* moved onto the final end-effector positions, (N, 2) m.
-
-    The distance method fixes the shape up to rotation, reflection and translation, the
-    displacement method up to translation only; the least-squares fit (Kabsch) shows where the
-    desired shape would sit if the team had reached it from its final positions.
-    """
-    x_star = np.asarray(result.scenario.x_star, dtype=float)
-    final = result.x_end[-1]
-    a, b = x_star - x_star.mean(axis=0), final - final.mean(axis=0)
-    if result.scenario.method is Method.DISPLACEMENT:
-        return a + final.mean(axis=0)
-    u, _, vt = np.linalg.svd(a.T @ b)
-    return a @ (u @ vt) + final.mean(axis=0)
+def _monitor_text(result) -> str:
+    """The monitor verdict as one short line (a MonitorVerdict or, from older results, a string)."""
+    verdict = result.monitor
+    message = getattr(verdict, "message", None)
+    if message is None:
+        return str(verdict)
+    return verdict.status if verdict.status == "ok" else f"{verdict.status}: {message}"
 
 
 def plot_trajectories(result) -> Figure:
@@ -82,7 +71,8 @@ def plot_trajectories(result) -> Figure:
     x_end = result.x_end
     fig = Figure(figsize=(7.5, 6.5), layout="constrained")
     ax = fig.add_subplot()
-    desired = fit_desired_shape(result)
+    # Where x* would sit had the team reached it from its final positions (the set S of eq. (14)).
+    desired = desired_shape(sc, x_end[-1])
     for k, (i, j) in enumerate(sc.graph.edges):
         ax.plot(*desired[[i, j]].T, color="0.55", lw=5, alpha=0.35, solid_capstyle="round",
                 label="desired shape (fitted to final)" if k == 0 else None)
@@ -92,8 +82,7 @@ def plot_trajectories(result) -> Figure:
     for i, m in enumerate(sc.manipulators):
         c = _colour(i)
         for row, style in ((0, dict(ls=":", alpha=0.45)), (-1, dict(ls="-", alpha=0.6))):
-            q = result.q[row, i]
-            arm = np.array([m.base, kinematics.mid_joint_position(m, q), kinematics.end_effector_position(m, q)])
+            arm = arm_points(m, result.q[row, i])
             ax.plot(*arm.T, color=c, lw=2.5, marker="o", ms=3, **style)
         ax.plot(*x_end[:, i].T, color=c, lw=1.5, label=_manipulator_label(result, i))
         ax.plot(*x_end[0, i], marker="x", color=c, ms=10, mew=2.5, ls="none")
@@ -217,7 +206,7 @@ def plot_lyapunov(result) -> Figure:
     ax.set_ylabel("energy (J)")
     ax.legend(fontsize=9, loc="upper right")
     note = (f"$U(0)$ = {result.U[0]:.4g} J, $U(t_f)$ = {result.U[-1]:.3g} J, "
-            f"largest rise {result.max_U_rise:.2g} J, monitor: {result.monitor[:60]}")
+            f"largest rise {result.max_U_rise:.2g} J, monitor: {_monitor_text(result)[:60]}")
     ax.text(0.01, 0.01, note, transform=ax.transAxes, fontsize=8, va="bottom")
     fig.suptitle(_title(result, "Lyapunov function U of eq. (29)"))
     drift = np.abs(result.energy_balance - result.U[0]) / abs(result.U[0]) if result.U[0] else np.zeros_like(t)
