@@ -13,7 +13,7 @@ re-checked the same way (max|e| < 1e-9, then deduplicated in x̂ space to 1e-6 m
 - ``scipy trf`` / ``scipy lm``: ``scipy.optimize.least_squares`` on the float residual with its
   default 2-point finite-difference Jacobian (the plain multistart); lm only when there are at
   least as many equations as unknowns.
-- ``scipy trf + AD jac``: the same with the AutoDiff Jacobian ``reachable.residual_jacobian``.
+- ``scipy trf + AD jac``: the same with the AutoDiff Jacobian ``equations.residual_jacobian``.
 
 Run:  python benchmarks/bench_reachable.py [--starts 300] [--cases case3 case2] [--json]
 Times are wall and process CPU seconds (the CPU column is less sensitive to a shared machine).
@@ -28,18 +28,18 @@ import time
 import numpy as np
 from pydrake.solvers import MathematicalProgram
 
-from flexform_drake.analysis import reachable
+from flexform_drake.analysis import equations, program, reachable
 from flexform_drake.scenario.paper import paper_case
 
-RESIDUAL_TOL = reachable.RESIDUAL_TOL
-DEDUP_TOL = reachable.DEDUP_TOL
+RESIDUAL_TOL = reachable.Tolerances().residual
+DEDUP_TOL = reachable.Tolerances().dedup
 
 
 def _distinct(scenario, qs, ok):
     """Distinct x̂ among the converged answers, and the start index that found the last new one."""
     reps, last = [], -1
     for k in np.flatnonzero(ok):
-        x = reachable.virtual_end_effectors(scenario, qs[k]).reshape(-1)
+        x = reachable.active_end_effectors(scenario, qs[k]).reshape(-1)
         if not reps or np.min(np.max(np.abs(np.asarray(reps) - x), axis=1)) >= DEDUP_TOL:
             reps.append(x)
             last = int(k)
@@ -73,13 +73,13 @@ def _scipy_runner(scenario, method, analytic_jac=False):
     from scipy.optimize import least_squares
 
     fun = lambda q: reachable.residual(scenario, q)  # noqa: E731
-    jac = (lambda q: reachable.residual_jacobian(scenario, q)) if analytic_jac else "2-point"
+    jac = (lambda q: equations.residual_jacobian(scenario, q)) if analytic_jac else "2-point"
     return lambda q0: least_squares(fun, q0, jac=jac, method=method, xtol=1e-15, ftol=1e-15, gtol=1e-15).x
 
 
 def _rows(scenario):
     rows = [("MP snopt", lambda: _mp_runner(scenario, "snopt"))]
-    if "ipopt" in reachable.available_solvers():
+    if "ipopt" in program.available_solvers():
         rows.append(("MP ipopt", lambda: _mp_runner(scenario, "ipopt")))
     rows += [("MP snopt rebuilt", lambda: _mp_rebuilt_runner(scenario, "snopt")),
              ("MP snopt py-callback", lambda: _mp_callback_runner(scenario, "snopt")),

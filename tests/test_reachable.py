@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from flexform_drake.analysis import reachable
+from flexform_drake.analysis import dimension, equations, program, reachable
 from flexform_drake.model import formation, kinematics
 from flexform_drake.model.parameters import Kind
 from flexform_drake.scenario.paper import PAPER_X_STAR, paper_case
@@ -79,7 +79,7 @@ def test_case4_distance_finds_none_in_2000_starts():
     assert result.classification.kind == "empty"
     assert result.classification.text == "empty (none found in 2000 starts)"
     # Not a near miss at the tolerance: the closest any start came is far from zero.
-    assert result.best_residual > 1e3 * result.residual_tol
+    assert result.best_residual > 1e3 * result.tolerances.residual
 
 
 def test_displacement_case1_is_one_dimensional():
@@ -102,7 +102,7 @@ def test_displacement_case1_is_empty_once_the_square_is_turned_by_one_degree():
     rotation = np.array([[np.cos(turn), -np.sin(turn)], [np.sin(turn), np.cos(turn)]])
     result = reachable.solve_reachable(displacement_case(1, SQUARE @ rotation.T), starts=100, seed=0)
     assert result.classification.kind == "empty"
-    assert result.best_residual > 1e3 * result.residual_tol
+    assert result.best_residual > 1e3 * result.tolerances.residual
 
 
 def test_expected_dimension_follows_remarks():
@@ -155,7 +155,7 @@ def test_wrap_angles_maps_into_half_open_interval():
 def test_residual_jacobian_matches_central_differences(rng):
     scenario = paper_case(2)
     q = rng.uniform(-math.pi, math.pi, reachable.num_variables(scenario))
-    J = reachable.residual_jacobian(scenario, q)
+    J = equations.residual_jacobian(scenario, q)
     h = 1e-6
     fd = np.column_stack([(reachable.residual(scenario, q + h * e) - reachable.residual(scenario, q - h * e)) / (2 * h)
                           for e in np.eye(len(q))])
@@ -168,7 +168,7 @@ def test_probe_agrees_with_the_rank_at_regular_solutions():
     program = reachable.MultistartProgram(scenario)
     for s in result.solutions[:3]:
         assert s.dimension_source == "rank"
-        assert reachable.probe_dimension(program, s.q_active) == s.dimension == 1
+        assert dimension.probe_dimension(program, s.q_active) == s.dimension == 1
 
 
 def test_displacement_case1_solutions_are_singular_and_the_rank_only_bounds_the_dimension():
@@ -179,7 +179,7 @@ def test_displacement_case1_solutions_are_singular_and_the_rank_only_bounds_the_
     reach = scenario.manipulators[0].params.L1 + scenario.manipulators[0].params.L2
     for s in result.solutions:
         assert np.linalg.norm(s.x_hat[0] - scenario.manipulators[0].base) == pytest.approx(reach, abs=1e-8)
-        assert reachable.rank_dimension(scenario, s.q_active)[0] == 2
+        assert dimension.rank_dimension(scenario, s.q_active)[0] == 2
         assert s.dimension_source == "probe" and s.dimension == 1
         assert "A1 (manipulator 1)" in s.failing
 
@@ -264,7 +264,7 @@ def test_different_seed_different_starts():
 
 @pytest.mark.parametrize("solver, formulation", [("ipopt", "constraints"), ("snopt", "least_squares")])
 def test_other_solvers_find_the_same_case3_solutions(case3_result, solver, formulation):
-    if solver not in reachable.available_solvers():
+    if solver not in program.available_solvers():
         pytest.skip(f"{solver} not available")
     other = reachable.solve_reachable(paper_case(3), starts=30, seed=0, solver=solver, formulation=formulation)
     assert other.solver == solver
@@ -274,7 +274,7 @@ def test_other_solvers_find_the_same_case3_solutions(case3_result, solver, formu
 
 
 def test_ipopt_gets_least_squares_when_equations_outnumber_unknowns():
-    if "ipopt" not in reachable.available_solvers():
+    if "ipopt" not in program.available_solvers():
         pytest.skip("ipopt not available")
     # Displacement Case 2: 10 equations, 6 unknowns; IPOPT refuses more equalities than variables.
     assert reachable.effective_formulation(displacement_case(2), "ipopt", "constraints") == "least_squares"
@@ -283,7 +283,7 @@ def test_ipopt_gets_least_squares_when_equations_outnumber_unknowns():
 
 
 def test_auto_solver_prefers_snopt():
-    assert reachable.resolve_solver("auto") == reachable.available_solvers()[0]
+    assert reachable.resolve_solver("auto") == program.available_solvers()[0]
 
 
 # --- find_one / is_reachable ---------------------------------------------------------------------
@@ -306,11 +306,22 @@ def test_is_reachable_true_for_case3_false_for_case4():
 @pytest.mark.parametrize("kwargs, field", [
     ({"starts": 0}, "starts"), ({"starts": 2.5}, "starts"), ({"workers": 0}, "workers"),
     ({"seed": -1}, "seed"), ({"solver": "cplex"}, "solver"), ({"formulation": "magic"}, "formulation"),
-    ({"residual_tol": 0.0}, "residual_tol"), ({"dedup_tol": float("nan")}, "dedup_tol"),
 ])
 def test_bad_arguments_name_the_field(kwargs, field):
     with pytest.raises(ValueError, match=rf"^{field}: "):
         reachable.solve_reachable(paper_case(3), **kwargs)
+
+
+@pytest.mark.parametrize("kwargs, field", [({"residual": 0.0}, "residual"), ({"dedup": float("nan")}, "dedup"),
+                                           ({"singular": -1.0}, "singular")])
+def test_bad_tolerances_name_the_field(kwargs, field):
+    with pytest.raises(ValueError, match=rf"^tolerances.{field}: "):
+        reachable.Tolerances(**kwargs)
+
+
+def test_tolerances_must_be_a_tolerances_value():
+    with pytest.raises(TypeError, match=r"^tolerances: "):
+        reachable.solve_reachable(paper_case(3), tolerances={"residual": 1e-9})
 
 
 def test_find_one_rejects_zero_starts():
@@ -325,7 +336,7 @@ def test_a_scenario_is_required():
 
 def test_kinds_order_active_variables_per_manipulator():
     scenario = paper_case(2)  # fa, fa, ap, pa
-    slices = reachable.active_slices(scenario)
+    slices = equations.active_slices(scenario)
     assert [(s.start, s.stop) for s in slices] == [(0, 2), (2, 4), (4, 5), (5, 6)]
     q = reachable.full_joint_angles(scenario, np.arange(1.0, 7.0))
     np.testing.assert_array_equal(q, [[1, 2], [3, 4], [5, 0], [0, 6]])

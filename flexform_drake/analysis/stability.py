@@ -35,7 +35,8 @@ import numpy as np
 from pydrake.systems.framework import InputPortSelection, OutputPortSelection
 from pydrake.systems.primitives import Linearize
 
-from flexform_drake.analysis import reachable
+from flexform_drake.analysis import equations
+from flexform_drake.analysis.dimension import rank_dimension
 from flexform_drake.scenario.scenario import Scenario
 from flexform_drake.sim.diagram import build_formation_diagram
 
@@ -266,7 +267,7 @@ def analyse(scenario: Scenario, *, states=None, duration: float | None = None, i
     q_index = [[mech_labels.index(f"{p.get_name()}.q{j}") for j in (1, 2)] for p in handles.plants]
     v_index = [[mech_labels.index(f"{p.get_name()}.v{j}") for j in (1, 2)] for p in handles.plants]
     q_active = np.concatenate([states[i, list(m.active_joints)] for i, m in enumerate(scenario.manipulators)])
-    E = reachable.residual_jacobian(scenario, q_active)
+    E = equations.residual_jacobian(scenario, q_active)
     zero_modes = []
     for value, vector in zip(values, vectors.T):
         if abs(value) > zero_tol:
@@ -282,7 +283,7 @@ def analyse(scenario: Scenario, *, states=None, duration: float | None = None, i
             eigenvalue=complex(value), q_direction=dq, velocity_part=float(np.linalg.norm(dv) / norm),
             passive_part=float(max(passive, default=0.0)),
             formation_rate=float(np.linalg.norm(E @ _active_part(scenario, dq)) / np.linalg.norm(E, 2))))
-    dimension, regular = reachable.rank_dimension(scenario, q_active)
+    dimension, regular = rank_dimension(scenario, q_active)
     return StabilityReport(scenario=scenario, implementation=implementation, equilibrium=states, labels=labels, A=A,
                            derivative_residual=residual, fd_difference=fd_difference,
                            dissipation_block=dissipation_block, mechanical_eigenvalues=values, zero_tol=zero_tol,

@@ -8,10 +8,11 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from flexform_drake.analysis import reachable
+from flexform_drake.analysis import program, reachable
 from flexform_drake.cli import CommandError
 from flexform_drake.cli.common import print_json, resolve_scenario
 from flexform_drake.scenario.paper import paper_case, paper_cases
+from flexform_drake.viz import reachable_figure
 
 FIGURE_2_NAME = "fig2_reachable.png"
 
@@ -34,7 +35,7 @@ def register(subparsers) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the random starts (default 0)")
     parser.add_argument("--workers", type=int, default=1, metavar="W",
                         help="processes to spread the starts over (default 1; the result does not depend on it)")
-    parser.add_argument("--solver", choices=("auto",) + reachable.SOLVERS, default="auto",
+    parser.add_argument("--solver", choices=("auto",) + program.SOLVERS, default="auto",
                         help="nonlinear solver (default auto: SNOPT, else IPOPT, else NLopt)")
     parser.add_argument("--out", metavar="DIR", default=None,
                         help="write the Fig. 2-style scatter of x̂_1 as DIR/reachable_<scenario>.png")
@@ -99,7 +100,7 @@ def run(args) -> int:
     t0 = time.perf_counter()
     if args.all:
         results = [_solve(paper_case(name, args.method or "distance"), args, progress) for name in paper_cases()]
-        figure = _save(reachable.figure_2(results), Path(args.out or ".") / FIGURE_2_NAME)
+        figure = _save(reachable_figure.figure_2(results), Path(args.out or ".") / FIGURE_2_NAME)
         if args.json:
             print_json({"cases": [r.to_dict() for r in results], "figure": figure,
                         "wall_seconds": time.perf_counter() - t0})
@@ -113,7 +114,8 @@ def run(args) -> int:
     result = _solve(scenario, args, progress)
     figure = None
     if args.out is not None:
-        figure = _save(reachable.plot_projection(result).figure, Path(args.out) / f"reachable_{scenario.name}.png")
+        figure = _save(reachable_figure.plot_projection(result).figure,
+                       Path(args.out) / f"reachable_{scenario.name}.png")
     if args.json:
         out = result.to_dict()
         out["figure"] = figure
