@@ -56,6 +56,14 @@ FIELDS = {
     "camera_delay": ("s", "camera delay, a whole number of camera periods (needs camera_rate)"),
     "torque_limit": ("N m", "actuator saturation |u| <= limit on every active joint; null: none"),
 }
+# (minimum, strict, optional) of every numeric field: values must be >= minimum (> with strict); optional
+# ones may be None. The one declaration of these bounds (Disturbances and the sweep's ranges read it).
+BOUNDS = {
+    "viscous_friction": (0.0, False, False), "coulomb_friction": (0.0, False, False),
+    "coulomb_smoothing": (0.0, True, False), "stiffness_mismatch": (-1.0, True, False),
+    "length_mismatch": (-1.0, True, False), "camera_noise": (0.0, False, False),
+    "camera_rate": (0.0, True, True), "camera_delay": (0.0, False, False), "torque_limit": (0.0, True, True),
+}
 
 
 def _number(field: str, value, *, minimum: float | None = 0.0, strict: bool = False, optional: bool = False):
@@ -100,19 +108,12 @@ class Disturbances:
 
     def __post_init__(self):
         set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
-        set_("viscous_friction", _number("viscous_friction", self.viscous_friction))
-        set_("coulomb_friction", _number("coulomb_friction", self.coulomb_friction))
-        set_("coulomb_smoothing", _number("coulomb_smoothing", self.coulomb_smoothing, strict=True))
-        for name in ("stiffness_mismatch", "length_mismatch"):
-            set_(name, _number(name, getattr(self, name), minimum=-1.0, strict=True))
-        set_("camera_noise", _number("camera_noise", self.camera_noise))
+        for name, (minimum, strict, optional) in BOUNDS.items():
+            set_(name, _number(name, getattr(self, name), minimum=minimum, strict=strict, optional=optional))
         seed = self.noise_seed
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**32:
             raise ValueError(f"noise_seed: expected an integer in [0, 2^32), got {seed!r}")
         set_("noise_seed", int(seed))
-        set_("camera_rate", _number("camera_rate", self.camera_rate, strict=True, optional=True))
-        set_("camera_delay", _number("camera_delay", self.camera_delay))
-        set_("torque_limit", _number("torque_limit", self.torque_limit, strict=True, optional=True))
         if self.camera_delay > 0:
             if self.camera_rate is None:
                 raise ValueError(f"camera_delay: needs camera_rate (the delay is a whole number of camera "
