@@ -1,0 +1,335 @@
+"""Argument checks: the one home of "a finite positive number", "a positive integer", "one of these".
+
+Used by the model, scenario, sim, sweep and CLI layers alike (plain Python: no Drake, no argparse),
+so that a notebook user and a command-line user get the same one-line message for the same mistake::
+
+    duration: must be at most 10000 s, got 1e+308
+    integrator: unknown choice 'radau' (did you mean 'radau3'?); expected one of radau3, runge_kutta3, ...
+
+Every check returns the normalised value (a ``float``, an ``int``, a ``str``, a numpy array) and
+raises, with one line ``<name>: <reason>, got <value>``:
+
+- ``CheckTypeError`` (both a ``TypeError`` and a ``ValueError``) when the value has the wrong type,
+  e.g. a string or a bool where a number is expected; catching ``ValueError`` catches every check;
+- ``ValueError`` when the type is right but the value is not (not finite, out of bounds, unknown).
+
+A file reader re-prefixes these messages with ``<file>: <field path>`` (see ``scenario.files``); the
+CLI prints them after ``flexform <command>: error:`` and exits 2.
+
+Functions:
+    number(name, value, *, low=None, high=None, low_open=False, high_open=False, unit="", text=False)
+        a finite float inside optional bounds (``low_open``/``high_open``: strict bounds).
+    positive(name, value, *, high=None, unit="", text=False)           finite, > 0, <= high.
+    non_negative(name, value, *, high=None, unit="", text=False)       finite, >= 0, <= high.
+    optional_positive(name, value, **kw)                               None or ``positive``.
+    integer(name, value, *, low=None, high=None, text=False)           an int (no bool, no 2.5) in [low, high].
+    positive_int(name, value, *, high=None, text=False)                an int >= 1.
+    non_negative_int(name, value, *, high=None, text=False)            an int >= 0.
+    vector(name, value, size=None, *, high=None, unit="")              finite floats, |x| <= high, 1-D.
+    positive_array(name, value, size, *, high=None, unit="")           one value (broadcast) or ``size`` values > 0.
+    duration(value, name="duration", *, text=False)                    (0, MAX_DURATION] s.
+    accuracy(value, name="accuracy", *, text=False)                    [MIN_ACCURACY, 1), None passes through.
+    max_step(value, name="max_step", *, text=False)                    >= MIN_STEP s (capped at MAX_DURATION).
+    choice(name, value, choices)                                       one of ``choices``, with "did you mean".
+    unknown_key(name, key, allowed) -> ValueError                      the error for a misspelt mapping key.
+    did_you_mean(word, options) -> str                                 ' (did you mean 'x'?)' or ''.
+    show(value, limit=60) -> str                                       a bounded repr, safe for any value.
+
+Documented upper bounds (module constants; physical magnitudes far beyond any formation of desk-
+or factory-sized arms, chosen so that no arithmetic on them overflows a float and no run is
+silently endless):
+    MAX_DURATION   = 1e4 s       simulated time (100 times the paper's 100 s runs).
+    MIN_ACCURACY   = 1e-12       integrator target accuracy (below, steps shrink to round-off).
+    MIN_STEP       = 1e-9 s      smallest allowed max_step (a smaller cap never finishes a run).
+    MAX_LENGTH     = 1e2 m       link lengths L_j, l_j; also MAX_POSITION = 1e3 m for bases and x*.
+    MAX_MASS       = 1e4 kg      link masses m_j;  MAX_INERTIA = 1e4 kg m^2 for I_j.
+    MAX_STIFFNESS  = 1e6 N m/rad joint springs K_j.
+    MAX_GAIN       = 1e6         controller gains k_S, k_D (units of eq. (25), (27)).
+    MAX_ANGLE      = 1e3 rad     joint angles and the frame angle beta; MAX_RATE = 1e3 rad/s velocities.
+    MAX_COUNT      = 10**6       counts (random starts, samples, workers) unless a caller says otherwise.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import numbers
+import reprlib
+from collections.abc import Iterable
+
+import numpy as np
+
+MAX_DURATION = 1e4  # s
+MIN_ACCURACY = 1e-12
+MIN_STEP = 1e-9  # s
+MAX_LENGTH = 1e2  # m
+MAX_POSITION = 1e3  # m
+MAX_MASS = 1e4  # kg
+MAX_INERTIA = 1e4  # kg m^2
+MAX_STIFFNESS = 1e6  # N m / rad
+MAX_GAIN = 1e6
+MAX_ANGLE = 1e3  # rad
+MAX_RATE = 1e3  # rad / s
+MAX_COUNT = 10**6
+
+__all__ = [
+    "MAX_ANGLE", "MAX_COUNT", "MAX_DURATION", "MAX_GAIN", "MAX_INERTIA", "MAX_LENGTH", "MAX_MASS",
+    "MAX_POSITION", "MAX_RATE", "MAX_STIFFNESS", "MIN_ACCURACY", "MIN_STEP", "CheckTypeError", "accuracy",
+    "choice", "did_you_mean", "duration", "integer", "max_step", "non_negative", "non_negative_int", "number",
+    "optional_positive", "positive", "positive_array", "positive_int", "show", "unknown_key", "vector",
+]
+
+
+class CheckTypeError(TypeError, ValueError):
+    """A value of the wrong type (a TypeError that is also a ValueError, so one ``except ValueError``
+    catches every check)."""
+
+
+# ---------------------------------------------------------------------------------------------
+# Showing a value: bounded whatever it is (a YAML alias bomb or a 10^5-digit integer included).
+
+_REPR = reprlib.Repr()
+_REPR.maxlevel, _REPR.maxlist, _REPR.maxtuple, _REPR.maxdict = 3, 6, 6, 4
+_REPR.maxstring, _REPR.maxother, _REPR.maxlong = 40, 40, 30
+
+
+def show(value, limit: int = 60) -> str:
+    """``repr(value)`` cut to at most ``limit`` characters, computed in bounded time and memory.
+
+    Containers are shown to a depth of 3 and 6 items per level (``reprlib``); an integer too long to
+    print is shown as ``<integer of N digits>``.
+    """
+    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 100:
+        text = f"<integer of about {int(value.bit_length() * math.log10(2)) + 1} digits>"
+    else:
+        try:
+            text = _REPR.repr(value)
+        except Exception:  # noqa: BLE001 - a value whose repr fails must still be named
+            text = f"<{type(value).__name__}>"
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def _fmt(x: float) -> str:
+    return f"{x:g}"
+
+
+def _bound_text(bound: float, unit: str) -> str:
+    return _fmt(bound) + (f" {unit}" if unit else "")
+
+
+# ---------------------------------------------------------------------------------------------
+# Numbers.
+
+
+def _to_float(name: str, value, text: bool) -> float:
+    if isinstance(value, bool) or value is None:
+        raise CheckTypeError(f"{name}: expected a number, got {show(value)}")
+    if isinstance(value, str):
+        if not text:
+            raise CheckTypeError(f"{name}: expected a number, got {show(value)}")
+        if len(value) > 100:
+            raise ValueError(f"{name}: expected a number, got a {len(value)}-character string")
+        try:
+            return float(value)
+        except ValueError:
+            raise ValueError(f"{name}: expected a number, got {show(value)}") from None
+    if not isinstance(value, (numbers.Real, np.ndarray)) or (isinstance(value, np.ndarray) and value.ndim):
+        raise CheckTypeError(f"{name}: expected a number, got {show(value)}")
+    try:
+        return float(value)
+    except OverflowError:  # an int beyond the float range: +-inf, so that upper bounds name themselves
+        return math.inf if value > 0 else -math.inf
+    except (TypeError, ValueError):
+        raise CheckTypeError(f"{name}: expected a number, got {show(value)}") from None
+
+
+def number(name: str, value, *, low: float | None = None, high: float | None = None, low_open: bool = False,
+           high_open: bool = False, unit: str = "", text: bool = False) -> float:
+    """``value`` as a finite float with ``low <= value <= high`` (``<`` with ``low_open``/``high_open``).
+
+    Args:
+        name: what the message names (an argument, a field path, a flag).
+        unit: appended to the bounds in the message ("s", "m").
+        text: also accept a string holding a number (command-line values).
+
+    Raises:
+        CheckTypeError: not a real number (bool, None, a list, a string unless ``text``).
+        ValueError: NaN, infinite, too large for a float, or outside the bounds.
+    """
+    x = _to_float(name, value, text)
+    if math.isnan(x) or (math.isinf(x) and not isinstance(value, numbers.Integral)):
+        raise ValueError(f"{name}: must be finite, got {show(value)}")
+    if low is not None and (x < low or (low_open and x == low)):
+        if low == 0:
+            reason = "must be positive" if low_open else "must be non-negative"
+        else:
+            reason = f"must be {'>' if low_open else '>='} {_bound_text(low, unit)}"
+        raise ValueError(f"{name}: {reason}, got {show(value)}")
+    if high is not None and (x > high or (high_open and x == high)):
+        word = "below" if high_open else "at most"
+        raise ValueError(f"{name}: must be {word} {_bound_text(high, unit)}, got {show(value)}")
+    if math.isinf(x):  # an integer too large for a float, and no bound said so
+        raise ValueError(f"{name}: must be finite, got {show(value)}")
+    return x
+
+
+def positive(name: str, value, *, high: float | None = None, unit: str = "", text: bool = False) -> float:
+    """A finite float > 0 (and <= ``high`` when given); see ``number``."""
+    return number(name, value, low=0.0, low_open=True, high=high, unit=unit, text=text)
+
+
+def non_negative(name: str, value, *, high: float | None = None, unit: str = "", text: bool = False) -> float:
+    """A finite float >= 0 (and <= ``high`` when given); see ``number``."""
+    return number(name, value, low=0.0, high=high, unit=unit, text=text)
+
+
+def optional_positive(name: str, value, **kwargs) -> float | None:
+    """None, or ``positive(name, value, **kwargs)``."""
+    return None if value is None else positive(name, value, **kwargs)
+
+
+def integer(name: str, value, *, low: int | None = None, high: int | None = None, text: bool = False) -> int:
+    """An ``int`` (numpy integers and integral strings with ``text`` too; never a bool or 2.5) in [low, high]."""
+    if isinstance(value, str) and text:
+        stripped = value.strip()
+        if len(stripped) > 30 or not stripped.lstrip("+-").isdigit():
+            raise ValueError(f"{name}: expected an integer, got {show(value)}")
+        value = int(stripped)
+    if isinstance(value, bool) or not isinstance(value, (numbers.Integral, np.integer)):
+        raise CheckTypeError(f"{name}: expected an integer, got {show(value)}")
+    k = int(value)
+    if low is not None and k < low:
+        reason = {0: "must be non-negative", 1: "must be at least 1"}.get(low, f"must be at least {low}")
+        raise ValueError(f"{name}: {reason}, got {show(value)}")
+    if high is not None and k > high:
+        raise ValueError(f"{name}: must be at most {high}, got {show(value)}")
+    return k
+
+
+def positive_int(name: str, value, *, high: int | None = MAX_COUNT, text: bool = False) -> int:
+    """An int >= 1 (and <= ``high``, MAX_COUNT by default); see ``integer``."""
+    return integer(name, value, low=1, high=high, text=text)
+
+
+def non_negative_int(name: str, value, *, high: int | None = MAX_COUNT, text: bool = False) -> int:
+    """An int >= 0 (and <= ``high``, MAX_COUNT by default); see ``integer``."""
+    return integer(name, value, low=0, high=high, text=text)
+
+
+def _array(name: str, value, what: str) -> np.ndarray:
+    if isinstance(value, (str, bytes)) or value is None:
+        raise CheckTypeError(f"{name}: expected {what}, got {show(value)}")
+    try:
+        a = np.asarray(value, dtype=float)
+    except OverflowError:
+        raise ValueError(f"{name}: must be finite, got {show(value)}") from None
+    except (TypeError, ValueError):
+        raise CheckTypeError(f"{name}: expected {what}, got {show(value)}") from None
+    if a.dtype == bool:
+        raise CheckTypeError(f"{name}: expected {what}, got {show(value)}")
+    return a.reshape(-1)
+
+
+def _finite_bounded(name: str, a: np.ndarray, value, high: float | None, unit: str) -> None:
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name}: must be finite, got {show(value)}")
+    if high is not None and np.any(np.abs(a) > high):
+        raise ValueError(f"{name}: magnitudes must be at most {_bound_text(high, unit)}, "
+                         f"got {show(value)}")
+
+
+def vector(name: str, value, size: int | None = None, *, high: float | None = None, unit: str = "") -> np.ndarray:
+    """A 1-D float array (of ``size`` numbers when given), finite, each ``|x| <= high`` when given."""
+    what = f"{size} numbers" if size is not None else "numbers"
+    a = _array(name, value, what)
+    if size is not None and a.size != size:
+        raise ValueError(f"{name}: expected {size} numbers, got {a.size}")
+    _finite_bounded(name, a, value, high, unit)
+    return a
+
+
+def positive_array(name: str, value, size: int, *, high: float | None = None, unit: str = "") -> np.ndarray:
+    """``size`` floats > 0 (one value is repeated ``size`` times), finite and <= ``high`` when given."""
+    a = _array(name, value, f"a number or {size} numbers")
+    if a.size == 1:
+        a = np.full(size, a[0])
+    if a.size != size:
+        raise ValueError(f"{name}: expected 1 or {size} values, got {a.size}")
+    if not np.all(np.isfinite(a)) or np.any(a <= 0):
+        raise ValueError(f"{name}: must be positive and finite, got {show(value)}")
+    _finite_bounded(name, a, value, high, unit)
+    return a
+
+
+# ---------------------------------------------------------------------------------------------
+# Simulation settings (the scenario, ``simulate`` and the CLI share these).
+
+
+def duration(value, name: str = "duration", *, text: bool = False) -> float:
+    """Simulated time in (0, MAX_DURATION] s."""
+    x = _to_float(name, value, text)
+    if not (x > 0 and (math.isfinite(x) or isinstance(value, numbers.Integral))):
+        raise ValueError(f"{name}: must be positive and finite (seconds), got {show(value)}")
+    if x > MAX_DURATION:
+        raise ValueError(f"{name}: must be at most MAX_DURATION = {MAX_DURATION:g} s, got {show(value)}")
+    return x
+
+
+def accuracy(value, name: str = "accuracy", *, text: bool = False) -> float | None:
+    """Integrator target accuracy in [MIN_ACCURACY, 1); None (the integrator's default) passes through."""
+    if value is None:
+        return None
+    x = _to_float(name, value, text)
+    if not (math.isfinite(x) and 0 < x < 1):
+        raise ValueError(f"{name}: must lie in (0, 1), got {show(value)}")
+    if x < MIN_ACCURACY:
+        raise ValueError(f"{name}: must be at least MIN_ACCURACY = {MIN_ACCURACY:g}, got {show(value)}")
+    return x
+
+
+def max_step(value, name: str = "max_step", *, text: bool = False) -> float | None:
+    """The integrator's largest step in [MIN_STEP, MAX_DURATION] s; None (no cap) passes through."""
+    if value is None:
+        return None
+    x = _to_float(name, value, text)
+    if not (math.isfinite(x) and x > 0):
+        raise ValueError(f"{name}: must be positive and finite (seconds), got {show(value)}")
+    if x < MIN_STEP:
+        raise ValueError(f"{name}: must be at least MIN_STEP = {MIN_STEP:g} s, got {show(value)}")
+    return min(x, MAX_DURATION)
+
+
+# ---------------------------------------------------------------------------------------------
+# Names: choices and mapping keys, with "did you mean".
+
+
+def did_you_mean(word, options: Iterable) -> str:
+    """``" (did you mean 'x'?)"`` for the closest of ``options`` (difflib, cutoff 0.5), else ``""``."""
+    word = str(word)[:100]
+    close = difflib.get_close_matches(word, [str(o) for o in options], n=1, cutoff=0.5)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def choice(name: str, value, choices: Iterable[str]) -> str:
+    """``value`` if it is one of ``choices`` (strings), else a ValueError with the closest match.
+
+    Raises:
+        CheckTypeError: ``value`` is not a string.
+        ValueError: ``<name>: unknown choice 'x' (did you mean 'y'?); expected one of a, b, c``.
+    """
+    options = tuple(choices)
+    if not isinstance(value, str):
+        raise CheckTypeError(f"{name}: expected one of {', '.join(options)}, got {show(value)}")
+    if value not in options:
+        raise ValueError(f"{name}: unknown choice {show(value)}{did_you_mean(value, options)}; "
+                         f"expected one of {', '.join(options)}")
+    return value
+
+
+def unknown_key(name: str, key, allowed: Iterable[str]) -> ValueError:
+    """The error for a key not in ``allowed``: ``<name>: unknown key 'x' (did you mean 'y'?); allowed: ...``.
+
+    Returned, not raised, so that the caller can wrap it (``raise unknown_key(...)``).
+    """
+    allowed = tuple(allowed)
+    return ValueError(f"{name}: unknown key {show(key)}{did_you_mean(key, allowed)}; allowed: {', '.join(allowed)}")
