@@ -1,6 +1,6 @@
 """Benchmark: the S_W multistart with Drake's MathematicalProgram against scipy least_squares.
 
-Every row solves the same equations e(q^a) = f_G(x̂(q^a)) - f_G(x*) = 0 (``reachable.residual``,
+Every row solves the same equations e(q^a) = f_G(x̂(q^a)) - f_G(x*) = 0 (``equations.residual``,
 built from the library's kinematics) from the same seeded random starts, and every answer is
 re-checked the same way (max|e| < 1e-9, then deduplicated in x̂ space to 1e-6 m). Rows:
 
@@ -29,6 +29,7 @@ import numpy as np
 from pydrake.solvers import MathematicalProgram
 
 from flexform_drake.analysis import equations, program, reachable
+from flexform_drake.analysis.program import MultistartProgram
 from flexform_drake.scenario.paper import paper_case
 
 RESIDUAL_TOL = reachable.Tolerances().residual
@@ -39,7 +40,7 @@ def _distinct(scenario, qs, ok):
     """Distinct x̂ among the converged answers, and the start index that found the last new one."""
     reps, last = [], -1
     for k in np.flatnonzero(ok):
-        x = reachable.active_end_effectors(scenario, qs[k]).reshape(-1)
+        x = equations.active_end_effectors(scenario, qs[k]).reshape(-1)
         if not reps or np.min(np.max(np.abs(np.asarray(reps) - x), axis=1)) >= DEDUP_TOL:
             reps.append(x)
             last = int(k)
@@ -47,20 +48,20 @@ def _distinct(scenario, qs, ok):
 
 
 def _mp_runner(scenario, solver):
-    program = reachable.MultistartProgram(scenario, solver)
+    program = MultistartProgram(scenario, solver)
     return lambda q0: program.solve(q0)[0]
 
 
 def _mp_rebuilt_runner(scenario, solver):
-    return lambda q0: reachable.MultistartProgram(scenario, solver).solve(q0)[0]
+    return lambda q0: program.MultistartProgram(scenario, solver).solve(q0)[0]
 
 
 def _mp_callback_runner(scenario, solver):
-    program = reachable.MultistartProgram(scenario, solver)
+    program = MultistartProgram(scenario, solver)
     prog = MathematicalProgram()
-    q = prog.NewContinuousVariables(reachable.num_variables(scenario), "qa")
+    q = prog.NewContinuousVariables(equations.num_variables(scenario), "qa")
     m = scenario.method.p * scenario.graph.num_edges
-    prog.AddConstraint(lambda z: reachable.residual(scenario, z), np.zeros(m), np.zeros(m), q)
+    prog.AddConstraint(lambda z: equations.residual(scenario, z), np.zeros(m), np.zeros(m), q)
 
     def run(q0):
         result = program.solver.Solve(prog, q0, program.options)
@@ -72,7 +73,7 @@ def _mp_callback_runner(scenario, solver):
 def _scipy_runner(scenario, method, analytic_jac=False):
     from scipy.optimize import least_squares
 
-    fun = lambda q: reachable.residual(scenario, q)  # noqa: E731
+    fun = lambda q: equations.residual(scenario, q)  # noqa: E731
     jac = (lambda q: equations.residual_jacobian(scenario, q)) if analytic_jac else "2-point"
     return lambda q0: least_squares(fun, q0, jac=jac, method=method, xtol=1e-15, ftol=1e-15, gtol=1e-15).x
 
@@ -84,21 +85,21 @@ def _rows(scenario):
     rows += [("MP snopt rebuilt", lambda: _mp_rebuilt_runner(scenario, "snopt")),
              ("MP snopt py-callback", lambda: _mp_callback_runner(scenario, "snopt")),
              ("scipy trf", lambda: _scipy_runner(scenario, "trf"))]
-    if scenario.method.p * scenario.graph.num_edges >= reachable.num_variables(scenario):  # lm needs m >= n
+    if scenario.method.p * scenario.graph.num_edges >= equations.num_variables(scenario):  # lm needs m >= n
         rows.append(("scipy lm", lambda: _scipy_runner(scenario, "lm")))
     rows.append(("scipy trf + AD jac", lambda: _scipy_runner(scenario, "trf", analytic_jac=True)))
     return rows
 
 
 def bench(scenario, starts: int, seed: int) -> list[dict]:
-    initial = reachable.random_starts(scenario, starts, seed)
+    initial = program.random_starts(scenario, starts, seed)
     out = []
     for name, make in _rows(scenario):
         w0, c0 = time.perf_counter(), time.process_time()
         solve = make()  # the build counts
         qs = np.array([solve(q0) for q0 in initial])
         wall, cpu = time.perf_counter() - w0, time.process_time() - c0
-        res = np.array([np.max(np.abs(reachable.residual(scenario, q))) for q in qs])
+        res = np.array([np.max(np.abs(equations.residual(scenario, q))) for q in qs])
         ok = res < RESIDUAL_TOL
         distinct, last = _distinct(scenario, qs, ok)
         out.append({"scenario": scenario.name, "row": name, "starts": starts, "wall_s": wall, "cpu_s": cpu,

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from flexform_drake.analysis import dimension, equations, program, reachable
+from flexform_drake.analysis.program import MultistartProgram
 from flexform_drake.model import formation, kinematics
 from flexform_drake.model.parameters import Kind
 from flexform_drake.scenario.paper import PAPER_X_STAR, paper_case
@@ -108,9 +109,9 @@ def test_displacement_case1_is_empty_once_the_square_is_turned_by_one_degree():
 def test_expected_dimension_follows_remarks():
     # n - (2N - 3) for distance, n - (2N - 2) for displacement; n = N + N1.
     for case, n in ((1, 7), (2, 6), (3, 5), (4, 4)):
-        assert reachable.num_variables(paper_case(case)) == n
-        assert reachable.independent_equations(paper_case(case)) == 5
-        assert reachable.independent_equations(displacement_case(case)) == 6
+        assert equations.num_variables(paper_case(case)) == n
+        assert equations.independent_equations(paper_case(case)) == 5
+        assert equations.independent_equations(displacement_case(case)) == 6
 
 
 # --- the solutions are solutions --------------------------------------------------------------
@@ -131,7 +132,7 @@ def test_every_solution_satisfies_the_constraints_with_the_plant_kinematics(case
         x_hat = np.array(x_hat)
         np.testing.assert_allclose(s.x_hat, x_hat, atol=1e-12)
         # The plant (passive joints at 0) puts its end-effector at x̂.
-        np.testing.assert_allclose(_plant_end_effectors(scenario, reachable.full_joint_angles(scenario, s.q_active)),
+        np.testing.assert_allclose(_plant_end_effectors(scenario, equations.full_joint_angles(scenario, s.q_active)),
                                    x_hat, atol=1e-12)
         for i, j in scenario.graph.edges:
             if method == "distance":
@@ -148,16 +149,16 @@ def test_solution_angles_are_wrapped(case3_result):
 
 def test_wrap_angles_maps_into_half_open_interval():
     q = np.array([-math.pi, math.pi, 3 * math.pi, -0.5, 7.0])
-    w = reachable.wrap_angles(q)
+    w = equations.wrap_angles(q)
     np.testing.assert_allclose(w, [math.pi, math.pi, math.pi, -0.5, 7.0 - 2 * math.pi], atol=1e-12)
 
 
 def test_residual_jacobian_matches_central_differences(rng):
     scenario = paper_case(2)
-    q = rng.uniform(-math.pi, math.pi, reachable.num_variables(scenario))
+    q = rng.uniform(-math.pi, math.pi, equations.num_variables(scenario))
     J = equations.residual_jacobian(scenario, q)
     h = 1e-6
-    fd = np.column_stack([(reachable.residual(scenario, q + h * e) - reachable.residual(scenario, q - h * e)) / (2 * h)
+    fd = np.column_stack([(equations.residual(scenario, q + h * e) - equations.residual(scenario, q - h * e)) / (2 * h)
                           for e in np.eye(len(q))])
     np.testing.assert_allclose(J, fd, atol=1e-7)
 
@@ -165,7 +166,7 @@ def test_residual_jacobian_matches_central_differences(rng):
 def test_probe_agrees_with_the_rank_at_regular_solutions():
     scenario = paper_case(2)
     result = reachable.solve_reachable(scenario, starts=10, seed=3)
-    program = reachable.MultistartProgram(scenario)
+    program = MultistartProgram(scenario)
     for s in result.solutions[:3]:
         assert s.dimension_source == "rank"
         assert dimension.probe_dimension(program, s.q_active) == s.dimension == 1
@@ -189,7 +190,7 @@ def test_displacement_case1_solutions_are_singular_and_the_rank_only_bounds_the_
 def test_assumption_margins_measure_distance_to_the_singular_angles():
     scenario = paper_case(3)  # fa, ap, ap, pa; beta = 0
     q_active = np.array([0.3, math.pi - 0.2, math.pi / 2 + 0.05, -0.01, math.pi / 2])
-    checks = reachable.check_assumptions(scenario, q_active)
+    checks = equations.check_assumptions(scenario, q_active)
     assert [c.assumption for c in checks] == ["A1", "A2", "A2", "A3"]
     np.testing.assert_allclose([c.margin for c in checks], [0.2, 0.05, 0.01, 0.0], atol=1e-12)
     assert [c.holds for c in checks] == [True, True, True, False]
@@ -199,7 +200,7 @@ def test_assumption_margins_include_beta():
     scenario = paper_case(3)
     beta = 0.4
     scenario = scenario.replace(manipulators=tuple(m.replace(beta=beta) for m in scenario.manipulators))
-    checks = reachable.check_assumptions(scenario, np.zeros(5))
+    checks = equations.check_assumptions(scenario, np.zeros(5))
     np.testing.assert_allclose([c.margin for c in checks], [beta, beta, beta, beta], atol=1e-12)
 
 
@@ -222,7 +223,7 @@ def test_reference_shape_has_the_largest_margin_among_admissible_solutions(case3
     for i, m in enumerate(case3_result.scenario.manipulators):
         for j in m.passive_joints:
             assert ref.q[i, j] == 0.0
-    assert np.max(np.abs(reachable.residual(case3_result.scenario, ref.q_active))) < 1e-8
+    assert np.max(np.abs(equations.residual(case3_result.scenario, ref.q_active))) < 1e-8
 
 
 def test_reference_shape_of_empty_set_is_none():
@@ -259,7 +260,7 @@ def test_same_seed_same_result_and_workers_do_not_change_it():
 
 def test_different_seed_different_starts():
     scenario = paper_case(3)
-    assert not np.array_equal(reachable.random_starts(scenario, 5, 0), reachable.random_starts(scenario, 5, 1))
+    assert not np.array_equal(program.random_starts(scenario, 5, 0), program.random_starts(scenario, 5, 1))
 
 
 @pytest.mark.parametrize("solver, formulation", [("ipopt", "constraints"), ("snopt", "least_squares")])
@@ -277,13 +278,13 @@ def test_ipopt_gets_least_squares_when_equations_outnumber_unknowns():
     if "ipopt" not in program.available_solvers():
         pytest.skip("ipopt not available")
     # Displacement Case 2: 10 equations, 6 unknowns; IPOPT refuses more equalities than variables.
-    assert reachable.effective_formulation(displacement_case(2), "ipopt", "constraints") == "least_squares"
-    assert reachable.effective_formulation(paper_case(3), "ipopt", "constraints") == "constraints"  # 5 and 5
-    assert reachable.effective_formulation(displacement_case(2), "snopt", "constraints") == "constraints"
+    assert program.effective_formulation(displacement_case(2), "ipopt", "constraints") == "least_squares"
+    assert program.effective_formulation(paper_case(3), "ipopt", "constraints") == "constraints"  # 5 and 5
+    assert program.effective_formulation(displacement_case(2), "snopt", "constraints") == "constraints"
 
 
 def test_auto_solver_prefers_snopt():
-    assert reachable.resolve_solver("auto") == program.available_solvers()[0]
+    assert program.resolve_solver("auto") == program.available_solvers()[0]
 
 
 # --- find_one / is_reachable ---------------------------------------------------------------------
@@ -338,7 +339,7 @@ def test_kinds_order_active_variables_per_manipulator():
     scenario = paper_case(2)  # fa, fa, ap, pa
     slices = equations.active_slices(scenario)
     assert [(s.start, s.stop) for s in slices] == [(0, 2), (2, 4), (4, 5), (5, 6)]
-    q = reachable.full_joint_angles(scenario, np.arange(1.0, 7.0))
+    q = equations.full_joint_angles(scenario, np.arange(1.0, 7.0))
     np.testing.assert_array_equal(q, [[1, 2], [3, 4], [5, 0], [0, 6]])
     assert [m.kind for m in scenario.manipulators] == [Kind.FULLY_ACTUATED, Kind.FULLY_ACTUATED, Kind.AP, Kind.PA]
 

@@ -8,24 +8,17 @@ of initial guesses in this process or in a process pool.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
 import numpy as np
 from pydrake.math import eq
 from pydrake.solvers import IpoptSolver, MathematicalProgram, NloptSolver, SnoptSolver, SolverOptions
 
+from flexform_drake import checks
 from flexform_drake.analysis.equations import num_variables, residual
 from flexform_drake.scenario.scenario import Scenario
 
 SOLVERS = ("snopt", "ipopt", "nlopt")
 FORMULATIONS = ("constraints", "least_squares")
-
-
-def _validate_choice(name: str, value: str, choices: Sequence[str]) -> str:
-    v = str(value).strip().lower()
-    if v not in choices:
-        raise ValueError(f"{name}: unknown {name} {value!r} (expected one of {', '.join(choices)})")
-    return v
 
 
 def _solver_instance(name: str):
@@ -50,7 +43,7 @@ def resolve_solver(solver: str = "auto") -> str:
         if not avail:
             raise ValueError("solver: none of SNOPT, IPOPT, NLopt is available in this Drake build")
         return avail[0]
-    _validate_choice("solver", v, SOLVERS + ("auto",))
+    checks.choice("solver", v, SOLVERS + ("auto",))
     if v not in avail:
         raise ValueError(f"solver: {v!r} is not available in this Drake build "
                          f"(available: {', '.join(avail) or 'none'})")
@@ -59,7 +52,7 @@ def resolve_solver(solver: str = "auto") -> str:
 
 def effective_formulation(scenario: Scenario, solver: str, formulation: str) -> str:
     """The formulation a solver can take: IPOPT needs no more equality constraints than variables."""
-    formulation = _validate_choice("formulation", formulation, FORMULATIONS)
+    formulation = checks.choice("formulation", str(formulation).strip().lower(), FORMULATIONS)
     too_many = scenario.method.p * scenario.graph.num_edges > num_variables(scenario)
     if formulation == "constraints" and resolve_solver(solver) == "ipopt" and too_many:
         return "least_squares"

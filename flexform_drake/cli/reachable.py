@@ -8,7 +8,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from flexform_drake.analysis import program, reachable
+from flexform_drake.analysis import equations, program, reachable
 from flexform_drake.cli import CommandError
 from flexform_drake.cli.common import print_json, resolve_scenario
 from flexform_drake.scenario.paper import paper_case, paper_cases
@@ -62,8 +62,8 @@ def _describe(result: reachable.ReachableResult) -> list[str]:
     """Human-readable lines for one result."""
     sc = result.scenario
     cl = result.classification
-    lines = [f"{sc.name} ({sc.method.value}): {reachable.num_variables(sc)} active joint angles, "
-             f"{sc.method.p * sc.graph.num_edges} equations ({reachable.independent_equations(sc)} independent); "
+    lines = [f"{sc.name} ({sc.method.value}): {equations.num_variables(sc)} active joint angles, "
+             f"{sc.method.p * sc.graph.num_edges} equations ({equations.independent_equations(sc)} independent); "
              f"{result.num_starts} starts, seed {result.seed}, {result.solver.upper()}",
              f"S_W: {cl.text}   [Remark 3.1/3.2 count: n - independent equations = {cl.expected_dimension}]"]
     if cl.kind == "empty":
