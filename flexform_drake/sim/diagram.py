@@ -27,9 +27,20 @@ def controller_name(i: int) -> str:
 
 @dataclasses.dataclass
 class FormationDiagram:
-    """A built formation diagram and handles to its parts (0-based lists, one entry per manipulator)."""
+    """Handles to the parts of a formation added to a builder (``add_formation``) or built
+    (``build_formation_diagram``).
 
-    diagram: Diagram
+    The lists are Python lists, indexed 0..N-1; the systems carry the paper's 1-based names:
+    ``plants[0]`` is ``manipulator_1``, ``controllers[2]`` is ``controller_3``. ``diagram`` is None
+    until ``build`` (or ``build_formation_diagram``) has built it.
+
+    Every plant's default state is its q(0), q̇(0) and every controller's W_i starts at 0, so a
+    fresh context (``Simulator(handles.diagram)``, ``CreateDefaultContext``, ``SetDefaultContext``)
+    is the scenario's initial state; ``set_initial_state`` is needed only for cameras with noise
+    or a delay line (see there).
+    """
+
+    diagram: Diagram | None
     scenario: Scenario
     plants: list
     controllers: list
@@ -40,8 +51,23 @@ class FormationDiagram:
     cameras: list = dataclasses.field(default_factory=list)  # Camera or None per manipulator
     saturations: list = dataclasses.field(default_factory=list)  # Saturation per manipulator (if any)
 
+    def build(self, builder: DiagramBuilder, name: str | None = None) -> "FormationDiagram":
+        """Builds ``builder`` (the one given to ``add_formation``, with whatever the caller added),
+        names the diagram (default: the scenario's name), stores it in ``diagram`` and returns self."""
+        if self.diagram is not None:
+            raise ValueError("builder: this formation's diagram is already built")
+        self.diagram = builder.Build()
+        self.diagram.set_name(self.scenario.name if name is None else name)
+        return self
+
     def set_initial_state(self, root_context) -> None:
-        """Writes every manipulator's q(0), q̇(0) into ``root_context`` (and seeds/fills the cameras)."""
+        """Writes every manipulator's q(0), q̇(0) into ``root_context`` and seeds/fills the cameras.
+
+        The plants' part equals their default state (what a fresh context already holds). The
+        cameras' part is not a default: pydrake's RandomSource and DiscreteTimeDelay take no
+        default values, so a camera's noise is seeded (``SetRandomContext`` with its own seed)
+        and its hold and delay line are filled with the initial measurement here.
+        """
         for plant in self.plants:
             plant.set_initial_state(plant.GetMyMutableContextFromRoot(root_context))
         for camera, m in zip(self.cameras, self.scenario.manipulators):
@@ -53,17 +79,24 @@ class FormationDiagram:
 IMPLEMENTATIONS = ("symbolic", "python")
 
 
-def build_formation_diagram(scenario: Scenario, *, implementation: str = "symbolic", log: bool = True,
-                            controller_models=None, controller_factory=None,
-                            builder: DiagramBuilder | None = None,
-                            disturbances: Disturbances | dict | None = None) -> FormationDiagram:
-    """Builds the closed loop of ``scenario``: one plant and one controller per manipulator.
+def add_formation(builder: DiagramBuilder, scenario: Scenario, *, implementation: str = "symbolic",
+                  log: bool = True, controller_models=None, controller_factory=None,
+                  disturbances: Disturbances | dict | None = None) -> FormationDiagram:
+    """Adds the closed loop of ``scenario`` to ``builder``: one plant and one controller per manipulator.
+
+    In the ``AddXxx(builder, ...)`` style of Drake's Manipulation code: the caller may add its own
+    systems (disturbance torques, loggers, estimators, visualizers) to the same builder, then
+    build with ``handles.build(builder)`` (or ``builder.Build()``). Every system gets a name:
+    ``manipulator_<i>``, ``controller_<i>``, ``lyapunov``, ``camera_<j>``, ``saturation_<i>``,
+    with the paper's 1-based i, j.
 
     Wiring: manipulator_i.state -> controller_i.state; manipulator_j.camera_measurement ->
     controller_i.neighbour_j for every edge (i, j); controller_i.actuation -> manipulator_i.actuation;
-    every state -> lyapunov.manipulator_i_state.
+    every state -> lyapunov.manipulator_i_state. To put something between a controller and its
+    plant, ``builder.Disconnect`` that connection and wire your own.
 
     Args:
+        builder: the DiagramBuilder to add into.
         scenario: the validated Scenario.
         implementation: "symbolic" (default: the equations as Drake symbolic systems, evaluated
             in C++) or "python" (the reference LeafSystems). Both give the same trajectories.
@@ -71,9 +104,9 @@ def build_formation_diagram(scenario: Scenario, *, implementation: str = "symbol
         controller_models: optional list of Manipulator models the controllers use instead of
             the plants' (model mismatch experiments).
         controller_factory: callable(LocalFormation) -> System with the ports of
-            FormationController (tests use it to wire deliberately wrong controllers);
-            default: the implementation's controller.
-        builder: add into an existing builder (then the caller builds the diagram).
+            FormationController (inputs ``state``, ``neighbour_<j>``; outputs ``actuation``,
+            ``dissipated_energy``), or None to keep the default controller for that arm
+            (``local.index`` is the 0-based arm index). Default: the implementation's controller.
         disturbances: non-idealities to add (see ``disturbances.py``); default: the scenario's
             ``disturbances`` field. With none (or all off) the diagram is the paper's loop exactly.
             Friction goes into the plants; a model mismatch gives the controllers scaled models
@@ -82,8 +115,10 @@ def build_formation_diagram(scenario: Scenario, *, implementation: str = "symbol
             a torque limit adds ``saturation_<i>`` between controller_i and manipulator_i.
 
     Returns:
-        FormationDiagram with the diagram (named after the scenario) and system handles.
+        FormationDiagram handles with ``diagram=None`` (build it with ``handles.build(builder)``).
     """
+    if not isinstance(builder, DiagramBuilder):
+        raise TypeError(f"builder: expected a pydrake DiagramBuilder, got {type(builder).__name__}")
     if implementation not in IMPLEMENTATIONS:
         raise ValueError(f"implementation: expected one of {IMPLEMENTATIONS}, got {implementation!r}")
     d = as_disturbances(scenario.disturbances if disturbances is None else disturbances)
@@ -101,11 +136,14 @@ def build_formation_diagram(scenario: Scenario, *, implementation: str = "symbol
         from flexform_drake.systems import symbolic as symbolic_systems
 
         make_plant = symbolic_systems.SymbolicManipulator
-        make_controller = controller_factory or symbolic_systems.controller_factory(locals_)
+        default_controller = symbolic_systems.controller_factory(locals_)
     else:
-        make_plant, make_controller = FlexibleJointManipulator, controller_factory or FormationController
-    own_builder = builder is None
-    builder = DiagramBuilder() if own_builder else builder
+        make_plant, default_controller = FlexibleJointManipulator, FormationController
+
+    def make_controller(local):
+        system = controller_factory(local) if controller_factory is not None else None
+        return default_controller(local) if system is None else system
+
     n = scenario.num_manipulators
     plants, controllers, cameras, saturations = [], [], [], []
     for i, manipulator in enumerate(scenario.manipulators):
@@ -144,10 +182,23 @@ def build_formation_diagram(scenario: Scenario, *, implementation: str = "symbol
             logger = LogVectorOutput(controllers[i].GetOutputPort("dissipated_energy"), builder)
             logger.set_name(f"{controller_name(i)}_dissipation_logger")
             dissipation_loggers.append(logger)
-    diagram = None
-    if own_builder:
-        diagram = builder.Build()
-        diagram.set_name(scenario.name)
-    return FormationDiagram(diagram, scenario, plants, controllers, lyapunov, state_loggers, dissipation_loggers,
+    return FormationDiagram(None, scenario, plants, controllers, lyapunov, state_loggers, dissipation_loggers,
                             disturbances=d, cameras=cameras if d is not None and d.has_camera else [],
                             saturations=saturations)
+
+
+def build_formation_diagram(scenario: Scenario, *, builder: DiagramBuilder | None = None,
+                            **kwargs) -> FormationDiagram:
+    """Builds the closed loop of ``scenario`` as a Diagram named after the scenario.
+
+    ``add_formation`` into a new DiagramBuilder, then ``handles.build``; ``kwargs`` are those of
+    ``add_formation`` (implementation, log, controller_models, controller_factory, disturbances).
+    With ``builder`` given this is ``add_formation(builder, scenario, **kwargs)`` (the caller builds).
+
+    Returns:
+        FormationDiagram with the built diagram and system handles.
+    """
+    if builder is not None:
+        return add_formation(builder, scenario, **kwargs)
+    builder = DiagramBuilder()
+    return add_formation(builder, scenario, **kwargs).build(builder)

@@ -7,7 +7,7 @@ symbolic analysis work on diagrams that contain it.
 from __future__ import annotations
 
 import numpy as np
-from pydrake.systems.framework import LeafSystem_
+from pydrake.systems.framework import BasicVector_, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from flexform_drake.model import kinematics
@@ -21,6 +21,11 @@ def full_torque(manipulator: Manipulator, active_torque) -> list:
     for slot, joint in enumerate(manipulator.active_joints):
         u[joint] = active_torque[slot]
     return u
+
+
+def default_state(manipulator: Manipulator, T=float) -> list:
+    """[q(0) (rad), q̇(0) (rad/s)] of ``manipulator`` as scalars of type ``T``: the plants' default state."""
+    return [T(float(v)) for v in np.concatenate([manipulator.q0, manipulator.v0])]
 
 
 @TemplateSystem.define("FlexibleJointManipulator_")
@@ -49,7 +54,9 @@ def FlexibleJointManipulator_(T):
             camera_measurement (output, 4, m): [x_end, x_mid], what a motion-tracking camera
                 sees; neighbours' controllers read this port.
 
-        No output depends on the input (no direct feedthrough).
+        No output depends on the input (no direct feedthrough). The default state (what
+        ``CreateDefaultContext``, ``SetDefaultContext`` and ``SetRandomContext`` write) is the
+        manipulator's [q(0), q̇(0)], so ``Simulator(diagram)`` starts where the scenario says.
 
         Args:
             manipulator: the arm (kind, base, beta, link parameters, q(0), q̇(0)).
@@ -62,7 +69,8 @@ def FlexibleJointManipulator_(T):
             self.friction = friction
             # Four plain state variables, as in SymbolicManipulator: Drake's error control weighs
             # declared (q, v) pairs differently from plain ones, and both twins must step alike.
-            self._state_index = self.DeclareContinuousState(4)
+            # The default state is the scenario's [q(0), q̇(0)]: a fresh context is ready to simulate.
+            self._state_index = self.DeclareContinuousState(BasicVector_[T](default_state(manipulator, T)))
             self._actuation_port = self.DeclareVectorInputPort("actuation", manipulator.num_active)
             self.DeclareStateOutputPort("state", self._state_index)
             state_only = {self.all_state_ticket()}
@@ -77,7 +85,11 @@ def FlexibleJointManipulator_(T):
             Impl._construct(self, other.manipulator, other.friction, converter=converter)
 
         def set_initial_state(self, context, q=None, v=None):
-            """Writes (q, q̇) into ``context``; defaults to the manipulator's q(0), q̇(0)."""
+            """Writes (q, q̇) into ``context``; defaults to the manipulator's q(0), q̇(0).
+
+            Without arguments this is what ``SetDefaultContext`` already does (q(0), q̇(0) are
+            the default state); it stays for callers that set a state explicitly.
+            """
             m = self.manipulator
             x = np.concatenate([m.q0 if q is None else q, m.v0 if v is None else v])
             context.SetContinuousState(x)

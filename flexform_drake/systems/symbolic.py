@@ -32,7 +32,7 @@ import functools
 
 import numpy as np
 from pydrake.symbolic import MakeVectorVariable, Variables
-from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, Demultiplexer, Multiplexer, SymbolicVectorSystem
 
 from flexform_drake.model import kinematics
@@ -40,10 +40,30 @@ from flexform_drake.model.dynamics import JointFriction, acceleration
 from flexform_drake.model.formation import Method
 from flexform_drake.model.parameters import Kind, LinkParameters, Manipulator
 from flexform_drake.systems.controller import LocalFormation, control_torque, dissipation_rate, neighbour_port_name
-from flexform_drake.systems.plant import full_torque
+from flexform_drake.systems.plant import default_state, full_torque
 
 # Distinct expression sets kept alive for reuse (a team has a handful of arm and controller shapes).
 CACHE_SIZE = 256
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class LeafExpressions:
+    """The expressions a SymbolicVectorSystem leaf was built from: pydrake exposes only
+    ``dynamics_for_variable``, not the outputs, so each wrapper keeps them beside its leaf
+    (``leaf_expressions``; the compiled twin in ``sim/compile.py`` reads them).
+
+    ``state``, ``input``: Variables; ``dynamics`` (one per state), ``output``: Expressions.
+    """
+
+    state: np.ndarray
+    input: np.ndarray
+    dynamics: np.ndarray
+    output: np.ndarray
+
+
+def leaf_expressions(wrapper, leaf) -> LeafExpressions | None:
+    """The LeafExpressions of ``leaf``, a SymbolicVectorSystem inside ``wrapper``, or None if unknown."""
+    return getattr(wrapper, "leaf_expressions", {}).get(leaf.get_name())
 
 
 @dataclasses.dataclass(frozen=True)
@@ -161,6 +181,7 @@ class SymbolicManipulator(Diagram):
         x, u, dynamics, relative = plant_expressions(ArmShape.of(manipulator), friction)
         output = np.concatenate([relative[:4], relative[4:] + np.tile(manipulator.base, 2)])
         builder = DiagramBuilder()
+        self.leaf_expressions = {"dynamics": LeafExpressions(x, u, dynamics, output)}
         dynamics = builder.AddNamedSystem("dynamics", SymbolicVectorSystem(
             state=x, input=u, dynamics=dynamics, output=output))
         split = builder.AddNamedSystem("split", Demultiplexer([4, 4]))
@@ -172,6 +193,10 @@ class SymbolicManipulator(Diagram):
         builder.ExportOutput(camera.get_output_port(0), "end_effector_position")
         builder.ExportOutput(camera.get_output_port(1), "mid_joint_position")
         builder.ExportOutput(split.get_output_port(1), "camera_measurement")
+        # Drake keeps one continuous state per leaf; declaring it again with a model vector
+        # replaces the zero default by [q(0), q̇(0)] (as FlexibleJointManipulator declares it),
+        # so a fresh context is ready to simulate. Scalar conversion of ``dynamics`` drops it.
+        dynamics.DeclareContinuousState(BasicVector(default_state(manipulator)))
         builder.BuildInto(self)
         self._dynamics = dynamics
 
@@ -205,8 +230,10 @@ class SymbolicController(Diagram):
         builder = DiagramBuilder()
         sizes = [4] * (1 + len(neighbours)) + ([len(c)] if which else [])
         mux = builder.AddNamedSystem("inputs", Multiplexer(sizes))
+        e = LeafExpressions(w, np.concatenate([y, c]), np.array([rate]), np.concatenate([torque, w]))
+        self.leaf_expressions = {"law": e}
         law = builder.AddNamedSystem("law", SymbolicVectorSystem(
-            state=w, input=np.concatenate([y, c]), dynamics=[rate], output=np.concatenate([torque, w])))
+            state=e.state, input=e.input, dynamics=e.dynamics, output=e.output))
         split = builder.AddNamedSystem("split", Demultiplexer([len(torque), 1]))
         if which:
             constants = builder.AddNamedSystem("constants", ConstantVectorSource(
