@@ -121,8 +121,8 @@ def FormationController_(T):
                 the energy removed by this controller's damping. By eq. (31),
                 U(t) + Σ_i W_i(t) = U(0) along closed-loop trajectories.
 
-        Numeric parameter 0 holds the gains [k_D, k_S of each incident edge] so that a sweep
-        can change them in the context.
+        Numeric parameter 0 holds the gains [k_D, k_S of each incident edge], so that they can be
+        changed in a context without rebuilding the diagram (Drake's idiom for per-run parameters).
         """
 
         def _construct(self, local: LocalFormation, converter=None):
