@@ -3,9 +3,10 @@
     python diagrams/regenerate.py
 
 writes case1..case4.yaml and case1-displacement..case4-displacement.yaml from
-``flexform_drake.scenario.paper.paper_case`` (via ``save_scenario``), then <name>.dot (and <name>.svg
-when Graphviz's ``dot`` is installed) from each YAML as loaded, at ``--max-depth 1``, i.e. what
-``flexform diagram diagrams/<name>.yaml --out diagrams/<name>.dot`` writes.
+``flexform_drake.scenario.paper.paper_case`` (via ``save_scenario``), then, from each YAML as loaded,
+<name>.dot and <name>.svg (the formation view, i.e. what ``flexform diagram diagrams/<name>.yaml
+--out diagrams/<name>.svg`` writes; the .svg only when Graphviz's ``dot`` is installed) and
+<name>-full.dot (Drake's full view at ``--full --max-depth 1``).
 tests/test_graphviz.py fails when a committed .dot differs from what the code builds now.
 """
 

@@ -1,8 +1,10 @@
-"""Graphviz export: committed diagrams match the code, the text is reproducible, rendering is optional."""
+"""Graphviz export: the formation view (default) and Drake's full view; committed diagrams match the code,
+the text is reproducible, rendering (svg, png, pdf) is optional and measured."""
 
 import re
 from pathlib import Path
 
+import numpy as np
 import pydot
 import pytest
 
@@ -19,9 +21,12 @@ needs_dot = pytest.mark.skipif(not HAVE_DOT, reason="Graphviz 'dot' is not insta
 
 @pytest.mark.parametrize("name", sorted(paper_scenarios()))
 def test_committed_dot_matches_what_the_code_builds(name):
-    committed = (DIAGRAMS / f"{name}.dot").read_text()
-    built = graphviz.diagram_graphviz(load_scenario(DIAGRAMS / f"{name}.yaml"))
-    assert committed == built, f"diagrams/{name}.dot is stale: run `python diagrams/regenerate.py` and commit"
+    scenario = load_scenario(DIAGRAMS / f"{name}.yaml")
+    stale = "is stale: run `python diagrams/regenerate.py` and commit"
+    formation = (DIAGRAMS / f"{name}.dot").read_text()
+    assert formation == graphviz.formation_graphviz(scenario), f"diagrams/{name}.dot {stale}"
+    full = (DIAGRAMS / f"{name}-full.dot").read_text()
+    assert full == graphviz.diagram_graphviz(scenario), f"diagrams/{name}-full.dot {stale}"
 
 
 def test_raw_drake_text_depends_on_the_process_but_canonical_text_does_not():
@@ -63,18 +68,92 @@ def _connections(diagram):
 
 
 @pytest.mark.parametrize("name", ["case2", "case3-displacement"])
-def test_committed_dot_has_exactly_the_diagrams_connections(name):
+def test_committed_full_dot_has_exactly_the_diagrams_connections(name):
     diagram = build_formation_diagram(load_scenario(DIAGRAMS / f"{name}.yaml")).diagram
-    assert _edges_by_name((DIAGRAMS / f"{name}.dot").read_text()) == _connections(diagram)
+    assert _edges_by_name((DIAGRAMS / f"{name}-full.dot").read_text()) == _connections(diagram)
 
 
-def test_committed_case2_shows_the_papers_graph():
-    edges = _edges_by_name((DIAGRAMS / "case2.dot").read_text())
+def test_committed_full_case2_shows_the_papers_graph():
+    edges = _edges_by_name((DIAGRAMS / "case2-full.dot").read_text())
     assert ("manipulator_3", "camera_measurement", "controller_1", "neighbour_3") in edges  # diagonal edge 1-3
     assert ("manipulator_1", "camera_measurement", "controller_3", "neighbour_1") in edges
     assert ("controller_4", "actuation", "manipulator_4", "actuation") in edges
     assert ("manipulator_2", "state", "lyapunov", "manipulator_2_state") in edges
     assert not any(a == "manipulator_2" and b == "controller_4" for a, _, b, _ in edges)  # 2 and 4 are not neighbours
+
+
+def _formation_edges(dot_text):
+    """(source, output port, destination, input port) of every edge of a formation view (from its tooltips)."""
+    return set(re.findall(r'^  "\w+" -> "\w+" \[.*tooltip="(\w+)\.(\w+) -&gt; (\w+)\.(\w+)"\];$', dot_text, re.M))
+
+
+def _formation_nodes(dot_text):
+    return re.findall(r'^  "(\w+)" \[label=', dot_text, re.M)
+
+
+def test_formation_view_draws_exactly_the_plant_and_controller_connections():
+    handles = build_formation_diagram(paper_case(2))
+    text = graphviz.formation_view(handles)
+    shown = {f"manipulator_{i}" for i in range(1, 5)} | {f"controller_{i}" for i in range(1, 5)}
+    assert sorted(_formation_nodes(text)) == sorted(shown)
+    expected = {c for c in _connections(handles.diagram) if c[0] in shown and c[2] in shown}
+    assert _formation_edges(text) == expected
+    assert len(expected) == 4 * 2 + 2 * 5  # each arm's loop, and both directions of the 5 graph edges
+    assert ("manipulator_3", "camera_measurement", "controller_1", "neighbour_3") in expected
+    assert "not drawn: lyapunov, 8 loggers" in text
+
+
+def test_formation_view_places_plants_by_their_bases():
+    scenario = paper_case(2)
+    text = graphviz.formation_graphviz(scenario)
+    pos = {name: np.array([float(v) for v in xy.split(",")])
+           for name, xy in re.findall(r'^  "(\w+)" \[.*pos="([-\d.]+,[-\d.]+)!"', text, re.M)}
+    plants = np.array([pos[f"manipulator_{i + 1}"] for i in range(4)])
+    bases = np.array([m.base for m in scenario.manipulators])
+    scale = (plants[1] - plants[0]) / (bases[1] - bases[0])[0]
+    np.testing.assert_allclose(plants - plants.mean(0), scale[0] * (bases - bases.mean(0)), atol=1e-3)
+
+
+def test_formation_view_shows_cameras_and_saturations_that_disturbances_add():
+    handles = build_formation_diagram(paper_case(2), disturbances={"camera_noise": 0.01, "torque_limit": 5.0})
+    text = graphviz.formation_view(handles)
+    nodes = set(_formation_nodes(text))
+    assert {f"camera_{j}" for j in range(1, 5)} | {f"saturation_{i}" for i in range(1, 5)} <= nodes
+    edges = _formation_edges(text)
+    assert ("camera_3", "measurement", "controller_1", "neighbour_3") in edges
+    assert ("manipulator_3", "camera_measurement", "camera_3", "camera_measurement") in edges
+    assert ("controller_2", "actuation", "saturation_2", "u0") in edges
+    assert ("saturation_2", "y0", "manipulator_2", "actuation") in edges
+    assert not any(e[0].startswith("manipulator") and e[2].startswith("controller") and e[3].startswith("neighbour")
+                   for e in edges)  # every camera link now goes through a camera
+
+
+def _svg_size_px(svg: str) -> tuple[float, float]:
+    """Width and height of an SVG written by Graphviz (in pt), as pixels at 96 dpi."""
+    w, h = re.search(r'<svg width="([\d.]+)pt" height="([\d.]+)pt"', svg).groups()
+    return float(w) * 96 / 72, float(h) * 96 / 72
+
+
+@needs_dot
+def test_case2_formation_view_fits_a_page_with_every_plant_and_controller_labelled():
+    svg = graphviz.render(graphviz.formation_graphviz(paper_case(2)), "svg").decode()
+    width, height = _svg_size_px(svg)
+    assert width <= 1600 and height <= 1200, (width, height)
+    assert 'transform="scale(1 1)' in svg  # natural size, not shrunk to fit
+    texts = re.findall(r"<text[^>]*>([^<]*)</text>", svg)
+    for i in range(1, 5):
+        assert f"manipulator_{i}" in texts and f"controller_{i}" in texts
+
+
+@needs_dot
+def test_a_sixteen_arm_team_fits_the_same_page(random_scenario):
+    svg = graphviz.render(graphviz.formation_graphviz(random_scenario(num_nodes=16)), "svg").decode()
+    width, height = _svg_size_px(svg)
+    assert width <= 1600 and height <= 1200, (width, height)
+    scale = float(re.search(r'transform="scale\(([\d.]+)', svg).group(1))
+    assert scale >= 0.6  # labels stay readable (11 pt nodes at >= 6.6 pt)
+    texts = re.findall(r"<text[^>]*>([^<]*)</text>", svg)
+    assert all(f"manipulator_{i}" in texts and f"controller_{i}" in texts for i in range(1, 17))
 
 
 def test_canonical_dot_parses_as_graphviz():
@@ -114,18 +193,51 @@ def test_dot_text_needs_no_dot_program(monkeypatch, tmp_path):
     monkeypatch.setattr(graphviz, "dot_program", lambda: None)
     out = tmp_path / "c2.dot"
     assert main(["diagram", "case2", "--out", str(out)]) == 0
+    assert out.read_text() == graphviz.formation_graphviz(paper_case(2))
+    assert main(["diagram", "case2", "--full", "--out", str(out)]) == 0
     assert out.read_text() == graphviz.diagram_graphviz(paper_case(2))
 
 
 def test_cli_writes_dot_to_stdout(capsys):
-    assert main(["diagram", "case3", "--out", "-", "--max-depth", "all"]) == 0
+    assert main(["diagram", "case3", "--out", "-", "--full", "--max-depth", "all"]) == 0
     assert capsys.readouterr().out == graphviz.diagram_graphviz(paper_case(3), max_depth=None)
 
 
 def test_cli_rejects_a_negative_depth(capsys):
     with pytest.raises(SystemExit) as info:
-        main(["diagram", "case2", "--max-depth", "-3", "--out", "x.dot"])
+        main(["diagram", "case2", "--full", "--max-depth", "-3", "--out", "x.dot"])
     assert info.value.code == 2 and "--max-depth" in capsys.readouterr().err
+
+
+def test_cli_max_depth_needs_full(capsys, tmp_path):
+    assert main(["diagram", "case2", "--max-depth", "2", "--out", str(tmp_path / "x.dot")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--max-depth" in err and "--full" in err
+
+
+@pytest.mark.parametrize("name", ["x.jpg", "x.txt"])
+def test_cli_refuses_an_unknown_suffix_in_one_line(capsys, tmp_path, name):
+    out = tmp_path / name
+    assert main(["diagram", "case2", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--out" in err and ".pdf" in err
+    assert not out.exists()
+
+
+def test_pdf_without_dot_is_refused_in_one_line(monkeypatch, tmp_path, capsys):
+    monkeypatch.setattr(graphviz, "dot_program", lambda: None)
+    out = tmp_path / "x.pdf"
+    assert main(["diagram", "case2", "--out", str(out)]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+@needs_dot
+def test_cli_writes_a_real_pdf(tmp_path):
+    out = tmp_path / "x.pdf"
+    assert main(["diagram", "case2", "--out", str(out)]) == 0
+    data = out.read_bytes()
+    assert data.startswith(b"%PDF-") and data.rstrip().endswith(b"%%EOF")
 
 
 @needs_dot
@@ -140,7 +252,16 @@ def test_cli_renders_with_dot(tmp_path, fmt, magic):
 
 
 @needs_dot
-def test_committed_svg_shows_every_system(tmp_path):
-    svg = (DIAGRAMS / "case2.svg").read_text()
+def test_cli_full_view_names_every_system(tmp_path):
+    out = tmp_path / "full.svg"
+    assert main(["diagram", "case2", "--full", "--out", str(out)]) == 0
+    svg = out.read_text()
     for system in build_formation_diagram(paper_case(2)).diagram.GetSystems():
         assert f"name={system.get_name()}<" in svg
+
+
+def test_committed_svg_is_the_formation_view():
+    svg = (DIAGRAMS / "case2.svg").read_text()
+    texts = re.findall(r"<text[^>]*>([^<]*)</text>", svg)
+    assert all(f"manipulator_{i}" in texts and f"controller_{i}" in texts for i in range(1, 5))
+    assert not any(t.endswith("_logger") for t in texts)

@@ -163,7 +163,7 @@ def test_resolve_scenario_routes_yaml_and_applies_the_method_override():
 def test_cli_diagram_accepts_a_scenario_file(tmp_path):
     out = tmp_path / "c2.dot"
     assert main(["diagram", str(DIAGRAMS / "case2.yaml"), "--out", str(out)]) == 0
-    assert "name=case2" in out.read_text()
+    assert 'digraph "case2"' in out.read_text()  # the formation view, named after the scenario
 
 
 @pytest.mark.parametrize("name", ["case2", "case3"])

@@ -13,16 +13,21 @@ from flexform_drake.sim.diagram import IMPLEMENTATIONS
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
-        "diagram", help="write the assembled Drake diagram of a scenario as Graphviz (dot, svg, png)",
-        description="Builds the scenario's formation diagram (build_formation_diagram) and writes "
-                    "Drake's GetGraphvizString, with system ids renumbered so the text is reproducible. "
-                    "svg/png need the Graphviz 'dot' program; the dot text needs nothing.")
+        "diagram", help="write the scenario's Drake diagram as Graphviz (dot, svg, png, pdf)",
+        description="Builds the scenario's formation diagram (build_formation_diagram) and writes its "
+                    "formation view: plants and controllers placed by their bases, the camera links along the "
+                    "graph's edges, cameras and saturations when disturbances add them; loggers and the "
+                    "Lyapunov function are named in the caption. --full writes Drake's GetGraphvizString "
+                    "instead (every system and port), with system ids renumbered so the text is reproducible. "
+                    "svg/png/pdf need the Graphviz 'dot' program; the dot text needs nothing.")
     add_scenario_argument(p)
-    p.add_argument("--format", choices=("dot", "svg", "png"), default=None,
-                   help="output format (default: from the --out suffix, else dot)")
-    p.add_argument("--max-depth", type=_depth, default=1, metavar="N",
-                   help="levels of nested diagrams to expand: 0 = one block, 1 (default) = manipulators, "
-                        "controllers, Lyapunov function and loggers as blocks, 'all' = everything")
+    p.add_argument("--format", choices=("dot", "svg", "png", "pdf"), default=None,
+                   help="output format (default: from the --out suffix: .dot/.gv, .svg, .png, .pdf; dot without one)")
+    p.add_argument("--full", action="store_true",
+                   help="Drake's full view (every system, loggers included, every port) instead of the formation view")
+    p.add_argument("--max-depth", type=_depth, default=None, metavar="N",
+                   help="with --full: levels of nested diagrams to expand: 0 = one block, 1 (default) = "
+                        "manipulators, controllers, Lyapunov function and loggers as blocks, 'all' = everything")
     p.add_argument("--implementation", choices=IMPLEMENTATIONS, default="symbolic",
                    help="which systems to build (default: symbolic)")
     p.add_argument("--out", required=True, metavar="FILE", help="output file ('-' writes dot text to stdout)")
@@ -40,9 +45,9 @@ def register(subparsers) -> None:
     d.set_defaults(func=run_draw)
 
 
-def _depth(text: str) -> int | None:
+def _depth(text: str) -> int | str:
     if text.strip().lower() in ("all", "none", "-1"):
-        return None
+        return "all"
     try:
         value = int(text)
     except ValueError:
@@ -53,17 +58,34 @@ def _depth(text: str) -> int | None:
 
 
 def run_diagram(args) -> int:
-    from flexform_drake.viz.graphviz import GraphvizNotFoundError, diagram_graphviz, write_graphviz
+    from flexform_drake.viz.graphviz import (
+        DEFAULT_MAX_DEPTH,
+        GraphvizNotFoundError,
+        diagram_graphviz,
+        format_of,
+        formation_graphviz,
+        write_graphviz,
+    )
 
-    scenario = resolve_scenario(args.scenario, args.method)
+    if args.max_depth is not None and not args.full:
+        raise CommandError("--max-depth: only with --full (the formation view has one level)")
     fmt = args.format
-    if fmt is None:
-        suffix = Path(args.out).suffix.lower().lstrip(".")
-        fmt = {"gv": "dot"}.get(suffix, suffix) if suffix in ("dot", "gv", "svg", "png") else "dot"
-    text = diagram_graphviz(scenario, max_depth=args.max_depth, implementation=args.implementation)
+    if fmt is None and args.out != "-":
+        try:
+            fmt = format_of(args.out)
+        except ValueError as exc:
+            raise CommandError(f"--{exc}") from None
+    fmt = fmt or "dot"
+    if args.out == "-" and fmt != "dot":
+        raise CommandError("--out - writes dot text only; give a file for svg/png/pdf")
+    scenario = resolve_scenario(args.scenario, args.method)
+    if args.full:
+        depth = DEFAULT_MAX_DEPTH if args.max_depth is None else args.max_depth
+        text = diagram_graphviz(scenario, max_depth=None if depth == "all" else depth,
+                                implementation=args.implementation)
+    else:
+        text = formation_graphviz(scenario, implementation=args.implementation)
     if args.out == "-":
-        if fmt != "dot":
-            raise CommandError("--out - writes dot text only; give a file for svg/png")
         sys.stdout.write(text)
         return 0
     try:
@@ -72,7 +94,8 @@ def run_diagram(args) -> int:
         raise CommandError(str(exc), 2) from None
     except RuntimeError as exc:
         raise CommandError(str(exc), 1) from None
-    print(f"wrote {path} ({fmt}, {scenario.name})", file=sys.stderr)
+    view = "full Drake view" if args.full else "formation view"
+    print(f"wrote {path} ({fmt}, {view}, {scenario.name})", file=sys.stderr)
     return 0
 
 

@@ -1,12 +1,21 @@
-"""Graphviz views of a formation diagram: Drake's ``GetGraphvizString``, made reproducible.
+"""Graphviz views of a formation diagram: the formation view, and Drake's full view made reproducible.
 
-Drake names Graphviz nodes and clusters after ``System::get_system_id()``, a counter global
-to the process, so the same diagram gives different text depending on how many systems were
-built before it (``digraph _96`` in one run, ``digraph _288`` in the next). ``canonical_graphviz``
-renumbers those ids in order of declaration and sorts runs of edge lines, which makes the text
-a function of the diagram alone; the committed ``diagrams/*.dot`` files rely on it.
+The formation view (``formation_graphviz``, what ``flexform diagram`` writes by default) is the
+paper's closed loop as a block diagram: one plant and one controller per manipulator, placed where
+the manipulator's base is, the loop state -> controller -> actuation -> plant of each arm, and the
+camera links along the graph's edges (controller i reads neighbour j's x_j^end, x_j^mid, eq. (27));
+cameras and torque saturations when disturbances add them. Loggers and the Lyapunov function are
+bookkeeping: they are listed in the caption, not drawn. The layout is Graphviz's ``neato`` with the
+nodes pinned (``pos="x,y!"``), so a team of 4-16 arms keeps its geometry and fits a page.
 
-Rendering to SVG/PNG needs the Graphviz ``dot`` program; the .dot text needs nothing.
+The full view (``diagram_graphviz``, ``flexform diagram --full``) is Drake's ``GetGraphvizString``.
+Drake names Graphviz nodes and clusters after ``System::get_system_id()``, a counter global to the
+process, so the same diagram gives different text depending on how many systems were built before
+it (``digraph _96`` in one run, ``digraph _288`` in the next). ``canonical_graphviz`` renumbers
+those ids in order of declaration and sorts runs of edge lines, which makes the text a function
+of the diagram alone; the committed ``diagrams/*-full.dot`` files rely on it.
+
+Rendering to SVG/PNG/PDF needs the Graphviz ``dot`` program; the .dot text needs nothing.
 """
 
 from __future__ import annotations
@@ -18,8 +27,10 @@ from pathlib import Path
 
 from flexform_drake.scenario.scenario import Scenario
 from flexform_drake.sim.diagram import build_formation_diagram
+from flexform_drake.viz.formation_view import formation_view
 
-FORMATS = ("dot", "svg", "png")
+FORMATS = ("dot", "svg", "png", "pdf")
+RENDERED = ("svg", "png", "pdf")
 DEFAULT_MAX_DEPTH = 1
 INSTALL_HINT = ("the Graphviz 'dot' program is not installed (Debian/Ubuntu: apt-get install graphviz; "
                 "macOS: brew install graphviz; conda: conda install graphviz); use --format dot for the text")
@@ -76,20 +87,25 @@ def diagram_graphviz(scenario: Scenario, max_depth: int | None = DEFAULT_MAX_DEP
     return canonical_graphviz(diagram.GetGraphvizString(max_depth=max_depth))
 
 
+def formation_graphviz(scenario: Scenario, implementation: str = "symbolic") -> str:
+    """The formation view (see the module docstring) of ``scenario``'s assembled diagram, as dot text."""
+    return formation_view(build_formation_diagram(scenario, implementation=implementation))
+
+
 def dot_program() -> str | None:
     """Path of the Graphviz ``dot`` program, or None."""
     return shutil.which("dot")
 
 
 def render(dot_text: str, fmt: str) -> bytes:
-    """``dot_text`` rendered by Graphviz to ``fmt`` ("svg" or "png").
+    """``dot_text`` rendered by Graphviz to ``fmt`` ("svg", "png" or "pdf"; ``dot -T<fmt>``).
 
     Raises:
         GraphvizNotFoundError: ``dot`` is not on PATH (one line saying how to install it).
         RuntimeError: ``dot`` failed (its first error line).
     """
-    if fmt not in ("svg", "png"):
-        raise ValueError(f"format: expected 'svg' or 'png' for rendering, got {fmt!r}")
+    if fmt not in RENDERED:
+        raise ValueError(f"format: expected one of {', '.join(RENDERED)} for rendering, got {fmt!r}")
     dot = dot_program()
     if dot is None:
         raise GraphvizNotFoundError(INSTALL_HINT)
@@ -101,11 +117,9 @@ def render(dot_text: str, fmt: str) -> bytes:
 
 
 def write_graphviz(dot_text: str, path: str | Path, fmt: str | None = None) -> Path:
-    """Writes ``dot_text`` to ``path`` as dot, svg or png (default: from the file suffix)."""
+    """Writes ``dot_text`` to ``path`` as dot, svg, png or pdf (default: ``format_of(path)``)."""
     path = Path(path)
-    fmt = fmt or (path.suffix.lower().lstrip(".") or "dot")
-    if fmt == "gv":
-        fmt = "dot"
+    fmt = fmt or format_of(path)
     if fmt not in FORMATS:
         raise ValueError(f"format: expected one of {', '.join(FORMATS)}, got {fmt!r}")
     if fmt == "dot":
@@ -115,17 +129,34 @@ def write_graphviz(dot_text: str, path: str | Path, fmt: str | None = None) -> P
     return path
 
 
+def format_of(path: str | Path) -> str:
+    """The output format a file name asks for: its suffix (.dot/.gv, .svg, .png, .pdf), dot without one.
+
+    Raises:
+        ValueError: any other suffix (a .jpg would otherwise receive dot text).
+    """
+    suffix = Path(path).suffix.lower().lstrip(".")
+    if not suffix or suffix == "gv":
+        return "dot"
+    if suffix not in FORMATS:
+        raise ValueError(f"out: cannot write {suffix!r} files; use .dot, .svg, .png or .pdf (or --format)")
+    return suffix
+
+
 def write_paper_diagrams(directory: str | Path, svg: bool | None = None) -> list[Path]:
-    """(Re)writes ``<name>.dot`` (and ``<name>.svg`` when ``dot`` exists, or ``svg=True``) for every
-    paper scenario file ``<directory>/<name>.yaml``, from the YAML as loaded now."""
+    """(Re)writes, for every paper scenario file ``<directory>/<name>.yaml`` as loaded now,
+    ``<name>.dot`` (the formation view; also ``<name>.svg`` when ``dot`` exists, or ``svg=True``)
+    and ``<name>-full.dot`` (Drake's view at ``DEFAULT_MAX_DEPTH``)."""
     from flexform_drake.scenario.files import load_scenario, paper_scenarios
 
     directory = Path(directory)
     svg = dot_program() is not None if svg is None else svg
     paths = []
     for name in paper_scenarios():
-        text = diagram_graphviz(load_scenario(directory / f"{name}.yaml"))
+        scenario = load_scenario(directory / f"{name}.yaml")
+        text = formation_graphviz(scenario)
         paths.append(write_graphviz(text, directory / f"{name}.dot"))
         if svg:
             paths.append(write_graphviz(text, directory / f"{name}.svg"))
+        paths.append(write_graphviz(diagram_graphviz(scenario), directory / f"{name}-full.dot"))
     return paths
