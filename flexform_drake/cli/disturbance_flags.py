@@ -1,38 +1,47 @@
-"""The disturbance flags shared by ``flexform simulate`` and ``flexform sweep``."""
+"""The disturbance flags shared by ``flexform simulate`` and ``flexform sweep``.
+
+Derived from ``scenario.disturbances.SPECS`` (the one declaration of each field): the flag is the
+field's name with dashes (``camera_noise`` -> ``--camera-noise``), with its metavar, unit and help.
+"""
 
 from __future__ import annotations
 
-from flexform_drake.scenario.disturbances import FIELDS, Disturbances
+from flexform_drake.scenario.disturbances import SPECS, Disturbances
 
-FLAGS = (  # (flag, field, type, metavar)
-    ("--viscous-friction", "viscous_friction", float, "B"),
-    ("--coulomb-friction", "coulomb_friction", float, "F"),
-    ("--coulomb-smoothing", "coulomb_smoothing", float, "V_EPS"),
-    ("--stiffness-mismatch", "stiffness_mismatch", float, "FRACTION"),
-    ("--length-mismatch", "length_mismatch", float, "FRACTION"),
-    ("--camera-noise", "camera_noise", float, "STD"),
-    ("--noise-seed", "noise_seed", int, "S"),
-    ("--camera-rate", "camera_rate", float, "HZ"),
-    ("--camera-delay", "camera_delay", float, "S"),
-    ("--torque-limit", "torque_limit", float, "TAU"),
-)
+FLAGS = tuple((spec.flag, name, int if spec.integer else float, spec.metavar)  # (flag, field, type, metavar)
+              for name, spec in SPECS.items())
 
 
 def add_disturbance_arguments(parser) -> None:
-    """Adds the disturbance flags (one argument group, all default off) to an argparse parser."""
+    """Adds the disturbance flags (one argument group, all default off) to an argparse parser.
+
+    Values are kept as text here and checked by ``disturbances_from_args`` (one-line errors naming the flag).
+    """
     group = parser.add_argument_group(
         "disturbances", "non-idealities of the closed loop, all off by default (they override the "
                         "scenario's disturbances field by field)")
-    for flag, field, kind, metavar in FLAGS:
-        unit, text = FIELDS[field]
-        group.add_argument(flag, dest=f"disturbance_{field}", type=kind, default=None, metavar=metavar,
-                           help=f"{text}" + (f" ({unit})" if unit else ""))
+    for flag, field, _, metavar in FLAGS:
+        spec = SPECS[field]
+        group.add_argument(flag, dest=f"disturbance_{field}", default=None, metavar=metavar,
+                           help=spec.help + (f" ({spec.unit})" if spec.unit else ""))
 
 
 def disturbances_from_args(args, base: Disturbances | None = None) -> Disturbances | None:
-    """The scenario's disturbances ``base`` with the flags given on the command line applied."""
-    given = {field: getattr(args, f"disturbance_{field}") for _, field, _, _ in FLAGS
-             if getattr(args, f"disturbance_{field}", None) is not None}
+    """The scenario's disturbances ``base`` with the flags given on the command line applied.
+
+    Raises:
+        ValueError: one line naming the flag, e.g. ``--torque-limit: must be positive, got -1``.
+    """
+    from flexform_drake import checks
+
+    given = {}
+    for flag, field, kind, _ in FLAGS:
+        text = getattr(args, f"disturbance_{field}", None)
+        if text is None:
+            continue
+        if isinstance(text, str):
+            text = checks.integer(flag, text, text=True) if kind is int else checks.number(flag, text, text=True)
+        given[field] = text
     if not given:
         return base
     data = (base or Disturbances()).to_dict(full=True)

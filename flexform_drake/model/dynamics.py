@@ -8,11 +8,11 @@ M q̈ + C q̇ + K q + τ_f(q̇) = u; without it the expressions are exactly thos
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 import pydrake.math as dm
 
+from flexform_drake import checks
 from flexform_drake.model.parameters import LinkParameters
 
 
@@ -52,16 +52,9 @@ class JointFriction:
     smoothing: float = 0.01
 
     def __post_init__(self):
-        for name, value, positive in (("viscous", self.viscous, False), ("coulomb", self.coulomb, False),
-                                      ("smoothing", self.smoothing, True)):
-            try:
-                x = float(value)
-            except (TypeError, ValueError):
-                raise ValueError(f"{name}: expected a number, got {value!r}") from None
-            if not math.isfinite(x) or x < 0 or (positive and x == 0):
-                raise ValueError(f"{name}: must be {'positive' if positive else 'non-negative'} and finite, "
-                                 f"got {value!r}")
-            object.__setattr__(self, name, x)
+        object.__setattr__(self, "viscous", checks.non_negative("viscous", self.viscous))
+        object.__setattr__(self, "coulomb", checks.non_negative("coulomb", self.coulomb))
+        object.__setattr__(self, "smoothing", checks.positive("smoothing", self.smoothing))
 
     @property
     def is_zero(self) -> bool:

@@ -16,6 +16,8 @@ import math
 
 import numpy as np
 
+from flexform_drake import checks
+
 
 class Kind(enum.Enum):
     """Which joints of a two-link manipulator carry an actuator."""
@@ -54,33 +56,13 @@ _ACTIVE_JOINTS = {"fa": (0, 1), "ap": (0,), "pa": (1,)}
 _PASSIVE_JOINTS = {"fa": (), "ap": (1,), "pa": (0,)}
 
 
-def _finite(name: str, value) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected a number, got {value!r}") from None
-    if not math.isfinite(x):
-        raise ValueError(f"{name}: must be finite, got {value!r}")
-    return x
-
-
-def _vector(name: str, value, size: int) -> np.ndarray:
-    try:
-        v = np.asarray(value, dtype=float).reshape(-1)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected {size} numbers, got {value!r}") from None
-    if v.size != size:
-        raise ValueError(f"{name}: expected {size} numbers, got {v.size}")
-    if not np.all(np.isfinite(v)):
-        raise ValueError(f"{name}: must be finite, got {value!r}")
-    return v
-
-
 @dataclasses.dataclass(frozen=True)
 class LinkParameters:
     """Mechanical parameters of one two-link arm with torsional springs at both joints.
 
-    Units: kg, kg m^2, m, N m/rad. Defaults: paper Section 4.
+    Units: kg, kg m^2, m, N m/rad. Defaults: paper Section 4. Every value must be positive and finite,
+    and at most ``checks.MAX_MASS`` (m_j), ``MAX_INERTIA`` (I_j), ``MAX_LENGTH`` (L_j, l_j) or
+    ``MAX_STIFFNESS`` (K_j); l_j must lie in (0, L_j].
     """
 
     m1: float = 0.7223
@@ -96,10 +78,8 @@ class LinkParameters:
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
-            value = _finite(f.name, getattr(self, f.name))
-            if value <= 0.0:
-                raise ValueError(f"{f.name}: must be positive, got {value:g}")
-            object.__setattr__(self, f.name, value)
+            high, unit = _PARAMETER_BOUNDS[f.name[0]]
+            object.__setattr__(self, f.name, checks.positive(f.name, getattr(self, f.name), high=high, unit=unit))
         if self.l1 > self.L1:
             raise ValueError(f"l1: CoM distance must lie in (0, L1] = (0, {self.L1:g}], got {self.l1:g}")
         if self.l2 > self.L2:
@@ -133,6 +113,10 @@ class LinkParameters:
         return dataclasses.replace(self, **changes)
 
 
+# Upper bound and unit of each parameter, by the first letter of its name (m1, I1, L1, l1, K1).
+_PARAMETER_BOUNDS = {"m": (checks.MAX_MASS, "kg"), "I": (checks.MAX_INERTIA, "kg m^2"), "L": (checks.MAX_LENGTH, "m"),
+                     "l": (checks.MAX_LENGTH, "m"), "K": (checks.MAX_STIFFNESS, "N m/rad")}
+
 # Relative tolerance for "alpha2 == alpha3" (Lemma 2.2 needs alpha2 != alpha3 for PA arms).
 ALPHA_EQUALITY_RTOL = 1e-9
 
@@ -148,6 +132,8 @@ class Manipulator:
         params: LinkParameters (paper values by default).
         q0: initial joint angles q_i(0) (rad).
         v0: initial joint velocities (rad/s), zero by default.
+
+    Bounds (``flexform_drake.checks``): |base| <= MAX_POSITION, |beta|, |q0| <= MAX_ANGLE, |v0| <= MAX_RATE.
     """
 
     kind: Kind
@@ -159,10 +145,11 @@ class Manipulator:
 
     def __post_init__(self):
         object.__setattr__(self, "kind", Kind.parse(self.kind))
-        object.__setattr__(self, "base", _vector("base", self.base, 2))
-        object.__setattr__(self, "beta", _finite("beta", self.beta))
-        object.__setattr__(self, "q0", _vector("q0", self.q0, 2))
-        object.__setattr__(self, "v0", _vector("v0", self.v0, 2))
+        object.__setattr__(self, "base", checks.vector("base", self.base, 2, high=checks.MAX_POSITION, unit="m"))
+        object.__setattr__(self, "beta", checks.number("beta", self.beta, low=-checks.MAX_ANGLE,
+                                                       high=checks.MAX_ANGLE, unit="rad"))
+        object.__setattr__(self, "q0", checks.vector("q0", self.q0, 2, high=checks.MAX_ANGLE, unit="rad"))
+        object.__setattr__(self, "v0", checks.vector("v0", self.v0, 2, high=checks.MAX_RATE, unit="rad/s"))
         if not isinstance(self.params, LinkParameters):
             raise ValueError(f"params: expected LinkParameters, got {type(self.params).__name__}")
         p = self.params

@@ -30,11 +30,10 @@ model mismatch void the proof; the Lyapunov monitor's verdict is then reported, 
 from __future__ import annotations
 
 import dataclasses
-import difflib
-import math
 
 import numpy as np
 
+from flexform_drake import checks
 from flexform_drake.model.dynamics import JointFriction
 
 # Camera noise needs a frame rate; without ``camera_rate`` (continuous camera) the noise is
@@ -43,51 +42,74 @@ DEFAULT_NOISE_RATE = 100.0
 # A delay must be a whole number of camera periods, up to this relative rounding.
 DELAY_STEP_RTOL = 1e-6
 
-# (name, unit, help) of every field, in order; the CLI flags and the YAML keys use these names.
-FIELDS = {
-    "viscous_friction": ("N m s/rad", "viscous friction B on every joint, passive ones included"),
-    "coulomb_friction": ("N m", "Coulomb friction F on every joint, smoothed as F tanh(q̇ / v_eps)"),
-    "coulomb_smoothing": ("rad/s", "velocity scale v_eps of the smoothed Coulomb friction"),
-    "stiffness_mismatch": ("", "fraction f_K: the controllers' model has stiffness (1 + f_K) K"),
-    "length_mismatch": ("", "fraction f_L: the controllers' model has link lengths (1 + f_L) L"),
-    "camera_noise": ("m", "standard deviation of Gaussian noise on each camera coordinate (x_end, x_mid)"),
-    "noise_seed": ("", "seed of the camera noise (camera j uses a seed derived from it and j)"),
-    "camera_rate": ("Hz", "camera frame rate (zero-order hold); null: continuous"),
-    "camera_delay": ("s", "camera delay, a whole number of camera periods (needs camera_rate)"),
-    "torque_limit": ("N m", "actuator saturation |u| <= limit on every active joint; null: none"),
-}
-# (minimum, strict, optional) of every numeric field: values must be >= minimum (> with strict); optional
-# ones may be None. The one declaration of these bounds (Disturbances and the sweep's ranges read it).
-BOUNDS = {
-    "viscous_friction": (0.0, False, False), "coulomb_friction": (0.0, False, False),
-    "coulomb_smoothing": (0.0, True, False), "stiffness_mismatch": (-1.0, True, False),
-    "length_mismatch": (-1.0, True, False), "camera_noise": (0.0, False, False),
-    "camera_rate": (0.0, True, True), "camera_delay": (0.0, False, False), "torque_limit": (0.0, True, True),
-}
+@dataclasses.dataclass(frozen=True)
+class FieldSpec:
+    """The one declaration of a disturbance field: type, bounds, unit and help.
+
+    The YAML keys and their validation (``Disturbances``), the CLI flags (``cli.disturbance_flags``:
+    ``--<name with dashes>``, metavar, help) and the sweep's ranges (``sweep.fields``) all derive from it.
+    Values must lie in [minimum, maximum] (``strict``: minimum excluded); ``optional`` fields may be None.
+    """
+
+    name: str
+    unit: str
+    help: str
+    metavar: str
+    minimum: float = 0.0
+    maximum: float | None = None
+    strict: bool = False
+    optional: bool = False
+    integer: bool = False
+
+    @property
+    def flag(self) -> str:
+        return "--" + self.name.replace("_", "-")
+
+    def check(self, value, name: str | None = None):
+        """The validated value (float, int or None); raises ValueError ``<name>: <reason>, got <value>``."""
+        name = name or self.name
+        if value is None and self.optional:
+            return None
+        if self.integer:
+            return checks.integer(name, value, low=int(self.minimum), high=self.maximum)
+        return checks.number(name, value, low=self.minimum, low_open=self.strict, high=self.maximum, unit=self.unit)
 
 
-def _number(field: str, value, *, minimum: float | None = 0.0, strict: bool = False, optional: bool = False):
-    if value is None and optional:
-        return None
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{field}: expected a number, got {value!r}")
-    x = float(value)
-    if not math.isfinite(x):
-        raise ValueError(f"{field}: must be finite, got {value!r}")
-    if minimum is not None and (x < minimum or (strict and x == minimum)):
-        if minimum == 0:
-            bound = "positive" if strict else "non-negative"
-        else:
-            bound = f"> {minimum:g}" if strict else f">= {minimum:g}"
-        raise ValueError(f"{field}: must be {bound}, got {value!r}")
-    return x
+# Every field, in order. Upper bounds: far beyond physical use, so that no run is endless or overflows
+# (friction and torques of desk-sized arms are below 10 N m; a mismatch of 10 is a 1000 % model error).
+SPECS: dict[str, FieldSpec] = {f.name: f for f in (
+    FieldSpec("viscous_friction", "N m s/rad", "viscous friction B on every joint, passive ones included", "B",
+              maximum=1e3),
+    FieldSpec("coulomb_friction", "N m", "Coulomb friction F on every joint, smoothed as F tanh(q̇ / v_eps)", "F",
+              maximum=1e3),
+    FieldSpec("coulomb_smoothing", "rad/s", "velocity scale v_eps of the smoothed Coulomb friction", "V_EPS",
+              strict=True, maximum=checks.MAX_RATE),
+    FieldSpec("stiffness_mismatch", "", "fraction f_K: the controllers' model has stiffness (1 + f_K) K",
+              "FRACTION", minimum=-1.0, strict=True, maximum=10.0),
+    FieldSpec("length_mismatch", "", "fraction f_L: the controllers' model has link lengths (1 + f_L) L",
+              "FRACTION", minimum=-1.0, strict=True, maximum=10.0),
+    FieldSpec("camera_noise", "m", "standard deviation of Gaussian noise on each camera coordinate (x_end, x_mid)",
+              "STD", maximum=checks.MAX_POSITION),
+    FieldSpec("noise_seed", "", "seed of the camera noise (camera j uses a seed derived from it and j)", "S",
+              maximum=2**32 - 1, integer=True),
+    FieldSpec("camera_rate", "Hz", "camera frame rate (zero-order hold); null: continuous", "HZ",
+              strict=True, optional=True, maximum=1e6),
+    FieldSpec("camera_delay", "s", "camera delay, a whole number of camera periods (needs camera_rate)", "S",
+              maximum=checks.MAX_DURATION),
+    FieldSpec("torque_limit", "N m", "actuator saturation |u| <= limit on every active joint; null: none", "TAU",
+              strict=True, optional=True, maximum=1e6),
+)}
+# Views of SPECS for readers that want plain tuples: (unit, help) of every field, and (minimum, strict,
+# optional) of every real-valued one.
+FIELDS = {name: (f.unit, f.help) for name, f in SPECS.items()}
+BOUNDS = {name: (f.minimum, f.strict, f.optional) for name, f in SPECS.items() if not f.integer}
 
 
 @dataclasses.dataclass(frozen=True)
 class Disturbances:
     """Optional non-idealities of the closed loop; the defaults switch every one off.
 
-    Attributes (units in ``FIELDS``): viscous_friction B, coulomb_friction F, coulomb_smoothing
+    Attributes (units, bounds and help in ``SPECS``): viscous_friction B, coulomb_friction F, coulomb_smoothing
     v_eps, stiffness_mismatch f_K (> -1), length_mismatch f_L (> -1), camera_noise (std, m),
     noise_seed (int), camera_rate (Hz or None), camera_delay (s), torque_limit (N m or None).
 
@@ -107,13 +129,8 @@ class Disturbances:
     torque_limit: float | None = None
 
     def __post_init__(self):
-        set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
-        for name, (minimum, strict, optional) in BOUNDS.items():
-            set_(name, _number(name, getattr(self, name), minimum=minimum, strict=strict, optional=optional))
-        seed = self.noise_seed
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**32:
-            raise ValueError(f"noise_seed: expected an integer in [0, 2^32), got {seed!r}")
-        set_("noise_seed", int(seed))
+        for name, spec in SPECS.items():
+            object.__setattr__(self, name, spec.check(getattr(self, name)))
         if self.camera_delay > 0:
             if self.camera_rate is None:
                 raise ValueError(f"camera_delay: needs camera_rate (the delay is a whole number of camera "
@@ -207,12 +224,11 @@ class Disturbances:
         if data is None:
             return cls()
         if not isinstance(data, dict):
-            raise ValueError(f"{where or 'disturbances'}: expected a mapping of {', '.join(FIELDS)}, got {data!r}")
+            raise ValueError(f"{where or 'disturbances'}: expected a mapping of {', '.join(FIELDS)}, "
+                             f"got {checks.show(data)}")
         for key in data:
             if key not in FIELDS:
-                close = difflib.get_close_matches(str(key), list(FIELDS), n=1, cutoff=0.5)
-                hint = f" (did you mean {close[0]!r}?)" if close else ""
-                raise ValueError(f"{prefix}{key}: unknown key {key!r}{hint}; allowed: {', '.join(FIELDS)}")
+                raise ValueError(f"{prefix}{checks.unknown_key(key, key, FIELDS)}")
         try:
             return cls(**data)
         except ValueError as exc:

@@ -31,104 +31,31 @@ To add a section (e.g. disturbances), add a reader and a writer and list them in
 
 from __future__ import annotations
 
-import ast
 import dataclasses
-import difflib
-import math
-import operator
-import re
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import yaml
 
+from flexform_drake import checks
 from flexform_drake.model.formation import Method
 from flexform_drake.model.graph import FormationGraph
 from flexform_drake.model.parameters import Kind, LinkParameters, Manipulator
 from flexform_drake.scenario.disturbances import FIELDS as DISTURBANCE_FIELDS
 from flexform_drake.scenario.disturbances import Disturbances
 from flexform_drake.scenario.paper import paper_case, paper_cases
-from flexform_drake.scenario.scenario import Scenario
+from flexform_drake.scenario.scenario import Scenario, scenario_differences
+from flexform_drake.scenario.yaml_loader import ScenarioFileError, number_from_text, parse_yaml
+
+__all__ = ["PAPER_METHODS", "SECTIONS", "ScenarioFileError", "dumps_scenario", "load_scenario", "loads_scenario",
+           "paper_scenarios", "save_scenario", "scenario_differences", "scenario_from_dict", "scenario_to_dict",
+           "write_paper_scenarios"]
 
 PARAMETER_NAMES = tuple(f.name for f in dataclasses.fields(LinkParameters))
 MANIPULATOR_KEYS = ("kind", "base", "beta", "params", "q0", "v0")
 MANIPULATOR_REQUIRED = ("kind", "base", "q0")
 _DEFAULTS = LinkParameters()
-
-
-class ScenarioFileError(ValueError):
-    """A bad scenario file; the message is one line: ``<file>: <field path>: <what is wrong>``."""
-
-
-# ---------------------------------------------------------------------------------------------
-# YAML: safe loading, plus two fixes for hand-written files.
-
-
-class _Loader(yaml.SafeLoader):
-    """SafeLoader that refuses repeated keys and reads ``1e-8`` as a float (YAML 1.1 wants ``1.0e-8``)."""
-
-    def construct_mapping(self, node, deep=False):
-        seen = set()
-        for key_node, _ in node.value:
-            key = self.construct_object(key_node, deep=deep)
-            try:
-                repeated = key in seen
-            except TypeError:  # unhashable key: let SafeLoader report it
-                break
-            if repeated:
-                raise yaml.constructor.ConstructorError(
-                    "while reading a mapping", node.start_mark, f"repeated key {key!r}", key_node.start_mark)
-            seen.add(key)
-        return super().construct_mapping(node, deep=deep)
-
-
-_Loader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
-    list("-+0123456789"))
-
-
-def _parse_yaml(text: str, source: str):
-    try:
-        return yaml.load(text, Loader=_Loader)  # noqa: S506 - _Loader is a SafeLoader
-    except yaml.MarkedYAMLError as exc:
-        mark = exc.problem_mark or exc.context_mark
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        what = "; ".join(s for s in (exc.context, exc.problem) if s)
-        kind = "YAML error" if isinstance(exc, yaml.constructor.ConstructorError) else "YAML syntax error"
-        raise ScenarioFileError(f"{source}: {kind}{where}: {what}") from None
-    except yaml.YAMLError as exc:
-        raise ScenarioFileError(f"{source}: YAML error: {' '.join(str(exc).split())}") from None
-
-
-# Numbers may be written as arithmetic on literals and pi ("-pi/2", "2*pi/3").
-_OPERATORS = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul, ast.Div: operator.truediv,
-              ast.Pow: operator.pow, ast.USub: operator.neg, ast.UAdd: operator.pos}
-_CONSTANTS = {"pi": math.pi}
-
-
-def _evaluate(node):
-    if isinstance(node, ast.Expression):
-        return _evaluate(node.body)
-    if isinstance(node, ast.Constant) and type(node.value) in (int, float):
-        return float(node.value)
-    if isinstance(node, ast.Name) and node.id in _CONSTANTS:
-        return _CONSTANTS[node.id]
-    if isinstance(node, ast.BinOp) and type(node.op) in _OPERATORS:
-        return _OPERATORS[type(node.op)](_evaluate(node.left), _evaluate(node.right))
-    if isinstance(node, ast.UnaryOp) and type(node.op) in _OPERATORS:
-        return _OPERATORS[type(node.op)](_evaluate(node.operand))
-    raise ValueError
-
-
-def _number_from_text(text: str) -> float | None:
-    if len(text) > 100:
-        return None
-    try:
-        return float(_evaluate(ast.parse(text.strip(), mode="eval")))
-    except (SyntaxError, ValueError, ZeroDivisionError, OverflowError, TypeError, RecursionError):
-        return None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -148,32 +75,34 @@ class _Reader:
             raise self.error(path, f"expected a mapping of {', '.join(allowed)}, got {_show(value)}")
         for key in value:
             if key not in allowed:
-                close = difflib.get_close_matches(str(key), list(allowed), n=1, cutoff=0.5)
-                hint = f" (did you mean {close[0]!r}?)" if close else ""
-                raise self.error(_join(path, str(key)),
-                                 f"unknown key {key!r}{hint}; allowed: {', '.join(allowed)}")
+                raise self.error("", str(checks.unknown_key(_join(path, str(key)[:40]), key, allowed)))
         for key in required:
             if key not in value:
                 raise self.error(_join(path, key), "is missing (required)")
         return value
 
-    def number(self, path: str, value) -> float:
-        if isinstance(value, str):
-            x = _number_from_text(value)
-            if x is None:
-                raise self.error(path, f"expected a number, got {value!r}")
-        elif isinstance(value, bool) or not isinstance(value, (int, float)):
+    def number(self, path: str, value, **bounds) -> float:
+        """A finite number (written as a literal or as arithmetic in pi); ``bounds`` as ``checks.number``."""
+        return self.check(checks.number, path, self.arithmetic(path, value), **bounds)
+
+    def arithmetic(self, path: str, value):
+        """``value`` with a string written as arithmetic in pi replaced by its float (other values unchanged)."""
+        if not isinstance(value, str):
+            return value
+        x = number_from_text(value)
+        if x is None:
             raise self.error(path, f"expected a number, got {_show(value)}")
-        else:
-            x = float(value)
-        if not math.isfinite(x):
-            raise self.error(path, f"must be finite, got {value!r}")
         return x
 
+    def check(self, check: Callable, path: str, value, **kwargs):
+        """``check(path, value, **kwargs)`` from ``flexform_drake.checks``, its error prefixed with the file."""
+        try:
+            return check(path, value, **kwargs)
+        except ValueError as exc:
+            raise self.error("", str(exc)) from None
+
     def integer(self, path: str, value) -> int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise self.error(path, f"expected an integer, got {_show(value)}")
-        return value
+        return self.check(checks.integer, path, value)
 
     def text(self, path: str, value) -> str:
         if not isinstance(value, str) or not value.strip():
@@ -226,9 +155,7 @@ def _join(path: str, key: str) -> str:
     return f"{path}.{key}" if path else key
 
 
-def _show(value) -> str:
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
+_show = checks.show
 
 
 # Section readers: reader(r, value, fields) adds Scenario keyword arguments to ``fields``.
@@ -315,13 +242,12 @@ def _read_gains(r: _Reader, value, fields: dict) -> None:
             fields[key] = r.number_or_numbers(f"gains.{key}", g[key])
 
 
-def _read_positive(key: str) -> Callable:
-    def read(r: _Reader, value, fields: dict) -> None:
-        x = r.number(key, value)
-        if x <= 0:
-            raise r.error(key, f"must be positive, got {value!r}")
-        fields[key] = x
-    return read
+def _read_duration(r: _Reader, value, fields: dict) -> None:
+    fields["duration"] = r.check(lambda p, v: checks.duration(v, p), "duration", r.arithmetic("duration", value))
+
+
+def _read_accuracy(r: _Reader, value, fields: dict) -> None:
+    fields["accuracy"] = r.check(lambda p, v: checks.accuracy(v, p), "accuracy", r.arithmetic("accuracy", value))
 
 
 # Section writers: writer(scenario) -> the section's plain value (None: leave the section out).
@@ -375,8 +301,8 @@ SECTIONS: dict[str, Section] = {
     "graph": Section(_read_graph, lambda s: {"edges": [[i + 1, j + 1] for i, j in s.graph.edges]}, True),
     "shape": Section(_read_shape, _write_shape, True),
     "gains": Section(_read_gains, lambda s: {"k_s": _one_or_all(s.k_s), "k_d": _one_or_all(s.k_d)}),
-    "duration": Section(_read_positive("duration"), lambda s: float(s.duration)),
-    "accuracy": Section(_read_positive("accuracy"), lambda s: None if s.accuracy is None else float(s.accuracy)),
+    "duration": Section(_read_duration, lambda s: float(s.duration)),
+    "accuracy": Section(_read_accuracy, lambda s: None if s.accuracy is None else float(s.accuracy)),
     "disturbances": Section(_read_disturbances,
                             lambda s: None if s.disturbances is None else s.disturbances.to_dict()),
 }
@@ -409,7 +335,7 @@ def scenario_from_dict(data, source: str = "<scenario>", default_name: str = "sc
 
 def loads_scenario(text: str, source: str = "<text>", default_name: str = "scenario") -> Scenario:
     """A Scenario from YAML text (e.g. a notebook cell); errors name ``source``."""
-    return scenario_from_dict(_parse_yaml(text, source), source, default_name)
+    return scenario_from_dict(parse_yaml(text, source), source, default_name)
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -454,36 +380,6 @@ def save_scenario(scenario: Scenario, path: str | Path, header: str | None = Non
     path = Path(path)
     path.write_text(dumps_scenario(scenario, header), encoding="utf-8")
     return path
-
-
-def scenario_differences(a: Scenario, b: Scenario) -> list[str]:
-    """Names of the Scenario fields in which ``a`` and ``b`` differ (empty: equal field by field).
-
-    Arrays are compared exactly; manipulators field by field (``manipulators[2].q0``, 1-based).
-    """
-    diffs = []
-    if len(a.manipulators) != len(b.manipulators):
-        diffs.append("manipulators")
-    else:
-        for k, (ma, mb) in enumerate(zip(a.manipulators, b.manipulators, strict=True)):
-            for f in dataclasses.fields(Manipulator):
-                va, vb = getattr(ma, f.name), getattr(mb, f.name)
-                same = np.array_equal(va, vb) if isinstance(va, np.ndarray) else va == vb
-                if not same:
-                    diffs.append(f"manipulators[{k + 1}].{f.name}")
-    if a.graph.num_nodes != b.graph.num_nodes or a.graph.edges != b.graph.edges:
-        diffs.append("graph")
-    for f in dataclasses.fields(Scenario):
-        if f.name in ("manipulators", "graph"):
-            continue
-        va, vb = getattr(a, f.name), getattr(b, f.name)
-        if isinstance(va, np.ndarray) or isinstance(vb, np.ndarray):
-            same = va is None and vb is None or (va is not None and vb is not None and np.array_equal(va, vb))
-        else:
-            same = va == vb
-        if not same:
-            diffs.append(f.name)
-    return diffs
 
 
 # ---------------------------------------------------------------------------------------------

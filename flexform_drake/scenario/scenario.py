@@ -10,28 +10,14 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 
 import numpy as np
 
+from flexform_drake import checks
 from flexform_drake.model.formation import Method, edge_target
 from flexform_drake.model.graph import FormationGraph
 from flexform_drake.model.parameters import Kind, Manipulator
 from flexform_drake.scenario.disturbances import Disturbances, as_disturbances
-
-
-def _positive_array(name: str, value, size: int) -> np.ndarray:
-    try:
-        a = np.asarray(value, dtype=float).reshape(-1)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected a number or {size} numbers, got {value!r}") from None
-    if a.size == 1:
-        a = np.full(size, a[0])
-    if a.size != size:
-        raise ValueError(f"{name}: expected 1 or {size} values, got {a.size}")
-    if not np.all(np.isfinite(a)) or np.any(a <= 0):
-        raise ValueError(f"{name}: gains must be positive and finite, got {a.tolist()}")
-    return a
 
 
 def realize_edge_lengths(graph: FormationGraph, lengths: np.ndarray, seed: int = 0) -> np.ndarray:
@@ -66,8 +52,10 @@ class Scenario:
             ``edge_lengths`` (|E|, m) may be given instead.
         k_s: virtual spring stiffness per edge (one value or |E| values), k_S of eq. (25).
         k_d: damping gain per manipulator (one value or N values), k_D of eq. (27).
-        duration: simulated time (s). accuracy: integrator accuracy (relative); None: the
-            integrator's default (see ``simulation.default_accuracy``).
+        duration: simulated time (s), at most ``checks.MAX_DURATION``. accuracy: integrator accuracy
+            (relative) in [``checks.MIN_ACCURACY``, 1); None: the integrator's default (see
+            ``simulation.default_accuracy``). Gains are at most ``checks.MAX_GAIN``, positions and
+            lengths at most ``checks.MAX_POSITION`` m.
         name: a label used in file names and plots.
         disturbances: optional ``Disturbances`` (friction, model mismatch, camera noise, rate and
             delay, torque saturation) or a plain mapping of its fields; None: the paper's ideal loop.
@@ -103,20 +91,21 @@ class Scenario:
         if self.x_star is not None:
             try:
                 x_star = np.asarray(self.x_star, dtype=float)
+            except OverflowError:
+                raise ValueError(f"x_star: must be finite, got {checks.show(self.x_star)}") from None
             except (TypeError, ValueError):
-                raise ValueError(f"x_star: expected {n} positions [x, y], got {self.x_star!r}") from None
+                raise ValueError(f"x_star: expected {n} positions [x, y], got {checks.show(self.x_star)}") from None
             if x_star.shape not in ((n, 2), (2 * n,)):
                 raise ValueError(f"x_star: expected {n} positions [x, y], got shape {x_star.shape}")
-            x_star = x_star.reshape(n, 2)
-            if not np.all(np.isfinite(x_star)):
-                raise ValueError("x_star: must be finite")
+            x_star = checks.vector("x_star", x_star, high=checks.MAX_POSITION, unit="m").reshape(n, 2)
             if self.edge_lengths is not None:
                 raise ValueError("edge_lengths: give either x_star or edge_lengths, not both")
         elif self.edge_lengths is not None:
             if method is Method.DISPLACEMENT:
                 raise ValueError("edge_lengths: the displacement method needs x_star (positions), "
                                  "edge lengths do not fix the displacements")
-            lengths = _positive_array("edge_lengths", self.edge_lengths, self.graph.num_edges)
+            lengths = checks.positive_array("edge_lengths", self.edge_lengths, self.graph.num_edges,
+                                            high=checks.MAX_POSITION, unit="m")
             object.__setattr__(self, "edge_lengths", lengths)
             x_star = realize_edge_lengths(self.graph, lengths)
         else:
@@ -131,19 +120,11 @@ class Scenario:
             lengths = np.array([np.linalg.norm(x_star[i] - x_star[j]) for i, j in self.graph.edges])
             if np.any(lengths < 1e-9):
                 raise ValueError("x_star: two neighbours share one desired position (zero edge length)")
-        object.__setattr__(self, "k_s", _positive_array("k_s", self.k_s, self.graph.num_edges))
-        object.__setattr__(self, "k_d", _positive_array("k_d", self.k_d, n))
-        checked = [("duration", self.duration)] + ([("accuracy", self.accuracy)] if self.accuracy is not None else [])
-        for field, value in checked:
-            try:
-                v = float(value)
-            except (TypeError, ValueError):
-                raise ValueError(f"{field}: expected a number, got {value!r}") from None
-            if not math.isfinite(v) or v <= 0:
-                raise ValueError(f"{field}: must be positive and finite, got {value!r}")
-            object.__setattr__(self, field, v)
-        if self.accuracy is not None and not self.accuracy < 1:
-            raise ValueError(f"accuracy: must lie in (0, 1), got {self.accuracy:g}")
+        num_edges = self.graph.num_edges
+        object.__setattr__(self, "k_s", checks.positive_array("k_s", self.k_s, num_edges, high=checks.MAX_GAIN))
+        object.__setattr__(self, "k_d", checks.positive_array("k_d", self.k_d, n, high=checks.MAX_GAIN))
+        object.__setattr__(self, "duration", checks.duration(self.duration))
+        object.__setattr__(self, "accuracy", checks.accuracy(self.accuracy))
         object.__setattr__(self, "disturbances", as_disturbances(self.disturbances))
 
     @property
@@ -171,3 +152,33 @@ class Scenario:
 
     def replace(self, **changes) -> "Scenario":
         return dataclasses.replace(self, **changes)
+
+
+def scenario_differences(a: Scenario, b: Scenario) -> list[str]:
+    """Names of the Scenario fields in which ``a`` and ``b`` differ (empty: equal field by field).
+
+    Arrays are compared exactly; manipulators field by field (``manipulators[2].q0``, 1-based).
+    """
+    diffs = []
+    if len(a.manipulators) != len(b.manipulators):
+        diffs.append("manipulators")
+    else:
+        for k, (ma, mb) in enumerate(zip(a.manipulators, b.manipulators, strict=True)):
+            for f in dataclasses.fields(Manipulator):
+                va, vb = getattr(ma, f.name), getattr(mb, f.name)
+                same = np.array_equal(va, vb) if isinstance(va, np.ndarray) else va == vb
+                if not same:
+                    diffs.append(f"manipulators[{k + 1}].{f.name}")
+    if a.graph.num_nodes != b.graph.num_nodes or a.graph.edges != b.graph.edges:
+        diffs.append("graph")
+    for f in dataclasses.fields(Scenario):
+        if f.name in ("manipulators", "graph"):
+            continue
+        va, vb = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(va, np.ndarray) or isinstance(vb, np.ndarray):
+            same = va is None and vb is None or (va is not None and vb is not None and np.array_equal(va, vb))
+        else:
+            same = va == vb
+        if not same:
+            diffs.append(f.name)
+    return diffs
