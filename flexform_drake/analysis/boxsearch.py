@@ -1,0 +1,242 @@
+"""Interval branch-and-bound over a box of active joint angles, with Krawczyk and rank tests.
+
+The search takes the S_W equations e(q^a) = 0 (eqs. (32)-(36)) as ``IntervalTape`` objects (the
+residual e and its symbolic Jacobian de/dq^a) and splits the box until every piece is
+
+- **excluded**: some e_k is provably non-zero on the box (natural interval extension, or the
+  mean-value form e(c) + J(X)(X - c)), or the Krawczyk operator maps the box outside itself;
+- a **root box** (m >= k equations for k unknowns): K(X) = c - Y e(c) + (I - Y J(X))(X - c) lies in
+  the interior of X, with Y = pinv(J(c)). Then Y e has exactly one zero in X; for m = k that zero is
+  the unique zero of e in X (existence and uniqueness); for m > k e has *at most one* zero in X,
+  and the box is excluded if e is provably non-zero on K(X) (otherwise it stays unresolved:
+  existence of a solution of an over-determined system cannot be shown in floating point);
+- a **regular box** (m < k): J(X) Z is provably invertible for Z = pinv(J(c)) (|| I - J(X) Z || < 1),
+  so J has full row rank m on X and e = 0 is, inside X, a smooth manifold of dimension k - m;
+- **unresolved**: narrower than ``min_width`` and none of the above (a singular root, a singular
+  point of a curve, or a zero set the tests cannot separate), or left when the budget ran out.
+
+Boxes are stored as float bounds (lo, hi) and turned into arb balls for each test, so that every
+conclusion holds for the exact real equations (with the doubles of the expressions taken exactly).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import numpy as np
+
+from flexform_drake.analysis.intervals import ball, lower, matrix_norm_upper, to_arb_matrix, upper
+
+INFLATE = 0.05  # Krawczyk runs on X widened by this fraction of its width: roots on a face are caught
+CONTRACT = 0.8  # a Krawczyk contraction to below this fraction of the widest side is kept instead of a bisection
+TIGHTEN_STEPS = 30
+
+
+@dataclasses.dataclass
+class Budget:
+    """Stop after ``seconds`` of wall time or ``max_boxes`` processed boxes."""
+
+    seconds: float
+    max_boxes: int
+
+
+@dataclasses.dataclass
+class RootBox:
+    """A box with exactly one zero of Y e (``exists``: it is a zero of e, m = k).
+
+    box: (k, 2) the uniqueness box [lo, hi]; enclosure: (k, 2) a tight box holding the zero.
+    """
+
+    box: np.ndarray
+    enclosure: np.ndarray
+    exists: bool
+
+
+@dataclasses.dataclass
+class SearchResult:
+    roots: list
+    unresolved: list  # (lo, hi, reason)
+    explored: int = 0
+    excluded: int = 0
+    regular: int = 0
+    exhausted: bool = False  # the budget ran out before every box was decided
+    seconds: float = 0.0
+
+
+class System:
+    """e and de/dq on a subset ``free`` of the variables, the others fixed at ``fixed`` (floats)."""
+
+    def __init__(self, residual_tape, jacobian_tape, num_variables: int, free=None, fixed=None):
+        self.F, self.J = residual_tape, jacobian_tape
+        self.n = num_variables
+        self.free = tuple(range(num_variables)) if free is None else tuple(free)
+        self.fixed = dict(fixed or {})
+        self.m = len(residual_tape.outputs)
+        self.k = len(self.free)
+        self._cols = [c for c in self.free]
+
+    def _inputs(self, values) -> list:
+        full = [None] * self.n
+        for i, v in self.fixed.items():
+            full[i] = ball(v, v)
+        for j, v in zip(self.free, values):
+            full[j] = v
+        return full
+
+    def residual(self, X) -> list:
+        return self.F.evaluate(self._inputs(X))
+
+    def jacobian(self, X):
+        """de/dq on the free variables, an m x k arb_mat."""
+        flat = self.J.evaluate(self._inputs(X))
+        return to_arb_matrix([flat[r * self.n + c] for r in range(self.m) for c in self._cols], self.m, self.k)
+
+
+def _balls(lo, hi) -> list:
+    return [ball(a, b) for a, b in zip(lo, hi)]
+
+
+def _excludes_zero(values) -> bool:
+    return any(v.is_finite() and not v.contains(0) for v in values)
+
+
+def _mid_matrix(M) -> np.ndarray:
+    return np.array([[float(M[r, c].mid()) for c in range(M.ncols())] for r in range(M.nrows())])
+
+
+def _pinv(A: np.ndarray) -> np.ndarray | None:
+    if not np.all(np.isfinite(A)):
+        return None
+    Y = np.linalg.pinv(A)
+    return Y if np.all(np.isfinite(Y)) else None
+
+
+def krawczyk(system: System, lo, hi):
+    """(K(X) as a list of arb balls, J(X), e(c), c) on the box X = [lo, hi]; None when J(X) is not finite."""
+    c = 0.5 * (lo + hi)
+    JX = system.jacobian(_balls(lo, hi))
+    Y = _pinv(_mid_matrix(JX))
+    if Y is None:
+        return None
+    Fc = system.residual([ball(v, v) for v in c])
+    Ya = to_arb_matrix([float(v) for v in Y.flat], system.k, system.m)
+    YF = Ya * to_arb_matrix(Fc, system.m, 1)
+    R = to_arb_matrix([1.0 if r == s else 0.0 for r in range(system.k) for s in range(system.k)], system.k,
+                      system.k) - Ya * JX
+    D = to_arb_matrix([ball(a, b) - ball(m, m) for a, b, m in zip(lo, hi, c)], system.k, 1)
+    K = R * D
+    return [ball(c[i], c[i]) - YF[i, 0] + K[i, 0] for i in range(system.k)], JX, Fc, c
+
+
+def full_rank(system: System, JX) -> bool:
+    """True when every matrix in J(X) (m x k, m < k) provably has rank m."""
+    Z = _pinv(_mid_matrix(JX))
+    if Z is None:
+        return False
+    M = JX * to_arb_matrix([float(v) for v in Z.flat], system.k, system.m)
+    eye = to_arb_matrix([1.0 if r == s else 0.0 for r in range(system.m) for s in range(system.m)], system.m, system.m)
+    return matrix_norm_upper(eye - M) < 1.0
+
+
+def _inflate(lo, hi):
+    pad = INFLATE * (hi - lo) + 1e-12 * (1.0 + np.abs(lo) + np.abs(hi))
+    return lo - pad, hi + pad
+
+
+def tighten(system: System, lo, hi) -> np.ndarray:
+    """A tight (k, 2) enclosure of the zero of a root box, by iterating X <- K(X) ∩ X."""
+    for _ in range(TIGHTEN_STEPS):
+        out = krawczyk(system, lo, hi)
+        if out is None:
+            break
+        K = out[0]
+        new_lo = np.maximum(lo, [lower(v) for v in K])
+        new_hi = np.minimum(hi, [upper(v) for v in K])
+        if np.any(new_lo > new_hi) or np.max(new_hi - new_lo) >= 0.9 * np.max(hi - lo):
+            lo, hi = np.minimum(new_lo, new_hi), np.maximum(new_lo, new_hi)
+            break
+        lo, hi = new_lo, new_hi
+    return np.column_stack([lo, hi])
+
+
+def search(system: System, lo, hi, budget: Budget, *, min_width: float, mode: str) -> SearchResult:
+    """Branch and bound over [lo, hi]; ``mode`` is "roots" (m >= k) or "rank" (m < k)."""
+    t0 = time.perf_counter()
+    out = SearchResult(roots=[], unresolved=[])
+    stack = [(np.asarray(lo, dtype=float), np.asarray(hi, dtype=float))]
+    while stack:
+        if out.explored >= budget.max_boxes or time.perf_counter() - t0 > budget.seconds:
+            out.exhausted = True
+            out.unresolved.extend((a, b, "budget") for a, b in stack)
+            break
+        lo, hi = stack.pop()
+        out.explored += 1
+        X = _balls(lo, hi)
+        if _excludes_zero(system.residual(X)):  # natural interval extension
+            out.excluded += 1
+            continue
+        ilo, ihi = _inflate(lo, hi)
+        kr = krawczyk(system, ilo, ihi)
+        if kr is not None:
+            K, JX, Fc, c = kr
+            D = to_arb_matrix([ball(a, b) - ball(m, m) for a, b, m in zip(ilo, ihi, c)], system.k, 1)
+            mv = JX * D
+            if _excludes_zero([Fc[r] + mv[r, 0] for r in range(system.m)]):  # mean-value form
+                out.excluded += 1
+                continue
+            if mode == "rank":
+                if full_rank(system, JX):
+                    out.regular += 1
+                    continue
+            else:
+                klo, khi = np.array([lower(v) for v in K]), np.array([upper(v) for v in K])
+                if np.any(klo > ihi) or np.any(khi < ilo):  # no zero of Y e, hence none of e
+                    out.excluded += 1
+                    continue
+                if np.all(klo > ilo) and np.all(khi < ihi):
+                    if system.m == system.k:
+                        out.roots.append(RootBox(np.column_stack([ilo, ihi]), tighten(system, ilo, ihi), True))
+                    elif _excludes_zero(system.residual(K)):
+                        out.excluded += 1
+                    else:
+                        out.unresolved.append((lo, hi, "at most one solution (over-determined)"))
+                    continue
+                new_lo, new_hi = np.maximum(lo, klo), np.minimum(hi, khi)
+                if np.any(new_lo > new_hi):
+                    out.excluded += 1
+                    continue
+                if np.max(new_hi - new_lo) < CONTRACT * np.max(hi - lo):
+                    stack.append((new_lo, new_hi))
+                    continue
+        width = hi - lo
+        j = int(np.argmax(width))
+        if width[j] < min_width:
+            out.unresolved.append((lo, hi, "minimum width (singular or unseparated)"))
+            continue
+        mid = 0.5 * (lo[j] + hi[j])
+        left_hi, right_lo = hi.copy(), lo.copy()
+        left_hi[j], right_lo[j] = mid, mid
+        stack.append((right_lo, hi))
+        stack.append((lo, left_hi))
+    out.seconds = time.perf_counter() - t0
+    return out
+
+
+def same_root_on_torus(a: RootBox, b: RootBox) -> bool | None:
+    """True when b's zero provably is a's zero (mod 2 pi in each angle: e is 2 pi-periodic in each),
+    False when provably another, None when neither can be shown."""
+    contained_all, some_apart = True, False
+    for (alo, ahi), (aelo, aehi), (elo, ehi) in zip(a.box, a.enclosure, b.enclosure):
+        contained = overlaps = False
+        for shift in (-2 * math.pi, 0.0, 2 * math.pi):
+            pad = 1e-12 * (1 + abs(elo) + abs(ehi))  # the float shift by 2 pi is not exact
+            slo, shi = elo + shift - pad, ehi + shift + pad
+            contained = contained or (slo > alo and shi < ahi)
+            overlaps = overlaps or not (shi < aelo or slo > aehi)
+        contained_all = contained_all and contained
+        some_apart = some_apart or not overlaps
+    if contained_all:
+        return True
+    return False if some_apart else None

@@ -1,0 +1,355 @@
+"""Certified S_W (paper Section 3.3): a proof that S_W is empty, finite with exactly M points, or a curve.
+
+The multistart of ``analysis.reachable`` samples S_W; this module proves things about it, for teams
+small enough, by interval branch-and-bound (``analysis.boxsearch``) over the torus of active joint
+angles q^a. The equations are not written again: ``equations.residual`` (eqs. (32)-(36), the
+formation function on the virtual end-effectors of the active angles) and ``equations.active_end_effectors``
+are called on ``pydrake.symbolic`` Variables, Drake differentiates the residual symbolically, and
+``analysis.intervals`` evaluates both Expression trees in arb balls (python-flint).
+
+Statuses (``Certificate.status``):
+
+- "empty": every box of the torus is excluded; S_W has no point (for the doubles of the equations).
+- "finite" (m = n equations and unknowns): every box is excluded or holds exactly one solution,
+  proved by the Krawczyk test; the count ``num_joint_solutions`` is exact, the solutions are
+  distinct on the torus, and ``num_shapes`` virtual end-effector shapes are provably different.
+- "curve" / "manifold" (m < n): every box is excluded or J has full row rank m on it, so S_W is a
+  compact smooth manifold of dimension n - m, and it is non-empty: ``slice_points`` are certified
+  nonsingular solutions on a slice (some angles fixed). "curve" for dimension 1.
+- "unresolved": the budget ran out, or boxes remain that no test could decide (a singular root
+  stops at ``min_width``; an over-determined system can have its solutions bounded to "at most one
+  per box" but not proved). Everything that *was* certified is still reported; nothing is guessed.
+
+The torus seam: a float pi lies below the true pi, so the domain is [-pi - 1e-3, pi + 1e-3] per angle
+(it covers the whole torus) and roots found twice across the seam (or on a face shared by two
+boxes) are merged only when one provably lies in the other's uniqueness box.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import numpy as np
+
+from flexform_drake import checks
+from flexform_drake.analysis import equations
+from flexform_drake.analysis.boxsearch import Budget, RootBox, System, same_root_on_torus, search
+from flexform_drake.analysis.intervals import IntervalTape, arb, ball, lower, require_flint, upper
+from flexform_drake.model.parameters import Kind
+from flexform_drake.scenario.scenario import Scenario
+
+DOMAIN = math.pi + 1e-3  # > pi for sure: [-DOMAIN, DOMAIN] covers the torus
+MIN_WIDTH = 1e-7  # rad: undecided boxes narrower than this are reported unresolved
+DEFAULT_BUDGET_SECONDS = 60.0
+DEFAULT_MAX_BOXES = 5_000_000
+MAX_BOXES = 10**9
+MAX_BUDGET_SECONDS = 86400.0  # s: a day
+SLICE_VALUES = (-0.7, 0.7, -2.1, 2.1, 0.0)  # rad: values tried in turn for the fixed angles of a slice
+SLICE_SHARE = 0.3  # fraction of the time budget the slice points may use
+MAX_LISTED_BOXES = 200  # unresolved boxes listed in the JSON (all are counted)
+METHOD = "krawczyk-arb"
+
+
+@dataclasses.dataclass(frozen=True)
+class IntervalEquations:
+    """The S_W equations of one scenario compiled for arb evaluation.
+
+    residual: e(q^a), m outputs; jacobian: de/dq^a, m x n; end_effectors: x̂(q^a), N x 2 (m).
+    """
+
+    scenario: Scenario
+    residual: IntervalTape
+    jacobian: IntervalTape
+    end_effectors: IntervalTape
+
+    @property
+    def num_variables(self) -> int:
+        return len(self.residual.variables)
+
+    @property
+    def num_equations(self) -> int:
+        return len(self.residual.outputs)
+
+
+def interval_equations(scenario: Scenario) -> IntervalEquations:
+    """Builds e(q^a), de/dq^a and x̂(q^a) on symbolic Variables through ``analysis.equations``."""
+    require_flint()
+    from pydrake.symbolic import Expression, Jacobian, Variable
+
+    n = equations.num_variables(scenario)
+    variables = [Variable(f"qa_{k}") for k in range(n)]
+    q = np.array([Expression(v) for v in variables], dtype=object)
+    with np.errstate(invalid="ignore"):  # numpy flags spurious "invalid" after ufuncs on object arrays
+        e = equations.residual(scenario, q)
+        x_hat = equations.active_end_effectors(scenario, q)
+        J = Jacobian(np.asarray(e, dtype=object), variables)
+    return IntervalEquations(scenario, IntervalTape(e, variables), IntervalTape(J, variables),
+                             IntervalTape(x_hat, variables))
+
+
+@dataclasses.dataclass(frozen=True)
+class CertifiedSolution:
+    """One certified point of S_W.
+
+    box: (n, 2) [lo, hi] per active angle (rad): the box in which it is the only solution.
+    enclosure: (n, 2) a tight box holding it. x_hat: (N, 2, 2) enclosure of x̂ (m), [lo, hi] per coordinate.
+    shape: index of its virtual end-effector shape. assumptions: one dict per manipulator
+    (A1-A3 with the margin as an interval; holds True / False / None = on the edge, undecided).
+    """
+
+    box: np.ndarray
+    enclosure: np.ndarray
+    x_hat: np.ndarray
+    shape: int
+    assumptions: tuple
+
+    def to_dict(self) -> dict:
+        return {"box": self.box.tolist(), "enclosure": self.enclosure.tolist(), "x_hat": self.x_hat.tolist(),
+                "shape": self.shape, "assumptions": list(self.assumptions)}
+
+
+@dataclasses.dataclass(frozen=True)
+class Certificate:
+    """What the interval search proved about S_W (see the module docstring for each status)."""
+
+    scenario: str
+    status: str
+    dimension: int | None
+    num_variables: int
+    num_equations: int
+    solutions: tuple
+    num_shapes: int
+    slice_fixed: dict
+    slice_points: tuple
+    boxes_explored: int
+    boxes_excluded: int
+    boxes_regular: int
+    unresolved: tuple  # ((lo, hi) arrays, reason)
+    seconds: float
+    budget_seconds: float
+    notes: tuple
+
+    @property
+    def num_joint_solutions(self) -> int:
+        return len(self.solutions)
+
+    @property
+    def certified(self) -> bool:
+        return self.status != "unresolved"
+
+    def to_dict(self) -> dict:
+        reasons: dict[str, int] = {}
+        for _, reason in self.unresolved:
+            reasons[reason] = reasons.get(reason, 0) + 1
+        return {
+            "status": self.status, "dimension": self.dimension, "method": METHOD,
+            "num_variables": self.num_variables, "num_equations": self.num_equations,
+            "joint_solutions": [s.box.tolist() for s in self.solutions],
+            "num_joint_solutions": self.num_joint_solutions, "num_shapes": self.num_shapes,
+            "solutions": [s.to_dict() for s in self.solutions],
+            "slice": {"fixed": {str(k): v for k, v in self.slice_fixed.items()},
+                      "points": [s.to_dict() for s in self.slice_points]},
+            "boxes_explored": self.boxes_explored, "boxes_excluded": self.boxes_excluded,
+            "boxes_regular": self.boxes_regular, "boxes_unresolved": len(self.unresolved),
+            "unresolved_reasons": reasons,
+            "unresolved_boxes": [np.column_stack(b).tolist() for b, _ in self.unresolved[:MAX_LISTED_BOXES]],
+            "seconds": self.seconds, "budget_seconds": self.budget_seconds, "notes": list(self.notes),
+        }
+
+    def summary(self) -> str:
+        """One line; says "certified" only for a certified status."""
+        left = f"{len(self.unresolved)} boxes unresolved after {self.boxes_explored} boxes, {self.seconds:.1f} s"
+        if self.status == "empty":
+            return f"certified empty ({self.boxes_explored} boxes excluded, {self.seconds:.1f} s)"
+        if self.status == "finite":
+            return (f"certified finite: exactly {self.num_joint_solutions} joint-angle solutions, "
+                    f"{self.num_shapes} shapes ({self.boxes_explored} boxes, {self.seconds:.1f} s)")
+        if self.status in ("curve", "manifold"):
+            return (f"certified {self.status} (dimension {self.dimension}, smooth, {len(self.slice_points)} "
+                    f"certified slice points; {self.boxes_explored} boxes, {self.seconds:.1f} s)")
+        found = []
+        if self.solutions:
+            found.append(f"{self.num_joint_solutions} certified solutions so far")
+        if self.slice_points:
+            found.append(f"{len(self.slice_points)} certified slice points (S_W is not empty)")
+        return "not certified (unresolved: " + "; ".join(found + [left]) + ")"
+
+
+def _assumption_checks(scenario: Scenario, enclosure: np.ndarray, singular_tol: float) -> tuple:
+    """A1-A3 of Assumption 3.1 with interval bounds: the angle's distance to the nearest multiple."""
+    out = []
+    for i, (m, s) in enumerate(zip(scenario.manipulators, equations.active_slices(scenario), strict=True)):
+        joint, name, spacing = {Kind.FULLY_ACTUATED: (1, "A1", arb.pi()), Kind.AP: (0, "A2", arb.pi() / 2),
+                                Kind.PA: (1, "A3", arb.pi() / 2)}[m.kind]
+        lo, hi = enclosure[s.start + m.active_joints.index(joint)]
+        angle = ball(lo, hi) + ball(m.beta, m.beta)
+        k0 = round(float(angle.mid()) / float(spacing.mid()))
+        margin = abs(angle - k0 * spacing)
+        for k in (k0 - 1, k0 + 1):
+            margin = margin.min(abs(angle - k * spacing))
+        mlo, mhi = max(0.0, lower(margin)), upper(margin)
+        holds = True if mlo > singular_tol else (False if mhi <= singular_tol else None)
+        out.append({"manipulator": i + 1, "assumption": name, "margin": [mlo, mhi], "holds": holds})
+    return tuple(out)
+
+
+def _merge_roots(roots: list[RootBox]) -> tuple[list[RootBox], list]:
+    """Distinct roots (torus seam and shared faces merged); roots that can be neither merged nor
+    separated come back as unresolved boxes."""
+    kept: list[RootBox] = []
+    ambiguous = []
+    for r in roots:
+        verdicts = [same_root_on_torus(k, r) for k in kept] + [same_root_on_torus(r, k) for k in kept]
+        if any(v is True for v in verdicts):
+            continue
+        if any(v is None for v in verdicts[:len(kept)]):
+            ambiguous.append(((r.box[:, 0], r.box[:, 1]), "a root that cannot be told apart from another"))
+            continue
+        kept.append(r)
+    return kept, ambiguous
+
+
+def _solutions(eqs: IntervalEquations, system: System, roots: list[RootBox], singular_tol: float) -> tuple:
+    """Certified solutions with x̂ enclosures, grouped into shapes whose x̂ enclosures overlap."""
+    full = []
+    for r in roots:
+        box, enc = (np.array([[v, v] for v in [0.0] * system.n]) for _ in range(2))
+        for i, v in system.fixed.items():
+            box[i] = enc[i] = (v, v)
+        for j, i in enumerate(system.free):
+            box[i], enc[i] = r.box[j], r.enclosure[j]
+        x = eqs.end_effectors.evaluate([ball(a, b) for a, b in enc])
+        x_hat = np.array([[lower(v), upper(v)] for v in x]).reshape(-1, 2, 2)
+        full.append((box, enc, x_hat))
+    shape_of: list[int] = []
+    reps: list[np.ndarray] = []
+    for _, _, x_hat in full:
+        match = [k for k, rep in enumerate(reps) if np.all(x_hat[..., 0] <= rep[..., 1]) and
+                 np.all(rep[..., 0] <= x_hat[..., 1])]
+        if match:
+            shape_of.append(match[0])
+        else:
+            reps.append(x_hat)
+            shape_of.append(len(reps) - 1)
+    return tuple(CertifiedSolution(box=b, enclosure=e, x_hat=x, shape=s,
+                                   assumptions=_assumption_checks(eqs.scenario, e, singular_tol))
+                 for (b, e, x), s in zip(full, shape_of, strict=True)), len(reps)
+
+
+def _unresolved(system: System, boxes) -> list:
+    """Search boxes (over the free variables) as full (lo, hi) over all variables."""
+    out = []
+    for lo, hi, reason in boxes:
+        flo, fhi = np.zeros(system.n), np.zeros(system.n)
+        for i, v in system.fixed.items():
+            flo[i] = fhi[i] = v
+        flo[list(system.free)], fhi[list(system.free)] = lo, hi
+        out.append(((flo, fhi), reason))
+    return out
+
+
+def certify(scenario: Scenario, *, budget_seconds: float = DEFAULT_BUDGET_SECONDS,
+            max_boxes: int = DEFAULT_MAX_BOXES, min_width: float = MIN_WIDTH,
+            singular_tol: float = equations.SINGULAR_TOL, slice_values=SLICE_VALUES) -> Certificate:
+    """Certifies S_W of ``scenario`` within a budget.
+
+    Args:
+        scenario: the team, graph, method and desired shape.
+        budget_seconds: wall-time budget (s); max_boxes: budget in processed boxes.
+        min_width: boxes narrower than this (rad) that no test decides are reported unresolved.
+        singular_tol: A1-A3 margin (rad) below which an assumption is reported as failing.
+        slice_values: for m < n, the values (rad) tried in turn for the n - m fixed angles of the slice.
+
+    Returns:
+        Certificate. Raises ValueError naming a bad argument; RuntimeError without python-flint.
+    """
+    if not isinstance(scenario, Scenario):
+        raise ValueError(f"scenario: expected a Scenario, got {type(scenario).__name__}")
+    budget_seconds = checks.positive("budget_seconds", budget_seconds, high=MAX_BUDGET_SECONDS, unit="s")
+    max_boxes = checks.positive_int("max_boxes", max_boxes, high=MAX_BOXES)
+    min_width = checks.positive("min_width", min_width, unit="rad")
+    singular_tol = checks.positive("singular_tol", singular_tol, unit="rad")
+    t0 = time.perf_counter()
+    eqs = interval_equations(scenario)
+    n, m = eqs.num_variables, eqs.num_equations
+    notes = ["equations certified as Drake's symbolic expressions with their double constants taken exactly"]
+    if m >= n:
+        return _certify_isolated(eqs, budget_seconds, max_boxes, min_width, singular_tol, t0, notes)
+    return _certify_manifold(eqs, budget_seconds, max_boxes, min_width, singular_tol, slice_values, t0, notes)
+
+
+def _certify_isolated(eqs, budget_seconds, max_boxes, min_width, singular_tol, t0, notes) -> Certificate:
+    n, m = eqs.num_variables, eqs.num_equations
+    system = System(eqs.residual, eqs.jacobian, n)
+    res = search(system, np.full(n, -DOMAIN), np.full(n, DOMAIN), Budget(budget_seconds, max_boxes),
+                 min_width=min_width, mode="roots")
+    roots, ambiguous = _merge_roots(res.roots)
+    unresolved = _unresolved(system, res.unresolved) + ambiguous
+    solutions, num_shapes = _solutions(eqs, system, roots, singular_tol)
+    if m > n:
+        notes.append("over-determined (more equations than unknowns): a solution can be excluded or bounded to "
+                     "at most one per box, not proved to exist")
+    status = "unresolved" if unresolved else ("finite" if solutions else "empty")
+    return Certificate(scenario=eqs.scenario.name, status=status, dimension=0 if status == "finite" else None,
+                       num_variables=n, num_equations=m, solutions=solutions, num_shapes=num_shapes,
+                       slice_fixed={}, slice_points=(), boxes_explored=res.explored, boxes_excluded=res.excluded,
+                       boxes_regular=0, unresolved=tuple(unresolved), seconds=time.perf_counter() - t0,
+                       budget_seconds=budget_seconds, notes=tuple(notes))
+
+
+def _certify_manifold(eqs, budget_seconds, max_boxes, min_width, singular_tol, slice_values, t0,
+                      notes) -> Certificate:
+    n, m = eqs.num_variables, eqs.num_equations
+    fixed_indices = tuple(range(n - m))
+    free = tuple(range(n - m, n))
+    slice_fixed, points, explored = {}, (), 0
+    for value in slice_values:  # certified nonsingular points on a slice: S_W is not empty
+        remaining = SLICE_SHARE * budget_seconds - (time.perf_counter() - t0)
+        if remaining <= 0:
+            break
+        system = System(eqs.residual, eqs.jacobian, n, free=free, fixed={i: float(value) for i in fixed_indices})
+        res = search(system, np.full(m, -DOMAIN), np.full(m, DOMAIN), Budget(remaining, max_boxes),
+                     min_width=min_width, mode="roots")
+        explored += res.explored
+        roots, _ = _merge_roots(res.roots)
+        if roots:
+            slice_fixed = dict(system.fixed)
+            points, _ = _solutions(eqs, system, roots, singular_tol)
+            break
+    system = System(eqs.residual, eqs.jacobian, n)
+    remaining = max(budget_seconds - (time.perf_counter() - t0), 1e-3)
+    res = search(system, np.full(n, -DOMAIN), np.full(n, DOMAIN), Budget(remaining, max(max_boxes - explored, 1)),
+                 min_width=min_width, mode="rank")
+    unresolved = _unresolved(system, res.unresolved)
+    if not unresolved and res.regular == 0:
+        status = "empty"
+    elif not unresolved and points:
+        status = "curve" if n - m == 1 else "manifold"
+    else:
+        status = "unresolved"
+        if not unresolved:
+            notes.append("J has full rank on every box not excluded, but no point of S_W was certified on the slices "
+                         "tried (a slice that misses S_W proves nothing)")
+    notes.append(f"slice points: angles {list(fixed_indices)} fixed; each is a nonsingular solution of the m x m "
+                 "system on the slice, so S_W near it is a smooth piece of dimension n - m")
+    return Certificate(scenario=eqs.scenario.name, status=status,
+                       dimension=n - m if status in ("curve", "manifold") else None, num_variables=n,
+                       num_equations=m, solutions=(), num_shapes=0, slice_fixed=slice_fixed, slice_points=points,
+                       boxes_explored=explored + res.explored, boxes_excluded=res.excluded,
+                       boxes_regular=res.regular, unresolved=tuple(unresolved), seconds=time.perf_counter() - t0,
+                       budget_seconds=budget_seconds, notes=tuple(notes))
+
+
+def certified_empty(scenario: Scenario, budget_seconds: float = DEFAULT_BUDGET_SECONDS) -> bool | None:
+    """True: S_W is certified empty. False: S_W certifiably has a point (a certified solution or
+    slice point, even if the rest is unresolved). None: neither was shown within the budget."""
+    cert = certify(scenario, budget_seconds=budget_seconds)
+    if cert.status == "empty":
+        return True
+    return False if (cert.solutions or cert.slice_points) else None
+
+
+__all__ = ["Certificate", "CertifiedSolution", "IntervalEquations", "certified_empty", "certify",
+           "interval_equations"]
