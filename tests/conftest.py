@@ -10,6 +10,10 @@ import pytest  # noqa: E402
 from flexform_drake.model.parameters import Kind, LinkParameters, Manipulator  # noqa: E402
 from flexform_drake.scenario.paper import paper_case  # noqa: E402
 
+# pytester runs user-style test files in tests/test_testing.py. The project's own plugin (fixtures
+# paper_case, formation_run, ...) comes from the pytest11 entry point, as it does for users.
+pytest_plugins = ["pytester"]
+
 KINDS = (Kind.FULLY_ACTUATED, Kind.AP, Kind.PA)
 
 

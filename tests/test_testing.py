@@ -1,0 +1,248 @@
+"""flexform_drake.testing (assertions + pytest plugin), Drake-native default state, add_formation."""
+
+import inspect
+import shutil
+import types
+from importlib.metadata import entry_points
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+
+from flexform_drake.sim.diagram import add_formation, build_formation_diagram
+from flexform_drake.sim.simulation import DEFAULT_MAX_STEP, simulate
+from flexform_drake.testing import (
+    assert_formation_reached,
+    assert_lyapunov_nonincreasing,
+    assert_passive_joints_at_rest,
+    monitor_verdict,
+)
+
+EXAMPLES = Path(__file__).parent / "examples"
+
+
+def _interpreted():
+    """simulate() kwargs for the interpreted diagram (H1's compiled twin is the default once it lands)."""
+    return {"compiled": False} if "compiled" in inspect.signature(simulate).parameters else {}
+
+
+def _plant_states(handles, root):
+    return np.array([p.GetOutputPort("state").Eval(p.GetMyContextFromRoot(root)) for p in handles.plants])
+
+
+def _dissipated(handles, root):
+    return np.array([c.GetOutputPort("dissipated_energy").Eval(c.GetMyContextFromRoot(root))[0]
+                     for c in handles.controllers])
+
+
+# --- Drake-native defaults: a fresh context is the scenario's initial state.
+
+def test_fresh_context_simulates_to_simulates_final_state_bit_for_bit(case2):
+    """Simulator(diagram) on a fresh context, no set_initial_state, same SimulatorConfig: the very same bits."""
+    config = SimulatorConfig(integration_scheme="radau3", max_step_size=DEFAULT_MAX_STEP, accuracy=1e-2,
+                             use_error_control=True)
+    result = simulate(case2, config=config, **_interpreted())
+    handles = build_formation_diagram(case2)
+    simulator = Simulator(handles.diagram)
+    ApplySimulatorConfig(config, simulator)
+    simulator.AdvanceTo(case2.duration)
+    root = simulator.get_context()
+    assert root.get_time() == result.times[-1] == case2.duration
+    np.testing.assert_array_equal(_plant_states(handles, root), result.states[-1])
+    np.testing.assert_array_equal(_dissipated(handles, root), result.dissipated[-1])
+    assert simulator.get_integrator().get_num_steps_taken() == result.steps
+
+
+@pytest.mark.parametrize("implementation", ["symbolic", "python"])
+def test_default_context_is_q0_v0_and_W_zero(random_scenario, implementation):
+    sc = random_scenario(5)  # random q(0) and nonzero q̇(0)
+    handles = build_formation_diagram(sc, implementation=implementation)
+    expected = np.array([np.concatenate([m.q0, m.v0]) for m in sc.manipulators])
+    context = handles.diagram.CreateDefaultContext()
+    np.testing.assert_array_equal(_plant_states(handles, context), expected)
+    np.testing.assert_array_equal(_dissipated(handles, context), np.zeros(sc.num_manipulators))
+    # SetDefaultContext restores it; SetRandomContext keeps Drake's meaning (nothing random in a plant).
+    context.SetContinuousState(np.zeros(context.num_continuous_states()))
+    handles.diagram.SetDefaultContext(context)
+    np.testing.assert_array_equal(_plant_states(handles, context), expected)
+    from pydrake.common import RandomGenerator
+
+    handles.diagram.SetRandomContext(context, RandomGenerator(7))
+    np.testing.assert_array_equal(_plant_states(handles, context), expected)
+
+
+def test_set_initial_state_agrees_with_the_default(case3):
+    handles = build_formation_diagram(case3)
+    fresh = handles.diagram.CreateDefaultContext()
+    written = handles.diagram.CreateDefaultContext()
+    written.SetContinuousState(np.full(written.num_continuous_states(), 0.25))
+    handles.set_initial_state(written)
+    np.testing.assert_array_equal(_plant_states(handles, written), _plant_states(handles, fresh))
+
+
+# --- add_formation: the AddXxx(builder, ...) recipe.
+
+def test_add_formation_leaves_the_builder_open_for_the_users_systems(case2):
+    builder = DiagramBuilder()
+    handles = add_formation(builder, case2)
+    assert handles.diagram is None
+    push = builder.AddNamedSystem("push", ConstantVectorSource(np.zeros(2)))  # a system of the user's own
+    built = handles.build(builder)
+    assert built is handles and handles.diagram.get_name() == case2.name
+    names = {s.get_name() for s in handles.diagram.GetSystems()}
+    assert {"push", "lyapunov", "manipulator_1", "controller_4"} <= names
+    assert push.get_name() == "push"
+    with pytest.raises(ValueError, match=r"^builder: .*already built"):
+        handles.build(builder)
+
+
+def test_add_formation_refuses_a_non_builder(case2):
+    with pytest.raises(TypeError, match=r"^builder: expected a pydrake DiagramBuilder, got Scenario"):
+        add_formation(case2, case2)
+
+
+def test_controller_factory_none_keeps_the_default_for_the_other_arms(case2):
+    import sys
+
+    sys.path.insert(0, str(EXAMPLES))
+    try:
+        from my_controllers import MyController
+    finally:
+        sys.path.remove(str(EXAMPLES))
+    handles = build_formation_diagram(case2, controller_factory=lambda local: MyController(local)
+                                      if local.index == 2 else None)
+    kinds = [type(c).__name__ for c in handles.controllers]
+    assert kinds == ["SymbolicController", "SymbolicController", "MyController", "SymbolicController"]
+    assert handles.controllers[2].get_name() == "controller_3"
+
+
+# --- Assertions: pass on the paper's run, fail with messages that say what, when and how much.
+
+def test_assertions_pass_on_case2(formation_run):
+    result = formation_run("case2")
+    assert formation_run("case2") is result  # cached for the session
+    assert_lyapunov_nonincreasing(result)
+    assert_formation_reached(result, 1e-6, velocity_tol=1e-6)
+    assert_passive_joints_at_rest(result, 1e-6)
+
+
+def _fake_run(scenario, U, times=None):
+    states = np.tile(scenario.initial_state.reshape(scenario.num_manipulators, 4), (len(U), 1, 1))
+    times = np.arange(len(U), dtype=float) if times is None else times
+    return types.SimpleNamespace(scenario=scenario, times=times, states=states, U=np.asarray(U, float),
+                                 accuracy=1e-8, monitor="ok")
+
+
+def test_lyapunov_assertion_names_the_rise_its_time_and_size(case2):
+    run = _fake_run(case2, [4.0, 3.0, 2.0, 2.5, 2.6, 1.0])
+    with pytest.raises(AssertionError) as caught:
+        assert_lyapunov_nonincreasing(run)
+    message = str(caught.value)
+    assert message.startswith("case2: U rose by 6.000e-01 J")
+    assert "between t = 2 s (U = 2.000000e+00 J) and t = 4 s (U = 2.600000e+00 J)" in message
+    assert "first beyond tolerance at t = 3 s" in message and "V(e) (virtual springs)" in message
+
+
+def test_lyapunov_assertion_within_tolerance_passes_and_rtol_tightens_it(case2):
+    run = _fake_run(case2, [4.0, 3.0, 3.0 + 1e-9, 2.0])
+    assert_lyapunov_nonincreasing(run)  # 1e-9 J < 1e-8 x 4 J
+    with pytest.raises(AssertionError, match=r"U rose by 1\.000e-09 J"):
+        assert_lyapunov_nonincreasing(run, rtol=1e-12)
+
+
+def test_lyapunov_assertion_reports_a_stopped_monitor(case2):
+    run = _fake_run(case2, [4.0, 3.0])
+    run.monitor = "Lyapunov function rose by 1e-3 J at t = 0.5 s"
+    with pytest.raises(AssertionError, match=r"^case2: the Lyapunov monitor stopped the run: Lyapunov function rose"):
+        assert_lyapunov_nonincreasing(run)
+
+
+def test_lyapunov_assertion_refuses_a_non_result():
+    with pytest.raises(TypeError, match=r"^result: expected a SimulationResult"):
+        assert_lyapunov_nonincreasing([1.0, 2.0])
+
+
+def test_monitor_verdict_reads_strings_and_verdict_objects():
+    assert monitor_verdict(types.SimpleNamespace(monitor="ok"))[0] == "ok"
+    assert monitor_verdict(types.SimpleNamespace(monitor="reported: U rose"))[:2] == ("reported", "U rose")
+    assert monitor_verdict(types.SimpleNamespace(monitor="U is not finite at t = 1 s"))[0] == "diverged"
+    verdict = types.SimpleNamespace(status="stopped", message="rose", time=2.5)
+    assert monitor_verdict(types.SimpleNamespace(monitor=verdict)) == ("stopped", "rose", 2.5)
+
+
+@pytest.fixture(scope="module")
+def short_case2_run(case2):
+    return simulate(case2, duration=2.0)
+
+
+def test_formation_assertion_names_the_worst_edge_one_based(short_case2_run):
+    with pytest.raises(AssertionError) as caught:
+        assert_formation_reached(short_case2_run, tol=1e-6)
+    message = str(caught.value)
+    assert message.startswith("case2: formation not reached at t = 2 s: max |e| = ")
+    e = np.abs(short_case2_run.formation_errors()[-1])
+    k = int(np.argmax(e))
+    i, j = short_case2_run.scenario.graph.edges[k]
+    assert f"on edge {k + 1} (manipulator {i + 1} - manipulator {j + 1})" in message
+    assert f"{e[k]:.3e}" in message
+
+
+def test_passive_joint_assertion_names_each_joint(short_case2_run):
+    with pytest.raises(AssertionError) as caught:
+        assert_passive_joints_at_rest(short_case2_run, tol=1e-6)
+    message = str(caught.value)
+    assert "q_3,2 of manipulator_3 (AP)" in message and "q_4,1 of manipulator_4 (PA)" in message
+    assert f"q = {short_case2_run.q[-1, 2, 1]:.3e} rad" in message
+
+
+# --- The plugin: registered by entry point; a user's test file passes, and fails for a wrong controller.
+
+def test_plugin_is_registered_by_the_pytest11_entry_point(pytestconfig):
+    names = {e.name: e.value for e in entry_points(group="pytest11")}
+    assert names.get("flexform") == "flexform_drake.testing.plugin"
+    assert pytestconfig.pluginmanager.has_plugin("flexform")
+
+
+def _user_project(pytester, test_text):
+    for name in ("my_team.yaml", "my_controllers.py"):
+        shutil.copy(EXAMPLES / name, pytester.path / name)
+    pytester.makepyfile(test_user=test_text)
+    pytester.syspathinsert()
+
+
+def test_the_users_example_passes(pytester):
+    _user_project(pytester, (EXAMPLES / "test_my_team.py").read_text())
+    result = pytester.runpytest("-p", "no:cacheprovider")
+    result.assert_outcomes(passed=1)
+
+
+def test_a_wrong_controller_fails_the_users_test_with_a_clear_message(pytester):
+    text = (EXAMPLES / "test_my_team.py").read_text().replace(
+        'formation_run("my_team.yaml")',
+        'formation_run("my_team.yaml", implementation="python", controller_factory=pumping_controller)')
+    _user_project(pytester, "from my_controllers import pumping_controller\n" + text)
+    result = pytester.runpytest("-p", "no:cacheprovider")
+    result.assert_outcomes(failed=1)
+    result.stdout.fnmatch_lines(["*AssertionError: my_team: U rose by * J (tolerance *) between t = * s*"])
+
+
+def test_marker_names_the_run_of_formation_result(pytester):
+    shutil.copy(EXAMPLES / "my_team.yaml", pytester.path / "my_team.yaml")
+    pytester.makepyfile(test_marked="""
+        import pytest
+        from flexform_drake.testing import assert_lyapunov_nonincreasing
+
+        @pytest.mark.formation_scenario("my_team.yaml", duration=5.0)
+        def test_marked(formation_result):
+            assert formation_result.times[-1] == 5.0
+            assert_lyapunov_nonincreasing(formation_result)
+
+        def test_unmarked(formation_result):
+            pass
+    """)
+    result = pytester.runpytest("-p", "no:cacheprovider")
+    result.assert_outcomes(passed=1, errors=1)
+    result.stdout.fnmatch_lines(["*formation_result: mark the test with @pytest.mark.formation_scenario*"])
