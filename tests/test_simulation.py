@@ -9,16 +9,9 @@ from scipy.optimize import least_squares
 from flexform_drake.model import formation, kinematics
 from flexform_drake.scenario.paper import PAPER_X_STAR, paper_case
 from flexform_drake.sim.simulation import simulate
+from flexform_drake.testing import assert_lyapunov_nonincreasing
 
 CONVERGED = 1e-6
-
-
-def _assert_U_non_increasing(result):
-    tolerance = result.accuracy * result.U[0]  # the monitor's default tolerance
-    assert result.monitor == "ok"
-    assert np.max(np.diff(result.U)) <= tolerance
-    assert np.max(result.U - np.minimum.accumulate(result.U)) <= tolerance
-    assert result.max_U_rise <= tolerance
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +51,7 @@ def test_paper_case_passive_joints_go_to_zero(run, passive, request):
 
 @pytest.mark.parametrize("run", ["case2_run", "case3_run"])
 def test_paper_case_U_is_non_increasing(run, request):
-    _assert_U_non_increasing(request.getfixturevalue(run))
+    assert_lyapunov_nonincreasing(request.getfixturevalue(run))  # rise <= accuracy x U(0), monitor ok
 
 
 @pytest.mark.parametrize("run", ["case2_run", "case3_run"])
@@ -96,7 +89,7 @@ def displacement_run():
 
 
 def test_displacement_case2_U_is_non_increasing(displacement_run):
-    _assert_U_non_increasing(displacement_run)
+    assert_lyapunov_nonincreasing(displacement_run)
 
 
 def test_displacement_case2_converges(displacement_run):
