@@ -25,6 +25,7 @@ Functions:
     integer(name, value, *, low=None, high=None, text=False)           an int (no bool, no 2.5) in [low, high].
     positive_int(name, value, *, high=None, text=False)                an int >= 1.
     non_negative_int(name, value, *, high=None, text=False)            an int >= 0.
+    seed(name, value, *, text=False)                                   an int in [0, MAX_SEED].
     vector(name, value, size=None, *, high=None, unit="")              finite floats, |x| <= high, 1-D.
     positive_array(name, value, size, *, high=None, unit="")           one value (broadcast) or ``size`` values > 0.
     duration(value, name="duration", *, text=False)                    (0, MAX_DURATION] s.
@@ -47,6 +48,7 @@ silently endless):
     MAX_GAIN       = 1e6         controller gains k_S, k_D (units of eq. (25), (27)).
     MAX_ANGLE      = 1e3 rad     joint angles and the frame angle beta; MAX_RATE = 1e3 rad/s velocities.
     MAX_COUNT      = 10**6       counts (random starts, samples, workers) unless a caller says otherwise.
+    MAX_SEED       = 2**32 - 1   random seeds (numpy's SeedSequence entropy words are 32 bits).
 """
 
 from __future__ import annotations
@@ -71,12 +73,13 @@ MAX_GAIN = 1e6
 MAX_ANGLE = 1e3  # rad
 MAX_RATE = 1e3  # rad / s
 MAX_COUNT = 10**6
+MAX_SEED = 2**32 - 1
 
 __all__ = [
     "MAX_ANGLE", "MAX_COUNT", "MAX_DURATION", "MAX_GAIN", "MAX_INERTIA", "MAX_LENGTH", "MAX_MASS",
-    "MAX_POSITION", "MAX_RATE", "MAX_STIFFNESS", "MIN_ACCURACY", "MIN_STEP", "CheckTypeError", "accuracy",
+    "MAX_POSITION", "MAX_RATE", "MAX_SEED", "MAX_STIFFNESS", "MIN_ACCURACY", "MIN_STEP", "CheckTypeError", "accuracy",
     "choice", "did_you_mean", "duration", "integer", "max_step", "non_negative", "non_negative_int", "number",
-    "optional_positive", "positive", "positive_array", "positive_int", "show", "unknown_key", "vector",
+    "optional_positive", "positive", "positive_array", "positive_int", "seed", "show", "unknown_key", "vector",
 ]
 
 
@@ -157,6 +160,7 @@ def number(name: str, value, *, low: float | None = None, high: float | None = N
         ValueError: NaN, infinite, too large for a float, or outside the bounds.
     """
     x = _to_float(name, value, text)
+    value = x if isinstance(value, str) else value  # messages show a parsed command-line value as its number
     if math.isnan(x) or (math.isinf(x) and not isinstance(value, numbers.Integral)):
         raise ValueError(f"{name}: must be finite, got {show(value)}")
     if low is not None and (x < low or (low_open and x == low)):
@@ -199,8 +203,7 @@ def integer(name: str, value, *, low: int | None = None, high: int | None = None
         raise CheckTypeError(f"{name}: expected an integer, got {show(value)}")
     k = int(value)
     if low is not None and k < low:
-        reason = {0: "must be non-negative", 1: "must be at least 1"}.get(low, f"must be at least {low}")
-        raise ValueError(f"{name}: {reason}, got {show(value)}")
+        raise ValueError(f"{name}: must be at least {low}, got {show(value)}")
     if high is not None and k > high:
         raise ValueError(f"{name}: must be at most {high}, got {show(value)}")
     return k
@@ -214,6 +217,11 @@ def positive_int(name: str, value, *, high: int | None = MAX_COUNT, text: bool =
 def non_negative_int(name: str, value, *, high: int | None = MAX_COUNT, text: bool = False) -> int:
     """An int >= 0 (and <= ``high``, MAX_COUNT by default); see ``integer``."""
     return integer(name, value, low=0, high=high, text=text)
+
+
+def seed(name: str, value, *, text: bool = False) -> int:
+    """A random seed: an int in [0, MAX_SEED]; see ``integer``."""
+    return integer(name, value, low=0, high=MAX_SEED, text=text)
 
 
 def _array(name: str, value, what: str) -> np.ndarray:
@@ -268,6 +276,7 @@ def positive_array(name: str, value, size: int, *, high: float | None = None, un
 def duration(value, name: str = "duration", *, text: bool = False) -> float:
     """Simulated time in (0, MAX_DURATION] s."""
     x = _to_float(name, value, text)
+    value = x if isinstance(value, str) else value  # messages show a parsed command-line value as its number
     if not (x > 0 and (math.isfinite(x) or isinstance(value, numbers.Integral))):
         raise ValueError(f"{name}: must be positive and finite (seconds), got {show(value)}")
     if x > MAX_DURATION:
@@ -280,6 +289,7 @@ def accuracy(value, name: str = "accuracy", *, text: bool = False) -> float | No
     if value is None:
         return None
     x = _to_float(name, value, text)
+    value = x if isinstance(value, str) else value  # messages show a parsed command-line value as its number
     if not (math.isfinite(x) and 0 < x < 1):
         raise ValueError(f"{name}: must lie in (0, 1), got {show(value)}")
     if x < MIN_ACCURACY:
@@ -292,6 +302,7 @@ def max_step(value, name: str = "max_step", *, text: bool = False) -> float | No
     if value is None:
         return None
     x = _to_float(name, value, text)
+    value = x if isinstance(value, str) else value  # messages show a parsed command-line value as its number
     if not (math.isfinite(x) and x > 0):
         raise ValueError(f"{name}: must be positive and finite (seconds), got {show(value)}")
     if x < MIN_STEP:

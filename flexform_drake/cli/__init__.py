@@ -2,6 +2,14 @@
 
 Exit codes: 0 ok, 1 the job ran but its check failed (e.g. the formation was not reached),
 2 bad input (one line on stderr naming what is wrong).
+
+Boundary policy (every sub-command): all arguments are validated before any simulation or cluster work,
+output locations included (``cli.output.check_output_file`` / ``check_output_dir``: the parent is a
+writable directory, the target is not a directory or a device); results are written to a temporary name
+beside the target and renamed on success (``cli.output.atomic_path``, ``staged_directory``), so a failed
+command leaves nothing partial. At the top level (``main``) a ValueError (every check in
+``flexform_drake.checks``), an OSError (named with its path and reason: a full disk, a read-only file
+system, ...) and a connection error become one line on stderr and exit 2; a traceback means a bug.
 """
 
 from __future__ import annotations
@@ -51,10 +59,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except CommandError as exc:
-        print(f"flexform {args.command}: error: {exc}", file=sys.stderr)
+        print(f"flexform {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return exc.code
-    except (ValueError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
-        print(f"flexform {args.command}: error: {exc}", file=sys.stderr)
+    except ValueError as exc:
+        print(f"flexform {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"flexform {args.command}: interrupted", file=sys.stderr)
@@ -62,3 +70,16 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # e.g. `flexform simulate case2 | head`
         sys.stderr.close()
         return 0
+    except (OSError, TimeoutError) as exc:  # a full disk, a read-only file system, a refused connection, ...
+        from flexform_drake.cli.output import os_error_message
+
+        text = os_error_message(exc) if isinstance(exc, OSError) else _one_line(exc)
+        print(f"flexform {args.command}: error: {text}", file=sys.stderr)
+        return 2
+
+
+def _one_line(exc: BaseException, limit: int = 400) -> str:
+    """The first line of ``exc``'s message, at most ``limit`` characters (the type name if it is empty)."""
+    text = str(exc).strip()
+    first = text.splitlines()[0] if text else type(exc).__name__
+    return first if len(first) <= limit else first[:limit - 3] + "..."

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
+from flexform_drake import checks
 from flexform_drake.cli import CommandError
 from flexform_drake.cli.common import add_scenario_argument, resolve_scenario
+from flexform_drake.cli.output import atomic_path, check_output_file
 from flexform_drake.sim.diagram import IMPLEMENTATIONS
 
 
@@ -40,7 +41,7 @@ def register(subparsers) -> None:
     add_scenario_argument(d)
     d.add_argument("--out", required=True, metavar="FILE", help="image file (.png, .svg or .pdf)")
     d.add_argument("--simulate", action="store_true", help="simulate first and draw the final configuration too")
-    d.add_argument("--duration", type=float, default=None, help="simulated time with --simulate (s)")
+    d.add_argument("--duration", default=None, metavar="S", help="simulated time with --simulate (s)")
     d.add_argument("--reachable", action="store_true", help="draw the boundaries of the reachable sets W_i")
     d.set_defaults(func=run_draw)
 
@@ -78,6 +79,8 @@ def run_diagram(args) -> int:
     fmt = fmt or "dot"
     if args.out == "-" and fmt != "dot":
         raise CommandError("--out - writes dot text only; give a file for svg/png/pdf")
+    if args.out != "-":
+        check_output_file(args.out, what="--out")  # before any work (cli.output)
     scenario = resolve_scenario(args.scenario, args.method)
     if args.full:
         depth = DEFAULT_MAX_DEPTH if args.max_depth is None else args.max_depth
@@ -89,7 +92,9 @@ def run_diagram(args) -> int:
         sys.stdout.write(text)
         return 0
     try:
-        path = write_graphviz(text, args.out, fmt)
+        with atomic_path(args.out) as tmp:  # renamed onto --out only once complete
+            write_graphviz(text, tmp, fmt)
+        path = args.out
     except GraphvizNotFoundError as exc:
         raise CommandError(str(exc), 2) from None
     except RuntimeError as exc:
@@ -102,17 +107,17 @@ def run_diagram(args) -> int:
 def run_draw(args) -> int:
     from flexform_drake.viz.drawing import save_formation_drawing
 
-    scenario = resolve_scenario(args.scenario, args.method)
-    suffix = Path(args.out).suffix.lower()
-    if suffix not in (".png", ".svg", ".pdf"):
-        raise CommandError(f"--out: expected a .png, .svg or .pdf file, got {args.out!r}")
+    check_output_file(args.out, what="--out", suffixes=(".png", ".svg", ".pdf"))  # before any work
     if args.duration is not None and not args.simulate:
         raise CommandError("--duration needs --simulate")
+    duration = None if args.duration is None else checks.duration(args.duration, "--duration", text=True)
+    scenario = resolve_scenario(args.scenario, args.method)
     result = None
     if args.simulate:
         from flexform_drake.sim.simulation import simulate
 
-        result = simulate(scenario, duration=args.duration)
-    save_formation_drawing(scenario, args.out, result, show_reachable=args.reachable)
+        result = simulate(scenario, duration=duration)
+    with atomic_path(args.out) as tmp:  # renamed onto --out only once complete
+        save_formation_drawing(scenario, tmp, result, show_reachable=args.reachable)
     print(f"wrote {args.out} ({scenario.name}{', simulated' if result is not None else ''})", file=sys.stderr)
     return 0

@@ -20,6 +20,8 @@ Functions:
     check_output_file(path, *, what="--out", overwrite=True, suffixes=None) -> Path
     check_output_dir(path, *, what="--out") -> Path
     atomic_path(path) -> context manager yielding a temporary Path beside ``path``
+    staged_directory(directory) -> context manager yielding a temporary directory whose files are moved
+        into ``directory`` together on success (a set of figures appears whole or not at all)
     atomic_write_text(path, text, encoding="utf-8") -> Path
     atomic_write_bytes(path, data) -> Path
     save_figure(fig, path, **savefig_kwargs) -> Path      (matplotlib Figure, atomically)
@@ -39,7 +41,7 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 __all__ = ["OutputError", "atomic_path", "atomic_write_bytes", "atomic_write_text", "check_output_dir",
-           "check_output_file", "os_error_message", "save_figure"]
+           "check_output_file", "os_error_message", "save_figure", "staged_directory"]
 
 
 class OutputError(ValueError):
@@ -165,6 +167,27 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         with contextlib.suppress(OSError):
             tmp_path.unlink()
         raise
+
+
+@contextlib.contextmanager
+def staged_directory(directory: str | os.PathLike) -> Iterator[Path]:
+    """Yields an empty temporary directory on the same file system as ``directory``; when the block succeeds,
+    every file written into it is moved (``os.replace``) into ``directory`` (created if missing) and the
+    temporary directory removed; when the block fails, the temporary directory and its files are removed
+    and ``directory`` is left as it was. Use it for a set of files written by one call (``save_figures``).
+    """
+    import shutil
+
+    directory = Path(directory)
+    base = directory if directory.is_dir() else _nearest_existing(directory)
+    staging = Path(tempfile.mkdtemp(prefix=".flexform-staging-", dir=base))
+    try:
+        yield staging
+        directory.mkdir(parents=True, exist_ok=True)
+        for item in sorted(staging.iterdir()):
+            os.replace(item, directory / item.name)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
 
 
 def _umask() -> int:

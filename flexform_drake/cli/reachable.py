@@ -8,9 +8,11 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from flexform_drake import checks
 from flexform_drake.analysis import equations, program, reachable
 from flexform_drake.cli import CommandError
 from flexform_drake.cli.common import print_json, resolve_scenario
+from flexform_drake.cli.output import check_output_dir, save_figure
 from flexform_drake.scenario.paper import paper_case, paper_cases
 from flexform_drake.viz import reachable_figure
 
@@ -50,11 +52,12 @@ def _solve(scenario, args, progress: bool):
 
 
 def _save(fig, path: Path) -> str:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
     import matplotlib.pyplot as plt
 
-    plt.close(fig)
+    try:
+        save_figure(fig, path, dpi=120)  # a temporary name, renamed once complete (cli.output)
+    finally:
+        plt.close(fig)
     return str(path)
 
 
@@ -93,6 +96,11 @@ def run(args) -> int:
         raise CommandError("scenario: give either a scenario or --all, not both")
     if not args.all and args.scenario is None:
         raise CommandError(f"scenario: missing (a paper case {', '.join(paper_cases())} or a YAML file), or --all")
+    checks.positive_int("starts", args.starts)
+    checks.seed("seed", args.seed)
+    checks.positive_int("workers", args.workers, high=1024)
+    if args.out is not None or args.all:  # before any work: --out must be a writable directory
+        check_output_dir(args.out or ".", what="--out")
     progress = not (args.quiet or args.json)
     import matplotlib
 

@@ -91,7 +91,7 @@ SPECS: dict[str, FieldSpec] = {f.name: f for f in (
     FieldSpec("camera_noise", "m", "standard deviation of Gaussian noise on each camera coordinate (x_end, x_mid)",
               "STD", maximum=checks.MAX_POSITION),
     FieldSpec("noise_seed", "", "seed of the camera noise (camera j uses a seed derived from it and j)", "S",
-              maximum=2**32 - 1, integer=True),
+              maximum=checks.MAX_SEED, integer=True),
     FieldSpec("camera_rate", "Hz", "camera frame rate (zero-order hold); null: continuous", "HZ",
               strict=True, optional=True, maximum=1e6),
     FieldSpec("camera_delay", "s", "camera delay, a whole number of camera periods (needs camera_rate)", "S",
