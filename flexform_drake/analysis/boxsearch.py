@@ -107,27 +107,46 @@ def _mid_matrix(M) -> np.ndarray:
 
 
 def _pinv(A: np.ndarray) -> np.ndarray | None:
+    """The Moore-Penrose inverse of a full-rank A (any approximation would do: it only preconditions)."""
     if not np.all(np.isfinite(A)):
         return None
-    Y = np.linalg.pinv(A)
+    try:
+        m, k = A.shape
+        if m == k:
+            Y = np.linalg.inv(A)
+        elif m > k:
+            Y = np.linalg.solve(A.T @ A, A.T)
+        else:
+            Y = np.linalg.solve(A @ A.T, A).T
+    except np.linalg.LinAlgError:
+        return None
     return Y if np.all(np.isfinite(Y)) else None
 
 
-def krawczyk(system: System, lo, hi):
-    """(K(X) as a list of arb balls, J(X), e(c), c) on the box X = [lo, hi]; None when J(X) is not finite."""
+def linearization(system: System, lo, hi):
+    """(J(X), e(c), c) on the box X = [lo, hi], c its float midpoint."""
     c = 0.5 * (lo + hi)
-    JX = system.jacobian(_balls(lo, hi))
+    return system.jacobian(_balls(lo, hi)), system.residual([ball(v, v) for v in c]), c
+
+
+def krawczyk(system: System, lo, hi, lin=None) -> list | None:
+    """K(X) = c - Y e(c) + (I - Y J(X))(X - c), Y = pinv(mid J(X)), as arb balls; None when J(X) is not
+    finite. Every zero of e in X lies in K(X) (for any Y)."""
+    JX, Fc, c = lin if lin is not None else linearization(system, lo, hi)
     Y = _pinv(_mid_matrix(JX))
     if Y is None:
         return None
-    Fc = system.residual([ball(v, v) for v in c])
     Ya = to_arb_matrix([float(v) for v in Y.flat], system.k, system.m)
     YF = Ya * to_arb_matrix(Fc, system.m, 1)
     R = to_arb_matrix([1.0 if r == s else 0.0 for r in range(system.k) for s in range(system.k)], system.k,
                       system.k) - Ya * JX
-    D = to_arb_matrix([ball(a, b) - ball(m, m) for a, b, m in zip(lo, hi, c)], system.k, 1)
-    K = R * D
-    return [ball(c[i], c[i]) - YF[i, 0] + K[i, 0] for i in range(system.k)], JX, Fc, c
+    K = R * _offsets(lo, hi, c, system.k)
+    return [ball(c[i], c[i]) - YF[i, 0] + K[i, 0] for i in range(system.k)]
+
+
+def _offsets(lo, hi, c, k):
+    """X - c as a k x 1 arb_mat."""
+    return to_arb_matrix([ball(a, b) - ball(m, m) for a, b, m in zip(lo, hi, c)], k, 1)
 
 
 def full_rank(system: System, JX) -> bool:
@@ -148,10 +167,9 @@ def _inflate(lo, hi):
 def tighten(system: System, lo, hi) -> np.ndarray:
     """A tight (k, 2) enclosure of the zero of a root box, by iterating X <- K(X) ∩ X."""
     for _ in range(TIGHTEN_STEPS):
-        out = krawczyk(system, lo, hi)
-        if out is None:
+        K = krawczyk(system, lo, hi)
+        if K is None:
             break
-        K = out[0]
         new_lo = np.maximum(lo, [lower(v) for v in K])
         new_hi = np.minimum(hi, [upper(v) for v in K])
         if np.any(new_lo > new_hi) or np.max(new_hi - new_lo) >= 0.9 * np.max(hi - lo):
@@ -159,6 +177,36 @@ def tighten(system: System, lo, hi) -> np.ndarray:
             break
         lo, hi = new_lo, new_hi
     return np.column_stack([lo, hi])
+
+
+def _all_finite(M) -> bool:
+    return all(M[r, c].is_finite() for r in range(M.nrows()) for c in range(M.ncols()))
+
+
+def _krawczyk_step(system, lo, hi, ilo, ihi, lin, out):
+    """(decided, contracted box or None) for the Krawczyk test on the inflated box [ilo, ihi]."""
+    K = krawczyk(system, ilo, ihi, lin)
+    if K is None:
+        return False, None
+    klo, khi = np.array([lower(v) for v in K]), np.array([upper(v) for v in K])
+    if np.any(klo > ihi) or np.any(khi < ilo):  # no zero of Y e, hence none of e
+        out.excluded += 1
+        return True, None
+    if np.all(klo > ilo) and np.all(khi < ihi):
+        if system.m == system.k:
+            out.roots.append(RootBox(np.column_stack([ilo, ihi]), tighten(system, ilo, ihi), True))
+        elif _excludes_zero(system.residual(K)):  # the one zero of Y e is not a zero of e
+            out.excluded += 1
+        else:
+            out.unresolved.append((lo, hi, "at most one solution (over-determined)"))
+        return True, None
+    new_lo, new_hi = np.maximum(lo, klo), np.minimum(hi, khi)
+    if np.any(new_lo > new_hi):
+        out.excluded += 1
+        return True, None
+    if np.max(new_hi - new_lo) < CONTRACT * np.max(hi - lo):
+        return False, (new_lo, new_hi)
+    return False, None
 
 
 def search(system: System, lo, hi, budget: Budget, *, min_width: float, mode: str) -> SearchResult:
@@ -178,11 +226,9 @@ def search(system: System, lo, hi, budget: Budget, *, min_width: float, mode: st
             out.excluded += 1
             continue
         ilo, ihi = _inflate(lo, hi)
-        kr = krawczyk(system, ilo, ihi)
-        if kr is not None:
-            K, JX, Fc, c = kr
-            D = to_arb_matrix([ball(a, b) - ball(m, m) for a, b, m in zip(ilo, ihi, c)], system.k, 1)
-            mv = JX * D
+        JX, Fc, c = lin = linearization(system, ilo, ihi)
+        if _all_finite(JX):
+            mv = JX * _offsets(ilo, ihi, c, system.k)
             if _excludes_zero([Fc[r] + mv[r, 0] for r in range(system.m)]):  # mean-value form
                 out.excluded += 1
                 continue
@@ -191,24 +237,11 @@ def search(system: System, lo, hi, budget: Budget, *, min_width: float, mode: st
                     out.regular += 1
                     continue
             else:
-                klo, khi = np.array([lower(v) for v in K]), np.array([upper(v) for v in K])
-                if np.any(klo > ihi) or np.any(khi < ilo):  # no zero of Y e, hence none of e
-                    out.excluded += 1
+                decided, contracted = _krawczyk_step(system, lo, hi, ilo, ihi, lin, out)
+                if decided:
                     continue
-                if np.all(klo > ilo) and np.all(khi < ihi):
-                    if system.m == system.k:
-                        out.roots.append(RootBox(np.column_stack([ilo, ihi]), tighten(system, ilo, ihi), True))
-                    elif _excludes_zero(system.residual(K)):
-                        out.excluded += 1
-                    else:
-                        out.unresolved.append((lo, hi, "at most one solution (over-determined)"))
-                    continue
-                new_lo, new_hi = np.maximum(lo, klo), np.minimum(hi, khi)
-                if np.any(new_lo > new_hi):
-                    out.excluded += 1
-                    continue
-                if np.max(new_hi - new_lo) < CONTRACT * np.max(hi - lo):
-                    stack.append((new_lo, new_hi))
+                if contracted is not None:
+                    stack.append(contracted)
                     continue
         width = hi - lo
         j = int(np.argmax(width))

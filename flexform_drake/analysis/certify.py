@@ -94,7 +94,8 @@ class CertifiedSolution:
     """One certified point of S_W.
 
     box: (n, 2) [lo, hi] per active angle (rad): the box in which it is the only solution.
-    enclosure: (n, 2) a tight box holding it. x_hat: (N, 2, 2) enclosure of x̂ (m), [lo, hi] per coordinate.
+    enclosure: (n, 2) a tight box holding it. x_hat: (N, 2, 2) enclosure of its x̂ (m), [lo, hi] per
+    coordinate. x_hat_box: (N, 2, 2) enclosure of x̂ over the whole ``box`` (for drawing).
     shape: index of its virtual end-effector shape. assumptions: one dict per manipulator
     (A1-A3 with the margin as an interval; holds True / False / None = on the edge, undecided).
     """
@@ -102,12 +103,13 @@ class CertifiedSolution:
     box: np.ndarray
     enclosure: np.ndarray
     x_hat: np.ndarray
+    x_hat_box: np.ndarray
     shape: int
     assumptions: tuple
 
     def to_dict(self) -> dict:
         return {"box": self.box.tolist(), "enclosure": self.enclosure.tolist(), "x_hat": self.x_hat.tolist(),
-                "shape": self.shape, "assumptions": list(self.assumptions)}
+                "x_hat_box": self.x_hat_box.tolist(), "shape": self.shape, "assumptions": list(self.assumptions)}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -139,6 +141,14 @@ class Certificate:
     def certified(self) -> bool:
         return self.status != "unresolved"
 
+    @property
+    def unresolved_fraction(self) -> float:
+        """Share of the torus volume (2 pi)^n that the unresolved boxes cover (0 when certified)."""
+        total = 0.0
+        for (lo, hi), _ in self.unresolved:
+            total += float(np.prod(np.minimum(hi - lo, 2 * math.pi)))
+        return min(1.0, total / (2 * math.pi) ** self.num_variables)
+
     def to_dict(self) -> dict:
         reasons: dict[str, int] = {}
         for _, reason in self.unresolved:
@@ -153,14 +163,15 @@ class Certificate:
                       "points": [s.to_dict() for s in self.slice_points]},
             "boxes_explored": self.boxes_explored, "boxes_excluded": self.boxes_excluded,
             "boxes_regular": self.boxes_regular, "boxes_unresolved": len(self.unresolved),
-            "unresolved_reasons": reasons,
+            "unresolved_reasons": reasons, "unresolved_fraction": self.unresolved_fraction,
             "unresolved_boxes": [np.column_stack(b).tolist() for b, _ in self.unresolved[:MAX_LISTED_BOXES]],
             "seconds": self.seconds, "budget_seconds": self.budget_seconds, "notes": list(self.notes),
         }
 
     def summary(self) -> str:
         """One line; says "certified" only for a certified status."""
-        left = f"{len(self.unresolved)} boxes unresolved after {self.boxes_explored} boxes, {self.seconds:.1f} s"
+        left = (f"{len(self.unresolved)} boxes unresolved ({100 * self.unresolved_fraction:.3g} % of the torus) "
+                f"after {self.boxes_explored} boxes, {self.seconds:.1f} s")
         if self.status == "empty":
             return f"certified empty ({self.boxes_explored} boxes excluded, {self.seconds:.1f} s)"
         if self.status == "finite":
@@ -220,12 +231,10 @@ def _solutions(eqs: IntervalEquations, system: System, roots: list[RootBox], sin
             box[i] = enc[i] = (v, v)
         for j, i in enumerate(system.free):
             box[i], enc[i] = r.box[j], r.enclosure[j]
-        x = eqs.end_effectors.evaluate([ball(a, b) for a, b in enc])
-        x_hat = np.array([[lower(v), upper(v)] for v in x]).reshape(-1, 2, 2)
-        full.append((box, enc, x_hat))
+        full.append((box, enc, _x_hat(eqs, enc), _x_hat(eqs, box)))
     shape_of: list[int] = []
     reps: list[np.ndarray] = []
-    for _, _, x_hat in full:
+    for _, _, x_hat, _ in full:
         match = [k for k, rep in enumerate(reps) if np.all(x_hat[..., 0] <= rep[..., 1]) and
                  np.all(rep[..., 0] <= x_hat[..., 1])]
         if match:
@@ -233,9 +242,15 @@ def _solutions(eqs: IntervalEquations, system: System, roots: list[RootBox], sin
         else:
             reps.append(x_hat)
             shape_of.append(len(reps) - 1)
-    return tuple(CertifiedSolution(box=b, enclosure=e, x_hat=x, shape=s,
+    return tuple(CertifiedSolution(box=b, enclosure=e, x_hat=x, x_hat_box=xb, shape=s,
                                    assumptions=_assumption_checks(eqs.scenario, e, singular_tol))
-                 for (b, e, x), s in zip(full, shape_of, strict=True)), len(reps)
+                 for (b, e, x, xb), s in zip(full, shape_of, strict=True)), len(reps)
+
+
+def _x_hat(eqs: IntervalEquations, box: np.ndarray) -> np.ndarray:
+    """(N, 2, 2) enclosure [lo, hi] of x̂ over the (n, 2) box (eqs. (32)-(34))."""
+    x = eqs.end_effectors.evaluate([ball(a, b) for a, b in box])
+    return np.array([[lower(v), upper(v)] for v in x]).reshape(-1, 2, 2)
 
 
 def _unresolved(system: System, boxes) -> list:

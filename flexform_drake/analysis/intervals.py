@@ -40,7 +40,11 @@ def require_flint() -> None:
 
 def ball(lo: float, hi: float):
     """The arb ball enclosing the real interval [lo, hi] (floats, taken exactly)."""
-    return arb(lo) if lo == hi else arb(lo).union(arb(hi))
+    if lo == hi:
+        return arb(lo)
+    mid = 0.5 * (lo + hi)
+    # One rounding in each subtraction: one ulp up bounds the true half-widths.
+    return arb(mid, math.nextafter(max(hi - mid, mid - lo), math.inf))
 
 
 def lower(x) -> float:
@@ -75,45 +79,29 @@ def integer_power(x, k: int):
 
 
 def _power(base, exponent):
-    if exponent.is_exact() and exponent.is_integer():
-        return integer_power(base, int(exponent.unique_fmpz()))
-    return (exponent * base.log()).exp()  # non-integer powers: base must be positive (log is nan otherwise)
+    """base^exponent for a non-integer exponent: base must be positive (log is nan otherwise)."""
+    return (exponent * base.log()).exp()
 
 
-def _sum(*xs):
-    out = xs[0]
-    for x in xs[1:]:
-        out = out + x
-    return out
-
-
-def _product(*xs):
-    out = xs[0]
-    for x in xs[1:]:
-        out = out * x
-    return out
-
-
+# Code templates per expression kind; {0}, {1} are argument slots.
 _UNARY = {
-    ExpressionKind.Sin: lambda x: x.sin(), ExpressionKind.Cos: lambda x: x.cos(),
-    ExpressionKind.Tan: lambda x: x.tan(), ExpressionKind.Exp: lambda x: x.exp(),
-    ExpressionKind.Log: lambda x: x.log(), ExpressionKind.Sqrt: lambda x: x.sqrt(),
-    ExpressionKind.Abs: lambda x: abs(x), ExpressionKind.Asin: lambda x: x.asin(),
-    ExpressionKind.Acos: lambda x: x.acos(), ExpressionKind.Atan: lambda x: x.atan(),
-    ExpressionKind.Sinh: lambda x: x.sinh(), ExpressionKind.Cosh: lambda x: x.cosh(),
-    ExpressionKind.Tanh: lambda x: x.tanh(),
+    ExpressionKind.Sin: "{0}.sin()", ExpressionKind.Cos: "{0}.cos()", ExpressionKind.Tan: "{0}.tan()",
+    ExpressionKind.Exp: "{0}.exp()", ExpressionKind.Log: "{0}.log()", ExpressionKind.Sqrt: "{0}.sqrt()",
+    ExpressionKind.Abs: "abs({0})", ExpressionKind.Asin: "{0}.asin()", ExpressionKind.Acos: "{0}.acos()",
+    ExpressionKind.Atan: "{0}.atan()", ExpressionKind.Sinh: "{0}.sinh()", ExpressionKind.Cosh: "{0}.cosh()",
+    ExpressionKind.Tanh: "{0}.tanh()",
 }
 _BINARY = {
-    ExpressionKind.Div: lambda a, b: a / b,
-    ExpressionKind.Pow: _power,
-    ExpressionKind.Atan2: lambda y, x: y.atan2(x),
-    ExpressionKind.Min: lambda a, b: a.min(b),
-    ExpressionKind.Max: lambda a, b: a.max(b),
+    ExpressionKind.Div: "{0} / {1}", ExpressionKind.Atan2: "{0}.atan2({1})",
+    ExpressionKind.Min: "{0}.min({1})", ExpressionKind.Max: "{0}.max({1})",
 }
 
 
 class IntervalTape:
     """A list of symbolic Expressions compiled for arb evaluation.
+
+    The Expression trees are walked once (memoized on their text, so a shared sub-expression is one
+    operation) into straight-line Python code over arb balls, compiled with ``compile``.
 
     Args:
         expressions: the outputs (any shape; flattened in C order).
@@ -128,70 +116,73 @@ class IntervalTape:
         require_flint()
         self.variables = tuple(variables)
         self.shape = np.shape(expressions)
-        self._slots: dict[str, int] = {}
-        self._ops: list[tuple] = []  # (function, argument slots); the result goes to the next slot
-        self._constants: list = []  # slot -> arb for constant slots, filled on first use
-        index = {v.get_id(): k for k, v in enumerate(self.variables)}
-        self._num_inputs = len(self.variables)
-        self._var_index = index
+        self._names: dict[str, str] = {}  # expression text -> local name in the generated code
+        self._lines: list[str] = []
+        self._namespace: dict = {"_sq": square, "_ipow": integer_power, "_pow": _power}
+        self._var_index = {v.get_id(): k for k, v in enumerate(self.variables)}
         flat = [e if isinstance(e, Expression) else Expression(e) for e in np.asarray(expressions, dtype=object).flat]
-        self.outputs = [self._compile(e) for e in flat]
+        outputs = [self._compile(e) for e in flat]
+        self.outputs = outputs
+        args = ", ".join(f"x{k}" for k in range(len(self.variables)))
+        source = "\n".join([f"def _tape({args}):"] + [f"    {line}" for line in self._lines]
+                           + [f"    return [{', '.join(outputs)}]"])
+        exec(compile(source, "<interval tape>", "exec"), self._namespace)  # code we generated above
+        self._fn = self._namespace["_tape"]
 
     @property
     def num_operations(self) -> int:
-        return len(self._ops)
+        return len(self._lines)
 
-    def _new_slot(self, key: str, op: tuple) -> int:
-        self._ops.append(op)
-        slot = self._num_inputs + len(self._ops) - 1
-        self._slots[key] = slot
-        return slot
+    def _emit(self, key: str, code: str) -> str:
+        name = f"t{len(self._lines)}"
+        self._lines.append(f"{name} = {code}")
+        self._names[key] = name
+        return name
 
-    def _compile(self, e: Expression) -> int:
+    def _compile(self, e: Expression) -> str:
         key = e.to_string()  # 17 significant digits: equal strings are equal trees
-        if key in self._slots:
-            return self._slots[key]
+        if key in self._names:
+            return self._names[key]
         kind = e.get_kind()
         if kind == ExpressionKind.Constant:
-            return self._new_slot(key, ("const", arb(float(e.Evaluate()))))
+            name = f"c{len(self._namespace)}"
+            self._namespace[name] = arb(float(e.Evaluate()))  # the double, exactly
+            self._names[key] = name
+            return name
         if kind == ExpressionKind.Var:
             (v,) = e.GetVariables()
             if v.get_id() not in self._var_index:
                 raise ValueError(f"expressions: variable {v.get_name()!r} is not among the inputs")
-            self._slots[key] = self._var_index[v.get_id()]
-            return self._slots[key]
+            self._names[key] = f"x{self._var_index[v.get_id()]}"
+            return self._names[key]
         _, args = e.Unapply()
         args = [a if isinstance(a, Expression) else Expression(a) for a in args]
-        if kind == ExpressionKind.Add:
-            fn = _sum
-        elif kind == ExpressionKind.Mul:
-            fn = _product
-        elif kind in _UNARY:
-            fn = _UNARY[kind]
-        elif kind in _BINARY:
-            fn = _BINARY[kind]
-        else:
-            raise ValueError(f"expressions: cannot evaluate a {kind.name} expression in interval arithmetic")
-        # Drop the neutral constant Drake puts first in sums (0) and products (1).
-        if kind in (ExpressionKind.Add, ExpressionKind.Mul) and args[0].get_kind() == ExpressionKind.Constant:
+        if kind in (ExpressionKind.Add, ExpressionKind.Mul):
+            # Drop the neutral constant Drake puts first in sums (0) and products (1).
             neutral = 0.0 if kind == ExpressionKind.Add else 1.0
-            if float(args[0].Evaluate()) == neutral and len(args) > 1:
+            if (len(args) > 1 and args[0].get_kind() == ExpressionKind.Constant
+                    and float(args[0].Evaluate()) == neutral):
                 args = args[1:]
-        slots = tuple(self._compile(a) for a in args)
-        return self._new_slot(key, (fn, slots))
+            names = [self._compile(a) for a in args]
+            return self._emit(key, (" + " if kind == ExpressionKind.Add else " * ").join(names))
+        if kind == ExpressionKind.Pow:
+            base, exponent = args
+            if exponent.get_kind() == ExpressionKind.Constant and float(exponent.Evaluate()).is_integer():
+                k = int(exponent.Evaluate())
+                b = self._compile(base)
+                return self._emit(key, f"_sq({b})" if k == 2 else f"_ipow({b}, {k})")
+            return self._emit(key, f"_pow({self._compile(base)}, {self._compile(exponent)})")
+        if kind in _UNARY:
+            return self._emit(key, _UNARY[kind].format(self._compile(args[0])))
+        if kind in _BINARY:
+            return self._emit(key, _BINARY[kind].format(*[self._compile(a) for a in args]))
+        raise ValueError(f"expressions: cannot evaluate a {kind.name} expression in interval arithmetic")
 
     def evaluate(self, inputs: Sequence) -> list:
         """The outputs (flat list of arb balls) for arb (or float) inputs, one per variable."""
-        if len(inputs) != self._num_inputs:
-            raise ValueError(f"inputs: expected {self._num_inputs} values, got {len(inputs)}")
-        slots = [x if isinstance(x, arb) else arb(float(x)) for x in inputs]
-        append = slots.append
-        for fn, args in self._ops:
-            if fn == "const":
-                append(args)
-            else:
-                append(fn(*[slots[a] for a in args]))
-        return [slots[k] for k in self.outputs]
+        if len(inputs) != len(self.variables):
+            raise ValueError(f"inputs: expected {len(self.variables)} values, got {len(inputs)}")
+        return self._fn(*[x if isinstance(x, arb) else arb(float(x)) for x in inputs])
 
     def evaluate_float(self, inputs: Sequence[float]) -> np.ndarray:
         """The outputs at a point, as floats (the balls' midpoints), in the expressions' shape."""

@@ -1,6 +1,8 @@
 """``flexform reachable``: the set S_W of desired and reachable shapes (paper Section 3.3, Fig. 2).
 
-Exit codes: 0 S_W sampled (or ``--all``), 1 S_W found empty for the scenario, 2 bad input.
+Exit codes: 0 S_W sampled (or ``--all``), 1 S_W found empty for the scenario, 2 bad input. With
+``--certify`` a certified status decides: 1 for "empty", 0 for "finite"/"curve"/"manifold"; an
+"unresolved" certificate leaves the multistart's verdict.
 """
 
 from __future__ import annotations
@@ -9,7 +11,7 @@ import time
 from pathlib import Path
 
 from flexform_drake import checks
-from flexform_drake.analysis import equations, program, reachable
+from flexform_drake.analysis import certify, equations, program, reachable
 from flexform_drake.cli import CommandError
 from flexform_drake.cli.common import print_json, resolve_scenario
 from flexform_drake.cli.output import check_output_dir, save_figure
@@ -41,9 +43,40 @@ def register(subparsers) -> None:
                         help="nonlinear solver (default auto: SNOPT, else IPOPT, else NLopt)")
     parser.add_argument("--out", metavar="DIR", default=None,
                         help="write the Fig. 2-style scatter of x̂_1 as DIR/reachable_<scenario>.png")
+    parser.add_argument("--certify", action="store_true",
+                        help="also prove what S_W is (interval branch-and-bound with Krawczyk tests in arb balls): "
+                             "certified empty, exactly M solutions, a smooth curve, or unresolved within the budget")
+    parser.add_argument("--budget-seconds", type=float, default=certify.DEFAULT_BUDGET_SECONDS, metavar="S",
+                        help=f"time budget of --certify per scenario (default {certify.DEFAULT_BUDGET_SECONDS:g} s)")
     parser.add_argument("--json", action="store_true", help="print one JSON object (no progress bar)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)
+
+
+def _certify(scenario, args):
+    """The certificate of ``scenario`` (None without --certify)."""
+    if not args.certify:
+        return None
+    try:
+        return certify.certify(scenario, budget_seconds=args.budget_seconds)
+    except RuntimeError as exc:  # python-flint missing
+        raise CommandError(str(exc)) from None
+
+
+def _describe_certificate(cert: certify.Certificate) -> list[str]:
+    lines = [f"certificate ({certify.METHOD}): {cert.summary()}"]
+    for k, s in enumerate(cert.solutions, 1):
+        x = ", ".join(f"({0.5 * (p[0, 0] + p[0, 1]):.6f}, {0.5 * (p[1, 0] + p[1, 1]):.6f})" for p in s.x_hat)
+        edge = [f"{a['assumption']} (manipulator {a['manipulator']})" for a in s.assumptions if a["holds"] is not True]
+        verdict = "A1-A3 hold (interval bounds)" if not edge else f"A1-A3 not proved: {', '.join(edge)}"
+        lines.append(f"  #{k} shape {s.shape + 1}: x̂ = [{x}]; {verdict}")
+    return lines
+
+
+def _exit_code(result, cert) -> int:
+    if cert is not None and cert.status != "unresolved":
+        return 1 if cert.status == "empty" else 0
+    return 1 if result.classification.kind == "empty" else 0
 
 
 def _solve(scenario, args, progress: bool):
@@ -108,18 +141,23 @@ def run(args) -> int:
     t0 = time.perf_counter()
     if args.all:
         results = [_solve(paper_case(name, args.method or "distance"), args, progress) for name in paper_cases()]
+        certificates = [_certify(r.scenario, args) for r in results]
         figure = _save(reachable_figure.figure_2(results), Path(args.out or ".") / FIGURE_2_NAME)
         if args.json:
-            print_json({"cases": [r.to_dict() for r in results], "figure": figure,
-                        "wall_seconds": time.perf_counter() - t0})
+            cases = [r.to_dict() for r in results]
+            for case, cert in zip(cases, certificates):
+                if cert is not None:
+                    case["certificate"] = cert.to_dict()
+            print_json({"cases": cases, "figure": figure, "wall_seconds": time.perf_counter() - t0})
         else:
-            for r in results:
-                print("\n".join(_describe(r)))
+            for r, cert in zip(results, certificates):
+                print("\n".join(_describe(r) + (_describe_certificate(cert) if cert is not None else [])))
                 print()
             print(f"wrote {figure}")
         return 0
     scenario = resolve_scenario(args.scenario, args.method)
     result = _solve(scenario, args, progress)
+    cert = _certify(scenario, args)
     figure = None
     if args.out is not None:
         figure = _save(reachable_figure.plot_projection(result).figure,
@@ -127,9 +165,11 @@ def run(args) -> int:
     if args.json:
         out = result.to_dict()
         out["figure"] = figure
+        if cert is not None:
+            out["certificate"] = cert.to_dict()
         print_json(out)
     else:
-        print("\n".join(_describe(result)))
+        print("\n".join(_describe(result) + (_describe_certificate(cert) if cert is not None else [])))
         if figure:
             print(f"wrote {figure}")
-    return 1 if result.classification.kind == "empty" else 0
+    return _exit_code(result, cert)
