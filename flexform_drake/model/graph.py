@@ -1,14 +1,25 @@
 """The formation graph G = (V, E): edges, incidence matrix B, neighbours, rigidity (paper Section 2.2).
 
-Nodes are numbered 0..N-1 in the Python API (system and port names use the paper's 1..N).
+Two numberings, never mixed silently: ``FormationGraph(N, edges)`` takes **0-based** node indices
+0..N-1 (Python's), while the paper, scenario files, system and port names and every error message
+number manipulators **1..N**. ``FormationGraph.from_one_based(N, edges)`` takes the paper's pairs;
+``one_based_edges`` gives them back. A 0-based graph that leaves node 0 without an edge while
+using node N-1 (the mark of 1-based pairs given to the 0-based constructor) warns.
 Edge k = (tail, head) gives b_tail,k = +1 and b_head,k = -1 (eq. (9)).
 """
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 
 import numpy as np
+
+
+def _num_nodes(num_nodes) -> int:
+    if isinstance(num_nodes, bool) or not isinstance(num_nodes, (int, np.integer)) or num_nodes < 2:
+        raise ValueError(f"graph: number of nodes must be an integer >= 2, got {num_nodes!r}")
+    return int(num_nodes)
 
 
 class FormationGraph:
@@ -16,7 +27,8 @@ class FormationGraph:
 
     Args:
         num_nodes: N, the number of manipulators.
-        edges: sequence of (tail, head) pairs of 0-based node indices.
+        edges: sequence of (tail, head) pairs of **0-based** node indices 0..N-1 (manipulator 1 is
+            node 0). For the paper's 1-based pairs use ``FormationGraph.from_one_based``.
 
     Raises:
         ValueError: on self-loops, repeated edges (in either direction), indices out of range,
@@ -24,9 +36,7 @@ class FormationGraph:
     """
 
     def __init__(self, num_nodes: int, edges: Sequence[Sequence[int]]):
-        if isinstance(num_nodes, bool) or not isinstance(num_nodes, (int, np.integer)) or num_nodes < 2:
-            raise ValueError(f"graph: number of nodes must be an integer >= 2, got {num_nodes!r}")
-        self.num_nodes = int(num_nodes)
+        self.num_nodes = _num_nodes(num_nodes)
         checked: list[tuple[int, int]] = []
         seen: set[frozenset[int]] = set()
         for k, edge in enumerate(edges):
@@ -38,22 +48,52 @@ class FormationGraph:
                 raise ValueError(f"graph: edge {k + 1} must be a pair of node indices, got {edge!r}") from None
             for v in (i, j):
                 if not 0 <= v < self.num_nodes:
-                    raise ValueError(f"graph: edge {k + 1} ({i + 1}, {j + 1}) names manipulator {v + 1}, "
-                                     f"but there are {self.num_nodes}")
+                    raise ValueError(f"graph: edge {k + 1} ({i}, {j}) names node {v}, but there are {self.num_nodes} "
+                                     f"nodes, 0-based 0..{self.num_nodes - 1} (FormationGraph takes 0-based indices; "
+                                     "for the paper's 1-based pairs use FormationGraph.from_one_based)")
             if i == j:
-                raise ValueError(f"graph: edge {k + 1} is a self-loop on manipulator {i + 1}")
+                raise ValueError(f"graph: edge {k + 1} is a self-loop on manipulator {i + 1} (0-based node {i})")
             key = frozenset((i, j))
             if key in seen:
-                raise ValueError(f"graph: edge {k + 1} ({i + 1}, {j + 1}) is a duplicate")
+                raise ValueError(f"graph: edge {k + 1} ({i + 1}, {j + 1}) is a duplicate "
+                                 f"(manipulators numbered from 1; 0-based nodes {i}, {j})")
             seen.add(key)
             checked.append((i, j))
         if not checked:
             raise ValueError("graph: needs at least one edge")
-        self.edges: tuple[tuple[int, int], ...] = tuple(checked)
+        used = {v for edge in checked for v in edge}
+        if 0 not in used and self.num_nodes - 1 in used:
+            warnings.warn(f"graph: no edge touches node 0 (manipulator 1) but node {self.num_nodes - 1} is used: "
+                          "FormationGraph takes 0-based indices; were these edges 1-based? "
+                          "Use FormationGraph.from_one_based for the paper's numbering", UserWarning, stacklevel=2)
+        self.edges: tuple[tuple[int, int], ...] = tuple(checked)  # 0-based; one_based_edges for the paper's
         self._incident: list[list[tuple[int, int, int]]] = [[] for _ in range(self.num_nodes)]
         for k, (i, j) in enumerate(self.edges):
             self._incident[i].append((k, j, +1))
             self._incident[j].append((k, i, -1))
+
+    @classmethod
+    def from_one_based(cls, num_nodes: int, edges: Sequence[Sequence[int]]) -> "FormationGraph":
+        """The graph of the paper's 1-based (tail, head) manipulator pairs, as in scenario files."""
+        num_nodes, shifted = _num_nodes(num_nodes), []
+        for k, edge in enumerate(edges):
+            try:
+                pair = tuple(int(v) for v in edge)
+                if len(pair) != 2 or any(float(v) != int(v) for v in edge):
+                    raise ValueError
+            except (TypeError, ValueError):
+                raise ValueError(f"graph: edge {k + 1} must be a pair of manipulator numbers, got {edge!r}") from None
+            for v in pair:
+                if not 1 <= v <= num_nodes:
+                    raise ValueError(f"graph: edge {k + 1} {pair} names manipulator {v}, but manipulators are "
+                                     f"numbered 1..{num_nodes} (from_one_based takes the paper's 1-based numbers)")
+            shifted.append((pair[0] - 1, pair[1] - 1))
+        return cls(num_nodes, shifted)
+
+    @property
+    def one_based_edges(self) -> tuple[tuple[int, int], ...]:
+        """The edges as the paper's 1-based (tail, head) manipulator pairs (``edges`` is 0-based)."""
+        return tuple((i + 1, j + 1) for i, j in self.edges)
 
     @classmethod
     def from_incidence(cls, B) -> "FormationGraph":
@@ -121,4 +161,5 @@ class FormationGraph:
         return rank == 2 * self.num_nodes - 3
 
     def __repr__(self) -> str:
-        return f"FormationGraph(num_nodes={self.num_nodes}, edges={[(i + 1, j + 1) for i, j in self.edges]} (1-based))"
+        # Evaluates back to an equal graph, and says which numbering its pairs use.
+        return f"FormationGraph.from_one_based({self.num_nodes}, {list(self.one_based_edges)})"
