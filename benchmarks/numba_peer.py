@@ -199,6 +199,9 @@ class NumbaFormation:
     """The numpy peer's data as flat arrays, with the compiled right-hand side."""
 
     def __init__(self, scenario):
+        d = getattr(scenario, "disturbances", None)
+        if d is not None and not d.is_off:
+            raise ValueError(f"scenario: the peers model the paper's ideal loop only, not {d.describe()}")
         p = VectorizedFormation(scenario)
         self.peer = p
         self.n = p.n

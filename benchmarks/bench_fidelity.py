@@ -1,0 +1,99 @@
+"""Issue 10, item 6: paper Case 2 (distance, 100 s) at equal fidelity — every path scored by its final-q deviation
+from the tight reference and timed at the loosest setting of its ladder that is within ``--fidelity`` (1e-7 rad).
+
+Paths (benchmarks/paths.py): numpy RHS + solve_ivp (RK45, DOP853), numba RHS + solve_ivp (RK45, DOP853), a numba
+Dormand-Prince loop; flexform-drake's default simulate() (monitor on), simulate() at the fidelity, the compiled twin
+in a bare Simulator, the interpreted diagram. After calibration every path runs ``--repeats`` times, interleaved
+(path 1, path 2, ..., path 1, ...) so all see the same machine load; the table gives medians. "wall" is the
+integration (solve_ivp / the loop / Simulator.AdvanceTo); "call" the whole call (diagram build, compile or cache
+load, logging, result).
+
+Run:  .venv/bin/python benchmarks/bench_fidelity.py [--fidelity 1e-7] [--repeats 5] [--out benchmarks/results]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import numba_peer  # noqa: E402
+import paths  # noqa: E402
+import reference  # noqa: E402
+
+from flexform_drake.scenario.paper import paper_case  # noqa: E402
+
+
+def machine() -> str:
+    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+
+
+def measure(scenario, fidelity: float, repeats: int, interpreted: bool) -> list[dict]:
+    numba_peer.warm_up(scenario)
+    q_ref = reference.reference_q(scenario)
+    rows = []
+    for path in paths.all_paths(interpreted):
+        setting, first = paths.calibrate(path, scenario, fidelity, q_ref)
+        rows.append({"path": path, "name": path.name, "kind": path.kind, "setting": setting,
+                     "describe": first.get("setting") or path.describe(setting), "deviation": first["deviation"],
+                     "evals": first["evals"], "meets": first["deviation"] <= fidelity, "walls": [], "calls": []})
+        print(f"calibrated {path.name}: {rows[-1]['describe']}, deviation {first['deviation']:.1e}", flush=True)
+    for _ in range(repeats):
+        for row in rows:
+            out = row["path"].run(scenario, row["setting"])
+            row["walls"].append(out["wall"])
+            row["calls"].append(out["call"])
+    for row in rows:
+        row["wall"] = statistics.median(row["walls"])
+        row["call"] = statistics.median(row["calls"])
+        del row["path"]
+    return rows
+
+
+def markdown(rows, scenario, fidelity, repeats) -> str:
+    default = next(r for r in rows if r["name"].startswith("flexform-drake default"))
+    lines = [f"Paper {scenario.name}, {scenario.duration:g} s, fidelity {fidelity:.0e} rad (final q against the tight "
+             f"reference), medians of {repeats} interleaved runs. Machine: {machine()}, shared with other jobs "
+             f"(timings are noisy; the ratios are measured side by side); {time.strftime('%Y-%m-%d %H:%M')} UTC.", "",
+             "| path | setting (loosest within the fidelity) | wall (s) | call (s) | derivative evaluations | "
+             "final-q deviation (rad) | wall / default's wall | call / default's call |",
+             "|---|---|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        flag = "" if r["meets"] else " (misses the fidelity)"
+        lines.append(f"| {r['name']} | {r['describe']}{flag} | {r['wall']:.4f} | {r['call']:.4f} | {r['evals']} | "
+                     f"{r['deviation']:.1e} | {r['wall'] / default['wall']:.2f} | {r['call'] / default['call']:.2f} |")
+    numba_ivp = [r for r in rows if r["name"].startswith("numba RHS") and r["meets"]]
+    if numba_ivp:
+        best = min(numba_ivp, key=lambda r: r["wall"])
+        ratio = best["wall"] / default["wall"]
+        lines += ["", f"Target: default path >= 2x faster than numba RHS + solve_ivp at fidelity {fidelity:.0e}: "
+                  f"**{ratio:.2f}x** against {best['name']} ({'met' if ratio >= 2 and default['meets'] else 'not met'}"
+                  f"{'' if default['meets'] else ': the default misses the fidelity'}); whole calls "
+                  f"{best['call'] / default['call']:.2f}x."]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--fidelity", type=float, default=1e-7)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--no-interpreted", action="store_true", help="leave out the interpreted diagram")
+    parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
+    args = parser.parse_args(argv)
+    scenario = paper_case(2)
+    rows = measure(scenario, args.fidelity, args.repeats, not args.no_interpreted)
+    text = markdown(rows, scenario, args.fidelity, args.repeats)
+    print(text)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "fidelity.md").write_text(text)
+    (args.out / "fidelity.json").write_text(json.dumps(rows, indent=1, default=str))
+
+
+if __name__ == "__main__":
+    main()

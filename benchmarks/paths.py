@@ -1,0 +1,147 @@
+"""The ways to integrate one scenario that benchmarks/bench_fidelity*.py compare, each a ``Path`` with a ladder of
+settings from loose to tight; ``calibrate`` picks, per path, the loosest setting whose final q is within a
+fidelity of the tight reference (benchmarks/reference.py), so paths are timed at equal fidelity.
+
+Peers (written from the paper's equations, no library code): numpy RHS + solve_ivp, numba RHS + solve_ivp (RK45
+and DOP853, atol = 1e-3 rtol), the numba Dormand-Prince loop. Library: ``simulate()`` on its default path
+(monitor on: the compiled twin when it exists), the twin alone in a bare Simulator (no monitor, no loggers), and
+the interpreted diagram (``simulate(compiled=False)``, monitor on). Each run returns
+{"wall": integration seconds, "call": seconds of the whole call (build, compile, run, results), "evals", "q"}.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path as FilePath
+
+import numpy as np
+
+sys.path.insert(0, str(FilePath(__file__).resolve().parent))
+import numba_peer  # noqa: E402
+import reference  # noqa: E402
+import scipy_peer  # noqa: E402
+
+from flexform_drake.sim.simulation import simulate  # noqa: E402
+
+PEER_LADDER = (1e-5, 3e-6, 1e-6, 3e-7, 1e-7, 3e-8, 1e-8, 3e-9, 1e-9, 3e-10, 1e-10, 3e-11, 1e-11)
+LIBRARY_LADDER = (1e-5, 5e-6, 2e-6, 1e-6, 5e-7, 2e-7, 1e-7, 5e-8, 2e-8, 1e-8, 5e-9, 2e-9, 1e-9)
+HAS_COMPILED = "compiled" in inspect.signature(simulate).parameters
+
+
+@dataclasses.dataclass
+class Path:
+    name: str
+    kind: str  # "peer" or "library"
+    run: Callable  # run(scenario, setting) -> dict
+    ladder: tuple  # settings, loose to tight; (None,) for a fixed setting
+    describe: Callable = str  # setting -> text
+
+
+def _timed(function):
+    start = time.perf_counter()
+    out = function()
+    out["call"] = time.perf_counter() - start
+    return out
+
+
+def numpy_ivp(method):
+    def run(scenario, rtol):
+        def go():
+            error, wall, evals, q = scipy_peer.run(scenario, duration=scenario.duration, rtol=rtol, atol=1e-3 * rtol,
+                                                   method=method)
+            return {"wall": wall, "evals": evals, "q": q}
+        return _timed(go)
+    return run
+
+
+def numba_ivp(method):
+    def run(scenario, rtol):
+        def go():
+            wall, evals, q = numba_peer.run_solve_ivp(scenario, rtol=rtol, atol=1e-3 * rtol, method=method)
+            return {"wall": wall, "evals": evals, "q": q}
+        return _timed(go)
+    return run
+
+
+def numba_loop(scenario, rtol):
+    def go():
+        wall, evals, q = numba_peer.run_loop(scenario, rtol=rtol, atol=1e-3 * rtol)
+        return {"wall": wall, "evals": evals, "q": q}
+    return _timed(go)
+
+
+def library(compiled: bool | None):
+    """simulate() (monitor on) at ``accuracy`` (None: the default path's own integrator and accuracy)."""
+    extra = {} if compiled is None or not HAS_COMPILED else {"compiled": compiled}
+
+    def run(scenario, accuracy):
+        def go():
+            result = simulate(scenario, accuracy=accuracy, **extra)
+            status = getattr(result.monitor, "status", result.monitor)
+            return {"wall": float(result.wall_seconds), "evals": int(result.derivative_evaluations),
+                    "q": reference.final_q(result), "setting": f"{result.integrator} {result.accuracy:.0e}",
+                    "monitor": str(status)}
+        return _timed(go)
+    return run
+
+
+def twin_bare(scenario, accuracy, cache_dir=None):
+    """The compiled twin alone in a Simulator: the default integrator at ``accuracy``, no monitor, no loggers."""
+    from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
+
+    from flexform_drake.sim import simulation
+    from flexform_drake.sim.compile import compile_formation
+    from flexform_drake.sim.diagram import build_formation_diagram
+
+    start = time.perf_counter()
+    twin = compile_formation(build_formation_diagram(scenario, log=False), cache_dir=cache_dir)
+    if twin is None:
+        raise RuntimeError("no compiled twin")
+    simulator = Simulator(twin.diagram)
+    root = simulator.get_mutable_context()
+    twin.set_initial_state(root)
+    integrator = simulation.default_integrator(scenario.num_manipulators)
+    ResetIntegratorFromFlags(simulator, integrator, simulation.DEFAULT_MAX_STEP)
+    simulator.get_mutable_integrator().set_target_accuracy(accuracy)
+    simulator.Initialize()
+    t0 = time.perf_counter()
+    simulator.AdvanceTo(scenario.duration)
+    wall = time.perf_counter() - t0
+    x = twin.system.GetMyContextFromRoot(root).get_continuous_state_vector().CopyToVector()
+    q = np.array([x[first:first + 2] for first, _ in twin.state_slices])
+    return {"wall": wall, "call": time.perf_counter() - start, "q": q,
+            "evals": int(simulator.get_integrator().get_num_derivative_evaluations())}
+
+
+def all_paths(interpreted: bool = True) -> list[Path]:
+    rtol = "rtol {:.0e}".format
+    acc = "accuracy {:.0e}".format
+    paths = [Path("numpy RHS + solve_ivp RK45", "peer", numpy_ivp("RK45"), PEER_LADDER, rtol),
+             Path("numpy RHS + solve_ivp DOP853", "peer", numpy_ivp("DOP853"), PEER_LADDER, rtol),
+             Path("numba RHS + solve_ivp RK45", "peer", numba_ivp("RK45"), PEER_LADDER, rtol),
+             Path("numba RHS + solve_ivp DOP853", "peer", numba_ivp("DOP853"), PEER_LADDER, rtol),
+             Path("numba Dormand-Prince loop", "peer", numba_loop, PEER_LADDER, rtol),
+             Path("flexform-drake default simulate()", "library", library(None), (None,), lambda s: "defaults"),
+             Path("flexform-drake simulate() at the fidelity", "library", library(None), LIBRARY_LADDER, acc)]
+    if HAS_COMPILED:
+        paths.append(Path("compiled twin, bare Simulator", "library", twin_bare, LIBRARY_LADDER, acc))
+        if interpreted:
+            paths.append(Path("interpreted diagram simulate(compiled=False)", "library", library(False),
+                              LIBRARY_LADDER, acc))
+    return paths
+
+
+def calibrate(path: Path, scenario, fidelity: float, q_ref) -> tuple:
+    """(setting, run) for the loosest setting of ``path.ladder`` within ``fidelity`` rad of ``q_ref``; the tightest
+    tried when none is (its run says how far it got)."""
+    out = None
+    for setting in path.ladder:
+        out = path.run(scenario, setting)
+        out["deviation"] = reference.deviation(out["q"], q_ref)
+        if out["deviation"] <= fidelity:
+            return setting, out
+    return setting, out
