@@ -36,6 +36,18 @@ class ScenarioFileError(ValueError):
 class _Loader(yaml.SafeLoader):
     """SafeLoader that refuses repeated keys and oversized documents and reads ``1e-8`` as a float."""
 
+    _depth = 0
+
+    def compose_node(self, parent, index):
+        # Composition recurses once per level: stop at MAX_DEPTH, long before Python's recursion limit.
+        self._depth += 1
+        try:
+            if self._depth > MAX_DEPTH:
+                raise _TooLarge(f"nested more than {MAX_DEPTH} levels deep", self.peek_event().start_mark)
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
     def get_single_node(self):
         node = super().get_single_node()
         if node is not None:
