@@ -4,13 +4,13 @@ Run:  .venv/bin/python benchmarks/bench_sweep.py [--samples 64] [--duration 30] 
 
 The sweep is 64 samples of paper Case 2 (30 s simulated each, q(0) perturbed by a radius drawn in
 [0, 0.1] rad so that every sample is a distinct run of similar cost), through the same code path
-as ``flexform sweep`` (``sweep.run_sweep``: journal, table, progress bookkeeping). For each worker
+as ``flexform sweep`` (``sweep.run_sweep``: SQLite store, table, progress bookkeeping). For each worker
 count a LocalCluster is started and warmed up (every worker imports pydrake and simulates once),
 then ``run_sweep`` is timed against it via its scheduler address; cluster start-up is reported
 separately. Worker counts are interleaved (1, 2, 1, 2, ...) so both see the same machine load,
 and the median over repeats is reported. ``parallelism`` is the sum of the samples' own wall
 times divided by the sweep's wall time (how many samples ran at once, on average); the workers'
-and the parent's (scheduler, client, journal) CPU seconds show where the time went: the same
+and the parent's (scheduler, client, store) CPU seconds show where the time went: the same
 samples cost more CPU when both cores are busy (shared caches and memory bandwidth of the VM).
 A plain multiprocessing pool running the same samples gives the machine's own ceiling.
 """
@@ -28,8 +28,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from flexform_drake import sweep
 from flexform_drake.scenario.paper import paper_case
-from flexform_drake.sweep import runner as sweep
 
 TARGET = 1.7
 
@@ -87,7 +87,7 @@ def _warm_up_index(_):
 
 def measure(spec: sweep.SweepSpec, workers: int, directory: Path, tag: str) -> dict:
     start = time.perf_counter()
-    with sweep.connect(workers) as client:
+    with sweep.dask_client(workers) as client:
         pids = client.run(_warm_up)
         startup = time.perf_counter() - start
         load = os.getloadavg()[0]

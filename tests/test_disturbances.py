@@ -299,7 +299,7 @@ def test_saturation_clips_the_torque_the_plant_receives(case2):
 
 
 def test_final_error_grows_in_proportion_to_camera_noise(case2_at_rest):
-    from flexform_drake.sweep import runner as sweep
+    from flexform_drake import sweep
 
     table = sweep.noise_scaling(case2_at_rest, [1e-4, 1e-3, 1e-2], seeds=[0], duration=5.0)
     tail = table["tail_formation_error"].to_numpy()
@@ -313,7 +313,7 @@ def test_final_error_grows_in_proportion_to_camera_noise(case2_at_rest):
 def test_noise_scaling_plot_draws_every_level(case2_at_rest):
     import pandas as pd
 
-    from flexform_drake.sweep import runner as sweep
+    from flexform_drake import sweep
 
     table = pd.DataFrame({"camera_noise": [1e-4, 1e-4, 1e-3, 1e-3, 0.0],
                           "tail_formation_error": [1e-4, 2e-4, 1e-3, 2e-3, 1e-9]})

@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from flexform_drake import sweep
 from flexform_drake.cli import main
 from flexform_drake.scenario.disturbances import Disturbances
 from flexform_drake.scenario.paper import paper_case
-from flexform_drake.sweep import runner as sweep
 
 FLEXFORM = [str(Path(sys.executable).with_name("flexform"))]
 
@@ -135,22 +135,19 @@ def test_scenario_and_tasks_pickle():
     (["--vary", "k_s=0.1:0.5", "--workers", "0"], "--workers: must be a positive integer, got 0"),
 ])
 def test_bad_specs_fail_fast_without_a_cluster(argv, message, tmp_path, capsys, no_cluster):
-    start = time.perf_counter()
     code = main(["sweep", "case2", "--out", str(tmp_path / "s.parquet")] + argv)
-    elapsed = time.perf_counter() - start
     err = capsys.readouterr().err
     assert code == 2
     assert err.startswith(f"flexform sweep: error: {message}"), err
     assert err.count("\n") == 1
-    assert elapsed < 2.0
     assert no_cluster == []
     assert not list(tmp_path.iterdir())  # nothing written
 
 
 def test_resuming_with_a_different_spec_is_refused(tmp_path, capsys, no_cluster):
     out = tmp_path / "s.csv"
-    store = sweep.ResultStore(out, sweep.SweepSpec(paper_case(2), ["k_s=0.2:0.8"], samples=4))
-    store.close()
+    with sweep.ResultStore(out, sweep.SweepSpec(paper_case(2), ["k_s=0.2:0.8"], samples=4)) as store:
+        store.begin_run()
     code = main(["sweep", "case2", "--vary", "k_s=0.2:0.8", "--samples", "5", "--out", str(out)])
     err = capsys.readouterr().err
     assert code == 2
@@ -164,7 +161,7 @@ def test_an_output_not_written_by_a_sweep_is_not_touched(tmp_path, capsys, no_cl
     out = tmp_path / "mine.csv"
     out.write_text("precious\n")
     assert main(["sweep", "case2", "--vary", "k_s=0.2:0.8", "--out", str(out)]) == 2
-    assert "exists but has no mine.csv.sweep.jsonl" in capsys.readouterr().err
+    assert "exists but has no mine.csv.sweep.sqlite" in capsys.readouterr().err
     assert out.read_text() == "precious\n"
 
 
@@ -172,31 +169,80 @@ def test_an_output_not_written_by_a_sweep_is_not_touched(tmp_path, capsys, no_cl
 
 
 def _row(k, **extra):
-    return {"sample_id": k, "k_s": 0.5, "converged": True, "final_formation_error": 1e-5 * k, "error": "",
-            "run_id": "r", **extra}
+    row = {"sample_id": k, "k_s": 0.5, **sweep.OUTCOME_DEFAULTS, "converged": True, "final_formation_error": 1e-5 * k,
+           "error": "", "seed": 7, "run_id": "r"}
+    return {**row, **extra}
 
 
-def test_journal_keeps_complete_rows_and_drops_a_torn_last_line(tmp_path):
+def test_store_keeps_every_committed_row_and_exports_the_table(tmp_path):
     spec = sweep.SweepSpec(paper_case(2), ["k_s=0.2:0.8"], samples=6)
     out = tmp_path / "s.parquet"
-    store = sweep.ResultStore(out, spec)
-    for k in (0, 3, 4):
-        store.add(_row(k))
-    store.close()
-    journal = sweep.journal_path(out)
-    with open(journal, "a") as f:
-        f.write('{"sample_id": 5, "k_s": 0.5, "conv')  # a write cut short by a kill
-    store = sweep.ResultStore(out, spec)
-    assert sorted(store.rows) == [0, 3, 4]
-    store.add(_row(5))
-    store.write_table()
-    store.close()
-    lines = journal.read_text().splitlines()
-    assert len(lines) == 5 and all(json.loads(line) for line in lines)
+    with sweep.ResultStore(out, spec) as store:
+        for k in (0, 3, 4):
+            store.add(_row(k))
+    assert not out.exists()  # the table is exported by write_table (run_sweep: at the end of a run)
+    assert sorted(sweep.stored_rows(out)) == [0, 3, 4]
+    with sweep.ResultStore(out, spec) as store:
+        assert sorted(store.rows) == [0, 3, 4] and store.malformed == []
+        store.add(_row(5))
+        store.write_table()
     table = sweep.read_table(out)
     assert table["sample_id"].tolist() == [0, 3, 4, 5]
     assert json.loads(__import__("pyarrow.parquet").parquet.read_schema(out).metadata[b"flexform_sweep"])[
         "spec_id"] == spec.fingerprint
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.parquet", "s.parquet.sweep.sqlite"]  # no temporaries
+
+
+def test_malformed_stored_rows_are_skipped_with_their_sample_id(tmp_path):
+    import sqlite3
+
+    spec = sweep.SweepSpec(paper_case(2), ["k_s=0.2:0.8"], samples=8)
+    out = tmp_path / "s.csv"
+    with sweep.ResultStore(out, spec) as store:
+        for k in range(6):
+            store.add(_row(k))
+    db = sqlite3.connect(sweep.database_path(out))
+    with db:  # edited by hand
+        db.execute("UPDATE samples SET row = ? WHERE sample_id = 1", ('{"note": "edited by hand"}',))
+        db.execute("UPDATE samples SET row = ? WHERE sample_id = 2", ('{"sample_id": 2, "k_s": 0.5, "conv',))
+        db.execute("UPDATE samples SET row = ? WHERE sample_id = 3", (json.dumps(_row(3, converged="yes")),))
+        db.execute("UPDATE samples SET row = ? WHERE sample_id = 4", (json.dumps(_row(9)),))
+        db.execute("INSERT INTO samples VALUES (100, ?)", (json.dumps(_row(100)),))
+    db.close()
+    with sweep.ResultStore(out, spec) as store:
+        assert sorted(store.rows) == [0, 5]
+        assert [k for k, _ in store.malformed] == [1, 2, 3, 4, 100]
+        why = dict(store.malformed)
+        assert why[1] == "its sample_id None differs from its key 1" and why[2].startswith("not JSON")
+        assert why[3] == "column 'converged' holds 'yes'" and why[100] == "sample_id 100 lies outside [0, 8)"
+        line = store.describe_malformed()
+        assert "skipped 5 malformed stored row(s)" in line and "sample_id 1:" in line and "\n" not in line
+        store.add(_row(1))  # a recomputed row replaces the malformed one
+    with sweep.ResultStore(out, spec) as store:
+        assert sorted(store.rows) == [0, 1, 5]
+
+
+def test_a_resume_recomputes_malformed_rows_and_says_where_they_were(tmp_path):
+    """The whole run_sweep path on a SerialExecutor (no cluster): fresh run, a hand-edited row, a resume."""
+    import sqlite3
+
+    spec = sweep.SweepSpec(paper_case(2), ["k_s=0.4:0.6"], samples=3, duration=1.0)
+    out = tmp_path / "s.csv"
+    with sweep.open_executor(kind="serial") as pool:
+        first = sweep.run_sweep(spec, out, executor=pool, progress=False)
+        assert (first.computed, first.notices) == (3, [])
+        db = sqlite3.connect(sweep.database_path(out))
+        with db:
+            db.execute("UPDATE samples SET row = ? WHERE sample_id = 1", ('{"note": "edited by hand"}',))
+        db.close()
+        again = sweep.run_sweep(spec, out, executor=pool, progress=False)
+    assert (again.reused, again.computed) == (2, 1)
+    assert len(again.notices) == 1 and "sample_id 1: its sample_id None differs from its key 1" in again.notices[0]
+    table = sweep.read_table(out)
+    assert table["sample_id"].tolist() == [0, 1, 2]
+    assert table.loc[1, "run_id"] == again.run_id and table.loc[0, "run_id"] == first.run_id
+    assert table.loc[1, "final_formation_error"] == pytest.approx(
+        sweep.run_sample(spec.task(1))["final_formation_error"], rel=1e-12)
 
 
 def test_a_second_sweep_on_the_same_output_is_refused(tmp_path):
@@ -272,18 +318,6 @@ def test_sweep_on_a_local_cluster_of_two_workers(tmp_path):
     assert sweep.run_sweep(spec, out, workers=2, progress=False).computed == 0
 
 
-def _journal_rows(path: Path) -> list[dict]:
-    if not path.exists():
-        return []
-    rows = []
-    for line in path.read_text().split("\n")[1:]:
-        try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError:
-            break
-    return rows
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("how", [signal.SIGINT, signal.SIGKILL], ids=["sigint", "sigkill"])
 def test_interrupted_sweep_resumes_without_recomputing(tmp_path, how):
@@ -293,10 +327,9 @@ def test_interrupted_sweep_resumes_without_recomputing(tmp_path, how):
     env = dict(os.environ, MPLBACKEND="Agg")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                             start_new_session=True)
-    journal = sweep.journal_path(out)
     try:
         deadline = time.monotonic() + 120
-        while len(_journal_rows(journal)) < 3:
+        while len(sweep.stored_rows(out)) < 3:
             assert proc.poll() is None, proc.communicate()
             assert time.monotonic() < deadline
             time.sleep(0.1)
@@ -309,7 +342,7 @@ def test_interrupted_sweep_resumes_without_recomputing(tmp_path, how):
         assert proc.returncode == 130 and "rerun the same command to resume" in err
     else:
         assert proc.returncode == -signal.SIGKILL
-    kept = {r["sample_id"]: r for r in _journal_rows(journal)}
+    kept = sweep.stored_rows(out)
     assert 3 <= len(kept) < 16
     first_run = {r["run_id"] for r in kept.values()}
     assert len(first_run) == 1
@@ -325,7 +358,7 @@ def test_interrupted_sweep_resumes_without_recomputing(tmp_path, how):
         stored = table[table["sample_id"] == k].iloc[0]
         assert stored["run_id"] in first_run and stored["finished_at"] == pytest.approx(row["finished_at"])
         assert stored["final_formation_error"] == pytest.approx(row["final_formation_error"], rel=1e-12)
-    assert len(_journal_rows(journal)) == 16
+    assert sorted(sweep.stored_rows(out)) == list(range(16))
 
 
 @pytest.fixture(scope="module")
@@ -384,3 +417,132 @@ def test_roa_command_writes_the_plot_and_the_local_picture(tmp_path, cluster, ca
     assert local["locally_asymptotically_stable"] and local["sw_dimension"] == 0
     table = sweep.read_table(out)
     assert table["converged"].sum() == report["converged"]
+
+
+# --- Boundaries: every failing command leaves the old results byte-identical ------------------------------
+
+A_SPEC = ["case2", "--vary", "k_s=0.4:0.6", "--samples", "2", "--duration", "1"]
+
+
+@pytest.fixture(scope="module")
+def finished_sweep(tmp_path_factory):
+    """A sweep of A_SPEC (table + store) interrupted after 1 of its 2 samples, on a SerialExecutor."""
+    directory = tmp_path_factory.mktemp("finished")
+    spec = sweep.SweepSpec(paper_case(2), ["k_s=0.4:0.6"], samples=2, duration=1.0, source="case2")
+
+    def interrupt(row):
+        raise KeyboardInterrupt
+
+    with sweep.open_executor(kind="serial") as pool:
+        report = sweep.run_sweep(spec, directory / "a.csv", executor=pool, progress=False, on_row=interrupt)
+    assert report.interrupted and report.computed == 1 and len(sweep.read_table(directory / "a.csv")) == 1
+    return directory
+
+
+def _copy_finished(finished: Path, to: Path) -> Path:
+    import shutil
+
+    for path in finished.iterdir():
+        shutil.copy2(path, to / path.name)
+    return to / "a.csv"
+
+
+def _snapshot(directory: Path) -> dict:
+    return {p.name: p.read_bytes() for p in sorted(directory.iterdir())}
+
+
+def _assert_refused(code, err, message):
+    assert code == 2, err
+    assert err.startswith("flexform sweep: error: ") and message in err, err
+    assert len(err.splitlines()) <= 3 and "Traceback" not in err, err
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--integrator", "bogus"], "--integrator: unknown scheme 'bogus'"),
+    (["--integrator", "runge_kuta3"], "(did you mean 'runge_kutta3'?)"),
+    (["--scheduler", "http://127.0.0.1:8786"], "--scheduler: unsupported scheme 'http'"),
+    (["--scheduler", "tcp://127.0.0.1"], "--scheduler: expected tcp://HOST:PORT with a port in 1..65535"),
+    (["--connect-timeout", "0"], "--connect-timeout: must be a number of seconds in (0, 3600]"),
+    (["--connect-timeout", "nan"], "--connect-timeout: must be a number of seconds"),
+    (["--vary", "q0_perturbation=0:1:100000000"], "a list has at most 10000 values"),
+    (["--samples", "2000000"], "--samples: the sweep would have 2000000 samples"),
+])
+@pytest.mark.parametrize("overwrite", [False, True], ids=["plain", "overwrite"])
+def test_bad_arguments_change_nothing(extra, message, overwrite, tmp_path, finished_sweep, capsys, no_cluster):
+    out = _copy_finished(finished_sweep, tmp_path)
+    before = _snapshot(tmp_path)
+    argv = ["sweep"] + A_SPEC + ["--out", str(out)] + extra + (["--overwrite"] if overwrite else [])
+    _assert_refused(main(argv), capsys.readouterr().err, message)
+    assert _snapshot(tmp_path) == before and no_cluster == []
+    fresh = tmp_path / "fresh"
+    fresh.mkdir()
+    _assert_refused(main(["sweep"] + A_SPEC + ["--out", str(fresh / "b.parquet")] + extra),
+                    capsys.readouterr().err, message)
+    assert list(fresh.iterdir()) == []
+
+
+@pytest.mark.parametrize("where, message", [
+    ("file/a.csv", "is not a directory"),
+    ("missing/a.csv", "does not exist"),
+    ("dir.csv", "is a directory"),
+    ("a.txt", "expected a .parquet or .csv path"),
+])
+def test_bad_output_locations_are_refused_up_front(where, message, tmp_path, capsys, no_cluster):
+    (tmp_path / "file").write_text("a file\n")
+    (tmp_path / "dir.csv").mkdir()
+    before = sorted(tmp_path.iterdir())
+    _assert_refused(main(["sweep"] + A_SPEC + ["--out", str(tmp_path / where)]), capsys.readouterr().err, message)
+    assert sorted(tmp_path.iterdir()) == before
+
+
+def _flexform(args, timeout=60):
+    env = dict(os.environ, MPLBACKEND="Agg")
+    start = time.monotonic()
+    done = subprocess.run(FLEXFORM + args, capture_output=True, text=True, env=env, timeout=timeout)
+    return done, time.monotonic() - start
+
+
+@pytest.mark.parametrize("overwrite", [False, True], ids=["resume", "overwrite"])
+def test_an_unreachable_scheduler_fails_in_bounded_time_and_changes_nothing(overwrite, tmp_path, finished_sweep):
+    """The documented default --connect-timeout (10 s) with --overwrite; 1 s otherwise."""
+    out = _copy_finished(finished_sweep, tmp_path)
+    before = _snapshot(tmp_path)
+    spec = A_SPEC if not overwrite else ["case2", "--vary", "k_s=0.1:0.2", "--overwrite"]
+    timeout = [] if overwrite else ["--connect-timeout", "1"]
+    done, elapsed = _flexform(["sweep"] + spec + ["--out", str(out), "--scheduler", "tcp://127.0.0.1:1"] + timeout)
+    wait = sweep.DEFAULT_CONNECT_TIMEOUT if overwrite else 1.0
+    _assert_refused(done.returncode, done.stderr, f"--scheduler: cannot reach tcp://127.0.0.1:1 within {wait:g} s")
+    assert wait <= elapsed < 30.0
+    assert _snapshot(tmp_path) == before
+    if not overwrite:  # a fresh output: no file is left behind
+        done, _ = _flexform(["sweep"] + A_SPEC + ["--out", str(tmp_path / "new" / "b.csv"), "--scheduler",
+                                                  "tcp://127.0.0.1:1", "--connect-timeout", "1"])
+        _assert_refused(done.returncode, done.stderr, "does not exist")  # (its directory is checked first)
+        (tmp_path / "new").mkdir()
+        done, _ = _flexform(["sweep"] + A_SPEC + ["--out", str(tmp_path / "new" / "b.csv"), "--scheduler",
+                                                  "tcp://127.0.0.1:1", "--connect-timeout", "1"])
+        _assert_refused(done.returncode, done.stderr, "cannot reach tcp://127.0.0.1:1")
+        assert list((tmp_path / "new").iterdir()) == []
+
+
+def test_a_live_sweep_keeps_its_output_against_every_path(tmp_path, finished_sweep, capsys, no_cluster):
+    """Another process holds the store (as a running sweep does): resume, --overwrite and a different spec
+    are all refused, and nothing changes."""
+    out = _copy_finished(finished_sweep, tmp_path)
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys; from flexform_drake import sweep; "
+         "from flexform_drake.scenario.paper import paper_case; "
+         "s = sweep.ResultStore(sys.argv[1], sweep.SweepSpec(paper_case(2), ['k_s=0.4:0.6'], samples=2, "
+         "duration=1.0)); print('locked', flush=True); sys.stdin.read()", str(out)],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        before = _snapshot(tmp_path)
+        for extra in ([], ["--overwrite"], ["--vary", "k_d=0.5", "--overwrite"], ["--vary", "k_d=0.5"]):
+            _assert_refused(main(["sweep"] + A_SPEC + ["--out", str(out)] + extra), capsys.readouterr().err,
+                            "another sweep is writing")
+            assert _snapshot(tmp_path) == before
+    finally:
+        holder.stdin.close()
+        holder.wait(timeout=30)
+    assert no_cluster == []

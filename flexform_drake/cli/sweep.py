@@ -1,7 +1,8 @@
 """``flexform sweep``: Monte Carlo sweeps on Dask, region of attraction and local stability.
 
 Exit codes: 0 done (every sample finished), 1 some samples failed on the cluster (rerun to
-retry them), 2 bad input, 130 interrupted (finished rows are kept; rerun the same command to resume).
+retry them), 2 bad input or an unreachable scheduler (nothing written), 130 interrupted (finished
+rows are kept; rerun the same command to resume). Every argument is checked before any cluster work.
 """
 
 from __future__ import annotations
@@ -10,9 +11,10 @@ import signal
 import sys
 from pathlib import Path
 
+from flexform_drake import sweep
 from flexform_drake.cli import CommandError, disturbance_flags
 from flexform_drake.cli.common import add_scenario_argument, print_json, resolve_scenario
-from flexform_drake.sweep import runner as sweep
+from flexform_drake.sweep import executors, store
 
 RANGE_HELP = ("FIELD=RANGE with RANGE lo:hi (uniform), lo:hi:log (log-uniform), a,b,c (list) or lo:hi:n[:log] "
               "(n evenly/log-spaced values); lists form a grid with --samples samples per grid point. "
@@ -33,12 +35,17 @@ def register(subparsers) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the sweep (default 0)")
     parser.add_argument("--out", metavar="PATH", default=None,
                         help="result table, .parquet or .csv (default sweep_<scenario>.parquet)")
-    parser.add_argument("--overwrite", action="store_true", help="discard an existing table and journal at --out")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace the results at --out (a table and store of another spec); they are replaced "
+                             "only once the cluster is reached, and never under a sweep that is still running")
     where = parser.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int, default=None, metavar="W",
                        help="LocalCluster worker processes, one thread each (default: the number of CPUs)")
     where.add_argument("--scheduler", metavar="tcp://HOST:PORT", default=None,
                        help="use an existing Dask scheduler instead of a LocalCluster")
+    parser.add_argument("--connect-timeout", type=float, default=executors.DEFAULT_CONNECT_TIMEOUT, metavar="S",
+                        help="give up on --scheduler after S seconds (default "
+                             f"{executors.DEFAULT_CONNECT_TIMEOUT:g})")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="simulated time per sample (default: the scenario's)")
     parser.add_argument("--threshold", type=float, default=sweep.DEFAULT_THRESHOLD, metavar="E",
@@ -101,12 +108,8 @@ def _figures(output: Path, *, noise: bool, roa: bool) -> list[str]:
     return written
 
 
-def run(args) -> int:
-    scenario = _scenario(args)
-    if args.linearize:
-        if args.vary:
-            raise CommandError("--linearize: analyses one scenario; drop --vary")
-        return _linearize(scenario, args)
+def _spec(args, scenario):
+    """The SweepSpec and output of the command line, every argument checked (no cluster work)."""
     if not args.vary:
         raise CommandError("--vary: give at least one FIELD=RANGE (e.g. --vary q0_perturbation=0:0.5)")
     spec = sweep.SweepSpec(scenario, args.vary, samples=args.samples, seed=args.seed, duration=args.duration,
@@ -115,29 +118,44 @@ def run(args) -> int:
     fields = {v.field for v in spec.vary}
     if args.roa and "q0_perturbation" not in fields:
         raise CommandError("--roa: needs --vary q0_perturbation=... (a sweep over initial conditions)")
-    output = Path(args.out or f"sweep_{scenario.name}.parquet")
-    if output.suffix.lower() not in (".parquet", ".csv"):
-        raise CommandError(f"--out: expected a .parquet or .csv path, got {str(output)!r}")
-    if args.workers is not None and args.workers <= 0:
-        raise CommandError(f"--workers: must be a positive integer, got {args.workers}")
+    output = store.check_output(args.out or f"sweep_{scenario.name}.parquet")
+    executors.check_workers(args.workers)
+    executors.check_scheduler_address(args.scheduler)
+    executors.check_connect_timeout(args.connect_timeout)
+    spec.validate()
+    return spec, output
+
+
+def run(args) -> int:
+    scenario = _scenario(args)
+    if args.linearize:
+        if args.vary:
+            raise CommandError("--linearize: analyses one scenario; drop --vary")
+        return _linearize(scenario, args)
+    spec, output = _spec(args, scenario)
+    fields = {v.field for v in spec.vary}
     progress = not (args.quiet or args.json)
 
     def terminate(signum, frame):  # SIGTERM: stop like Ctrl-C, keeping the finished rows
         raise KeyboardInterrupt
 
+    kept = f"finished rows are kept in {store.database_path(output).name}"
     previous = signal.signal(signal.SIGTERM, terminate)
     try:
         report = sweep.run_sweep(spec, output, workers=args.workers, scheduler=args.scheduler, progress=progress,
-                                 overwrite=args.overwrite)
+                                 overwrite=args.overwrite, connect_timeout=args.connect_timeout)
     except KeyboardInterrupt:
-        print(f"flexform sweep: interrupted; finished rows are kept in {output} "
-              f"(and {sweep.journal_path(output).name}); rerun the same command to resume", file=sys.stderr)
+        print(f"flexform sweep: interrupted; {kept}; rerun the same command to resume", file=sys.stderr)
         return 130
+    except OSError as exc:  # ConnectionError (the scheduler), or the store / table could not be written
+        raise CommandError(str(exc).splitlines()[0] if str(exc) else type(exc).__name__) from None
     finally:
         signal.signal(signal.SIGTERM, previous)
+    for notice in report.notices:
+        print(f"flexform sweep: warning: {notice}", file=sys.stderr)
     if report.interrupted:
-        print(f"flexform sweep: interrupted after {report.done} of {report.total} samples; finished rows are kept "
-              f"in {output}; rerun the same command to resume", file=sys.stderr)
+        print(f"flexform sweep: interrupted after {report.done} of {report.total} samples; {kept} and {output}; "
+              "rerun the same command to resume", file=sys.stderr)
         if args.json:
             print_json(report.to_dict())
         return 130

@@ -1,0 +1,171 @@
+"""One sample on a worker: simulate it with a divergence guard and reduce the run to one row.
+
+Outcome per sample (one row): initial/final/tail formation error (max |e_k|, eq. (24)), final
+velocity, settling time (the first time after which max |e_k| stays below ``threshold``),
+``converged`` (final max |e_k| and max |q̇| both below ``threshold``, no divergence), the largest
+rise of U (eq. (29)) seen by the Lyapunov monitor and its verdict with the monitor's usual
+tolerance (reported, not enforced: the monitor only stops runs that diverge, see
+``divergence_guard``), ``diverged``, wall time, sample id and seed.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import time
+
+import numpy as np
+
+from flexform_drake.model import formation, kinematics
+from flexform_drake.scenario.scenario import Scenario
+from flexform_drake.sweep.executors import limit_threads
+from flexform_drake.sweep.spec import SampleTask, sample_scenario
+
+# The monitor stops a run whose U rose above its running minimum by more than DIVERGENCE_FACTOR x
+# max(U(0), E_ref), E_ref = Σ_i ½ (K_i1 + K_i2) (1 rad)² (the springs' energy at 1 rad): a divergence.
+DIVERGENCE_FACTOR = 10.0
+TAIL_FRACTION = 0.25  # tail_formation_error: time average of max |e_k| over this last share of the run
+MAX_ERROR_SAMPLES = 4000  # formation errors are evaluated on at most this many logged samples
+
+# The outcome columns of a row and their values when the sample failed before producing them.
+OUTCOME_DEFAULTS = {
+    "num_manipulators": -1, "initial_formation_error": float("nan"), "final_formation_error": float("nan"),
+    "tail_formation_error": float("nan"), "final_velocity": float("nan"), "settling_time": float("nan"),
+    "converged": False, "diverged": False, "U_initial": float("nan"), "U_final": float("nan"),
+    "max_U_rise": float("nan"), "monitor": "", "simulated_time": 0.0, "steps": 0, "sim_wall_seconds": 0.0,
+}
+
+
+def max_formation_errors(scenario: Scenario, states: np.ndarray) -> np.ndarray:
+    """max_k |e_k| of the actual end-effectors (eq. (24)) for states (T, N, 4)."""
+    ms, edges, target = scenario.manipulators, scenario.graph.edges, scenario.target
+    out = np.empty(len(states))
+    for t, row in enumerate(states):
+        x = np.array([kinematics.end_effector_position(m, s[:2]) for m, s in zip(ms, row)])
+        out[t] = np.max(np.abs(formation.formation_error(scenario.method, x, edges, target)))
+    return out
+
+
+def settling_time(times: np.ndarray, errors: np.ndarray, threshold: float) -> float:
+    """The first time after which ``errors`` stays below ``threshold``; NaN if it ends above."""
+    above = np.flatnonzero(~(errors < threshold))
+    if above.size == 0:
+        return float(times[0])
+    if above[-1] == len(errors) - 1:
+        return float("nan")
+    return float(times[above[-1] + 1])
+
+
+def tail_average(times: np.ndarray, values: np.ndarray, fraction: float = TAIL_FRACTION) -> float:
+    """Time average of ``values`` over the last ``fraction`` of [times[0], times[-1]] (trapezoid)."""
+    start = times[-1] - fraction * (times[-1] - times[0])
+    keep = times >= start
+    t, v = times[keep], values[keep]
+    if len(t) < 2 or t[-1] == t[0]:
+        return float(values[-1])
+    return float(np.sum(0.5 * (v[1:] + v[:-1]) * np.diff(t)) / (t[-1] - t[0]))
+
+
+def monitor_verdict(max_rise: float, U_initial: float, accuracy: float, atol: float = 1e-14) -> str:
+    """The LyapunovMonitor's verdict on a run's largest U rise, with its default tolerance."""
+    tolerance = accuracy * U_initial + atol
+    if not np.isfinite(max_rise):
+        return "U is not finite"
+    if max_rise <= tolerance:
+        return "ok"
+    return f"U rose by {max_rise:.3e} J (tolerance {tolerance:.1e} J)"
+
+
+def _guard_tripped(monitor) -> tuple[bool, str]:
+    """(whether the guard stopped or flagged the run, its text) from ``SimulationResult.monitor``.
+
+    The guard's tolerance is the divergence threshold, so any verdict other than "ok" means the
+    run diverged (whether the monitor stopped it or, under disturbances, only reported it).
+    """
+    status = getattr(monitor, "status", None)
+    if status is None:  # the verdict as plain text: "ok", a failure message or "reported: ..."
+        return monitor != "ok", str(monitor)
+    # "reported" alone is eq. (31) failing under disturbances (not divergence); a reported rise of U
+    # beyond the guard's tolerance (the integrated check) is.
+    tripped = status in ("stopped", "diverged") or (status == "reported" and monitor.check == "integrated")
+    return tripped, f"{status}: {monitor.message}"
+
+
+def outcome(result, threshold: float) -> dict:
+    """The outcome columns of a row (the keys of OUTCOME_DEFAULTS) from a SimulationResult."""
+    from flexform_drake.systems.lyapunov import lyapunov_value
+
+    sc, times, states = result.scenario, result.times, result.states
+    finite = bool(np.all(np.isfinite(states)))
+    picks = np.unique(np.concatenate([np.linspace(0, len(times) - 1, min(len(times), MAX_ERROR_SAMPLES)).astype(int),
+                                      [len(times) - 1]]))
+    errors = max_formation_errors(sc, states[picks]) if finite else np.full(len(picks), np.nan)
+    t = times[picks]
+    U0 = float(lyapunov_value(sc, states[0]))
+    U1 = float(lyapunov_value(sc, states[-1])) if finite else float("nan")
+    final_velocity = float(np.max(np.abs(states[-1, :, 2:]))) if finite else float("nan")
+    tripped, guard_text = _guard_tripped(result.monitor)
+    diverged = (not finite) or tripped or float(times[-1]) < 0.999999 * sc.duration
+    final_error = float(errors[-1])
+    converged = bool(not diverged and final_error < threshold and final_velocity < threshold)
+    return {
+        "num_manipulators": sc.num_manipulators,
+        "initial_formation_error": float(errors[0]),
+        "final_formation_error": final_error,
+        "tail_formation_error": tail_average(t, errors) if finite else float("nan"),
+        "final_velocity": final_velocity,
+        "settling_time": settling_time(t, errors, threshold) if not diverged else float("nan"),
+        "converged": converged,
+        "diverged": bool(diverged),
+        "U_initial": U0,
+        "U_final": U1,
+        "max_U_rise": float(result.max_U_rise),
+        "monitor": guard_text if tripped else monitor_verdict(float(result.max_U_rise), U0, result.accuracy),
+        "simulated_time": float(times[-1]),
+        "steps": int(result.steps),
+        "sim_wall_seconds": float(result.wall_seconds),
+    }
+
+
+def divergence_guard(scenario: Scenario) -> tuple[float, float]:
+    """(U(0), the ``monitor_rtol`` that makes the monitor stop only a diverging run).
+
+    The monitor's tolerance is rtol U(0) + atol; the rtol returned makes it DIVERGENCE_FACTOR x
+    max(U(0), E_ref), so a run that starts at rest on S_W (U(0) = 0) is guarded too.
+    """
+    from flexform_drake.systems.lyapunov import lyapunov_value
+
+    U0 = float(lyapunov_value(scenario, scenario.initial_state.reshape(-1, 4)))
+    reference = sum(0.5 * (m.params.K1 + m.params.K2) for m in scenario.manipulators)
+    guard = DIVERGENCE_FACTOR * max(U0, reference)
+    return U0, (guard / U0 if U0 > 0 else float("inf"))
+
+
+def simulate_guarded(scenario: Scenario, **kwargs):
+    """``simulation.simulate`` with the Lyapunov monitor as a divergence guard only (see ``outcome``)."""
+    from flexform_drake.sim.simulation import simulate
+
+    _, rtol = divergence_guard(scenario)
+    return simulate(scenario, monitor=True, monitor_rtol=rtol, **kwargs)
+
+
+def run_sample(task: SampleTask) -> dict:
+    """Simulates one sample and returns its row (inputs, outcome, bookkeeping); never raises
+    for a failing simulation: the row's ``error`` says what went wrong."""
+    limit_threads()
+    start = time.perf_counter()
+    row = {"sample_id": task.sample_id, "seed": task.seed, **task.values}
+    row.update(OUTCOME_DEFAULTS)
+    row["error"] = ""
+    try:
+        scenario = sample_scenario(task.scenario, task.values, task.seed)
+        duration = task.duration if task.duration is not None else scenario.duration
+        scenario = scenario.replace(duration=duration)
+        result = simulate_guarded(scenario, integrator=task.integrator, accuracy=task.accuracy)
+        row.update(outcome(result, task.threshold))
+    except Exception as exc:  # noqa: BLE001 - a failed sample is a row, not a failed sweep
+        row["error"] = f"{type(exc).__name__}: {exc}".splitlines()[0][:500]
+    row["wall_seconds"] = time.perf_counter() - start
+    row["worker"] = f"{socket.gethostname()}:{os.getpid()}"
+    row["spec_id"] = task.spec_id
+    return row
