@@ -61,7 +61,7 @@ def square(x):
     """Tight enclosure of x^2: [0, max|x|^2] for a ball containing 0."""
     if x.contains(0):
         u = x.abs_upper()
-        return arb(0).union(u * u)
+        return arb(0).union(u * u).nonnegative_part()  # the union's radius is rounded up: clip at 0
     return x * x
 
 

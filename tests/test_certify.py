@@ -1,0 +1,200 @@
+"""Certified S_W (analysis.certify): proofs checked against the multistart and against Newton."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from flexform_drake import cli
+from flexform_drake.analysis import boxsearch, certify, equations, intervals, program
+from flexform_drake.model.graph import FormationGraph
+from flexform_drake.model.parameters import LinkParameters, Manipulator
+from flexform_drake.scenario.paper import paper_case
+from flexform_drake.scenario.scenario import Scenario
+
+TRIANGLE = [(0, 1), (1, 2), (0, 2)]
+
+
+def _in_box(q, box) -> bool:
+    """q (wrapped angles) lies in the box modulo 2 pi in each angle."""
+    return all(any(lo <= v + s <= hi for s in (-2 * math.pi, 0.0, 2 * math.pi)) for v, (lo, hi) in zip(q, box))
+
+
+def _multistart_points(scenario, starts=200, seed=0):
+    """Every converged start (wrapped), not only one per shape."""
+    prog = program.MultistartProgram(scenario)
+    out = []
+    for q0 in program.random_starts(scenario, starts, seed):
+        q, _ = prog.solve(q0)
+        if program.max_abs(equations.residual(scenario, q)) < 1e-9:
+            out.append(equations.wrap_angles(q))
+    return out
+
+
+def _newton_converges_inside(scenario, box, steps=30) -> bool:
+    """Gauss-Newton from the box's midpoint converges to a zero that stays inside the box."""
+    q = box.mean(axis=1)
+    for _ in range(steps):
+        e = equations.residual(scenario, q)
+        if np.max(np.abs(e)) < 1e-13:
+            break
+        q = q - np.linalg.lstsq(equations.residual_jacobian(scenario, q), e, rcond=None)[0]
+        if not np.all((box[:, 0] <= q) & (q <= box[:, 1])):
+            return False
+    return np.max(np.abs(equations.residual(scenario, q))) < 1e-12
+
+
+def _random_team(seed: int) -> Scenario:
+    """Three AP/PA arms on a triangle with x* = x̂(q) for a random q: S_W is finite and not empty."""
+    rng = np.random.default_rng(seed)
+    angles = np.arange(3) * 2 * math.pi / 3 + rng.uniform(-0.3, 0.3, 3)
+    manipulators = tuple(Manipulator(kind=str(k), base=1.6 * np.array([math.cos(a), math.sin(a)]))
+                         for k, a in zip(rng.choice(["ap", "pa"], size=3), angles))
+    probe = Scenario(manipulators=manipulators, graph=FormationGraph(3, TRIANGLE), x_star=[[0, 0], [1, 0], [0, 1]])
+    q = rng.uniform(-math.pi, math.pi, equations.num_variables(probe))
+    return probe.replace(x_star=equations.active_end_effectors(probe, q), name=f"random{seed}")
+
+
+def _tangent_team() -> Scenario:
+    """Three AP arms (reach 1.25 m, exact binary lengths): arms 1 and 2 must point at each other with
+    their circles tangent, so the one solution is a double (singular) root."""
+    params = LinkParameters(L1=0.5, L2=0.75)
+    manipulators = tuple(Manipulator(kind="ap", base=b, params=params) for b in [(0, 0), (3, 0), (1.5, 2)])
+    return Scenario(manipulators=manipulators, graph=FormationGraph(3, TRIANGLE),
+                    x_star=[[1.25, 0.0], [1.75, 0.0], [2.25, 1.0]], name="tangent")
+
+
+def test_interval_equations_enclose_the_float_and_autodiff_equations():
+    sc = paper_case(2)
+    eqs = certify.interval_equations(sc)
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        q = rng.uniform(-math.pi, math.pi, 6)
+        box = [intervals.ball(v - 1e-9, v + 1e-9) for v in q]
+        for ball, value in zip(eqs.residual.evaluate(box), equations.residual(sc, q)):
+            assert ball.contains(float(value))
+        for ball, value in zip(eqs.jacobian.evaluate(box), equations.residual_jacobian(sc, q).flat):
+            assert ball.contains(float(value))
+        for ball, value in zip(eqs.end_effectors.evaluate(box), equations.active_end_effectors(sc, q).flat):
+            assert ball.contains(float(value))
+
+
+def test_square_is_tight_where_a_product_is_not():
+    x = intervals.ball(-1.0, 2.0)
+    assert intervals.lower(intervals.square(x)) >= -1e-300
+    assert intervals.upper(intervals.square(x)) <= 4.0 * (1 + 1e-7)  # arb radii carry 30 bits
+    assert intervals.lower(x * x) < -1.0  # the overestimate the tight square avoids
+
+
+def test_case4_certified_empty():
+    cert = certify.certify(paper_case(4), budget_seconds=30)
+    assert cert.status == "empty"
+    assert cert.num_joint_solutions == 0 and not cert.unresolved
+    assert cert.summary().startswith("certified empty")
+    assert certify.certified_empty(paper_case(4), budget_seconds=30) is True
+
+
+def test_case3_exactly_four_joint_solutions_two_shapes_matching_the_multistart():
+    sc = paper_case(3)
+    cert = certify.certify(sc, budget_seconds=80)
+    assert cert.status == "finite"
+    assert cert.num_joint_solutions == 4 and cert.num_shapes == 2
+    points = _multistart_points(sc, starts=120)
+    assert points
+    for q in points:  # every multistart solution is inside a certified box
+        assert sum(_in_box(q, s.box) for s in cert.solutions) == 1
+    for s in cert.solutions:  # every certified box holds a multistart solution
+        assert any(_in_box(q, s.box) for q in points)
+        assert all(a["holds"] is True for a in s.assumptions)
+    x1 = sorted({tuple(np.round(s.x_hat[0].mean(axis=1), 5)) for s in cert.solutions})
+    np.testing.assert_allclose(x1, [(0.21451, -0.15165), (0.42770, 0.55899)], atol=1e-5)
+
+
+def test_case2_certified_slice_points_and_curve_status_within_a_ci_budget():
+    sc = paper_case(2)
+    cert = certify.certify(sc, budget_seconds=20)
+    assert cert.status in ("curve", "unresolved")
+    assert cert.slice_fixed == {0: -0.7}
+    assert len(cert.slice_points) == 4
+    for s in cert.slice_points:  # nonsingular: the 5 x 5 Jacobian of the free angles is invertible
+        q = s.enclosure.mean(axis=1)
+        assert np.max(np.abs(equations.residual(sc, q))) < 1e-12
+        assert np.linalg.cond(equations.residual_jacobian(sc, q)[:, 1:]) < 1e6
+    if cert.status == "unresolved":
+        assert cert.unresolved and 0 < cert.unresolved_fraction <= 1
+        assert "not certified" in cert.summary()
+
+
+def test_a_singular_root_is_unresolved_not_counted():
+    sc = _tangent_team()
+    q = np.array([-math.pi / 2, math.pi / 2, math.atan2(-0.75, -1.0)])
+    assert np.max(np.abs(equations.residual(sc, q))) < 1e-15  # the solution exists ...
+    assert np.linalg.matrix_rank(equations.residual_jacobian(sc, q), tol=1e-9) < 3  # ... and is singular
+    cert = certify.certify(sc, budget_seconds=30)
+    assert cert.status == "unresolved"
+    assert any(r.startswith("minimum width") for _, r in cert.unresolved)
+    assert any(_in_box(q, np.column_stack(b)) for b, _ in cert.unresolved)
+    assert "certified" not in cert.summary().replace("not certified", "")
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_random_teams_multistart_and_certificate_agree(seed):
+    sc = _random_team(seed)
+    cert = certify.certify(sc, budget_seconds=30)
+    assert cert.status == "finite"
+    for q in _multistart_points(sc, starts=60, seed=seed):
+        assert any(_in_box(q, s.box) for s in cert.solutions)
+    for s in cert.solutions:
+        assert _newton_converges_inside(sc, s.box)
+    assert certify.certified_empty(sc, budget_seconds=30) is False
+
+
+def test_roots_across_the_seam_are_merged():
+    a = boxsearch.RootBox(np.array([[math.pi - 1e-3, math.pi + 1e-3]]), np.array([[math.pi - 1e-15, math.pi]]), True)
+    b = boxsearch.RootBox(np.array([[-math.pi - 1e-3, -math.pi + 1e-3]]),
+                          np.array([[-math.pi - 1e-15, -math.pi + 1e-15]]), True)
+    c = boxsearch.RootBox(np.array([[0.9, 1.1]]), np.array([[1.0, 1.0]]), True)
+    assert boxsearch.same_root_on_torus(a, b) is True
+    assert boxsearch.same_root_on_torus(a, c) is False
+    kept, ambiguous = certify._merge_roots([a, b, c])
+    assert len(kept) == 2 and not ambiguous
+
+
+def test_budget_exhausted_answers_unresolved_with_the_boxes_left():
+    cert = certify.certify(paper_case(3), budget_seconds=30, max_boxes=200)
+    assert cert.status == "unresolved"
+    assert cert.boxes_explored == 200 and cert.unresolved
+    assert {r for _, r in cert.unresolved} == {"budget"}
+
+
+def test_bad_arguments_name_the_argument():
+    with pytest.raises(ValueError, match="budget_seconds"):
+        certify.certify(paper_case(4), budget_seconds=-1)
+    with pytest.raises(ValueError, match="scenario"):
+        certify.certify("case4")
+
+
+def test_without_python_flint_one_line_reason(monkeypatch, capsys):
+    monkeypatch.setattr(intervals, "arb", None)
+    with pytest.raises(RuntimeError, match="python-flint"):
+        certify.certify(paper_case(4))
+    code = cli.main(["reachable", "case4", "--starts", "5", "--certify", "--json"])
+    err = capsys.readouterr().err
+    assert code == 2 and "python-flint" in err and err.count("\n") == 1
+
+
+def test_cli_certificate_json_and_exit_code(capsys):
+    code = cli.main(["reachable", "case4", "--starts", "20", "--certify", "--budget-seconds", "30", "--json"])
+    data = json.loads(capsys.readouterr().out)
+    assert code == 1
+    cert = data["certificate"]
+    for key in ("status", "joint_solutions", "num_joint_solutions", "num_shapes", "boxes_explored",
+                "boxes_unresolved", "seconds", "method"):
+        assert key in cert
+    assert cert["status"] == "empty" and cert["method"] == "krawczyk-arb"
+
+
+def test_cli_bad_budget_exits_2(capsys):
+    code = cli.main(["reachable", "case4", "--starts", "5", "--certify", "--budget-seconds", "0"])
+    assert code == 2 and "budget_seconds" in capsys.readouterr().err
