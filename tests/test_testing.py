@@ -147,9 +147,9 @@ def test_lyapunov_assertion_names_the_rise_its_time_and_size(case2):
 
 
 def test_lyapunov_assertion_within_tolerance_passes_and_rtol_tightens_it(case2):
-    run = _fake_run(case2, [4.0, 3.0, 3.0 + 1e-9, 2.0])
-    assert_lyapunov_nonincreasing(run)  # 1e-9 J < 1e-8 x 4 J
-    with pytest.raises(AssertionError, match=r"U rose by 1\.000e-09 J"):
+    run = _fake_run(case2, [4.0, 3.0, 3.0 + 3e-9, 2.0])
+    assert_lyapunov_nonincreasing(run)  # 3e-9 J < DEFAULT_RTOL x 4 J
+    with pytest.raises(AssertionError, match=r"U rose by 3\.000e-09 J \(tolerance 4\.0e-12 J = 1\.0e-12 x U\(0\)"):
         assert_lyapunov_nonincreasing(run, rtol=1e-12)
 
 
@@ -224,6 +224,7 @@ def test_a_wrong_controller_fails_the_users_test_with_a_clear_message(pytester):
         'formation_run("my_team.yaml")',
         'formation_run("my_team.yaml", implementation="python", controller_factory=pumping_controller)')
     _user_project(pytester, "from my_controllers import pumping_controller\n" + text)
+    assert "pumping_controller)" in text
     result = pytester.runpytest("-p", "no:cacheprovider")
     result.assert_outcomes(failed=1)
     result.stdout.fnmatch_lines(["*AssertionError: my_team: U rose by * J (tolerance *) between t = * s*"])

@@ -13,6 +13,7 @@ The plugin (``flexform_drake.testing.plugin``, entry point ``pytest11``) provide
 """
 
 from flexform_drake.testing.assertions import (
+    DEFAULT_RTOL,
     DEFAULT_TOL,
     assert_formation_reached,
     assert_lyapunov_nonincreasing,
@@ -21,6 +22,7 @@ from flexform_drake.testing.assertions import (
 )
 
 __all__ = [
+    "DEFAULT_RTOL",
     "DEFAULT_TOL",
     "assert_formation_reached",
     "assert_lyapunov_nonincreasing",

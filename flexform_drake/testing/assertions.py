@@ -15,6 +15,12 @@ from flexform_drake.model import formation, kinematics
 
 # The paper's "desired shape reached" threshold, as in SimulationResult.summary().
 DEFAULT_TOL = 1e-6
+# Allowed rise of U relative to U(0). Measured with simulate()'s defaults (Radau3, accuracy 1e-2):
+# the logged U of Cases 2, 3, displacement Case 2 and tests/examples/my_team.yaml never rises at all
+# (largest rise 0 J) although U + Σ W_i drifts by up to 2.4e-3 U(0); 1e-9 leaves room for rounding
+# and other integrators while a 2 s push of 0.5 N m on one arm of Case 2 (a rise of 2.5e-3 U(0),
+# notebook 5) is caught. The integrator's accuracy (1 % by default) would let that push through.
+DEFAULT_RTOL = 1e-9
 
 
 def _check_result(result) -> None:
@@ -67,8 +73,7 @@ def _terms_change(result, a: int, b: int) -> str:
     return ", ".join(f"{name} {float(y - x):+.3e} J" for name, x, y in zip(names, before, after))
 
 
-def assert_lyapunov_nonincreasing(result, *, rtol: float | None = None, atol: float = 1e-14,
-                                  allow_reported: bool = False) -> None:
+def assert_lyapunov_nonincreasing(result, *, rtol: float | None = None, atol: float = 1e-14) -> None:
     """U of eq. (29) never rises along ``result``: U(t_k) - min_{s<=k} U(t_s) <= rtol U(0) + atol.
 
     Along the closed loop U̇ = -k_D |q̇^a|² <= 0 (eq. (31)), so any rise beyond integration error
@@ -76,11 +81,12 @@ def assert_lyapunov_nonincreasing(result, *, rtol: float | None = None, atol: fl
 
     Args:
         result: a SimulationResult.
-        rtol: allowed rise relative to U(0); default the run's integrator accuracy (the monitor's
-            own tolerance), else 1e-8.
+        rtol: allowed rise relative to U(0); default DEFAULT_RTOL (1e-9, see there).
         atol: allowed absolute rise (J).
-        allow_reported: accept a run whose monitor only *reported* a rise (disturbances on);
-            the logged series is still checked.
+
+    The logged series decides. A run that the monitor stopped (or that diverged) fails too: it
+    ended early, so it cannot show U decreasing over the horizon. A violation the monitor only
+    *reported* (disturbances on, ``monitor_enforce=False``) fails only if the series shows it.
 
     Raises:
         AssertionError: naming the largest rise (J), when it happened, from which minimum, how each
@@ -90,8 +96,7 @@ def assert_lyapunov_nonincreasing(result, *, rtol: float | None = None, atol: fl
     status, message, when = monitor_verdict(result)
     U, t = _U(result), np.asarray(result.times, dtype=float)
     name = getattr(result.scenario, "name", "scenario")
-    if rtol is None:
-        rtol = float(getattr(result, "accuracy", None) or 1e-8)
+    rtol = DEFAULT_RTOL if rtol is None else float(rtol)
     tolerance = rtol * abs(U[0]) + atol
     if not np.all(np.isfinite(U)):
         k = int(np.flatnonzero(~np.isfinite(U))[0])
@@ -109,7 +114,7 @@ def assert_lyapunov_nonincreasing(result, *, rtol: float | None = None, atol: fl
         if status in ("stopped", "diverged"):
             text += f". The monitor stopped the run: {message}"
         raise AssertionError(text)
-    if status in ("stopped", "diverged") or (status == "reported" and not allow_reported):
+    if status in ("stopped", "diverged"):
         at = f" at t = {when:.6g} s" if when is not None else ""
         raise AssertionError(f"{name}: the Lyapunov monitor {status} the run{at}: {message} "
                              f"(logged U rose by at most {rise[k]:.3e} J)")
