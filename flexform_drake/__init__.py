@@ -6,7 +6,7 @@ The public API, for notebooks and scripts::
     import flexform_drake as ff
 
     scenario = ff.paper_case(2)                  # or ff.load_scenario("my_team.yaml")
-    handles = ff.build_formation_diagram(scenario)
+    handles = ff.build_formation_diagram(scenario)   # or ff.add_formation(builder, scenario)
     result = ff.simulate(scenario)
     shapes = ff.solve_reachable(scenario)
 
@@ -22,7 +22,8 @@ The package is layered; arrows point down only:
 - ``analysis``  the set S_W of desired and reachable shapes, local stability;
 - ``sweep``     Monte Carlo sweeps on Dask;
 - ``viz``       figures, formation drawings, Meshcat animation, Graphviz views;
-- ``cli``       the ``flexform`` command.
+- ``cli``       the ``flexform`` command;
+- ``testing``   assertions on runs and the pytest plugin (fixtures paper_case, formation_run, ...).
 
 Names are imported on first use, so ``import flexform_drake`` itself does not load Drake.
 """
@@ -51,6 +52,7 @@ _EXPORTS = {
     "Manipulator": "flexform_drake.model.parameters",
     "Method": "flexform_drake.model.formation",
     "FormationGraph": "flexform_drake.model.graph",
+    "add_formation": "flexform_drake.sim.diagram",
     "build_formation_diagram": "flexform_drake.sim.diagram",
     "simulate": "flexform_drake.sim.simulation",
     "SimulationResult": "flexform_drake.sim.simulation",
