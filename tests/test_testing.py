@@ -12,6 +12,7 @@ from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorC
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
+from flexform_drake.model import kinematics
 from flexform_drake.sim.diagram import add_formation, build_formation_diagram
 from flexform_drake.sim.simulation import DEFAULT_MAX_STEP, simulate
 from flexform_drake.testing import (
@@ -271,3 +272,22 @@ def test_from_one_based_is_the_papers_numbering(case2):
     with pytest.raises(ValueError, match=r"^graph: edge 1 \(0, 1\) names manipulator 0, but manipulators are "
                                          r"numbered 1\.\.4"):
         FormationGraph.from_one_based(4, [(0, 1)])
+
+
+def test_fresh_context_with_a_sampled_delayed_camera_reproduces_simulate(case2):
+    """The cameras' hold and delay line default to the initial measurement, so this holds with them too."""
+    from flexform_drake.scenario.disturbances import Disturbances
+
+    sc = case2.replace(disturbances=Disturbances(camera_rate=20.0, camera_delay=0.1))
+    config = SimulatorConfig(integration_scheme="radau3", max_step_size=DEFAULT_MAX_STEP, accuracy=1e-2,
+                             use_error_control=True)
+    result = simulate(sc, duration=3.0, config=config, **_interpreted())
+    handles = build_formation_diagram(sc)
+    simulator = Simulator(handles.diagram)
+    ApplySimulatorConfig(config, simulator)
+    simulator.AdvanceTo(3.0)
+    np.testing.assert_array_equal(_plant_states(handles, simulator.get_context()), result.states[-1])
+    fresh = handles.diagram.CreateDefaultContext()
+    for camera, m in zip(handles.cameras, sc.manipulators):
+        seen = camera.GetOutputPort("measurement").Eval(camera.GetMyContextFromRoot(fresh))
+        np.testing.assert_array_equal(seen, kinematics.camera_measurement(m, m.q0))

@@ -37,7 +37,7 @@ class FormationDiagram:
     Every plant's default state is its q(0), q̇(0) and every controller's W_i starts at 0, so a
     fresh context (``Simulator(handles.diagram)``, ``CreateDefaultContext``, ``SetDefaultContext``)
     is the scenario's initial state; ``set_initial_state`` is needed only for cameras with noise
-    or a delay line (see there).
+    (see there).
     """
 
     diagram: Diagram | None
@@ -63,10 +63,10 @@ class FormationDiagram:
     def set_initial_state(self, root_context) -> None:
         """Writes every manipulator's q(0), q̇(0) into ``root_context`` and seeds/fills the cameras.
 
-        The plants' part equals their default state (what a fresh context already holds). The
-        cameras' part is not a default: pydrake's RandomSource and DiscreteTimeDelay take no
-        default values, so a camera's noise is seeded (``SetRandomContext`` with its own seed)
-        and its hold and delay line are filled with the initial measurement here.
+        The plants' part, and the cameras' hold and delay line (filled with the initial
+        measurement), equal their default state: what a fresh context already holds. The noise
+        is not a default: pydrake's RandomSource takes no default seed, so a camera's noise is
+        seeded here (``SetRandomContext`` with the camera's own seed).
         """
         for plant in self.plants:
             plant.set_initial_state(plant.GetMyMutableContextFromRoot(root_context))
@@ -156,7 +156,8 @@ def add_formation(builder: DiagramBuilder, scenario: Scenario, *, implementation
     for j in range(n):
         camera = None
         if d is not None and d.has_camera and scenario.graph.neighbours(j):
-            camera = builder.AddNamedSystem(camera_name(j), Camera(d, d.camera_seed(j)))
+            initial = kinematics.camera_measurement(scenario.manipulators[j], scenario.manipulators[j].q0)
+            camera = builder.AddNamedSystem(camera_name(j), Camera(d, d.camera_seed(j), initial_measurement=initial))
             builder.Connect(plants[j].GetOutputPort("camera_measurement"), camera.GetInputPort("camera_measurement"))
             seen[j] = camera.GetOutputPort("measurement")
         cameras.append(camera)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.common import RandomDistribution, RandomGenerator
 from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import Adder, DiscreteTimeDelay, Gain, PassThrough, RandomSource, ZeroOrderHold
+from pydrake.systems.primitives import Adder, Gain, LinearSystem, PassThrough, RandomSource
 
 from flexform_drake.scenario.disturbances import Disturbances
 
@@ -19,14 +19,17 @@ class Camera(Diagram):
 
     Inside, each stage only when switched on, in this order: ``noise`` (RandomSource, standard
     normal, redrawn every 1/noise_rate s) scaled by ``noise_gain`` (Gain, std in m) and added by
-    ``add_noise`` (Adder); then either ``sample`` (ZeroOrderHold at camera_rate: frame k, taken at
-    t_k = k / rate, is seen on [t_k, t_k+1)) or, with a delay, ``delay`` (DiscreteTimeDelay at
-    camera_rate: frame k is seen on [t_k + delay, t_k+1 + delay)). ``set_initial_state`` seeds the noise and
-    fills the hold and the delay line with the initial measurement (the arm rested at q(0) before
-    t = 0), so the neighbours never see a zero measurement.
+    ``add_noise`` (Adder); then either ``sample`` (a zero-order hold at camera_rate: frame k, taken at
+    t_k = k / rate, is seen on [t_k, t_k+1)) or, with a delay, ``delay`` (a delay line at
+    camera_rate: frame k is seen on [t_k + delay, t_k+1 + delay)). The hold and the delay line are
+    discrete LinearSystems (x⁺ = A x + B u with 0/1 entries: bit for bit Drake's ZeroOrderHold and
+    DiscreteTimeDelay) because those take a default state: ``initial_measurement`` (the arm rested
+    at q(0) before t = 0), so the neighbours never see a zero measurement, also in a fresh context.
+    ``set_initial_state`` seeds the noise (pydrake's RandomSource takes no default seed) and fills
+    the hold and the delay line.
     """
 
-    def __init__(self, disturbances: Disturbances, seed: int):
+    def __init__(self, disturbances: Disturbances, seed: int, initial_measurement=None):
         Diagram.__init__(self)
         self.disturbances = d = disturbances
         self.seed = int(seed)
@@ -43,14 +46,14 @@ class Camera(Diagram):
         builder.ExportInput(entry.get_input_port(0), "camera_measurement")
         out = entry.get_output_port()
         if d.delay_steps:
-            # DiscreteTimeDelay samples its input every period itself and outputs the frame taken
+            # The delay line samples its input every period itself and outputs the frame taken
             # delay_steps periods earlier (a hold in front of it would add one more period).
-            self._delay = builder.AddNamedSystem(
-                "delay", DiscreteTimeDelay(1.0 / d.camera_rate, d.delay_steps, 4))
+            self._delay = builder.AddNamedSystem("delay", _delay_line(1.0 / d.camera_rate, d.delay_steps,
+                                                                      initial_measurement))
             builder.Connect(out, self._delay.get_input_port())
             out = self._delay.get_output_port()
         elif d.camera_rate is not None:
-            self._sample = builder.AddNamedSystem("sample", ZeroOrderHold(1.0 / d.camera_rate, 4))
+            self._sample = builder.AddNamedSystem("sample", _delay_line(1.0 / d.camera_rate, 0, initial_measurement))
             builder.Connect(out, self._sample.get_input_port())
             out = self._sample.get_output_port()
         builder.ExportOutput(out, "measurement")
@@ -63,10 +66,30 @@ class Camera(Diagram):
             sub = self.GetMutableSubsystemContext(self._noise, context)
             self._noise.SetRandomContext(sub, RandomGenerator(self.seed))
         if self._sample is not None:
-            self._sample.SetVectorState(self.GetMutableSubsystemContext(self._sample, context), measurement)
+            self.GetMutableSubsystemContext(self._sample, context).SetDiscreteState(measurement)
         if self._delay is not None:
             sub = self.GetMutableSubsystemContext(self._delay, context)
             sub.SetDiscreteState(np.tile(measurement, self.disturbances.delay_steps + 1))
+
+
+def _delay_line(period: float, steps: int, initial=None, size: int = 4) -> LinearSystem:
+    """Frames of ``size`` taken every ``period`` s, output ``steps`` periods late (0: a zero-order hold).
+
+    State [f_0, ..., f_steps], oldest first; each update shifts it and appends the input; the output
+    is f_0 (as Drake's DiscreteTimeDelay; with steps = 0, as its ZeroOrderHold). Default state: every
+    frame ``initial`` (zeros if None).
+    """
+    n = (steps + 1) * size
+    A = np.zeros((n, n))
+    A[:-size, size:] = np.eye(n - size)
+    B = np.zeros((n, size))
+    B[-size:] = np.eye(size)
+    C = np.zeros((size, n))
+    C[:, :size] = np.eye(size)
+    line = LinearSystem(A, B, C, np.zeros((size, size)), period)
+    if initial is not None:
+        line.configure_default_state(np.tile(np.asarray(initial, dtype=float), steps + 1))
+    return line
 
 
 def camera_name(j: int) -> str:
