@@ -154,6 +154,16 @@ def test_lyapunov_assertion_within_tolerance_passes_and_rtol_tightens_it(case2):
         assert_lyapunov_nonincreasing(run, rtol=1e-12)
 
 
+def test_lyapunov_assertion_says_when_the_samples_look_resampled(case2):
+    run = _fake_run(case2, [4.0, 3.0, 3.5, 2.0], times=np.linspace(0.0, 3.0, 4))
+    with pytest.raises(AssertionError, match=r"evenly spaced: a resampled result\?"):
+        assert_lyapunov_nonincreasing(run)
+    run = _fake_run(case2, [4.0, 3.0, 3.5, 2.0], times=np.array([0.0, 0.5, 1.7, 3.0]))
+    with pytest.raises(AssertionError) as caught:
+        assert_lyapunov_nonincreasing(run)
+    assert "resampled" not in str(caught.value)
+
+
 def test_lyapunov_assertion_reports_a_stopped_monitor(case2):
     run = _fake_run(case2, [4.0, 3.0])
     run.monitor = "Lyapunov function rose by 1e-3 J at t = 0.5 s"

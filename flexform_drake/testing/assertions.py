@@ -77,7 +77,9 @@ def assert_lyapunov_nonincreasing(result, *, rtol: float | None = None, atol: fl
     """U of eq. (29) never rises along ``result``: U(t_k) - min_{s<=k} U(t_s) <= rtol U(0) + atol.
 
     Along the closed loop U̇ = -k_D |q̇^a|² <= 0 (eq. (31)), so any rise beyond integration error
-    means the controller (or a disturbance) injects energy.
+    means the controller (or a disturbance) injects energy. Give it the integrator's own samples
+    (``simulate()``'s result), not ``result.resample(...)``: a cubic spline between steps can
+    overshoot (Case 2 resampled at 1000 points "rises" by 1.4e-5 J at t = 12 s).
 
     Args:
         result: a SimulationResult.
@@ -113,6 +115,9 @@ def assert_lyapunov_nonincreasing(result, *, rtol: float | None = None, atol: fl
                 f"Change of each term of eq. (29): {_terms_change(result, m, k)}")
         if status in ("stopped", "diverged"):
             text += f". The monitor stopped the run: {message}"
+        elif len(t) > 2 and np.allclose(np.diff(t), t[1] - t[0], rtol=1e-9, atol=0.0):
+            text += (". The samples are evenly spaced: a resampled result? A spline between integrator steps "
+                     "can overshoot; assert on simulate()'s own samples")
         raise AssertionError(text)
     if status in ("stopped", "diverged"):
         at = f" at t = {when:.6g} s" if when is not None else ""
