@@ -113,10 +113,10 @@ def test_case3_exactly_four_joint_solutions_two_shapes_matching_the_multistart()
 
 def test_case2_certified_slice_points_and_curve_status_within_a_ci_budget():
     sc = paper_case(2)
-    cert = certify.certify(sc, budget_seconds=20)
+    cert = certify.certify(sc, budget_seconds=30)
     assert cert.status in ("curve", "unresolved")
     assert cert.slice_fixed == {0: -0.7}
-    assert len(cert.slice_points) == 4
+    assert cert.slice_complete and len(cert.slice_points) == 4  # exactly 4 points on the slice q_11 = -0.7
     for s in cert.slice_points:  # nonsingular: the 5 x 5 Jacobian of the free angles is invertible
         q = s.enclosure.mean(axis=1)
         assert np.max(np.abs(equations.residual(sc, q))) < 1e-12

@@ -125,6 +125,7 @@ class Certificate:
     num_shapes: int
     slice_fixed: dict
     slice_points: tuple
+    slice_complete: bool
     boxes_explored: int
     boxes_excluded: int
     boxes_regular: int
@@ -160,7 +161,7 @@ class Certificate:
             "num_joint_solutions": self.num_joint_solutions, "num_shapes": self.num_shapes,
             "solutions": [s.to_dict() for s in self.solutions],
             "slice": {"fixed": {str(k): v for k, v in self.slice_fixed.items()},
-                      "points": [s.to_dict() for s in self.slice_points]},
+                      "points": [s.to_dict() for s in self.slice_points], "complete": self.slice_complete},
             "boxes_explored": self.boxes_explored, "boxes_excluded": self.boxes_excluded,
             "boxes_regular": self.boxes_regular, "boxes_unresolved": len(self.unresolved),
             "unresolved_reasons": reasons, "unresolved_fraction": self.unresolved_fraction,
@@ -178,13 +179,15 @@ class Certificate:
             return (f"certified finite: exactly {self.num_joint_solutions} joint-angle solutions, "
                     f"{self.num_shapes} shapes ({self.boxes_explored} boxes, {self.seconds:.1f} s)")
         if self.status in ("curve", "manifold"):
-            return (f"certified {self.status} (dimension {self.dimension}, smooth, {len(self.slice_points)} "
-                    f"certified slice points; {self.boxes_explored} boxes, {self.seconds:.1f} s)")
+            return (f"certified {self.status} (dimension {self.dimension}, smooth and compact, "
+                    f"{len(self.slice_points)} certified slice points; {self.boxes_explored} boxes, "
+                    f"{self.seconds:.1f} s)")
         found = []
         if self.solutions:
             found.append(f"{self.num_joint_solutions} certified solutions so far")
         if self.slice_points:
-            found.append(f"{len(self.slice_points)} certified slice points (S_W is not empty)")
+            found.append(f"{len(self.slice_points)} certified slice points"
+                         f"{' (all of the slice)' if self.slice_complete else ''}: S_W is not empty")
         return "not certified (unresolved: " + "; ".join(found + [left]) + ")"
 
 
@@ -309,7 +312,8 @@ def _certify_isolated(eqs, budget_seconds, max_boxes, min_width, singular_tol, t
     status = "unresolved" if unresolved else ("finite" if solutions else "empty")
     return Certificate(scenario=eqs.scenario.name, status=status, dimension=0 if status == "finite" else None,
                        num_variables=n, num_equations=m, solutions=solutions, num_shapes=num_shapes,
-                       slice_fixed={}, slice_points=(), boxes_explored=res.explored, boxes_excluded=res.excluded,
+                       slice_fixed={}, slice_points=(), slice_complete=False, boxes_explored=res.explored,
+                       boxes_excluded=res.excluded,
                        boxes_regular=0, unresolved=tuple(unresolved), seconds=time.perf_counter() - t0,
                        budget_seconds=budget_seconds, notes=tuple(notes))
 
@@ -319,7 +323,7 @@ def _certify_manifold(eqs, budget_seconds, max_boxes, min_width, singular_tol, s
     n, m = eqs.num_variables, eqs.num_equations
     fixed_indices = tuple(range(n - m))
     free = tuple(range(n - m, n))
-    slice_fixed, points, explored = {}, (), 0
+    slice_fixed, points, explored, complete = {}, (), 0, False
     for value in slice_values:  # certified nonsingular points on a slice: S_W is not empty
         remaining = SLICE_SHARE * budget_seconds - (time.perf_counter() - t0)
         if remaining <= 0:
@@ -328,10 +332,11 @@ def _certify_manifold(eqs, budget_seconds, max_boxes, min_width, singular_tol, s
         res = search(system, np.full(m, -DOMAIN), np.full(m, DOMAIN), Budget(remaining, max_boxes),
                      min_width=min_width, mode="roots")
         explored += res.explored
-        roots, _ = _merge_roots(res.roots)
+        roots, ambiguous = _merge_roots(res.roots)
         if roots:
             slice_fixed = dict(system.fixed)
             points, _ = _solutions(eqs, system, roots, singular_tol)
+            complete = not res.unresolved and not ambiguous
             break
     system = System(eqs.residual, eqs.jacobian, n)
     remaining = max(budget_seconds - (time.perf_counter() - t0), 1e-3)
@@ -348,10 +353,12 @@ def _certify_manifold(eqs, budget_seconds, max_boxes, min_width, singular_tol, s
             notes.append("J has full rank on every box not excluded, but no point of S_W was certified on the slices "
                          "tried (a slice that misses S_W proves nothing)")
     notes.append(f"slice points: angles {list(fixed_indices)} fixed; each is a nonsingular solution of the m x m "
-                 "system on the slice, so S_W near it is a smooth piece of dimension n - m")
+                 "system on the slice, so S_W near it is a smooth piece of dimension n - m"
+                 + ("; the slice was searched completely: these are all its points" if complete else ""))
     return Certificate(scenario=eqs.scenario.name, status=status,
                        dimension=n - m if status in ("curve", "manifold") else None, num_variables=n,
                        num_equations=m, solutions=(), num_shapes=0, slice_fixed=slice_fixed, slice_points=points,
+                       slice_complete=complete,
                        boxes_explored=explored + res.explored, boxes_excluded=res.excluded,
                        boxes_regular=res.regular, unresolved=tuple(unresolved), seconds=time.perf_counter() - t0,
                        budget_seconds=budget_seconds, notes=tuple(notes))

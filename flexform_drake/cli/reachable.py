@@ -19,6 +19,7 @@ from flexform_drake.scenario.paper import paper_case, paper_cases
 from flexform_drake.viz import reachable_figure
 
 FIGURE_2_NAME = "fig2_reachable.png"
+FIGURE_2_CERTIFIED_NAME = "fig2_certified.png"  # with --all --certify
 
 
 def register(subparsers) -> None:
@@ -33,7 +34,8 @@ def register(subparsers) -> None:
                         help="formation method (default: the scenario's; paper cases: distance)")
     parser.add_argument("--all", action="store_true",
                         help="run Cases 1-4 and write the four-panel Fig. 2 to DIR/" + FIGURE_2_NAME
-                             + " (DIR defaults to the current directory)")
+                             + " (DIR defaults to the current directory; with --certify DIR/"
+                             + FIGURE_2_CERTIFIED_NAME + ", the certified boxes drawn over the samples)")
     parser.add_argument("--starts", type=int, default=reachable.DEFAULT_STARTS, metavar="N",
                         help=f"random starts per scenario (default {reachable.DEFAULT_STARTS})")
     parser.add_argument("--seed", type=int, default=0, help="seed of the random starts (default 0)")
@@ -142,7 +144,13 @@ def run(args) -> int:
     if args.all:
         results = [_solve(paper_case(name, args.method or "distance"), args, progress) for name in paper_cases()]
         certificates = [_certify(r.scenario, args) for r in results]
-        figure = _save(reachable_figure.figure_2(results), Path(args.out or ".") / FIGURE_2_NAME)
+        if args.certify:
+            from flexform_drake.viz import certified_figure
+
+            figure = _save(certified_figure.figure_2_certified(results, certificates),
+                           Path(args.out or ".") / FIGURE_2_CERTIFIED_NAME)
+        else:
+            figure = _save(reachable_figure.figure_2(results), Path(args.out or ".") / FIGURE_2_NAME)
         if args.json:
             cases = [r.to_dict() for r in results]
             for case, cert in zip(cases, certificates):
