@@ -122,9 +122,12 @@ def test_controller_factory_none_keeps_the_default_for_the_other_arms(case2):
 
 # --- Assertions: pass on the paper's run, fail with messages that say what, when and how much.
 
-def test_assertions_pass_on_case2(formation_run):
+def test_assertions_pass_on_case2(formation_run, paper_case):
     result = formation_run("case2")
     assert formation_run("case2") is result  # cached for the session
+    assert formation_run("case2", duration=1.0) is not result
+    short = formation_run(paper_case("case3"), duration=1.0)
+    assert formation_run(paper_case("case3"), duration=1.0) is short  # equal scenarios share a run
     assert_lyapunov_nonincreasing(result)
     assert_formation_reached(result, 1e-6, velocity_tol=1e-6)
     assert_passive_joints_at_rest(result, 1e-6)

@@ -9,7 +9,8 @@ Fixtures:
         taken from the directory of the test file first, then from the working directory.
     formation_run: ``formation_run(scenario, **simulate_kwargs) -> SimulationResult``, where
         ``scenario`` is a Scenario, a paper case name ("case2") or a scenario file path (as
-        above). Runs are cached for the whole session: two tests asking for the same run
+        above). Runs are cached for the whole session: two tests asking for the same run (equal
+        scenarios, same arguments)
         simulate it once. ``simulate_kwargs`` go to ``flexform_drake.simulate`` (duration,
         integrator, controller_factory, ...).
     formation_result: the run named by the test's ``formation_scenario`` marker.
@@ -53,7 +54,12 @@ def resolve(scenario, test_dir: Path | None = None):
     from flexform_drake.scenario.scenario import Scenario
 
     if isinstance(scenario, Scenario):
-        return scenario, ("object", id(scenario))
+        from flexform_drake.scenario.files import dumps_scenario
+
+        try:  # equal scenarios share a run; the file text holds every field
+            return scenario, ("text", dumps_scenario(scenario))
+        except (TypeError, ValueError):
+            return scenario, ("object", id(scenario))
     if not isinstance(scenario, (str, Path)):
         raise TypeError(f"scenario: expected a Scenario, a paper case name or a file path, "
                         f"got {type(scenario).__name__}")
