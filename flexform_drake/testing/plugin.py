@@ -10,9 +10,8 @@ Fixtures:
     formation_run: ``formation_run(scenario, **simulate_kwargs) -> SimulationResult``, where
         ``scenario`` is a Scenario, a paper case name ("case2") or a scenario file path (as
         above). Runs are cached for the whole session: two tests asking for the same run (equal
-        scenarios, same arguments)
-        simulate it once. ``simulate_kwargs`` go to ``flexform_drake.simulate`` (duration,
-        integrator, controller_factory, ...).
+        scenarios, same arguments) simulate it once. ``simulate_kwargs`` go to
+        ``flexform_drake.simulate`` (duration, integrator, controller_factory, build, ...).
     formation_result: the run named by the test's ``formation_scenario`` marker.
 
 Marker:
