@@ -65,7 +65,9 @@ def formation_view(handles) -> str:
     """Graphviz text of ``handles``' formation (see the module docstring).
 
     Args:
-        handles: a FormationDiagram (``build_formation_diagram``) whose diagram is built.
+        handles: a FormationDiagram (``build_formation_diagram``) whose diagram is built, or any
+            object with its attributes ``diagram``, ``scenario``, ``plants`` and ``controllers``
+            (and optionally ``cameras``, ``saturations``), e.g. for a diagram built by hand.
 
     Returns:
         dot text (``layout=neato``); render with ``dot -Tsvg`` (the graph selects neato itself).
