@@ -32,17 +32,17 @@ def _multistart_points(scenario, starts=200, seed=0):
     return out
 
 
-def _newton_converges_inside(scenario, box, steps=30) -> bool:
-    """Gauss-Newton from the box's midpoint converges to a zero that stays inside the box."""
+def _newton(scenario, box, steps=30):
+    """Gauss-Newton from the box's midpoint; the zero it converges to, or None if it leaves the box."""
     q = box.mean(axis=1)
     for _ in range(steps):
         e = equations.residual(scenario, q)
-        if np.max(np.abs(e)) < 1e-13:
+        if np.max(np.abs(e)) < 1e-14:
             break
         q = q - np.linalg.lstsq(equations.residual_jacobian(scenario, q), e, rcond=None)[0]
         if not np.all((box[:, 0] <= q) & (q <= box[:, 1])):
-            return False
-    return np.max(np.abs(equations.residual(scenario, q))) < 1e-12
+            return None
+    return q if np.max(np.abs(equations.residual(scenario, q))) < 1e-12 else None
 
 
 def _random_team(seed: int) -> Scenario:
@@ -145,8 +145,11 @@ def test_random_teams_multistart_and_certificate_agree(seed):
     assert cert.status == "finite"
     for q in _multistart_points(sc, starts=60, seed=seed):
         assert any(_in_box(q, s.box) for s in cert.solutions)
-    for s in cert.solutions:
-        assert _newton_converges_inside(sc, s.box)
+    for s in cert.solutions:  # no certified box is empty: Newton converges inside it, into the tight enclosure
+        q = _newton(sc, s.box)
+        assert q is not None
+        assert np.all((s.enclosure[:, 0] - 1e-12 <= q) & (q <= s.enclosure[:, 1] + 1e-12))
+        assert np.max(s.enclosure[:, 1] - s.enclosure[:, 0]) < 1e-9
     assert certify.certified_empty(sc, budget_seconds=30) is False
 
 

@@ -235,19 +235,25 @@ def _solutions(eqs: IntervalEquations, system: System, roots: list[RootBox], sin
         for j, i in enumerate(system.free):
             box[i], enc[i] = r.box[j], r.enclosure[j]
         full.append((box, enc, _x_hat(eqs, enc), _x_hat(eqs, box)))
-    shape_of: list[int] = []
-    reps: list[np.ndarray] = []
-    for _, _, x_hat, _ in full:
-        match = [k for k, rep in enumerate(reps) if np.all(x_hat[..., 0] <= rep[..., 1]) and
-                 np.all(rep[..., 0] <= x_hat[..., 1])]
-        if match:
-            shape_of.append(match[0])
-        else:
-            reps.append(x_hat)
-            shape_of.append(len(reps) - 1)
+    # Shapes: classes of the "x̂ enclosures overlap" relation (transitively closed), so that two
+    # classes never overlap: different classes are provably different shapes.
+    parent = list(range(len(full)))
+
+    def root(i):
+        while parent[i] != i:
+            i = parent[i]
+        return i
+
+    for i in range(len(full)):
+        for j in range(i):
+            a, b = full[i][2], full[j][2]
+            if np.all(a[..., 0] <= b[..., 1]) and np.all(b[..., 0] <= a[..., 1]):
+                parent[root(i)] = root(j)
+    labels: dict[int, int] = {}
+    shape_of = [labels.setdefault(root(i), len(labels)) for i in range(len(full))]
     return tuple(CertifiedSolution(box=b, enclosure=e, x_hat=x, x_hat_box=xb, shape=s,
                                    assumptions=_assumption_checks(eqs.scenario, e, singular_tol))
-                 for (b, e, x, xb), s in zip(full, shape_of, strict=True)), len(reps)
+                 for (b, e, x, xb), s in zip(full, shape_of, strict=True)), len(labels)
 
 
 def _x_hat(eqs: IntervalEquations, box: np.ndarray) -> np.ndarray:
