@@ -15,17 +15,21 @@ from flexform_drake.scenario.scenario import Scenario
 from flexform_drake.sim.diagram import build_formation_diagram
 from flexform_drake.systems.lyapunov import LyapunovMonitor, lyapunov_value, virtual_end_effectors
 
-# Integrator defaults, chosen by benchmarks/bench_simulate.py (see the README): Radau IIA (order
-# 3, L-stable) reaches the equilibrium to ~1e-11 even at accuracy 1e-2 (1 %, the loosest we
-# consider) and is the cheapest way to a final formation error below 1e-9 for small teams; its
-# dense finite-difference Jacobian grows as N^2, so large teams use explicit RK5.
-RADAU_MAX_MANIPULATORS = 8
-DEFAULT_ACCURACY = {"radau3": 1e-2, "runge_kutta5": 1e-7}
+# Integrator defaults, chosen by fidelity (benchmarks/bench_defaults.py, docs/performance.md): the
+# cheapest setting that ends paper Cases 1-3, both methods, within 1e-6 rad of a tight reference
+# with |U + sum W_i - U(0)| <= 1e-6 U(0), and still does at 2x and 4x looser accuracy (RK5's final
+# deviation is not monotone in the accuracy). RK5 at 5e-7 (compiled twin): worst 7.6e-8 rad,
+# 1.9e-7 U(0). Its steps are bounded by stability (|lambda| ~ 25 /s near rest: ~0.1 s), not by the
+# accuracy, so tighter costs little (2e-7: +1 % evaluations). RK3 needs 2.5e-7 for the same margin
+# (+19 % evaluations); radau3 misses the energy balance (1e-4 U(0) at 1e-6). So RK5 at every size
+# (no size uses radau3 by default); a radau3 run asked for by name gets its most faithful setting.
+RADAU_MAX_MANIPULATORS = 0
+DEFAULT_ACCURACY = {"runge_kutta5": 5e-7, "runge_kutta3": 2.5e-7, "radau3": 1e-6}
 FALLBACK_ACCURACY = 1e-6
 # The monitor evaluates U at most this many times per run (evenly in simulated time).
 MONITOR_CHECKS = 500
-# Largest integrator step (s). Near the equilibrium the error estimate would allow longer steps;
-# beyond ~2 s the final formation error of Cases 2-3 degrades (benchmarks/bench_simulate.py).
+# Largest integrator step (s). RK5's steps stay near its stability bound (~0.1 s) on the paper cases,
+# so this cap binds only on slower teams and implicit schemes.
 DEFAULT_MAX_STEP = 2.0
 
 
