@@ -119,20 +119,20 @@ def test_scenario_and_tasks_pickle():
     (["--vary", "k_q=0:1"], "--vary k_q=0:1: unknown field 'k_q' (did you mean 'k_s'?)"),
     (["--vary", "q0_perturbation=0.5:0.1"], "--vary q0_perturbation=0.5:0.1: empty range: hi 0.1 < lo 0.5"),
     (["--vary", "k_s="], "--vary k_s=: empty range"),
-    (["--vary", "k_s=0.1:0.5", "--samples", "0"], "--samples: must be a positive integer, got 0"),
-    (["--vary", "k_s=0.1:0.5", "--samples", "-3"], "--samples: must be a positive integer, got -3"),
-    (["--vary", "k_s=a:b"], "--vary k_s=a:b: 'a' is not a number"),
+    (["--vary", "k_s=0.1:0.5", "--samples", "0"], "--samples: must be at least 1, got 0"),
+    (["--vary", "k_s=0.1:0.5", "--samples", "-3"], "--samples: must be at least 1, got -3"),
+    (["--vary", "k_s=a:b"], "--vary k_s=a:b: k_s: expected a number, got 'a'"),
     (["--vary", "k_s=0.1:0.5:2:3"], "--vary k_s=0.1:0.5:2:3: malformed range"),
     (["--vary", "k_d=0.3,,0.5"], "--vary k_d=0.3,,0.5: malformed list"),
     (["--vary", "k_s"], "--vary k_s: expected FIELD=RANGE"),
-    (["--vary", "team_size=2:8"], "--vary team_size=2:8: team_size must be >= 3, got 2"),
-    (["--vary", "team_size=4.5:8"], "--vary team_size=4.5:8: team_size takes integers"),
+    (["--vary", "team_size=2:8"], "--vary team_size=2:8: team_size: must be >= 3, got 2"),
+    (["--vary", "team_size=4.5:8"], "--vary team_size=4.5:8: team_size: takes integers, got '4.5'"),
     (["--vary", "camera_noise=0:1e-2:log"], "--vary camera_noise=0:1e-2:log: a log range needs lo > 0"),
     (["--vary", "k_s=0.1:0.5", "--vary", "k_s=1"], "--vary: field(s) given more than once: k_s"),
     (["--vary", "camera_delay=0.1,0.2"], "--vary: the sample with camera_delay=0.1 is invalid: camera_delay: "
                                          "needs camera_rate"),
     ([], "--vary: give at least one FIELD=RANGE"),
-    (["--vary", "k_s=0.1:0.5", "--workers", "0"], "--workers: must be a positive integer, got 0"),
+    (["--vary", "k_s=0.1:0.5", "--workers", "0"], "--workers: must be at least 1, got 0"),
 ])
 def test_bad_specs_fail_fast_without_a_cluster(argv, message, tmp_path, capsys, no_cluster):
     code = main(["sweep", "case2", "--out", str(tmp_path / "s.parquet")] + argv)
@@ -319,11 +319,22 @@ def test_sweep_on_a_local_cluster_of_two_workers(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("how", [signal.SIGINT, signal.SIGKILL], ids=["sigint", "sigkill"])
-def test_interrupted_sweep_resumes_without_recomputing(tmp_path, how):
+@pytest.mark.parametrize("how", [signal.SIGINT, signal.SIGKILL], ids=["sigint", "sigkill-overwrite"])
+def test_interrupted_sweep_resumes_without_recomputing(tmp_path, how, finished_sweep):
+    """Ctrl-C in a fresh sweep; kill -9 in an --overwrite run over an older sweep of another spec (whose
+    table stays byte-identical until the new one is exported). Rerunning the same command resumes."""
     out = tmp_path / "resume.csv"
     cmd = FLEXFORM + ["sweep", "case2", "--vary", "q0_perturbation=0:0.3", "--samples", "16", "--duration", "10",
                       "--workers", "2", "--out", str(out), "--quiet", "--json"]
+    old_table = None
+    if how == signal.SIGKILL:
+        import shutil
+
+        shutil.copy(finished_sweep / "a.csv", out)
+        shutil.copy(finished_sweep / "a.csv.sweep.sqlite", sweep.database_path(out))
+        old_table, old_ids = out.read_bytes(), set(sweep.stored_rows(out))
+        assert old_ids == {0}
+        cmd.append("--overwrite")
     env = dict(os.environ, MPLBACKEND="Agg")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                             start_new_session=True)
@@ -346,6 +357,11 @@ def test_interrupted_sweep_resumes_without_recomputing(tmp_path, how):
     assert 3 <= len(kept) < 16
     first_run = {r["run_id"] for r in kept.values()}
     assert len(first_run) == 1
+    if old_table is None:  # Ctrl-C exported the table of the rows kept
+        assert sorted(sweep.read_table(out)["sample_id"]) == sorted(kept)
+    else:  # the old results are replaced as a whole, never mixed with the new ones
+        assert out.read_bytes() == old_table
+        assert "q0_perturbation" in kept[min(kept)] and all("k_s" not in r for r in kept.values())
     done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
     assert done.returncode == 0, done.stderr
     report = json.loads(done.stdout)
@@ -458,14 +474,15 @@ def _assert_refused(code, err, message):
 
 
 @pytest.mark.parametrize("extra, message", [
-    (["--integrator", "bogus"], "--integrator: unknown scheme 'bogus'"),
+    (["--integrator", "bogus"], "--integrator: unknown choice 'bogus'"),
     (["--integrator", "runge_kuta3"], "(did you mean 'runge_kutta3'?)"),
     (["--scheduler", "http://127.0.0.1:8786"], "--scheduler: unsupported scheme 'http'"),
     (["--scheduler", "tcp://127.0.0.1"], "--scheduler: expected tcp://HOST:PORT with a port in 1..65535"),
-    (["--connect-timeout", "0"], "--connect-timeout: must be a number of seconds in (0, 3600]"),
-    (["--connect-timeout", "nan"], "--connect-timeout: must be a number of seconds"),
+    (["--connect-timeout", "0"], "--connect-timeout: must be positive, got 0"),
+    (["--connect-timeout", "nan"], "--connect-timeout: must be finite, got nan"),
     (["--vary", "q0_perturbation=0:1:100000000"], "a list has at most 10000 values"),
-    (["--samples", "2000000"], "--samples: the sweep would have 2000000 samples"),
+    (["--samples", "2000000"], "--samples: must be at most 1000000, got 2000000"),
+    (["--samples", "1000", "--vary", "k_d=1:2:5000"], "--samples: the sweep would have 5000000 samples"),
 ])
 @pytest.mark.parametrize("overwrite", [False, True], ids=["plain", "overwrite"])
 def test_bad_arguments_change_nothing(extra, message, overwrite, tmp_path, finished_sweep, capsys, no_cluster):
@@ -482,14 +499,18 @@ def test_bad_arguments_change_nothing(extra, message, overwrite, tmp_path, finis
 
 
 @pytest.mark.parametrize("where, message", [
-    ("file/a.csv", "is not a directory"),
-    ("missing/a.csv", "does not exist"),
-    ("dir.csv", "is a directory"),
-    ("a.txt", "expected a .parquet or .csv path"),
+    ("file/a.csv", "--out 'FILE/a.csv': 'FILE' is a regular file, not a directory"),
+    ("dir.csv", "is a directory, expected a file"),
+    ("a.txt", "--out: expected a .parquet or .csv file"),
+    ("full.csv", "(a link to '/dev/full'): is not a regular file"),
+    ("b.csv", "--out (its store) 'DIR/b.csv.sweep.sqlite': is a directory, expected a file"),
 ])
 def test_bad_output_locations_are_refused_up_front(where, message, tmp_path, capsys, no_cluster):
     (tmp_path / "file").write_text("a file\n")
     (tmp_path / "dir.csv").mkdir()
+    (tmp_path / "full.csv").symlink_to("/dev/full")
+    (tmp_path / "b.csv.sweep.sqlite").mkdir()
+    message = message.replace("FILE", str(tmp_path / "file")).replace("DIR", str(tmp_path))
     before = sorted(tmp_path.iterdir())
     _assert_refused(main(["sweep"] + A_SPEC + ["--out", str(tmp_path / where)]), capsys.readouterr().err, message)
     assert sorted(tmp_path.iterdir()) == before
@@ -514,15 +535,11 @@ def test_an_unreachable_scheduler_fails_in_bounded_time_and_changes_nothing(over
     _assert_refused(done.returncode, done.stderr, f"--scheduler: cannot reach tcp://127.0.0.1:1 within {wait:g} s")
     assert wait <= elapsed < 30.0
     assert _snapshot(tmp_path) == before
-    if not overwrite:  # a fresh output: no file is left behind
-        done, _ = _flexform(["sweep"] + A_SPEC + ["--out", str(tmp_path / "new" / "b.csv"), "--scheduler",
-                                                  "tcp://127.0.0.1:1", "--connect-timeout", "1"])
-        _assert_refused(done.returncode, done.stderr, "does not exist")  # (its directory is checked first)
-        (tmp_path / "new").mkdir()
-        done, _ = _flexform(["sweep"] + A_SPEC + ["--out", str(tmp_path / "new" / "b.csv"), "--scheduler",
+    if not overwrite:  # a fresh output in directories still to be made: nothing is left behind
+        done, _ = _flexform(["sweep"] + A_SPEC + ["--out", str(tmp_path / "new" / "dir" / "b.csv"), "--scheduler",
                                                   "tcp://127.0.0.1:1", "--connect-timeout", "1"])
         _assert_refused(done.returncode, done.stderr, "cannot reach tcp://127.0.0.1:1")
-        assert list((tmp_path / "new").iterdir()) == []
+        assert _snapshot(tmp_path) == before
 
 
 def test_a_live_sweep_keeps_its_output_against_every_path(tmp_path, finished_sweep, capsys, no_cluster):
@@ -534,9 +551,9 @@ def test_a_live_sweep_keeps_its_output_against_every_path(tmp_path, finished_swe
          "from flexform_drake.scenario.paper import paper_case; "
          "s = sweep.ResultStore(sys.argv[1], sweep.SweepSpec(paper_case(2), ['k_s=0.4:0.6'], samples=2, "
          "duration=1.0)); print('locked', flush=True); sys.stdin.read()", str(out)],
-        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        assert holder.stdout.readline().strip() == "locked"
+        assert holder.stdout.readline().strip() == "locked", holder.communicate(timeout=30)[1]
         before = _snapshot(tmp_path)
         for extra in ([], ["--overwrite"], ["--vary", "k_d=0.5", "--overwrite"], ["--vary", "k_d=0.5"]):
             _assert_refused(main(["sweep"] + A_SPEC + ["--out", str(out)] + extra), capsys.readouterr().err,
@@ -546,3 +563,44 @@ def test_a_live_sweep_keeps_its_output_against_every_path(tmp_path, finished_swe
         holder.stdin.close()
         holder.wait(timeout=30)
     assert no_cluster == []
+
+
+def test_a_failed_export_keeps_the_old_table_and_leaves_no_temporary(tmp_path, finished_sweep, monkeypatch):
+    import errno
+
+    import pandas as pd
+
+    out = _copy_finished(finished_sweep, tmp_path)
+    before = _snapshot(tmp_path)
+
+    def full_disk(self, path, *args, **kwargs):
+        Path(path).write_text("partial")
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(pd.DataFrame, "to_csv", full_disk)
+    spec = sweep.SweepSpec(paper_case(2), ["k_s=0.4:0.6"], samples=2, duration=1.0, source="case2")
+    with sweep.ResultStore(out, spec) as store, pytest.raises(OSError, match="No space left on device; the rows are "
+                                                               "kept in a.csv.sweep.sqlite"):
+        store.write_table()
+    assert _snapshot(tmp_path) == before
+
+
+def test_executors_run_jobs_in_this_process_or_a_pool():
+    import math
+
+    with sweep.open_executor(kind="serial") as pool:
+        assert isinstance(pool, sweep.SerialExecutor)
+        assert pool.submit(math.sqrt, 4.0).result() == 2.0
+        assert isinstance(pool.submit(math.sqrt, -1.0).exception(), ValueError)  # delivered, not raised
+    with sweep.open_executor(kind="process", workers=2) as pool:
+        assert list(pool.map(math.sqrt, [1.0, 4.0, 9.0])) == [1.0, 2.0, 3.0]
+    for address, ok in (("tcp://10.0.0.1:8786", True), ("10.0.0.1:8786", True), ("tls://h:1", True),
+                        ("http://h:1", False), ("tcp://h", False), ("tcp://h:0", False), ("tcp://:80", False)):
+        if ok:
+            assert sweep.check_scheduler_address(address) == address
+        else:
+            with pytest.raises(ValueError, match="^--scheduler: "):
+                sweep.check_scheduler_address(address)
+    with pytest.raises(ValueError, match="kind: unknown choice 'threads'"):
+        with sweep.open_executor(kind="threads"):
+            pass

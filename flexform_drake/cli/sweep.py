@@ -13,6 +13,7 @@ from pathlib import Path
 
 from flexform_drake import sweep
 from flexform_drake.cli import CommandError, disturbance_flags
+from flexform_drake.cli import output as output_checks
 from flexform_drake.cli.common import add_scenario_argument, print_json, resolve_scenario
 from flexform_drake.sweep import executors, store
 
@@ -87,7 +88,18 @@ def _linearize(scenario, args) -> int:
     return 0 if report.locally_asymptotically_stable else 1
 
 
-def _figures(output: Path, *, noise: bool, roa: bool) -> list[str]:
+def _figure_suffixes(args, fields) -> list[str]:
+    """The figures the command writes next to --out: "noise" (--plot with camera_noise), "roa"."""
+    noise = args.plot and "camera_noise" in fields
+    roa = args.roa or (args.plot and "q0_perturbation" in fields)
+    return [suffix for wanted, suffix in ((noise, "noise"), (roa, "roa")) if wanted]
+
+
+def _figure_path(output: Path, suffix: str) -> Path:
+    return output.with_name(f"{output.stem}_{suffix}.png")
+
+
+def _figures(output: Path, suffixes: list[str]) -> list[str]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -96,15 +108,13 @@ def _figures(output: Path, *, noise: bool, roa: bool) -> list[str]:
     from flexform_drake.analysis import stability
 
     table = sweep.read_table(output)
+    plots = {"noise": sweep.plot_noise_scaling, "roa": stability.plot_region_of_attraction}
     written = []
-    for wanted, plot, suffix in ((noise, sweep.plot_noise_scaling, "noise"),
-                                 (roa, stability.plot_region_of_attraction, "roa")):
-        if wanted:
-            ax = plot(table)
-            path = output.with_name(f"{output.stem}_{suffix}.png")
-            ax.figure.savefig(path, dpi=120, bbox_inches="tight")
-            plt.close(ax.figure)
-            written.append(str(path))
+    for suffix in suffixes:
+        ax = plots[suffix](table)
+        path = output_checks.save_figure(ax.figure, _figure_path(output, suffix), dpi=120, bbox_inches="tight")
+        plt.close(ax.figure)
+        written.append(str(path))
     return written
 
 
@@ -118,7 +128,11 @@ def _spec(args, scenario):
     fields = {v.field for v in spec.vary}
     if args.roa and "q0_perturbation" not in fields:
         raise CommandError("--roa: needs --vary q0_perturbation=... (a sweep over initial conditions)")
-    output = store.check_output(args.out or f"sweep_{scenario.name}.parquet")
+    output = output_checks.check_output_file(args.out or f"sweep_{scenario.name}.parquet", what="--out",
+                                             suffixes=store.SUFFIXES)
+    output_checks.check_output_file(store.database_path(output), what="--out (its store)")
+    for suffix in _figure_suffixes(args, fields):
+        output_checks.check_output_file(_figure_path(output, suffix), what="--roa" if suffix == "roa" else "--plot")
     executors.check_workers(args.workers)
     executors.check_scheduler_address(args.scheduler)
     executors.check_connect_timeout(args.connect_timeout)
@@ -147,8 +161,6 @@ def run(args) -> int:
     except KeyboardInterrupt:
         print(f"flexform sweep: interrupted; {kept}; rerun the same command to resume", file=sys.stderr)
         return 130
-    except OSError as exc:  # ConnectionError (the scheduler), or the store / table could not be written
-        raise CommandError(str(exc).splitlines()[0] if str(exc) else type(exc).__name__) from None
     finally:
         signal.signal(signal.SIGTERM, previous)
     for notice in report.notices:
@@ -163,10 +175,7 @@ def run(args) -> int:
     out = report.to_dict()
     out.update(spec_id=spec.fingerprint, converged=int(table["converged"].sum()),
                diverged=int(table["diverged"].sum()), errors=int((table["error"].astype(str) != "").sum()))
-    figures = []
-    if args.plot or args.roa:
-        figures = _figures(output, noise=args.plot and "camera_noise" in fields,
-                           roa=args.roa or (args.plot and "q0_perturbation" in fields))
+    figures = _figures(output, _figure_suffixes(args, fields))
     out["figures"] = figures
     local = None
     if args.roa:  # the local picture at the base scenario's final equilibrium (its own duration)

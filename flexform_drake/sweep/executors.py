@@ -22,13 +22,15 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import contextlib
-import math
 import os
 import threading
 from collections.abc import Iterator
 
+from flexform_drake import checks
+
 DEFAULT_CONNECT_TIMEOUT = 10.0  # s to reach a --scheduler before giving up
-MAX_CONNECT_TIMEOUT = 3600.0
+MAX_CONNECT_TIMEOUT = 3600.0  # s
+MAX_WORKERS = 1024  # processes of a LocalCluster or pool on this machine
 KINDS = ("dask", "process", "serial")
 THREAD_ENVIRONMENT = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 # Background work of a LocalCluster (event-loop ticks, system and memory monitors, work stealing)
@@ -72,20 +74,12 @@ class SerialExecutor(cf.Executor):
 
 def check_workers(workers) -> int | None:
     """``workers`` as a positive int (None: the default), else a one-line ValueError."""
-    if workers is None:
-        return None
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers <= 0:
-        raise ValueError(f"--workers: must be a positive integer, got {workers!r}")
-    return workers
+    return None if workers is None else checks.positive_int("--workers", workers, high=MAX_WORKERS)
 
 
 def check_connect_timeout(seconds) -> float:
     """``seconds`` as a float in (0, MAX_CONNECT_TIMEOUT], else a one-line ValueError."""
-    if (isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not math.isfinite(seconds)
-            or not 0 < seconds <= MAX_CONNECT_TIMEOUT):
-        raise ValueError(f"--connect-timeout: must be a number of seconds in (0, {MAX_CONNECT_TIMEOUT:g}], "
-                         f"got {seconds!r}")
-    return float(seconds)
+    return checks.number("--connect-timeout", seconds, low=0.0, low_open=True, high=MAX_CONNECT_TIMEOUT, unit="s")
 
 
 def check_scheduler_address(address) -> str | None:
@@ -178,8 +172,7 @@ def open_executor(workers: int | None = None, scheduler: str | None = None, *, k
         kind: "dask", "process" or "serial".
         connect_timeout: seconds to reach ``scheduler``.
     """
-    if kind not in KINDS:
-        raise ValueError(f"kind: expected one of {', '.join(KINDS)}, got {kind!r}")
+    checks.choice("kind", kind, KINDS)
     workers = check_workers(workers)
     if scheduler is not None and kind != "dask":
         raise ValueError(f"scheduler: only with kind 'dask', got kind {kind!r}")

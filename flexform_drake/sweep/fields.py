@@ -18,33 +18,37 @@ of that size with the base scenario's share of underactuated arms, method, gains
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import math
 
 import numpy as np
 
+from flexform_drake import checks
 from flexform_drake.scenario import disturbances as dist
 
 MAX_GRID_VALUES = 10_000  # values of one lo:hi:n list (a sweep's total is bounded by SweepSpec too)
+MAX_TEAM_SIZE = 1024  # arms of a team_size sample (building and simulating grows ~2.5x per doubling)
 
 
 @dataclasses.dataclass(frozen=True)
 class FieldInfo:
-    """A field a sweep can vary: values must be >= ``minimum`` (> with ``strict``)."""
+    """A field a sweep can vary: values in [minimum, maximum] (minimum excluded with ``strict``)."""
 
     name: str
     help: str
     integer: bool = False
     minimum: float = 0.0
     strict: bool = False
+    maximum: float | None = None
 
-    def check(self, x) -> str | None:
-        """None if ``x`` is allowed, else what is wrong."""
-        if x < self.minimum or (self.strict and x == self.minimum):
-            bound = "positive" if self.strict and self.minimum == 0 else (
-                f"> {format_value(self.minimum)}" if self.strict else f">= {format_value(self.minimum)}")
-            return f"{self.name} must be {bound}, got {format_value(x)}"
-        return None
+    def check(self, x, text: bool = False):
+        """``x`` (a number, or a string holding one with ``text``) as the field's value, else a
+        one-line ValueError ``<name>: <reason>, got <x>`` (``checks.number``)."""
+        value = checks.number(self.name, x, low=self.minimum, low_open=self.strict, high=self.maximum, text=text)
+        if self.integer:
+            if value != int(value):
+                raise ValueError(f"{self.name}: takes integers, got {checks.show(x)}")
+            return int(value)
+        return value
 
 
 def _disturbance_field(name: str) -> FieldInfo:
@@ -55,11 +59,11 @@ def _disturbance_field(name: str) -> FieldInfo:
 
 FIELDS: dict[str, FieldInfo] = {
     "q0_perturbation": FieldInfo("q0_perturbation", "radius r (rad) of the perturbation q(0) + r d, "
-                                 "d uniform on the unit sphere of R^{2N}"),
-    "k_s": FieldInfo("k_s", "virtual spring stiffness k_S of every edge", strict=True),
-    "k_d": FieldInfo("k_d", "damping gain k_D of every arm", strict=True),
+                                 "d uniform on the unit sphere of R^{2N}", maximum=checks.MAX_ANGLE),
+    "k_s": FieldInfo("k_s", "virtual spring stiffness k_S of every edge", strict=True, maximum=checks.MAX_GAIN),
+    "k_d": FieldInfo("k_d", "damping gain k_D of every arm", strict=True, maximum=checks.MAX_GAIN),
     "team_size": FieldInfo("team_size", "number of arms of a triangulated strip (teams.triangulated_strip)",
-                           integer=True, minimum=3),
+                           integer=True, minimum=3, maximum=MAX_TEAM_SIZE),
     **{name: _disturbance_field(name) for name in dist.BOUNDS},
 }
 
@@ -105,23 +109,12 @@ def _fail(spec: str, message: str) -> ValueError:
 
 
 def _parse_number(spec: str, text: str, info: FieldInfo):
-    text = text.strip()
-    if not text:
+    if not text.strip():
         raise _fail(spec, "empty value")
     try:
-        x = float(text)
-    except ValueError:
-        raise _fail(spec, f"{text!r} is not a number") from None
-    if not math.isfinite(x):
-        raise _fail(spec, f"{text!r} is not finite")
-    if info.integer:
-        if x != int(x):
-            raise _fail(spec, f"{info.name} takes integers, got {text!r}")
-        x = int(x)
-    problem = info.check(x)
-    if problem:
-        raise _fail(spec, problem)
-    return x
+        return info.check(text.strip(), text=True)
+    except ValueError as exc:
+        raise _fail(spec, str(exc)) from None
 
 
 _MALFORMED = "malformed range {!r} (expected lo:hi, lo:hi:log, lo:hi:n or lo:hi:n:log)"
@@ -136,9 +129,8 @@ def parse_variation(spec: str) -> Variation:
     if not sep or not field:
         raise _fail(spec, "expected FIELD=RANGE, e.g. k_s=0.2:0.8 or camera_noise=1e-4,1e-3")
     if field not in FIELDS:
-        close = difflib.get_close_matches(field, list(FIELDS), n=1, cutoff=0.5)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise _fail(spec, f"unknown field {field!r}{hint}; fields: {', '.join(FIELDS)}")
+        raise _fail(spec, f"unknown field {checks.show(field)}{checks.did_you_mean(field, FIELDS)}; "
+                          f"fields: {', '.join(FIELDS)}")
     info = FIELDS[field]
     text = text.strip()
     if not text:

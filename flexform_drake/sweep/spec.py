@@ -17,6 +17,7 @@ import math
 
 import numpy as np
 
+from flexform_drake import checks
 from flexform_drake.scenario import disturbances as dist
 from flexform_drake.scenario.scenario import Scenario
 from flexform_drake.sweep.fields import FIELDS, Variation, format_value, parse_variation
@@ -24,14 +25,7 @@ from flexform_drake.sweep.fields import FIELDS, Variation, format_value, parse_v
 SPEC_VERSION = 1
 DEFAULT_THRESHOLD = 1e-3  # max |e_k| (m^2 distance, m displacement) and max |q̇| (rad/s)
 DEFAULT_SAMPLES = 16
-MAX_TOTAL = 1_000_000  # samples of one sweep (samples per grid point x grid points)
-
-
-def positive_int(name: str, value) -> int:
-    """``value`` as an int if it is a positive integer, else a one-line ValueError naming ``name``."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value <= 0:
-        raise ValueError(f"{name}: must be a positive integer, got {value!r}")
-    return int(value)
+MAX_TOTAL = checks.MAX_COUNT  # samples of one sweep (samples per grid point x grid points)
 
 
 def check_integrator(name):
@@ -40,14 +34,7 @@ def check_integrator(name):
         return None
     from pydrake.systems.analysis import GetIntegrationSchemes
 
-    schemes = list(GetIntegrationSchemes())
-    if not isinstance(name, str) or name not in schemes:
-        import difflib
-
-        close = difflib.get_close_matches(str(name), schemes, n=1, cutoff=0.5)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise ValueError(f"--integrator: unknown scheme {name!r}{hint}; expected one of {', '.join(schemes)}")
-    return name
+    return checks.choice("--integrator", name, list(GetIntegrationSchemes()))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,17 +74,13 @@ class SweepSpec:
         repeated = sorted({f for f in fields if fields.count(f) > 1})
         if repeated:
             raise ValueError(f"--vary: field(s) given more than once: {', '.join(repeated)}")
-        object.__setattr__(self, "vary", vary)
-        object.__setattr__(self, "samples", positive_int("--samples", self.samples))
-        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
-            raise ValueError(f"--seed: must be a non-negative integer, got {self.seed!r}")
-        for name, value in (("--duration", self.duration), ("--threshold", self.threshold),
-                            ("--accuracy", self.accuracy)):
-            if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))
-                                      or not math.isfinite(value) or value <= 0):
-                raise ValueError(f"{name}: must be positive and finite, got {value!r}")
-        if self.accuracy is not None and not self.accuracy < 1:
-            raise ValueError(f"--accuracy: must lie in (0, 1), got {self.accuracy!r}")
+        set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
+        set_("vary", vary)
+        set_("samples", checks.positive_int("--samples", self.samples))
+        set_("seed", checks.seed("--seed", self.seed))
+        set_("duration", None if self.duration is None else checks.duration(self.duration, "--duration"))
+        set_("threshold", checks.positive("--threshold", self.threshold))
+        set_("accuracy", checks.accuracy(self.accuracy, "--accuracy"))
         object.__setattr__(self, "integrator", check_integrator(self.integrator))
         if self.total > MAX_TOTAL:
             raise ValueError(f"--samples: the sweep would have {self.total} samples ({self.samples} per grid point x "

@@ -59,12 +59,12 @@ def check_output(output: str | Path) -> Path:
     if output.is_dir():
         raise ValueError(f"--out: {output} is a directory, expected a .parquet or .csv file")
     parent = output.parent
-    if not parent.exists():
-        raise ValueError(f"--out: directory {parent} does not exist")
+    while not parent.exists() and parent != parent.parent:  # missing directories are created (and removed again
+        parent = parent.parent                                # if the sweep never begins)
     if not parent.is_dir():
-        raise ValueError(f"--out: {parent} is not a directory")
+        raise ValueError(f"--out {str(output)!r}: {str(parent)!r} is not a directory")
     if not os.access(parent, os.W_OK | os.X_OK):
-        raise ValueError(f"--out: directory {parent} is not writable")
+        raise ValueError(f"--out {str(output)!r}: directory {str(parent)!r} is not writable")
     for path in (output, database_path(output)):
         if path.exists() and not path.is_file():
             raise ValueError(f"--out: {path} exists and is not a regular file")
@@ -86,17 +86,21 @@ def _kind(value) -> type:
     return bool if isinstance(value, bool) else str if isinstance(value, str) else float
 
 
-def _row_problem(row, key: int, spec: SweepSpec) -> str | None:
-    """None if ``row`` (parsed JSON) is a row of sample ``key`` of ``spec``, else what is wrong."""
+def _row_columns(spec: SweepSpec) -> dict[str, type]:
+    """The columns every stored row of ``spec`` has, with their kinds (bool, str, float = any number)."""
+    columns = {v.field: float for v in spec.vary} | {k: _kind(v) for k, v in OUTCOME_DEFAULTS.items()}
+    return columns | {"error": str, "seed": float}
+
+
+def _row_problem(row, key: int, total: int, columns: dict[str, type]) -> str | None:
+    """None if ``row`` (parsed JSON) is a row of sample ``key`` with ``columns``, else what is wrong."""
     if not isinstance(row, dict):
         return f"expected a JSON object, got {type(row).__name__}"
     if row.get("sample_id") != key:
         return f"its sample_id {row.get('sample_id')!r} differs from its key {key}"
-    if not 0 <= key < spec.total:
-        return f"sample_id {key} lies outside [0, {spec.total})"
-    expected = {v.field: float for v in spec.vary} | {k: _kind(v) for k, v in OUTCOME_DEFAULTS.items()}
-    expected |= {"error": str, "seed": float}
-    for column, kind in expected.items():
+    if not 0 <= key < total:
+        return f"sample_id {key} lies outside [0, {total})"
+    for column, kind in columns.items():
         if column not in row:
             return f"column {column!r} is missing"
         value = row[column]
@@ -134,8 +138,9 @@ class ResultStore:
         self._fd = None
         self._db = None
         self._begun = False
-        self._lock()
+        self._made_dirs: list[Path] = []  # directories created for the store (removed with an unused store)
         try:
+            self._lock()
             self._open()
         except BaseException:
             self.close()
@@ -151,7 +156,11 @@ class ResultStore:
             st = self.database.stat()
             if (st.st_dev, st.st_ino) in _LOCKED:
                 raise busy
+        missing = [d for d in [self.database.parent, *self.database.parent.parents] if not d.exists()]
         try:
+            for directory in reversed(missing):
+                directory.mkdir()
+                self._made_dirs.append(directory)
             fd = os.open(self.database, os.O_RDWR | os.O_CREAT, 0o644)
         except OSError as exc:
             raise ValueError(f"--out: cannot open {self.database}: {exc.strerror or exc}") from None
@@ -199,13 +208,14 @@ class ResultStore:
                 return  # replaced in begin_run
             raise ValueError(f"--out: {self.output} holds a different sweep (spec differs in: {', '.join(diffs)}); "
                              "rerun with the original settings to resume, or choose another --out, or --overwrite")
+        columns = _row_columns(self.spec)
         for key, text in self._db.execute("SELECT sample_id, row FROM samples ORDER BY sample_id"):
             try:
                 row = json.loads(text)
             except (TypeError, ValueError) as exc:
                 self.malformed.append((key, f"not JSON ({exc})"))
                 continue
-            problem = _row_problem(row, key, self.spec)
+            problem = _row_problem(row, key, self.spec.total, columns)
             if problem:
                 self.malformed.append((key, problem))
             else:
@@ -308,6 +318,10 @@ class ResultStore:
             os.close(self._fd)  # after SQLite's descriptors: closing it drops this process's POSIX locks
             self._fd = None
             _LOCKED.discard(self._inode)
+        if not self._begun:
+            for directory in reversed(self._made_dirs):
+                with contextlib.suppress(OSError):
+                    directory.rmdir()  # only if still empty
 
     def __enter__(self):
         return self
