@@ -147,7 +147,9 @@ def test_case2_formation_view_fits_a_page_with_every_plant_and_controller_labell
 
 @needs_dot
 def test_a_sixteen_arm_team_fits_the_same_page(random_scenario):
-    svg = graphviz.render(graphviz.formation_graphviz(random_scenario(num_nodes=16)), "svg").decode()
+    # The Python systems have the symbolic ones' ports and wiring (tested above) and build 40x faster.
+    text = graphviz.formation_graphviz(random_scenario(num_nodes=16), implementation="python")
+    svg = graphviz.render(text, "svg").decode()
     width, height = _svg_size_px(svg)
     assert width <= 1600 and height <= 1200, (width, height)
     scale = float(re.search(r'transform="scale\(([\d.]+)', svg).group(1))

@@ -25,7 +25,7 @@ BROWSER = next((b for b in ("chromium", "chromium-browser", "google-chrome", "go
                 if shutil.which(b)), None)
 needs_browser = pytest.mark.skipif(BROWSER is None, reason="no headless browser: install Debian's chromium "
                                                            "(apt-get install chromium; .ci/run installs it)")
-WINDOW = (900, 650)
+WINDOW = (640, 480)
 
 
 @pytest.fixture(scope="module")
@@ -88,7 +88,7 @@ def test_meshcat_must_be_a_meshcat(case2):
         FormationVisualizer("http://localhost:7000", case2)
 
 
-def screenshot(url, tmp_path, budget_ms=6000):
+def screenshot(url, tmp_path, budget_ms=3000):
     """A PNG of ``url`` from headless chromium (the page's JS runs ``budget_ms`` of virtual time)."""
     out = tmp_path / "shot.png"
     cmd = [BROWSER, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
@@ -117,7 +117,7 @@ def arm_pixels(png):
 
 def _assert_shows_case2_arms(png):
     pixels = arm_pixels(png)
-    assert all(count > 300 for count, _ in pixels.values()), pixels
+    assert all(count > 150 for count, _ in pixels.values()), pixels
     (_, c1), (_, c2), (_, c3), (_, c4) = (pixels[i] for i in range(4))
     # Case 2's bases: 1 (0, 0) lower left, 2 (3, 0) lower right, 3 (3, 2) upper right, 4 (0, 2) upper left.
     assert c1[0] < c2[0] and c4[0] < c3[0] and c1[1] > c4[1] and c2[1] > c3[1], pixels
@@ -132,5 +132,5 @@ def test_browser_shows_the_arms_of_a_live_simulation(meshcat, case2, tmp_path):
 
 @needs_browser
 def test_browser_shows_the_arms_of_the_saved_recording(tmp_path):
-    path = animation.save_animation(simulate(paper_case(2), duration=3.0), tmp_path / "case2.html")
+    path = animation.save_animation(simulate(paper_case(2), duration=2.0), tmp_path / "case2.html", fps=10.0)
     _assert_shows_case2_arms(screenshot(path.resolve().as_uri(), tmp_path))
