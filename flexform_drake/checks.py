@@ -49,6 +49,8 @@ silently endless):
     MAX_ANGLE      = 1e3 rad     joint angles and the frame angle beta; MAX_RATE = 1e3 rad/s velocities.
     MAX_COUNT      = 10**6       counts (random starts, samples, workers) unless a caller says otherwise.
     MAX_SEED       = 2**32 - 1   random seeds (numpy's SeedSequence entropy words are 32 bits).
+    MAX_MANIPULATORS = 1024      arms in one team (the rigidity test is an SVD of a 2N x |E| matrix;
+                                 the benchmarks go to 256).
 """
 
 from __future__ import annotations
@@ -74,9 +76,10 @@ MAX_ANGLE = 1e3  # rad
 MAX_RATE = 1e3  # rad / s
 MAX_COUNT = 10**6
 MAX_SEED = 2**32 - 1
+MAX_MANIPULATORS = 1024
 
 __all__ = [
-    "MAX_ANGLE", "MAX_COUNT", "MAX_DURATION", "MAX_GAIN", "MAX_INERTIA", "MAX_LENGTH", "MAX_MASS",
+    "MAX_ANGLE", "MAX_COUNT", "MAX_DURATION", "MAX_GAIN", "MAX_INERTIA", "MAX_LENGTH", "MAX_MANIPULATORS", "MAX_MASS",
     "MAX_POSITION", "MAX_RATE", "MAX_SEED", "MAX_STIFFNESS", "MIN_ACCURACY", "MIN_STEP", "CheckTypeError", "accuracy",
     "choice", "did_you_mean", "duration", "integer", "max_step", "non_negative", "non_negative_int", "number",
     "optional_positive", "positive", "positive_array", "positive_int", "seed", "show", "unknown_key", "vector",

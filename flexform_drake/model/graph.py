@@ -15,10 +15,15 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from flexform_drake import checks
+
 
 def _num_nodes(num_nodes) -> int:
     if isinstance(num_nodes, bool) or not isinstance(num_nodes, (int, np.integer)) or num_nodes < 2:
-        raise ValueError(f"graph: number of nodes must be an integer >= 2, got {num_nodes!r}")
+        raise ValueError(f"graph: number of nodes must be an integer >= 2, got {checks.show(num_nodes)}")
+    if num_nodes > checks.MAX_MANIPULATORS:
+        raise ValueError(f"graph: number of nodes must be at most MAX_MANIPULATORS = {checks.MAX_MANIPULATORS}, "
+                         f"got {checks.show(num_nodes)}")
     return int(num_nodes)
 
 

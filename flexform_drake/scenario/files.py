@@ -32,6 +32,7 @@ To add a section (e.g. disturbances), add a reader and a writer and list them in
 from __future__ import annotations
 
 import dataclasses
+import os
 from collections.abc import Callable
 from pathlib import Path
 
@@ -45,8 +46,9 @@ from flexform_drake.model.parameters import Kind, LinkParameters, Manipulator
 from flexform_drake.scenario.disturbances import FIELDS as DISTURBANCE_FIELDS
 from flexform_drake.scenario.disturbances import Disturbances
 from flexform_drake.scenario.paper import paper_case, paper_cases
+from flexform_drake.scenario.reader import Reader
 from flexform_drake.scenario.scenario import Scenario, scenario_differences
-from flexform_drake.scenario.yaml_loader import ScenarioFileError, number_from_text, parse_yaml
+from flexform_drake.scenario.yaml_loader import ScenarioFileError, parse_yaml
 
 __all__ = ["PAPER_METHODS", "SECTIONS", "ScenarioFileError", "dumps_scenario", "load_scenario", "loads_scenario",
            "paper_scenarios", "save_scenario", "scenario_differences", "scenario_from_dict", "scenario_to_dict",
@@ -58,119 +60,22 @@ MANIPULATOR_REQUIRED = ("kind", "base", "q0")
 _DEFAULTS = LinkParameters()
 
 
-# ---------------------------------------------------------------------------------------------
-# Reading: type checks here (with the exact field path); value checks stay in the dataclasses,
-# whose one-line messages are re-prefixed with the file and the field path.
-
-
-class _Reader:
-    def __init__(self, source: str):
-        self.source = source
-
-    def error(self, path: str, message: str) -> ScenarioFileError:
-        return ScenarioFileError(f"{self.source}: {path}: {message}" if path else f"{self.source}: {message}")
-
-    def mapping(self, path: str, value, allowed, required=()) -> dict:
-        if not isinstance(value, dict):
-            raise self.error(path, f"expected a mapping of {', '.join(allowed)}, got {_show(value)}")
-        for key in value:
-            if key not in allowed:
-                raise self.error("", str(checks.unknown_key(_join(path, str(key)[:40]), key, allowed)))
-        for key in required:
-            if key not in value:
-                raise self.error(_join(path, key), "is missing (required)")
-        return value
-
-    def number(self, path: str, value, **bounds) -> float:
-        """A finite number (written as a literal or as arithmetic in pi); ``bounds`` as ``checks.number``."""
-        return self.check(checks.number, path, self.arithmetic(path, value), **bounds)
-
-    def arithmetic(self, path: str, value):
-        """``value`` with a string written as arithmetic in pi replaced by its float (other values unchanged)."""
-        if not isinstance(value, str):
-            return value
-        x = number_from_text(value)
-        if x is None:
-            raise self.error(path, f"expected a number, got {_show(value)}")
-        return x
-
-    def check(self, check: Callable, path: str, value, **kwargs):
-        """``check(path, value, **kwargs)`` from ``flexform_drake.checks``, its error prefixed with the file."""
-        try:
-            return check(path, value, **kwargs)
-        except ValueError as exc:
-            raise self.error("", str(exc)) from None
-
-    def integer(self, path: str, value) -> int:
-        return self.check(checks.integer, path, value)
-
-    def text(self, path: str, value) -> str:
-        if not isinstance(value, str) or not value.strip():
-            raise self.error(path, f"expected a non-empty string, got {_show(value)}")
-        return value
-
-    def sequence(self, path: str, value, what: str) -> list:
-        if not isinstance(value, list):
-            raise self.error(path, f"expected a list of {what}, got {_show(value)}")
-        return value
-
-    def numbers(self, path: str, value, size: int | None = None, what: str = "numbers") -> list[float]:
-        """A list of numbers (exactly ``size`` of them when given)."""
-        items = self.sequence(path, value, f"{size} {what}" if size else what)
-        if size is not None and len(items) != size:
-            raise self.error(path, f"expected {size} {what}, got {len(items)}: {_show(value)}")
-        return [self.number(f"{path}[{k + 1}]", v) for k, v in enumerate(items)]
-
-    def number_or_numbers(self, path: str, value) -> float | list[float]:
-        if isinstance(value, list):
-            if not value:
-                raise self.error(path, "expected a number or a non-empty list of numbers, got []")
-            return self.numbers(path, value)
-        return self.number(path, value)
-
-    def matrix(self, path: str, value, columns: int | None, what: str) -> list[list[float]]:
-        rows = self.sequence(path, value, what)
-        return [self.numbers(f"{path}[{k + 1}]", row, columns) for k, row in enumerate(rows)]
-
-    def checked(self, path: str, build: Callable, renames: dict | None = None):
-        """Calls ``build()``; a ValueError 'field: message' becomes '<file>: <path>.<field>: message'."""
-        try:
-            return build()
-        except ScenarioFileError:
-            raise
-        except ValueError as exc:
-            raise self.error(*_rebase(str(exc), path, renames or {})) from None
-
-
-def _rebase(message: str, path: str, renames: dict) -> tuple[str, str]:
-    field, sep, rest = message.partition(": ")
-    if not sep or " " in field:
-        return path, message
-    if field in renames:
-        return renames[field], rest
-    return _join(path, field), rest
-
-
-def _join(path: str, key: str) -> str:
-    return f"{path}.{key}" if path else key
-
-
-_show = checks.show
+_show = checks.show  # bounded repr for messages
 
 
 # Section readers: reader(r, value, fields) adds Scenario keyword arguments to ``fields``.
 # They run in SECTIONS order, so later sections can use earlier ones (graph needs N).
 
 
-def _read_name(r: _Reader, value, fields: dict) -> None:
+def _read_name(r: Reader, value, fields: dict) -> None:
     fields["name"] = r.text("name", value).strip()
 
 
-def _read_method(r: _Reader, value, fields: dict) -> None:
+def _read_method(r: Reader, value, fields: dict) -> None:
     fields["method"] = r.checked("", lambda: Method.parse(r.text("method", value)))
 
 
-def _read_manipulator(r: _Reader, path: str, value) -> Manipulator:
+def _read_manipulator(r: Reader, path: str, value) -> Manipulator:
     m = r.mapping(path, value, MANIPULATOR_KEYS, MANIPULATOR_REQUIRED)
     kind = r.checked(path, lambda: Kind.parse(r.text(f"{path}.kind", m["kind"])))
     base = r.numbers(f"{path}.base", m["base"], 2, "numbers [x, y]")
@@ -183,14 +88,14 @@ def _read_manipulator(r: _Reader, path: str, value) -> Manipulator:
     return r.checked(path, lambda: Manipulator(kind=kind, base=base, beta=beta, params=params, q0=q0, v0=v0))
 
 
-def _read_manipulators(r: _Reader, value, fields: dict) -> None:
+def _read_manipulators(r: Reader, value, fields: dict) -> None:
     items = r.sequence("manipulators", value, "manipulators")
     if len(items) < 2:
         raise r.error("manipulators", f"a formation needs at least two manipulators, got {len(items) or 'none'}")
     fields["manipulators"] = tuple(_read_manipulator(r, f"manipulators[{k + 1}]", m) for k, m in enumerate(items))
 
 
-def _read_graph(r: _Reader, value, fields: dict) -> None:
+def _read_graph(r: Reader, value, fields: dict) -> None:
     n = len(fields["manipulators"])
     g = r.mapping("graph", value, ("edges", "incidence"))
     if ("edges" in g) == ("incidence" in g):
@@ -218,7 +123,7 @@ def _read_graph(r: _Reader, value, fields: dict) -> None:
     fields["graph"] = r.checked("graph.edges", lambda: FormationGraph(n, edges), {"graph": "graph.edges"})
 
 
-def _read_shape(r: _Reader, value, fields: dict) -> None:
+def _read_shape(r: Reader, value, fields: dict) -> None:
     n, num_edges = len(fields["manipulators"]), fields["graph"].num_edges
     s = r.mapping("shape", value, ("x_star", "edge_lengths"))
     if ("x_star" in s) == ("edge_lengths" in s):
@@ -235,18 +140,18 @@ def _read_shape(r: _Reader, value, fields: dict) -> None:
         fields["edge_lengths"] = lengths
 
 
-def _read_gains(r: _Reader, value, fields: dict) -> None:
+def _read_gains(r: Reader, value, fields: dict) -> None:
     g = r.mapping("gains", value, ("k_s", "k_d"))
     for key in ("k_s", "k_d"):
         if key in g:
             fields[key] = r.number_or_numbers(f"gains.{key}", g[key])
 
 
-def _read_duration(r: _Reader, value, fields: dict) -> None:
+def _read_duration(r: Reader, value, fields: dict) -> None:
     fields["duration"] = r.check(lambda p, v: checks.duration(v, p), "duration", r.arithmetic("duration", value))
 
 
-def _read_accuracy(r: _Reader, value, fields: dict) -> None:
+def _read_accuracy(r: Reader, value, fields: dict) -> None:
     fields["accuracy"] = r.check(lambda p, v: checks.accuracy(v, p), "accuracy", r.arithmetic("accuracy", value))
 
 
@@ -321,7 +226,7 @@ def scenario_from_dict(data, source: str = "<scenario>", default_name: str = "sc
     Raises:
         ScenarioFileError (a ValueError): one line ``<source>: <field path>: <problem>``.
     """
-    r = _Reader(source)
+    r = Reader(source)
     required = tuple(k for k, s in SECTIONS.items() if s.required)
     if data is None:
         raise r.error("", f"is empty; expected a mapping with {', '.join(required)}")
@@ -335,6 +240,8 @@ def scenario_from_dict(data, source: str = "<scenario>", default_name: str = "sc
 
 def loads_scenario(text: str, source: str = "<text>", default_name: str = "scenario") -> Scenario:
     """A Scenario from YAML text (e.g. a notebook cell); errors name ``source``."""
+    if not isinstance(text, str):
+        raise checks.CheckTypeError(f"text: expected YAML text (a str), got {checks.show(text)}")
     return scenario_from_dict(parse_yaml(text, source), source, default_name)
 
 
@@ -344,7 +251,7 @@ def load_scenario(path: str | Path) -> Scenario:
     Raises:
         ScenarioFileError (a ValueError): one line naming the file, the field path and the bad value.
     """
-    path = Path(path)
+    path = _path(path)
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
@@ -356,6 +263,12 @@ def load_scenario(path: str | Path) -> Scenario:
     except OSError as exc:
         raise ScenarioFileError(f"{path}: cannot read ({exc.strerror})") from None
     return loads_scenario(text, str(path), default_name=path.stem)
+
+
+def _path(path) -> Path:
+    if not isinstance(path, (str, os.PathLike)) or not str(path).strip():
+        raise checks.CheckTypeError(f"path: expected a file path, got {checks.show(path)}")
+    return Path(path)
 
 
 def scenario_to_dict(scenario: Scenario) -> dict:
@@ -377,7 +290,9 @@ def dumps_scenario(scenario: Scenario, header: str | None = None) -> str:
 
 def save_scenario(scenario: Scenario, path: str | Path, header: str | None = None) -> Path:
     """Writes ``scenario`` as YAML; ``load_scenario(path)`` gives back an equal Scenario."""
-    path = Path(path)
+    if not isinstance(scenario, Scenario):
+        raise checks.CheckTypeError(f"scenario: expected a Scenario, got {checks.show(scenario)}")
+    path = _path(path)
     path.write_text(dumps_scenario(scenario, header), encoding="utf-8")
     return path
 

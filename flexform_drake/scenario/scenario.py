@@ -80,6 +80,12 @@ class Scenario:
         manipulators = tuple(self.manipulators)
         if not manipulators or not all(isinstance(m, Manipulator) for m in manipulators):
             raise ValueError("manipulators: expected a non-empty list of Manipulator")
+        if len(manipulators) > checks.MAX_MANIPULATORS:
+            raise ValueError(f"manipulators: at most MAX_MANIPULATORS = {checks.MAX_MANIPULATORS}, "
+                             f"got {len(manipulators)}")
+        if not isinstance(self.name, str) or not self.name.strip() or len(self.name) > 200:
+            raise checks.CheckTypeError(f"name: expected a non-empty string (at most 200 characters), "
+                                        f"got {checks.show(self.name)}")
         object.__setattr__(self, "manipulators", manipulators)
         if not isinstance(self.graph, FormationGraph):
             raise ValueError(f"graph: expected FormationGraph, got {type(self.graph).__name__}")
@@ -151,6 +157,11 @@ class Scenario:
         return np.concatenate([m.initial_state for m in self.manipulators])
 
     def replace(self, **changes) -> "Scenario":
+        """A copy with ``changes`` (Scenario fields) applied and validated again."""
+        fields = [f.name for f in dataclasses.fields(self)]
+        for key in changes:
+            if key not in fields:
+                raise checks.CheckTypeError(str(checks.unknown_key("Scenario.replace", key, fields)))
         return dataclasses.replace(self, **changes)
 
 

@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 
+from flexform_drake import checks
 from flexform_drake.model.formation import Method
 from flexform_drake.model.graph import FormationGraph
 from flexform_drake.model.parameters import Kind, LinkParameters, Manipulator
@@ -80,6 +81,7 @@ def triangulated_strip(n: int, *, kinds=None, num_underactuated: int = 0, method
         perturbation: q(0) is the steady configuration at x* plus uniform noise of this size (rad).
         seed: random seed for the bases' directions and q(0).
     """
+    n = checks.integer("n", n, high=checks.MAX_MANIPULATORS)
     if n < 3:
         raise ValueError(f"n: a triangulated strip needs at least 3 manipulators, got {n}")
     if kinds is None:
