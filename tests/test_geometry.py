@@ -1,5 +1,7 @@
 """The one convention every picture shares: the desired-shape fit (SO(2), no reflection), arms, W_i outlines."""
 
+import dataclasses
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -84,7 +86,7 @@ def test_mirrored_final_formation_gives_one_desired_shape_in_every_figure(short_
     a fit that allowed reflections would put it exactly on them. Every figure draws the SO(2) fit."""
     final = short_run.x_end[-1]
     mirrored = final * [-1.0, 1.0]
-    run = short_run.__class__(**{**short_run.__dict__, "scenario": short_run.scenario.replace(x_star=mirrored)})
+    run = dataclasses.replace(short_run, scenario=short_run.scenario.replace(x_star=mirrored))
     shape = geometry.desired_shape(run.scenario, final)
     np.testing.assert_allclose(_orientation(shape), _orientation(mirrored), atol=1e-9)
     assert np.max(np.linalg.norm(shape - final, axis=1)) > 0.05  # not the reflection onto the final positions

@@ -111,6 +111,9 @@ class FormationVisualizer(LeafSystem):
     Ports:
         manipulator_<i>_state (input, 4 = [q (rad), q̇ (rad/s)]) for i = 1..N.
 
+    The visualizer owns the Meshcat path ``/formation``: constructing one replaces what is there
+    (one visualizer per Meshcat).
+
     Args:
         meshcat: the Meshcat to draw in (``pydrake.geometry.StartMeshcat()`` in a notebook).
         scenario: the Scenario drawn (bases, links, graph, x*, method).
