@@ -1,6 +1,8 @@
 """Issue 6: sweep throughput on Dask, 2 workers against 1 (target: >= 1.7x on a 2-core machine).
 
 Run:  .venv/bin/python benchmarks/bench_sweep.py [--samples 64] [--duration 30] [--repeats 2] [--out benchmarks/results]
+      .venv/bin/python benchmarks/bench_sweep.py --store 300 --journal-from f4cb77d --repeats 3   (store cost per row)
+      .venv/bin/python benchmarks/bench_sweep.py --executor 2000 --repeats 3   (executor vs client.map per task)
 
 The sweep is 64 samples of paper Case 2 (30 s simulated each, q(0) perturbed by a radius drawn in
 [0, 0.1] rad so that every sample is a distinct run of similar cost), through the same code path
@@ -108,8 +110,94 @@ def measure(spec: sweep.SweepSpec, workers: int, directory: Path, tag: str) -> d
             "converged": int(table["converged"].sum())}
 
 
+def _row(k: int) -> dict:
+    return {"sample_id": k, "q0_perturbation": 0.05, **sweep.OUTCOME_DEFAULTS, "error": "", "seed": 7,
+            "wall_seconds": 0.3, "worker": "host:1", "spec_id": "x", "run_id": "r", "finished_at": 0.0}
+
+
+def _journal_module(rev: str):
+    """The sweep runner of git revision ``rev`` (the JSONL journal's ResultStore), loaded from git."""
+    import importlib.util
+    import subprocess
+
+    text = subprocess.run(["git", "show", f"{rev}:flexform_drake/sweep/runner.py"], capture_output=True, text=True,
+                          check=True, cwd=Path(__file__).resolve().parent).stdout
+    path = Path(tempfile.mkdtemp()) / "journal_runner.py"
+    path.write_text(text)
+    spec = importlib.util.spec_from_file_location("journal_runner", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["journal_runner"] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def store_cost(rows: int, repeats: int, journal_rev: str | None) -> None:
+    """ms per stored row (committed + synced), reopening + reading back, exporting the table: the
+    SQLite store against (with ``journal_rev``) the JSONL journal of that revision, interleaved."""
+    kinds = {"sqlite": sweep}
+    if journal_rev:
+        kinds["journal"] = _journal_module(journal_rev)
+    for r in range(repeats):
+        for name, module in kinds.items():
+            spec = module.SweepSpec(paper_case(2), ["q0_perturbation=0:0.1"], samples=rows)
+            with tempfile.TemporaryDirectory() as tmp:
+                out = Path(tmp) / "s.parquet"
+                store = module.ResultStore(out, spec)
+                if name == "journal":
+                    store._last_table = float("inf")  # its periodic table rewrite off: the row cost alone
+                start = time.perf_counter()
+                for k in range(rows):
+                    store.add(_row(k))
+                add = (time.perf_counter() - start) / rows
+                store.close()
+                start = time.perf_counter()
+                store = module.ResultStore(out, spec)
+                assert len(store.rows) == rows
+                read = time.perf_counter() - start
+                start = time.perf_counter()
+                store.write_table()
+                export = time.perf_counter() - start
+                store.close()
+            print(f"repeat {r + 1}, {name}: {1e3 * add:.2f} ms per row, reopen + read {1e3 * read:.1f} ms, "
+                  f"export {1e3 * export:.1f} ms ({rows} rows)", flush=True)
+
+
+def _inc(x):
+    return x + 1
+
+
+def executor_overhead(tasks: int, repeats: int) -> None:
+    """ms per trivial task on a 1-worker LocalCluster: client.map + as_completed against the
+    concurrent.futures executor the sweep uses (client.get_executor), interleaved."""
+    import concurrent.futures as cf
+
+    from distributed import as_completed
+
+    with sweep.dask_client(1) as client:
+        client.submit(_inc, 0).result()
+        for r in range(repeats):
+            start = time.perf_counter()
+            for f in as_completed(client.map(_inc, range(tasks), pure=False), loop=client.loop):
+                f.result()
+                f.release()
+            dask_map = (time.perf_counter() - start) / tasks
+            pool = client.get_executor(pure=False)
+            start = time.perf_counter()
+            for f in cf.as_completed([pool.submit(_inc, i) for i in range(tasks)]):
+                f.result()
+            executor = (time.perf_counter() - start) / tasks
+            print(f"repeat {r + 1}: client.map {1e3 * dask_map:.2f} ms per task, get_executor {1e3 * executor:.2f} "
+                  f"ms per task ({tasks} tasks)", flush=True)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--store", type=int, default=None, metavar="ROWS",
+                        help="only measure the store's cost per row (SQLite; with --journal-from REV also the "
+                             "JSONL journal of that git revision, e.g. f4cb77d)")
+    parser.add_argument("--journal-from", default=None, metavar="REV")
+    parser.add_argument("--executor", type=int, default=None, metavar="TASKS",
+                        help="only measure the Dask executor's cost per task against client.map")
     parser.add_argument("--samples", type=int, default=64)
     parser.add_argument("--duration", type=float, default=30.0)
     parser.add_argument("--repeats", type=int, default=2)
@@ -117,6 +205,12 @@ def main(argv=None) -> int:
     parser.add_argument("--no-plain", dest="plain", action="store_false",
                         help="skip the plain multiprocessing ceiling measurement")
     args = parser.parse_args(argv)
+    if args.store is not None:
+        store_cost(args.store, args.repeats, args.journal_from)
+        return 0
+    if args.executor is not None:
+        executor_overhead(args.executor, args.repeats)
+        return 0
     spec = sweep.SweepSpec(paper_case(2), ["q0_perturbation=0:0.1"], samples=args.samples, seed=2024,
                            duration=args.duration)
     runs = {1: [], 2: []}
