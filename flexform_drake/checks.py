@@ -127,18 +127,25 @@ def _bound_text(bound: float, unit: str) -> str:
 # Numbers.
 
 
+def _parse_text(name: str, value: str) -> int | float:
+    """A command-line number: an integer literal as an int (so that a 400-digit one meets the bounds, not
+    the float range), anything else through ``float``."""
+    stripped = value.strip()
+    if len(stripped) > 4000:
+        raise ValueError(f"{name}: expected a number, got a {len(stripped)}-character string")
+    try:
+        return int(stripped) if stripped.lstrip("+-").isdigit() else float(stripped)
+    except ValueError:
+        raise ValueError(f"{name}: expected a number, got {show(value)}") from None
+
+
 def _to_float(name: str, value, text: bool) -> float:
     if isinstance(value, bool) or value is None:
         raise CheckTypeError(f"{name}: expected a number, got {show(value)}")
     if isinstance(value, str):
         if not text:
             raise CheckTypeError(f"{name}: expected a number, got {show(value)}")
-        if len(value) > 100:
-            raise ValueError(f"{name}: expected a number, got a {len(value)}-character string")
-        try:
-            return float(value)
-        except ValueError:
-            raise ValueError(f"{name}: expected a number, got {show(value)}") from None
+        value = _parse_text(name, value)
     if not isinstance(value, (numbers.Real, np.ndarray)) or (isinstance(value, np.ndarray) and value.ndim):
         raise CheckTypeError(f"{name}: expected a number, got {show(value)}")
     try:
@@ -162,8 +169,9 @@ def number(name: str, value, *, low: float | None = None, high: float | None = N
         CheckTypeError: not a real number (bool, None, a list, a string unless ``text``).
         ValueError: NaN, infinite, too large for a float, or outside the bounds.
     """
+    if text and isinstance(value, str):
+        value = _parse_text(name, value)  # messages show a command-line value as the number it holds
     x = _to_float(name, value, text)
-    value = x if isinstance(value, str) else value  # messages show a parsed command-line value as its number
     if math.isnan(x) or (math.isinf(x) and not isinstance(value, numbers.Integral)):
         raise ValueError(f"{name}: must be finite, got {show(value)}")
     if low is not None and (x < low or (low_open and x == low)):
@@ -278,8 +286,9 @@ def positive_array(name: str, value, size: int, *, high: float | None = None, un
 
 def duration(value, name: str = "duration", *, text: bool = False) -> float:
     """Simulated time in (0, MAX_DURATION] s."""
+    if text and isinstance(value, str):
+        value = _parse_text(name, value)  # messages show a command-line value as the number it holds
     x = _to_float(name, value, text)
-    value = x if isinstance(value, str) else value  # messages show a parsed command-line value as its number
     if not (x > 0 and (math.isfinite(x) or isinstance(value, numbers.Integral))):
         raise ValueError(f"{name}: must be positive and finite (seconds), got {show(value)}")
     if x > MAX_DURATION:
@@ -291,8 +300,9 @@ def accuracy(value, name: str = "accuracy", *, text: bool = False) -> float | No
     """Integrator target accuracy in [MIN_ACCURACY, 1); None (the integrator's default) passes through."""
     if value is None:
         return None
+    if text and isinstance(value, str):
+        value = _parse_text(name, value)  # messages show a command-line value as the number it holds
     x = _to_float(name, value, text)
-    value = x if isinstance(value, str) else value  # messages show a parsed command-line value as its number
     if not (math.isfinite(x) and 0 < x < 1):
         raise ValueError(f"{name}: must lie in (0, 1), got {show(value)}")
     if x < MIN_ACCURACY:
@@ -304,8 +314,9 @@ def max_step(value, name: str = "max_step", *, text: bool = False) -> float | No
     """The integrator's largest step in [MIN_STEP, MAX_DURATION] s; None (no cap) passes through."""
     if value is None:
         return None
+    if text and isinstance(value, str):
+        value = _parse_text(name, value)  # messages show a command-line value as the number it holds
     x = _to_float(name, value, text)
-    value = x if isinstance(value, str) else value  # messages show a parsed command-line value as its number
     if not (math.isfinite(x) and x > 0):
         raise ValueError(f"{name}: must be positive and finite (seconds), got {show(value)}")
     if x < MIN_STEP:

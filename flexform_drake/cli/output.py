@@ -57,6 +57,17 @@ def os_error_message(exc: OSError, path: str | os.PathLike | None = None) -> str
     return f"{where}: {reason}" if where is not None else reason
 
 
+def _shown(path) -> str:
+    text = repr(str(path))
+    return text if len(text) <= 80 else text[:38] + "..." + text[-38:]
+
+
+def _check_name(raw: Path, what: str, shown: str) -> None:
+    for part in raw.parts:
+        if len(os.fsencode(part)) > 255:
+            raise OutputError(f"{what} {shown}: a file or directory name longer than 255 bytes")
+
+
 def _nearest_existing(path: Path) -> Path:
     p = path
     while not os.path.lexists(p):
@@ -101,20 +112,21 @@ def check_output_file(path: str | os.PathLike, *, what: str = "--out", overwrite
     Raises:
         OutputError (a ValueError): one line, e.g. ``--out a/b.png: 'a' is a regular file, not a directory``.
     """
+    if not isinstance(path, (str, os.PathLike)) or not str(path).strip():
+        raise OutputError(f"{what}: expected a file name, got {_shown(path)}")
     raw = Path(path)
-    shown = repr(str(raw))
-    if not str(path).strip():
-        raise OutputError(f"{what}: expected a file name, got {shown}")
+    shown = _shown(raw)
+    _check_name(raw, what, shown)
     if suffixes is not None:
         allowed = tuple(s.lower() for s in suffixes)
         if raw.suffix.lower() not in allowed:
             raise OutputError(f"{what}: expected a {' or '.join(allowed)} file, got {shown}")
-    target = Path(os.path.realpath(raw)) if raw.is_symlink() else raw
-    if os.path.lexists(target):
-        try:
-            mode = os.stat(target).st_mode
-        except OSError as exc:
-            raise OutputError(f"{what} {shown}: {os_error_message(exc)}") from None
+    try:
+        target = Path(os.path.realpath(raw)) if raw.is_symlink() else raw
+        mode = os.stat(target).st_mode if os.path.lexists(target) else None
+    except OSError as exc:  # a dangling or looping symlink, a path component that is a file, ...
+        raise OutputError(f"{what} {shown}: {exc.strerror or exc}") from None
+    if mode is not None:
         if stat.S_ISDIR(mode):
             raise OutputError(f"{what} {shown}: is a directory, expected a file")
         if not stat.S_ISREG(mode):
@@ -132,10 +144,11 @@ def check_output_dir(path: str | os.PathLike, *, what: str = "--out") -> Path:
     Raises:
         OutputError (a ValueError): one line, e.g. ``--out 'x/figs': 'x' is a regular file, not a directory``.
     """
+    if not isinstance(path, (str, os.PathLike)) or not str(path).strip():
+        raise OutputError(f"{what}: expected a directory name, got {_shown(path)}")
     raw = Path(path)
-    shown = repr(str(raw))
-    if not str(path).strip():
-        raise OutputError(f"{what}: expected a directory name, got {shown}")
+    shown = _shown(raw)
+    _check_name(raw, what, shown)
     if os.path.lexists(raw):
         if not raw.is_dir():
             raise OutputError(f"{what} {shown}: exists and is not a directory")
