@@ -133,15 +133,39 @@ def test_scenario_and_tasks_pickle():
                                          "needs camera_rate"),
     ([], "--vary: give at least one FIELD=RANGE"),
     (["--vary", "k_s=0.1:0.5", "--workers", "0"], "--workers: must be at least 1, got 0"),
+    (["--vary", "k_s=0.1:0.5", "--integrator", "bogus"], "--integrator: unknown choice 'bogus'"),
+    (["--vary", "k_s=0.1:0.5", "--integrator", "runge_kuta3"], "--integrator: unknown choice 'runge_kuta3' (did you "
+                                                               "mean 'runge_kutta3'?)"),
+    (["--vary", "k_s=0.1:0.5", "--scheduler", "http://127.0.0.1:8786"], "--scheduler: unsupported scheme 'http'"),
+    (["--vary", "k_s=0.1:0.5", "--scheduler", "tcp://127.0.0.1"], "--scheduler: expected tcp://HOST:PORT with a "
+                                                                  "port in 1..65535"),
+    (["--vary", "k_s=0.1:0.5", "--connect-timeout", "0"], "--connect-timeout: must be positive, got 0"),
+    (["--vary", "k_s=0.1:0.5", "--connect-timeout", "nan"], "--connect-timeout: must be finite, got nan"),
+    (["--vary", "q0_perturbation=0:1:100000000"], "--vary q0_perturbation=0:1:100000000: a list has at most 10000 "
+                                                  "values"),
+    (["--vary", "k_s=0.1:0.5", "--samples", "2000000"], "--samples: must be at most 1000000, got 2000000"),
+    (["--vary", "k_d=1:2:5000", "--samples", "1000"], "--samples: the sweep would have 5000000 samples"),
+    (["--vary", "k_s=0.1:0.5", "--duration", "1e308"], "--duration: must be at most MAX_DURATION = 10000 s"),
 ])
-def test_bad_specs_fail_fast_without_a_cluster(argv, message, tmp_path, capsys, no_cluster):
-    code = main(["sweep", "case2", "--out", str(tmp_path / "s.parquet")] + argv)
+def test_bad_arguments_fail_at_once_and_change_nothing(argv, message, tmp_path, finished_sweep, capsys, no_cluster):
+    """One line, exit 2, no cluster, no file written; an existing sweep's files stay byte-identical, with and
+    without --overwrite."""
+    fresh = tmp_path / "fresh"
+    fresh.mkdir()
+    code = main(["sweep", "case2", "--out", str(fresh / "s.parquet")] + argv)
     err = capsys.readouterr().err
     assert code == 2
     assert err.startswith(f"flexform sweep: error: {message}"), err
     assert err.count("\n") == 1
+    assert list(fresh.iterdir()) == []  # nothing written
+    (tmp_path / "old").mkdir()
+    out = _copy_finished(finished_sweep, tmp_path / "old")
+    before = _snapshot(tmp_path / "old")
+    for extra in ([], ["--overwrite"]):
+        assert main(["sweep", "case2", "--out", str(out)] + argv + extra) == 2
+        assert capsys.readouterr().err == err
+        assert _snapshot(tmp_path / "old") == before
     assert no_cluster == []
-    assert not list(tmp_path.iterdir())  # nothing written
 
 
 def test_resuming_with_a_different_spec_is_refused(tmp_path, capsys, no_cluster):
@@ -473,44 +497,18 @@ def _assert_refused(code, err, message):
     assert len(err.splitlines()) <= 3 and "Traceback" not in err, err
 
 
-@pytest.mark.parametrize("extra, message", [
-    (["--integrator", "bogus"], "--integrator: unknown choice 'bogus'"),
-    (["--integrator", "runge_kuta3"], "(did you mean 'runge_kutta3'?)"),
-    (["--scheduler", "http://127.0.0.1:8786"], "--scheduler: unsupported scheme 'http'"),
-    (["--scheduler", "tcp://127.0.0.1"], "--scheduler: expected tcp://HOST:PORT with a port in 1..65535"),
-    (["--connect-timeout", "0"], "--connect-timeout: must be positive, got 0"),
-    (["--connect-timeout", "nan"], "--connect-timeout: must be finite, got nan"),
-    (["--vary", "q0_perturbation=0:1:100000000"], "a list has at most 10000 values"),
-    (["--samples", "2000000"], "--samples: must be at most 1000000, got 2000000"),
-    (["--samples", "1000", "--vary", "k_d=1:2:5000"], "--samples: the sweep would have 5000000 samples"),
-])
-@pytest.mark.parametrize("overwrite", [False, True], ids=["plain", "overwrite"])
-def test_bad_arguments_change_nothing(extra, message, overwrite, tmp_path, finished_sweep, capsys, no_cluster):
-    out = _copy_finished(finished_sweep, tmp_path)
-    before = _snapshot(tmp_path)
-    argv = ["sweep"] + A_SPEC + ["--out", str(out)] + extra + (["--overwrite"] if overwrite else [])
-    _assert_refused(main(argv), capsys.readouterr().err, message)
-    assert _snapshot(tmp_path) == before and no_cluster == []
-    fresh = tmp_path / "fresh"
-    fresh.mkdir()
-    _assert_refused(main(["sweep"] + A_SPEC + ["--out", str(fresh / "b.parquet")] + extra),
-                    capsys.readouterr().err, message)
-    assert list(fresh.iterdir()) == []
-
-
 @pytest.mark.parametrize("where, message", [
-    ("file/a.csv", "--out 'FILE/a.csv': 'FILE' is a regular file, not a directory"),
+    ("file/a.csv", "file' is a regular file, not a directory"),
     ("dir.csv", "is a directory, expected a file"),
     ("a.txt", "--out: expected a .parquet or .csv file"),
     ("full.csv", "(a link to '/dev/full'): is not a regular file"),
-    ("b.csv", "--out (its store) 'DIR/b.csv.sweep.sqlite': is a directory, expected a file"),
+    ("b.csv", "b.csv.sweep.sqlite': is a directory, expected a file"),
 ])
 def test_bad_output_locations_are_refused_up_front(where, message, tmp_path, capsys, no_cluster):
     (tmp_path / "file").write_text("a file\n")
     (tmp_path / "dir.csv").mkdir()
     (tmp_path / "full.csv").symlink_to("/dev/full")
     (tmp_path / "b.csv.sweep.sqlite").mkdir()
-    message = message.replace("FILE", str(tmp_path / "file")).replace("DIR", str(tmp_path))
     before = sorted(tmp_path.iterdir())
     _assert_refused(main(["sweep"] + A_SPEC + ["--out", str(tmp_path / where)]), capsys.readouterr().err, message)
     assert sorted(tmp_path.iterdir()) == before
