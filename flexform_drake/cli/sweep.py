@@ -119,7 +119,7 @@ def _figures(output: Path, suffixes: list[str]) -> list[str]:
 
 
 def _spec(args, scenario):
-    """The SweepSpec and output of the command line, every argument checked (no cluster work)."""
+    """The SweepSpec and output of the command line, the output locations checked (no cluster work)."""
     if not args.vary:
         raise CommandError("--vary: give at least one FIELD=RANGE (e.g. --vary q0_perturbation=0:0.5)")
     spec = sweep.SweepSpec(scenario, args.vary, samples=args.samples, seed=args.seed, duration=args.duration,
@@ -133,11 +133,7 @@ def _spec(args, scenario):
     output_checks.check_output_file(store.database_path(output), what="--out (its store)")
     for suffix in _figure_suffixes(args, fields):
         output_checks.check_output_file(_figure_path(output, suffix), what="--roa" if suffix == "roa" else "--plot")
-    executors.check_workers(args.workers)
-    executors.check_scheduler_address(args.scheduler)
-    executors.check_connect_timeout(args.connect_timeout)
-    spec.validate()
-    return spec, output
+    return spec, output  # run_sweep checks the rest (workers, scheduler, timeout, sample scenarios) before any work
 
 
 def run(args) -> int:

@@ -40,8 +40,8 @@ from flexform_drake.sweep.spec import SPEC_VERSION, SweepSpec
 SUFFIXES = (".parquet", ".csv")
 BOOKKEEPING = ["error", "seed", "wall_seconds", "worker", "spec_id", "run_id", "finished_at"]
 _LOCKED: set[tuple[int, int]] = set()  # (device, inode) of the databases locked by this process
-_SCHEMA = ("CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);"
-           "CREATE TABLE IF NOT EXISTS samples (sample_id INTEGER PRIMARY KEY, row TEXT NOT NULL);")
+_SCHEMA = ("CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)",
+           "CREATE TABLE samples (sample_id INTEGER PRIMARY KEY, row TEXT NOT NULL)")
 
 
 def database_path(output: str | Path) -> Path:
@@ -245,7 +245,7 @@ class ResultStore:
         try:
             db.execute("DROP TABLE IF EXISTS samples")
             db.execute("DROP TABLE IF EXISTS meta")
-            for statement in _SCHEMA.split(";")[:2]:
+            for statement in _SCHEMA:
                 db.execute(statement)
             db.executemany("INSERT INTO meta (key, value) VALUES (?, ?)", header.items())
             db.execute("COMMIT")
