@@ -1,6 +1,6 @@
 """Benchmark: certifying S_W (``analysis.certify``) for the paper's Cases 2-4 and random 4-6 arm teams.
 
-Each row runs ``certify.certify`` once with a wall-time budget and reports the status, the number
+Each row runs ``certify.certify`` once with a CPU-time budget and reports the status, the number
 of certified joint-angle solutions and shapes, the boxes processed (explored / excluded / regular
 / unresolved), the share of the torus left unresolved, and wall and process-CPU seconds (the CPU
 column is less sensitive to a shared machine). Rows:
@@ -74,12 +74,12 @@ def markdown(rows: list[dict]) -> str:
         f"{r['unresolved']} ({r['unresolved_fraction']:.2g}) | {r['wall_s']:.1f} | {r['cpu_s']:.1f} |\n"
         for r in rows)
     return ("# Certified S_W (`benchmarks/bench_certify.py`)\n\nkinds: F fully actuated, a AP, p PA. "
-            "Budget per row in wall seconds; a row that hits it answers `unresolved`.\n\n" + head + body)
+            "Budget per row in CPU seconds; a row that hits it answers `unresolved`.\n\n" + head + body)
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--budget", type=float, default=120.0, help="wall-time budget per row (s)")
+    parser.add_argument("--budget", type=float, default=120.0, help="CPU-time budget per row (s)")
     parser.add_argument("--case2-budget", type=float, default=1800.0, help="budget of the Case 2 row (s)")
     parser.add_argument("--seeds", type=int, default=2, help="seeds per random team size")
     parser.add_argument("--sizes", type=int, nargs="*", default=[4, 5, 6], help="strip team sizes")

@@ -113,7 +113,7 @@ def test_case3_exactly_four_joint_solutions_two_shapes_matching_the_multistart()
 
 def test_case2_certified_slice_points_and_curve_status_within_a_ci_budget():
     sc = paper_case(2)
-    cert = certify.certify(sc, budget_seconds=30)
+    cert = certify.certify(sc, budget_seconds=12)  # CPU s; the full curve certificate is in the benchmark
     assert cert.status in ("curve", "unresolved")
     assert cert.slice_fixed == {0: -0.7}
     assert cert.slice_complete and len(cert.slice_points) == 4  # exactly 4 points on the slice q_11 = -0.7
@@ -124,6 +124,11 @@ def test_case2_certified_slice_points_and_curve_status_within_a_ci_budget():
     if cert.status == "unresolved":
         assert cert.unresolved and 0 < cert.unresolved_fraction <= 1
         assert "not certified" in cert.summary()
+    assert certify.certified_empty(sc, budget_seconds=30) is False  # stops at the first slice point
+
+
+def test_certified_empty_is_none_when_nothing_is_shown():
+    assert certify.certified_empty(_tangent_team(), budget_seconds=30) is None
 
 
 def test_a_singular_root_is_unresolved_not_counted():

@@ -36,7 +36,7 @@ TIGHTEN_STEPS = 30
 
 @dataclasses.dataclass
 class Budget:
-    """Stop after ``seconds`` of wall time or ``max_boxes`` processed boxes."""
+    """Stop after ``seconds`` of process CPU time (``time.process_time``) or ``max_boxes`` processed boxes."""
 
     seconds: float
     max_boxes: int
@@ -209,13 +209,17 @@ def _krawczyk_step(system, lo, hi, ilo, ihi, lin, out):
     return False, None
 
 
-def search(system: System, lo, hi, budget: Budget, *, min_width: float, mode: str) -> SearchResult:
-    """Branch and bound over [lo, hi]; ``mode`` is "roots" (m >= k) or "rank" (m < k)."""
-    t0 = time.perf_counter()
+def search(system: System, lo, hi, budget: Budget, *, min_width: float, mode: str,
+           stop_at_root: bool = False) -> SearchResult:
+    """Branch and bound over [lo, hi]; ``mode`` is "roots" (m >= k) or "rank" (m < k).
+
+    ``stop_at_root``: return as soon as one root box is certified (the boxes not yet searched are
+    returned as unresolved, reason "not searched")."""
+    t0 = time.process_time()
     out = SearchResult(roots=[], unresolved=[])
     stack = [(np.asarray(lo, dtype=float), np.asarray(hi, dtype=float))]
     while stack:
-        if out.explored >= budget.max_boxes or time.perf_counter() - t0 > budget.seconds:
+        if out.explored >= budget.max_boxes or time.process_time() - t0 > budget.seconds:
             out.exhausted = True
             out.unresolved.extend((a, b, "budget") for a, b in stack)
             break
@@ -238,6 +242,9 @@ def search(system: System, lo, hi, budget: Budget, *, min_width: float, mode: st
                     continue
             else:
                 decided, contracted = _krawczyk_step(system, lo, hi, ilo, ihi, lin, out)
+                if decided and stop_at_root and out.roots:
+                    out.unresolved.extend((a, b, "not searched") for a, b in stack)
+                    break
                 if decided:
                     continue
                 if contracted is not None:
@@ -253,7 +260,7 @@ def search(system: System, lo, hi, budget: Budget, *, min_width: float, mode: st
         left_hi[j], right_lo[j] = mid, mid
         stack.append((right_lo, hi))
         stack.append((lo, left_hi))
-    out.seconds = time.perf_counter() - t0
+    out.seconds = time.process_time() - t0
     return out
 
 

@@ -133,6 +133,7 @@ class Certificate:
     seconds: float
     budget_seconds: float
     notes: tuple
+    wall_seconds: float = math.nan
 
     @property
     def num_joint_solutions(self) -> int:
@@ -166,7 +167,8 @@ class Certificate:
             "boxes_regular": self.boxes_regular, "boxes_unresolved": len(self.unresolved),
             "unresolved_reasons": reasons, "unresolved_fraction": self.unresolved_fraction,
             "unresolved_boxes": [np.column_stack(b).tolist() for b, _ in self.unresolved[:MAX_LISTED_BOXES]],
-            "seconds": self.seconds, "budget_seconds": self.budget_seconds, "notes": list(self.notes),
+            "seconds": self.seconds, "wall_seconds": self.wall_seconds, "budget_seconds": self.budget_seconds,
+            "notes": list(self.notes),
         }
 
     def summary(self) -> str:
@@ -281,7 +283,8 @@ def certify(scenario: Scenario, *, budget_seconds: float = DEFAULT_BUDGET_SECOND
 
     Args:
         scenario: the team, graph, method and desired shape.
-        budget_seconds: wall-time budget (s); max_boxes: budget in processed boxes.
+        budget_seconds: budget in CPU seconds of this process (s; on a busy machine the wall time is
+            longer, and the result does not depend on the load); max_boxes: budget in processed boxes.
         min_width: boxes narrower than this (rad) that no test decides are reported unresolved.
         singular_tol: A1-A3 margin (rad) below which an assumption is reported as failing.
         slice_values: for m < n, the values (rad) tried in turn for the n - m fixed angles of the slice.
@@ -295,13 +298,16 @@ def certify(scenario: Scenario, *, budget_seconds: float = DEFAULT_BUDGET_SECOND
     max_boxes = checks.positive_int("max_boxes", max_boxes, high=MAX_BOXES)
     min_width = checks.positive("min_width", min_width, unit="rad")
     singular_tol = checks.positive("singular_tol", singular_tol, unit="rad")
-    t0 = time.perf_counter()
+    t0, wall = time.process_time(), time.perf_counter()
     eqs = interval_equations(scenario)
     n, m = eqs.num_variables, eqs.num_equations
-    notes = ["equations certified as Drake's symbolic expressions with their double constants taken exactly"]
+    notes = ["equations certified as Drake's symbolic expressions with their double constants taken exactly",
+             "seconds and budget_seconds are CPU seconds of this process"]
     if m >= n:
-        return _certify_isolated(eqs, budget_seconds, max_boxes, min_width, singular_tol, t0, notes)
-    return _certify_manifold(eqs, budget_seconds, max_boxes, min_width, singular_tol, slice_values, t0, notes)
+        cert = _certify_isolated(eqs, budget_seconds, max_boxes, min_width, singular_tol, t0, notes)
+    else:
+        cert = _certify_manifold(eqs, budget_seconds, max_boxes, min_width, singular_tol, slice_values, t0, notes)
+    return dataclasses.replace(cert, wall_seconds=time.perf_counter() - wall)
 
 
 def _certify_isolated(eqs, budget_seconds, max_boxes, min_width, singular_tol, t0, notes) -> Certificate:
@@ -320,7 +326,7 @@ def _certify_isolated(eqs, budget_seconds, max_boxes, min_width, singular_tol, t
                        num_variables=n, num_equations=m, solutions=solutions, num_shapes=num_shapes,
                        slice_fixed={}, slice_points=(), slice_complete=False, boxes_explored=res.explored,
                        boxes_excluded=res.excluded,
-                       boxes_regular=0, unresolved=tuple(unresolved), seconds=time.perf_counter() - t0,
+                       boxes_regular=0, unresolved=tuple(unresolved), seconds=time.process_time() - t0,
                        budget_seconds=budget_seconds, notes=tuple(notes))
 
 
@@ -331,7 +337,7 @@ def _certify_manifold(eqs, budget_seconds, max_boxes, min_width, singular_tol, s
     free = tuple(range(n - m, n))
     slice_fixed, points, explored, complete = {}, (), 0, False
     for value in slice_values:  # certified nonsingular points on a slice: S_W is not empty
-        remaining = SLICE_SHARE * budget_seconds - (time.perf_counter() - t0)
+        remaining = SLICE_SHARE * budget_seconds - (time.process_time() - t0)
         if remaining <= 0:
             break
         system = System(eqs.residual, eqs.jacobian, n, free=free, fixed={i: float(value) for i in fixed_indices})
@@ -345,7 +351,7 @@ def _certify_manifold(eqs, budget_seconds, max_boxes, min_width, singular_tol, s
             complete = not res.unresolved and not ambiguous
             break
     system = System(eqs.residual, eqs.jacobian, n)
-    remaining = max(budget_seconds - (time.perf_counter() - t0), 1e-3)
+    remaining = max(budget_seconds - (time.process_time() - t0), 1e-3)
     res = search(system, np.full(n, -DOMAIN), np.full(n, DOMAIN), Budget(remaining, max(max_boxes - explored, 1)),
                  min_width=min_width, mode="rank")
     unresolved = _unresolved(system, res.unresolved)
@@ -366,17 +372,45 @@ def _certify_manifold(eqs, budget_seconds, max_boxes, min_width, singular_tol, s
                        num_equations=m, solutions=(), num_shapes=0, slice_fixed=slice_fixed, slice_points=points,
                        slice_complete=complete,
                        boxes_explored=explored + res.explored, boxes_excluded=res.excluded,
-                       boxes_regular=res.regular, unresolved=tuple(unresolved), seconds=time.perf_counter() - t0,
+                       boxes_regular=res.regular, unresolved=tuple(unresolved), seconds=time.process_time() - t0,
                        budget_seconds=budget_seconds, notes=tuple(notes))
 
 
 def certified_empty(scenario: Scenario, budget_seconds: float = DEFAULT_BUDGET_SECONDS) -> bool | None:
-    """True: S_W is certified empty. False: S_W certifiably has a point (a certified solution or
-    slice point, even if the rest is unresolved). None: neither was shown within the budget."""
-    cert = certify(scenario, budget_seconds=budget_seconds)
-    if cert.status == "empty":
+    """Is S_W certified empty? For ``flexform simulate``'s refusal.
+
+    True: every box of the torus is excluded (``certify`` would say "empty"). False: S_W certifiably
+    has a point (a certified solution, or a certified slice point when m < n); the search stops at the
+    first one, so a reachable scenario costs little. None: neither was shown within ``budget_seconds``.
+    """
+    if not isinstance(scenario, Scenario):
+        raise ValueError(f"scenario: expected a Scenario, got {type(scenario).__name__}")
+    budget_seconds = checks.positive("budget_seconds", budget_seconds, high=MAX_BUDGET_SECONDS, unit="s")
+    t0 = time.process_time()
+    eqs = interval_equations(scenario)
+    n, m = eqs.num_variables, eqs.num_equations
+    if m < n:  # a point on a slice proves non-emptiness; emptiness needs the whole torus
+        for value in SLICE_VALUES:
+            remaining = SLICE_SHARE * budget_seconds - (time.process_time() - t0)
+            if remaining <= 0:
+                break
+            system = System(eqs.residual, eqs.jacobian, n, free=range(n - m, n),
+                            fixed={i: float(value) for i in range(n - m)})
+            res = search(system, np.full(m, -DOMAIN), np.full(m, DOMAIN), Budget(remaining, DEFAULT_MAX_BOXES),
+                         min_width=MIN_WIDTH, mode="roots", stop_at_root=True)
+            if res.roots:
+                return False
+        mode, system = "rank", System(eqs.residual, eqs.jacobian, n)
+    else:
+        mode, system = "roots", System(eqs.residual, eqs.jacobian, n)
+    remaining = max(budget_seconds - (time.process_time() - t0), 1e-3)
+    res = search(system, np.full(n, -DOMAIN), np.full(n, DOMAIN), Budget(remaining, DEFAULT_MAX_BOXES),
+                 min_width=MIN_WIDTH, mode=mode, stop_at_root=True)
+    if res.roots:
+        return False
+    if not res.unresolved and not res.regular:
         return True
-    return False if (cert.solutions or cert.slice_points) else None
+    return None
 
 
 __all__ = ["Certificate", "CertifiedSolution", "IntervalEquations", "certified_empty", "certify",

@@ -49,7 +49,8 @@ def register(subparsers) -> None:
                         help="also prove what S_W is (interval branch-and-bound with Krawczyk tests in arb balls): "
                              "certified empty, exactly M solutions, a smooth curve, or unresolved within the budget")
     parser.add_argument("--budget-seconds", type=float, default=certify.DEFAULT_BUDGET_SECONDS, metavar="S",
-                        help=f"time budget of --certify per scenario (default {certify.DEFAULT_BUDGET_SECONDS:g} s)")
+                        help="CPU-time budget of --certify per scenario "
+                             f"(default {certify.DEFAULT_BUDGET_SECONDS:g} s)")
     parser.add_argument("--json", action="store_true", help="print one JSON object (no progress bar)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)
