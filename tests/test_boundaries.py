@@ -22,6 +22,7 @@ import pytest
 from flexform_drake import checks
 from flexform_drake.cli import main
 from flexform_drake.cli import output as cli_output
+from flexform_drake.scenario import yaml_loader
 from flexform_drake.scenario.files import ScenarioFileError, loads_scenario
 from flexform_drake.scenario.yaml_loader import MAX_NODES
 
@@ -157,6 +158,16 @@ def test_bad_disturbance_flag_is_refused_before_the_simulation(work, capsys):
 # --- class 5: hostile YAML -------------------------------------------------------------------------------
 
 
+@pytest.fixture(params=["libyaml", "python"])
+def loader(request, monkeypatch):
+    """Each YAML test runs on libyaml's parser (when PyYAML has it) and on the pure-Python fallback."""
+    chosen = yaml_loader.LibyamlLoader if request.param == "libyaml" else yaml_loader.PythonLoader
+    if chosen is None:
+        pytest.skip("PyYAML without libyaml")
+    monkeypatch.setattr(yaml_loader, "LOADER", chosen)
+    return chosen
+
+
 def _alias_bomb(levels: int = 9) -> str:
     lines = ["l0: &l0 [1, 1, 1, 1, 1, 1, 1, 1, 1]"]
     for k in range(1, levels):
@@ -164,7 +175,7 @@ def _alias_bomb(levels: int = 9) -> str:
     return "\n".join(lines) + "\n"
 
 
-def test_an_alias_bomb_is_refused_in_well_under_a_second():
+def test_an_alias_bomb_is_refused_in_well_under_a_second(loader):
     text = _alias_bomb()  # 9^9 ~ 3.9e8 nodes once expanded, from under 500 bytes
     assert len(text) < 500
     t0 = time.perf_counter()
@@ -176,7 +187,7 @@ def test_an_alias_bomb_is_refused_in_well_under_a_second():
     assert "\n" not in message and len(message) < 200
 
 
-def test_an_alias_bomb_inside_a_field_is_shown_bounded():
+def test_an_alias_bomb_inside_a_field_is_shown_bounded(loader):
     """Below the node limit an expanded value still reaches the error message: it is shown cut short."""
     levels = ["&l0 [1, 1, 1, 1, 1, 1, 1, 1, 1]"]
     levels += [f"&l{k} [{', '.join([f'*l{k - 1}'] * 9)}]" for k in (1, 2, 3, 4)]
@@ -189,10 +200,11 @@ def test_an_alias_bomb_inside_a_field_is_shown_bounded():
 
 @pytest.mark.parametrize("text, fragment", [
     ("a: &a [*a]\n", "recursive alias"),
-    ("a: " + "[" * 100_000 + "]" * 100_000 + "\n", "nested more than"),
+    ("a: " + "[" * 100_000 + "]" * 100_000 + "\n", "nest"),
     (GOOD.replace("duration: 100.0", "duration: " + "9" * 5000), "an integer with too many digits"),
-], ids=["recursive", "deep", "5000-digit-integer"])
-def test_other_hostile_yaml_gives_one_line_quickly(text, fragment):
+    ("a: 1\n" * 10 + "b: [" + "1, " * 400_000 + "]\n", "too large for a scenario file"),
+], ids=["recursive", "deep", "5000-digit-integer", "1.2-MB"])
+def test_other_hostile_yaml_gives_one_line_quickly(loader, text, fragment):
     t0 = time.perf_counter()
     with pytest.raises(ScenarioFileError, match=fragment) as info:
         loads_scenario(text, "x.yaml")

@@ -1,6 +1,7 @@
 """Scenario YAML text -> plain data, in bounded time and memory whatever the text holds.
 
-``parse_yaml(text, source)`` is PyYAML's SafeLoader (no Python objects, no code) with four changes:
+``parse_yaml(text, source)`` is PyYAML's SafeLoader (no Python objects, no code; libyaml's parser
+when PyYAML has it, ``PythonLoader`` otherwise) with four changes:
 
 - repeated keys in a mapping are an error (YAML would keep the last one silently);
 - ``1e-8`` reads as a float (YAML 1.1 wants ``1.0e-8``);
@@ -24,7 +25,9 @@ import re
 
 import yaml
 
-MAX_TEXT_CHARS = 2_000_000  # characters of one scenario file (a 256-arm team is about 50 000)
+from flexform_drake.checks import show
+
+MAX_TEXT_CHARS = 1_000_000  # characters of one scenario file (a 1024-arm team is about 200 000)
 MAX_NODES = 200_000  # YAML nodes after alias expansion (scalars, lists and mappings)
 MAX_DEPTH = 50  # nesting of lists and mappings (a scenario file needs 4)
 
@@ -33,8 +36,8 @@ class ScenarioFileError(ValueError):
     """A bad scenario file; the message is one line: ``<file>: <field path>: <what is wrong>``."""
 
 
-class _Loader(yaml.SafeLoader):
-    """SafeLoader that refuses repeated keys and oversized documents and reads ``1e-8`` as a float."""
+class _Checks:
+    """What every loader here adds to a SafeLoader: bounded composition, repeated keys refused."""
 
     _depth = 0
 
@@ -64,15 +67,40 @@ class _Loader(yaml.SafeLoader):
                 break
             if repeated:
                 raise yaml.constructor.ConstructorError(
-                    "while reading a mapping", node.start_mark, f"repeated key {key!r}", key_node.start_mark)
+                    "while reading a mapping", node.start_mark, f"repeated key {show(key)}", key_node.start_mark)
             seen.add(key)
         return super().construct_mapping(node, deep=deep)
 
 
-_Loader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
-    list("-+0123456789"))
+class PythonLoader(_Checks, yaml.SafeLoader):
+    """The checks on PyYAML's pure-Python SafeLoader (the fallback when PyYAML has no libyaml)."""
+
+
+try:  # libyaml's scanner and parser (about 5x faster), with PyYAML's Python composer so the checks apply
+    from yaml._yaml import CParser
+except ImportError:  # PyYAML built without libyaml
+    CParser = None
+    LibyamlLoader = None
+else:
+    class LibyamlLoader(_Checks, yaml.composer.Composer, CParser, yaml.constructor.SafeConstructor,
+                        yaml.resolver.Resolver):
+        """The checks on libyaml's parser: events from C, nodes composed (and counted) in Python."""
+
+        def __init__(self, stream):
+            CParser.__init__(self, stream)
+            yaml.composer.Composer.__init__(self)
+            yaml.constructor.SafeConstructor.__init__(self)
+            yaml.resolver.Resolver.__init__(self)
+
+
+for _loader in (PythonLoader, LibyamlLoader):
+    if _loader is not None:
+        _loader.add_implicit_resolver(  # 1e-8 as a float (YAML 1.1 wants 1.0e-8)
+            "tag:yaml.org,2002:float",
+            re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+            list("-+0123456789"))
+# The loader parse_yaml uses; tests run both.
+LOADER = LibyamlLoader or PythonLoader
 
 
 class _TooLarge(Exception):
@@ -135,7 +163,7 @@ def parse_yaml(text: str, source: str):
         raise ScenarioFileError(f"{source}: too large for a scenario file ({len(text)} characters, "
                                 f"at most {MAX_TEXT_CHARS})")
     try:
-        return yaml.load(text, Loader=_Loader)  # noqa: S506 - _Loader is a SafeLoader
+        return yaml.load(text, Loader=LOADER)  # noqa: S506 - LOADER is a SafeLoader
     except _TooLarge as exc:
         raise ScenarioFileError(f"{source}: YAML refused{_where(exc.mark)}: {exc}") from None
     except yaml.MarkedYAMLError as exc:
