@@ -11,11 +11,11 @@ import signal
 import sys
 from pathlib import Path
 
-from flexform_drake import sweep
+from flexform_drake import executors, sweep
 from flexform_drake.cli import CommandError, disturbance_flags
 from flexform_drake.cli import output as output_checks
 from flexform_drake.cli.common import add_scenario_argument, print_json, resolve_scenario
-from flexform_drake.sweep import executors, store
+from flexform_drake.sweep import store
 
 RANGE_HELP = ("FIELD=RANGE with RANGE lo:hi (uniform), lo:hi:log (log-uniform), a,b,c (list) or lo:hi:n[:log] "
               "(n evenly/log-spaced values); lists form a grid with --samples samples per grid point. "

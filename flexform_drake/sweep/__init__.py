@@ -8,12 +8,12 @@ sample to a Parquet/CSV table, its rows kept in an SQLite store next to it. Modu
 - ``spec``: ``SweepSpec`` and the scenario of each sample (``sample_scenario``);
 - ``outcome``: one sample on a worker (``run_sample``) and its row (``outcome``, settling, tail averages);
 - ``store``: ``ResultStore`` (SQLite, lock, resume, export), ``read_table``;
-- ``executors``: ``open_executor`` (Dask, process pool or serial ``concurrent.futures.Executor``);
-- ``runner``: ``run_sweep``, ``SweepReport``;
+- ``runner``: ``run_sweep``, ``SweepReport``, on an Executor of ``flexform_drake.executors``
+  (``open_executor``: Dask, process pool or serial; re-exported here);
 - ``noise``: ``noise_scaling``, ``plot_noise_scaling``, ``log_log_slope``.
 """
 
-from flexform_drake.sweep.executors import (
+from flexform_drake.executors import (
     DEFAULT_CONNECT_TIMEOUT,
     LOCAL_CLUSTER_CONFIG,
     SerialExecutor,

@@ -16,9 +16,9 @@ import time
 
 import numpy as np
 
+from flexform_drake.executors import limit_threads
 from flexform_drake.model import formation, kinematics
 from flexform_drake.scenario.scenario import Scenario
-from flexform_drake.sweep.executors import limit_threads
 from flexform_drake.sweep.spec import SampleTask, sample_scenario
 
 # The monitor stops a run whose U rose above its running minimum by more than DIVERGENCE_FACTOR x

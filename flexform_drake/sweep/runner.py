@@ -19,7 +19,7 @@ import uuid
 from collections.abc import Callable
 from pathlib import Path
 
-from flexform_drake.sweep import executors
+from flexform_drake import executors
 from flexform_drake.sweep.outcome import run_sample
 from flexform_drake.sweep.spec import SweepSpec
 from flexform_drake.sweep.store import ResultStore

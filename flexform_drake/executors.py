@@ -1,5 +1,5 @@
-"""Where independent jobs run: one ``concurrent.futures.Executor`` abstraction for the sweep
-(and the reachable multistart).
+"""Where independent jobs run: one ``concurrent.futures.Executor`` abstraction for the sweep and
+the reachable multistart (plain Python + Dask; no Drake, no argparse).
 
 ``open_executor(workers=..., scheduler=..., kind=...)`` is a context manager yielding an
 Executor; its futures are standard ``concurrent.futures.Future`` objects, so callers use
@@ -132,8 +132,12 @@ def dask_client(workers: int | None = None, scheduler: str | None = None, *,
     worker processes (default: the number of CPUs). Closed (with its cluster) on exit."""
     import logging
 
-    import dask
-    from distributed import Client, LocalCluster
+    try:
+        import dask
+        from distributed import Client, LocalCluster
+    except ImportError as exc:
+        raise ValueError(f"Dask is not installed ({exc}); install the sweep extra: pip install "
+                         "'flexform-drake[sweep]'") from None
 
     workers = check_workers(workers)
     scheduler = check_scheduler_address(scheduler)
