@@ -1,12 +1,14 @@
 """The ways to integrate one scenario that benchmarks/bench_fidelity*.py compare, each a ``Path`` with a ladder of
 settings from loose to tight; ``calibrate`` picks, per path, the loosest setting whose final q is within a
-fidelity of the tight reference (benchmarks/reference.py), so paths are timed at equal fidelity.
+fidelity of the tight reference (benchmarks/reference.py), and so is the next tighter one's, so paths are timed
+at equal fidelity.
 
 Peers (written from the paper's equations, no library code): numpy RHS + solve_ivp, numba RHS + solve_ivp (RK45
-and DOP853, atol = 1e-3 rtol), the numba Dormand-Prince loop. Library: ``simulate()`` on its default path
-(monitor on: the compiled twin when it exists), the twin alone in a bare Simulator (no monitor, no loggers), and
-the interpreted diagram (``simulate(compiled=False)``, monitor on). Each run returns
-{"wall": integration seconds, "call": seconds of the whole call (build, compile, run, results), "evals", "q"}.
+and DOP853, atol = 1e-3 rtol), the numba Dormand-Prince loop. Library: ``simulate()`` on its default path (monitor
+on: the compiled twin when it exists; also with the monitor off, to show its cost), the twin alone in a bare
+Simulator (no monitor, no loggers), and the interpreted diagram (``simulate(compiled=False)``, monitor on). Each
+run returns {"wall": integration seconds, "call": seconds of the whole call (build, compile, run, results),
+"evals", "q"}.
 """
 
 from __future__ import annotations
@@ -27,8 +29,8 @@ import scipy_peer  # noqa: E402
 
 from flexform_drake.sim.simulation import simulate  # noqa: E402
 
-PEER_LADDER = (1e-5, 3e-6, 1e-6, 3e-7, 1e-7, 3e-8, 1e-8, 3e-9, 1e-9, 3e-10, 1e-10, 3e-11, 1e-11)
-LIBRARY_LADDER = (1e-5, 5e-6, 2e-6, 1e-6, 5e-7, 2e-7, 1e-7, 5e-8, 2e-8, 1e-8, 5e-9, 2e-9, 1e-9)
+PEER_LADDER = (1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 3e-6, 1e-6, 3e-7, 1e-7, 3e-8, 1e-8, 3e-9, 1e-9, 3e-10, 1e-10, 3e-11, 1e-11)
+LIBRARY_LADDER = (1e-4, 5e-5, 2e-5, 1e-5, 5e-6, 2e-6, 1e-6, 5e-7, 2e-7, 1e-7, 5e-8, 2e-8, 1e-8, 5e-9, 2e-9, 1e-9)
 HAS_COMPILED = "compiled" in inspect.signature(simulate).parameters
 
 
@@ -74,9 +76,10 @@ def numba_loop(scenario, rtol):
     return _timed(go)
 
 
-def library(compiled: bool | None):
-    """simulate() (monitor on) at ``accuracy`` (None: the default path's own integrator and accuracy)."""
+def library(compiled: bool | None, monitor: bool = True):
+    """simulate() at ``accuracy`` (None: the default path's own integrator and accuracy)."""
     extra = {} if compiled is None or not HAS_COMPILED else {"compiled": compiled}
+    extra["monitor"] = monitor
 
     def run(scenario, accuracy):
         def go():
@@ -126,6 +129,8 @@ def all_paths(interpreted: bool = True) -> list[Path]:
              Path("numba RHS + solve_ivp DOP853", "peer", numba_ivp("DOP853"), PEER_LADDER, rtol),
              Path("numba Dormand-Prince loop", "peer", numba_loop, PEER_LADDER, rtol),
              Path("flexform-drake default simulate()", "library", library(None), (None,), lambda s: "defaults"),
+             Path("default simulate(), monitor off", "library", library(None, monitor=False), (None,),
+                  lambda s: "defaults"),
              Path("flexform-drake simulate() at the fidelity", "library", library(None), LIBRARY_LADDER, acc)]
     if HAS_COMPILED:
         paths.append(Path("compiled twin, bare Simulator", "library", twin_bare, LIBRARY_LADDER, acc))
@@ -136,12 +141,16 @@ def all_paths(interpreted: bool = True) -> list[Path]:
 
 
 def calibrate(path: Path, scenario, fidelity: float, q_ref) -> tuple:
-    """(setting, run) for the loosest setting of ``path.ladder`` within ``fidelity`` rad of ``q_ref``; the tightest
-    tried when none is (its run says how far it got)."""
-    out = None
+    """(setting, run) for the loosest setting of ``path.ladder`` within ``fidelity`` rad of ``q_ref`` whose next
+    tighter setting is too (final deviations are not monotone in the tolerance: one lucky setting is not taken);
+    the tightest tried when none is (its run says how far it got). A fixed path's one setting is taken as it is."""
+    runs = []
     for setting in path.ladder:
         out = path.run(scenario, setting)
         out["deviation"] = reference.deviation(out["q"], q_ref)
-        if out["deviation"] <= fidelity:
-            return setting, out
-    return setting, out
+        runs.append((setting, out))
+        if len(path.ladder) == 1:
+            return runs[0]
+        if len(runs) >= 2 and all(o["deviation"] <= fidelity for _, o in runs[-2:]):
+            return runs[-2]
+    return runs[-1]
