@@ -1,0 +1,191 @@
+"""The compiled twin (flexform_drake/sim/compile.py): build cost, run time and fidelity.
+
+Three measurements, printed as tables (and written as JSON with --out):
+
+1. build: for triangulated strips of N = 4, 16, 64, 256 (N // 4 underactuated), the time to
+   generate the C sources and to compile them into a fresh (empty) cache directory, then a
+   second build of the same shape (cache hit: generation only, no compiler). The compiler's
+   wall time depends on the machine's load; its CPU time is printed too.
+2. run: paper Case 2 (distance), RK5 at accuracy 1e-6, 100 s, in Drake's Simulator: the twin
+   and the interpreted diagram, both bare (no monitor) and through ``simulate()`` (monitor on),
+   interleaved, medians of --repeats runs; the final-q difference between the two and each one's
+   deviation from the tight reference (benchmarks/reference.py).
+3. per evaluation: one ẋ = f(x) as the raw C call, as the twin LeafSystem's CalcTimeDerivatives
+   and as the interpreted diagram's, for each N; and the C call with -O1 and -O2.
+
+Run:  .venv/bin/python benchmarks/bench_twin.py [--sizes 4 16 64 256] [--repeats 5] [--out benchmarks/results]
+
+Use from code:  twin = compile_formation(build_formation_diagram(scenario)) (None: interpreted fallback);
+Simulator(twin.diagram); twin.set_initial_state(context); twin.lyapunov_rates(context).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import statistics
+import sys
+import tempfile
+import time
+import timeit
+from pathlib import Path
+
+import numpy as np
+from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from flexform_drake.scenario.paper import paper_case  # noqa: E402
+from flexform_drake.scenario.teams import triangulated_strip  # noqa: E402
+from flexform_drake.sim import compile as twin_module  # noqa: E402
+from flexform_drake.sim import csources, toolchain  # noqa: E402
+from flexform_drake.sim.diagram import build_formation_diagram  # noqa: E402
+from flexform_drake.sim.simulation import simulate  # noqa: E402
+from flexform_drake.sim.twin import CompiledLibrary  # noqa: E402
+
+
+def _children_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def strip(n: int):
+    return triangulated_strip(n, num_underactuated=n // 4)
+
+
+def build_row(n: int) -> dict:
+    t = time.perf_counter()
+    handles = build_formation_diagram(strip(n))
+    diagram = time.perf_counter() - t
+    csources._KERNEL_MEMO.clear()  # cold: no kernel text remembered from an earlier size
+    with tempfile.TemporaryDirectory() as cache:
+        cpu = _children_cpu()
+        first = twin_module.compile_formation(handles, cache_dir=cache)
+        compiler_cpu = _children_cpu() - cpu
+        second = twin_module.compile_formation(build_formation_diagram(strip(n)), cache_dir=cache)
+    sources, _ = twin_module.generate_sources(handles)
+    return {"N": n, "diagram_s": diagram, "generate_s": first.timings["generate"],
+            "compile_s": first.timings["compile"], "compiler_cpu_s": compiler_cpu,
+            "uncached_s": first.timings["total"], "cached_s": second.timings["total"], "cache_hit": second.cached,
+            "lines": sum(len(s.splitlines()) for s in sources.values()),
+            "kernels": sources["rhs.c"].count("static void k")}
+
+
+def _bare_run(diagram, set_state, duration, accuracy):
+    simulator = Simulator(diagram)
+    set_state(simulator.get_mutable_context())
+    ResetIntegratorFromFlags(simulator, "runge_kutta5", 2.0)
+    simulator.get_mutable_integrator().set_target_accuracy(accuracy)
+    simulator.Initialize()
+    start = time.perf_counter()
+    simulator.AdvanceTo(duration)
+    wall = time.perf_counter() - start
+    x = simulator.get_context().get_continuous_state_vector().CopyToVector()
+    return wall, x, simulator.get_integrator().get_num_derivative_evaluations()
+
+
+def run_rows(repeats: int, duration: float = 100.0, accuracy: float = 1e-6) -> dict:
+    scenario = paper_case(2)
+    handles = build_formation_diagram(scenario)
+    twin = twin_module.compile_formation(handles)
+    slices = twin.state_slices
+    walls = {"twin_bare": [], "interpreted_bare": [], "twin_simulate": [], "interpreted_simulate": []}
+    for _ in range(repeats):  # interleaved
+        w, x_twin, evals_twin = _bare_run(twin.diagram, twin.set_initial_state, duration, accuracy)
+        walls["twin_bare"].append(w)
+        w, x_diagram, evals_diagram = _bare_run(handles.diagram, handles.set_initial_state, duration, accuracy)
+        walls["interpreted_bare"].append(w)
+        for compiled, key in ((True, "twin_simulate"), (False, "interpreted_simulate")):
+            r = simulate(scenario, duration=duration, integrator="runge_kutta5", accuracy=accuracy, compiled=compiled)
+            walls[key].append(r.wall_seconds)
+    q = {name: np.array([x[i:i + 2] for i, _ in slices]) for name, x in (("twin", x_twin), ("interp", x_diagram))}
+    row = {k: statistics.median(v) for k, v in walls.items()}
+    row.update(speedup_bare=row["interpreted_bare"] / row["twin_bare"],
+               speedup_simulate=row["interpreted_simulate"] / row["twin_simulate"],
+               final_q_difference=float(np.max(np.abs(q["twin"] - q["interp"]))),
+               evaluations_twin=evals_twin, evaluations_interpreted=evals_diagram)
+    try:
+        import reference
+
+        ref = reference.reference_q(scenario, duration)
+        row.update(twin_vs_reference=reference.deviation(q["twin"], ref),
+                   interpreted_vs_reference=reference.deviation(q["interp"], ref))
+    except Exception as error:  # the reference needs numba or scipy's slower peer; report, do not fail
+        row["reference_error"] = f"{type(error).__name__}: {error}"
+    return row
+
+
+def _per_call(f, number=2000) -> float:
+    return min(timeit.repeat(f, number=number, repeat=7)) / number
+
+
+def eval_row(n: int) -> dict:
+    scenario = paper_case(2) if n == 4 else strip(n)
+    handles = build_formation_diagram(scenario)
+    twin = twin_module.compile_formation(handles)
+    x = twin.initial_state()
+    lib = twin.library
+    xa, ya = x.ctypes.data, lib._xdot_address
+    context = twin.system.CreateDefaultContext()
+    context.SetContinuousState(x)
+    derivatives = twin.system.AllocateTimeDerivatives()
+    d_context = handles.diagram.CreateDefaultContext()
+    handles.set_initial_state(d_context)
+    d_derivatives = handles.diagram.AllocateTimeDerivatives()
+    row = {"N": n, "c_us": 1e6 * _per_call(lambda: lib._rhs(xa, ya)),
+           "twin_leaf_us": 1e6 * _per_call(lambda: twin.system.CalcTimeDerivatives(context, derivatives)),
+           "interpreted_us": 1e6 * _per_call(lambda: handles.diagram.CalcTimeDerivatives(d_context, d_derivatives),
+                                             number=max(20, 2000 // n))}
+    sources, _ = twin_module.generate_sources(handles)
+    for flag in ("-O1", "-O2"):
+        saved = toolchain.CFLAGS
+        toolchain.CFLAGS = (flag, *saved[1:])
+        try:
+            with tempfile.TemporaryDirectory() as cache:
+                cpu = _children_cpu()
+                path, _ = toolchain.build_library(sources, cache)
+                row[f"compiler_cpu{flag}_s"] = _children_cpu() - cpu
+                other = CompiledLibrary(path, lib.num_states)
+                row[f"c{flag}_us"] = 1e6 * _per_call(lambda: other._rhs(xa, ya))  # noqa: B023
+        finally:
+            toolchain.CFLAGS = saved
+    return row
+
+
+def table(rows: list[dict], keys: list[str]) -> str:
+    def cell(v):
+        return f"{v:.3g}" if isinstance(v, float) else str(v)
+
+    lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    lines += ["| " + " | ".join(cell(r.get(k, "")) for k in keys) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[4, 16, 64, 256])
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--out", default=None, help="directory for bench_twin.json")
+    args = parser.parse_args(argv)
+    builds = [build_row(n) for n in args.sizes]
+    print("## Build (generate + compile), uncached and cached\n")
+    print(table(builds, ["N", "diagram_s", "generate_s", "compile_s", "compiler_cpu_s", "uncached_s", "cached_s",
+                         "cache_hit", "lines", "kernels"]))
+    run = run_rows(args.repeats)
+    print("\n## Case 2, RK5 accuracy 1e-6, 100 s (medians of interleaved runs, wall s)\n")
+    print(table([run], ["twin_bare", "interpreted_bare", "speedup_bare", "twin_simulate", "interpreted_simulate",
+                        "speedup_simulate", "final_q_difference", "twin_vs_reference", "interpreted_vs_reference"]))
+    evals = [eval_row(n) for n in args.sizes]
+    print("\n## One derivative evaluation (µs)\n")
+    print(table(evals, ["N", "c_us", "twin_leaf_us", "interpreted_us", "c-O1_us", "c-O2_us", "compiler_cpu-O1_s",
+                        "compiler_cpu-O2_s"]))
+    if args.out:
+        path = Path(args.out) / "bench_twin.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({"build": builds, "run": run, "evaluation": evals}, indent=2))
+        print(f"\nwrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,299 @@
+"""C source from ``pydrake.symbolic`` expressions, each distinct subexpression computed once.
+
+``drake::symbolic::CodeGen`` is not bound in Python, so this module walks ``Expression`` trees
+itself (``get_kind`` / ``Unapply``) and writes one ``const double`` temporary per distinct node
+(hash-consing on the node's operation and its operands' names: a subexpression that occurs twice,
+in one expression or in several, is named once). Drake evaluates products through ``pow``;
+integer powers are written as products (``x*x`` for ``pow(x, 2)``), which rounds the same way.
+
+``Emitter`` writes the statements of one C function (and, by reverse mode over its records, the
+gradient of a value); ``kernel`` writes a whole function for the expressions of one
+SymbolicVectorSystem leaf (outputs and/or state derivatives from its state and input vectors);
+``template_kernel`` one term of a sum with its states and constants read from tables. Nothing
+here knows about formations: the expressions come from the leaves and the library's U.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+from pydrake.symbolic import Expression, ExpressionKind, Variable
+
+_UNARY = {
+    ExpressionKind.Sin: "sin", ExpressionKind.Cos: "cos", ExpressionKind.Tan: "tan",
+    ExpressionKind.Asin: "asin", ExpressionKind.Acos: "acos", ExpressionKind.Atan: "atan",
+    ExpressionKind.Sinh: "sinh", ExpressionKind.Cosh: "cosh", ExpressionKind.Tanh: "tanh",
+    ExpressionKind.Exp: "exp", ExpressionKind.Log: "log", ExpressionKind.Sqrt: "sqrt",
+    ExpressionKind.Abs: "fabs", ExpressionKind.Ceil: "ceil", ExpressionKind.Floor: "floor",
+}
+_BINARY = {ExpressionKind.Atan2: "atan2", ExpressionKind.Min: "fmin", ExpressionKind.Max: "fmax"}
+_ADD, _MUL, _DIV, _POW = ExpressionKind.Add, ExpressionKind.Mul, ExpressionKind.Div, ExpressionKind.Pow
+_VAR, _CONSTANT = ExpressionKind.Var, ExpressionKind.Constant
+
+
+class UnsupportedExpression(ValueError):
+    """An expression kind the generator does not write (if-then-else, uninterpreted functions, NaN)."""
+
+
+def literal(value: float) -> str:
+    """A C literal that parses back to exactly ``value`` (shortest round-trip repr)."""
+    value = float(value)
+    if math.isnan(value):
+        return "NAN"
+    if math.isinf(value):
+        return "INFINITY" if value > 0 else "(-INFINITY)"
+    text = repr(value)
+    return f"({text})" if value < 0 else text
+
+
+def _power(base: str, exponent: float) -> str:
+    """``base`` to a constant power, integer powers (|n| <= 4) as products."""
+    if exponent == int(exponent) and 1 <= abs(exponent) <= 4:
+        product = "*".join([base] * int(abs(exponent)))
+        return product if exponent > 0 else f"1.0/({product})"
+    if exponent == 0.5:
+        return f"sqrt({base})"
+    return f"pow({base}, {literal(exponent)})"
+
+
+class Emitter:
+    """Writes C statements for expressions; each distinct node becomes one temporary.
+
+    Args:
+        names: variable id (``Variable.get_id()``) -> C expression reading it (e.g. ``"s[2]"``).
+            None: a *template* — each distinct variable becomes ``v[j]`` and each distinct
+            constant ``c[j]`` in order of first appearance (``variables``, ``constants`` list
+            them), so expressions that differ only in which states they read and in their
+            constants give the same text.
+        prefix: name prefix of the temporaries.
+
+    ``records`` keeps (temporary, kind, operands, constant exponent) for ``gradient``.
+    """
+
+    def __init__(self, names: dict[int, str] | None = None, prefix: str = "t"):
+        self.template = names is None
+        self.names = {} if names is None else names
+        self.prefix = prefix
+        self.lines: list[str] = []
+        self.records: list[tuple] = []
+        self.variables: list = []
+        self.constants: list[float] = []
+        self._constant_slots: dict[float, str] = {}
+        self._memo: dict[tuple, str] = {}
+
+    def _temp(self, key: tuple, code: str, operands, exponent=None) -> str:
+        name = self._memo.get(key)
+        if name is None:
+            name = f"{self.prefix}{len(self._memo)}"
+            self._memo[key] = name
+            self.lines.append(f"const double {name} = {code};")
+            self.records.append((name, key[0], operands, exponent))
+        return name
+
+    def __call__(self, e) -> str:
+        """The C operand (a temporary, a variable or a constant) holding the value of ``e``."""
+        if isinstance(e, Variable):
+            return self._variable(e)
+        if isinstance(e, (float, int, np.floating, np.integer)):
+            return self._constant(float(e))
+        return self._node(e)
+
+    def _variable(self, v: Variable) -> str:
+        name = self.names.get(v.get_id())
+        if name is None:
+            if not self.template:
+                raise UnsupportedExpression(f"variable {v.get_name()!r} is neither a state nor an input")
+            name = self.names[v.get_id()] = f"v[{len(self.variables)}]"
+            self.variables.append(v)
+        return name
+
+    def _constant(self, value: float) -> str:
+        if not self.template:
+            return literal(value)
+        slot = self._constant_slots.get(value)
+        if slot is None:
+            slot = self._constant_slots[value] = f"c[{len(self.constants)}]"
+            self.constants.append(value)
+        return slot
+
+    def _node(self, e: Expression) -> str:
+        kind = e.get_kind()
+        _, args = e.Unapply()
+        if kind == _VAR:
+            return self._variable(args[0])
+        if kind == _CONSTANT:
+            return self._constant(args[0])
+        if kind == _ADD:  # constant + Σ terms, summed in Drake's order
+            terms = [self._node(t) for t in args[1:]]
+            if args[0] != 0.0:
+                terms.insert(0, self._constant(args[0]))
+            return self._temp((kind, *terms), " + ".join(terms), terms)
+        if kind == _MUL:  # constant * Π factors
+            factors = [self._node(f) for f in args[1:]]
+            if args[0] != 1.0:
+                factors.insert(0, self._constant(args[0]))
+            return self._temp((kind, *factors), " * ".join(factors), factors)
+        if kind == _POW:
+            base, exponent = args
+            b = self._node(base)
+            if exponent.get_kind() == _CONSTANT:  # the exponent shapes the code: always a literal
+                value = exponent.Unapply()[1][0]
+                return self._temp((kind, b, value), _power(b, value), [b], value)
+            x = self._node(exponent)
+            return self._temp((kind, b, x), f"pow({b}, {x})", [b, x])
+        if kind == _DIV:
+            a, b = self._node(args[0]), self._node(args[1])
+            return self._temp((kind, a, b), f"{a} / {b}", [a, b])
+        if kind in _UNARY:
+            a = self._node(args[0])
+            return self._temp((kind, a), f"{_UNARY[kind]}({a})", [a])
+        if kind in _BINARY:
+            a, b = self._node(args[0]), self._node(args[1])
+            return self._temp((kind, a, b), f"{_BINARY[kind]}({a}, {b})", [a, b])
+        raise UnsupportedExpression(f"expression kind {kind.name} is not supported by the C generator")
+
+    def assign(self, target: str, e) -> None:
+        """Appends ``target = <value of e>;``."""
+        self.lines.append(f"{target} = {self(e)};")
+
+    def gradient(self, output: str, adjoint_of) -> list[str]:
+        """Statements adding ∂output/∂variable to ``adjoint_of(variable operand)`` for each variable
+        that ``output`` (an operand this emitter returned) depends on.
+
+        Reverse-mode differentiation of the recorded temporaries: the chain rule written once per
+        node (``_partials``), so the gradient costs a small multiple of evaluating ``output``.
+        """
+        variables = set(self.names.values())
+        temporaries = set(self._memo.values())
+        if output in variables:
+            return [f"{adjoint_of(output)} += 1.0;"]
+        if output not in temporaries:
+            return []  # a constant
+        adjoint, lines = {output}, [f"const double a{output} = 1.0;"]
+        for name, kind, operands, exponent in reversed(self.records):
+            if name not in adjoint:
+                continue
+            for token, partial in _partials(kind, name, operands, exponent):
+                contribution = f"a{name} * ({partial})"
+                if token in temporaries:
+                    if token in adjoint:
+                        lines.append(f"a{token} += {contribution};")
+                    else:
+                        adjoint.add(token)
+                        lines.append(f"double a{token} = {contribution};")
+                elif token in variables:
+                    lines.append(f"{adjoint_of(token)} += {contribution};")
+        return lines
+
+
+def _partials(kind, r: str, operands: list[str], exponent) -> list[tuple[str, str]]:
+    """(operand, ∂r/∂operand as C) for the node r = kind(operands); constants need none (callers skip them)."""
+    if kind == _ADD:
+        return [(a, "1.0") for a in operands]
+    if kind == _MUL:
+        return [(a, " * ".join(operands[:k] + operands[k + 1:]) or "1.0") for k, a in enumerate(operands)]
+    if kind == _POW:
+        if exponent is not None:
+            b = operands[0]
+            return [(b, f"{literal(exponent)} * {_power(b, exponent - 1)}" if exponent != 1 else "1.0")]
+        b, e = operands
+        return [(b, f"{e} * pow({b}, {e} - 1.0)"), (e, f"log({b}) * {r}")]
+    if kind == _DIV:
+        a, b = operands
+        return [(a, f"1.0 / {b}"), (b, f"-{r} / {b}")]
+    if kind == ExpressionKind.Atan2:
+        a, b = operands
+        return [(a, f"{b} / ({a}*{a} + {b}*{b})"), (b, f"-{a} / ({a}*{a} + {b}*{b})")]
+    if kind in (ExpressionKind.Min, ExpressionKind.Max):
+        a, b = operands
+        pick = "<=" if kind == ExpressionKind.Min else ">="
+        return [(a, f"({a} {pick} {b})"), (b, f"!({a} {pick} {b})")]
+    a = operands[0]
+    unary = {
+        ExpressionKind.Sin: f"cos({a})", ExpressionKind.Cos: f"-sin({a})", ExpressionKind.Tan: f"1.0 + {r}*{r}",
+        ExpressionKind.Asin: f"1.0 / sqrt(1.0 - {a}*{a})", ExpressionKind.Acos: f"-1.0 / sqrt(1.0 - {a}*{a})",
+        ExpressionKind.Atan: f"1.0 / (1.0 + {a}*{a})", ExpressionKind.Sinh: f"cosh({a})",
+        ExpressionKind.Cosh: f"sinh({a})", ExpressionKind.Tanh: f"1.0 - {r}*{r}", ExpressionKind.Exp: r,
+        ExpressionKind.Log: f"1.0 / {a}", ExpressionKind.Sqrt: f"0.5 / {r}",
+        ExpressionKind.Abs: f"({a} > 0.0) - ({a} < 0.0)", ExpressionKind.Ceil: "0.0", ExpressionKind.Floor: "0.0",
+    }
+    return [(a, unary[kind])]
+
+
+def split_offset(e) -> tuple[float, list] | None:
+    """(c, terms) with e = c + Σ terms when ``e`` is a sum, else None.
+
+    A kernel reads c from a per-instance parameter, so leaves whose expressions differ only by
+    such offsets (e.g. arms at different bases) share one C function. The sum keeps Drake's
+    order, c first (c = 0 adds exactly nothing).
+    """
+    if isinstance(e, Expression) and e.get_kind() == _ADD:
+        _, args = e.Unapply()
+        return float(args[0]), args[1:]
+    return None
+
+
+def kernel(name: str, state, inputs, outputs=(), derivatives=()) -> tuple[str, np.ndarray]:
+    """One C function ``void name(const double *s, const double *u, const double *p, double *y, double *d)``.
+
+    ``s``: the leaf's state (``state`` Variables in order), ``u``: its input vector, ``y``:
+    ``outputs`` evaluated, ``d``: ``derivatives`` evaluated, ``p``: the constant offsets of the
+    outputs (see ``split_offset``). Returns (source, offsets).
+    """
+    names = {v.get_id(): f"s[{k}]" for k, v in enumerate(state)}
+    names.update({v.get_id(): f"u[{k}]" for k, v in enumerate(inputs)})
+    emit = Emitter(names)
+    offsets = np.zeros(len(outputs))
+    assignments = []
+    for k, e in enumerate(outputs):
+        # Every output is p[k] + ..., p[k] its constant term (0 + a is exactly a), so that
+        # leaves differing only in constant terms share the text of their kernel.
+        split = split_offset(e)
+        if split is not None:
+            offsets[k], terms = split[0], [emit(t) for t in split[1]]
+        elif isinstance(e, (float, int)) or (isinstance(e, Expression) and e.get_kind() == _CONSTANT):
+            offsets[k], terms = float(e.Evaluate() if isinstance(e, Expression) else e), []
+        else:
+            terms = [emit(e)]
+        assignments.append(f"y[{k}] = {' + '.join([f'p[{k}]', *terms])};")
+    for k, e in enumerate(derivatives):
+        assignments.append(f"d[{k}] = {emit(e)};")
+    body = "\n  ".join(emit.lines + assignments)
+    source = (f"static void {name}(const double *restrict s, const double *restrict u, const double *restrict p,\n"
+              f"    double *restrict y, double *restrict d) {{\n  (void)s; (void)u; (void)p; (void)y; (void)d;\n"
+              f"  {body}\n}}\n")
+    return source, offsets
+
+
+def template_kernel(term, gradient: bool) -> tuple[str, list, list[float]]:
+    """(C text, variables, constants) of one term as a template kernel (see ``Emitter``):
+    ``double KERNEL(const double *x, const int *ix, const double *c, double *g)`` returns the term
+    with v[j] = x[ix[j]]; with ``gradient`` it also adds ∂term/∂v[j] to g[ix[j]]."""
+    emit = Emitter(None)
+    out = emit(term)
+    lines = list(emit.lines)
+    n = max(len(emit.variables), 1)
+    if gradient:
+        lines.append(f"double gv[{n}] = {{0}};")
+        lines += emit.gradient(out, lambda token: "g" + token)
+        lines.append(f"for (int j = 0; j < {len(emit.variables)}; ++j) g[ix[j]] += gv[j];")
+    body = "\n  ".join(lines + [f"return {out};"])
+    text = (f"static double KERNEL(const double *restrict x, const int *restrict ix, const double *restrict c,\n"
+            f"    double *restrict g) {{\n  (void)x; (void)ix; (void)c; (void)g;\n"
+            f"  double v[{n}];\n  for (int j = 0; j < {len(emit.variables)}; ++j) v[j] = x[ix[j]];\n"
+            f"  {body}\n}}\n")
+    return text, emit.variables, emit.constants
+
+
+def array(ctype: str, name: str, values, fmt) -> str:
+    values = list(values) or [0]
+    rows = [", ".join(fmt(v) for v in values[i:i + 8]) for i in range(0, len(values), 8)]
+    return f"static const {ctype} {name}[{len(values)}] = {{\n  " + ",\n  ".join(rows) + "\n};\n"
+
+
+def raise_recursion_limit(depth: int = 20000) -> None:
+    """Deep expression trees recurse once per level; keep Python's limit above them."""
+    if sys.getrecursionlimit() < depth:
+        sys.setrecursionlimit(depth)

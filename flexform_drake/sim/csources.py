@@ -1,0 +1,205 @@
+"""Whole C functions of the twin from per-leaf kernels: ẋ = f(x) over a diagram's state layout,
+and sums of many small terms (U of eq. (29) and the power terms).
+
+``codegen.py`` turns expressions into kernels; here they are put together with index tables and
+tables of calls, so that the compiler's time grows with the number of distinct kernels (arm and
+controller shapes, term shapes), not with the size of the team.
+"""
+
+from __future__ import annotations
+
+from pydrake.symbolic import Expression, Variable
+
+from flexform_drake.sim.codegen import (
+    _CONSTANT,
+    UnsupportedExpression,
+    array,
+    kernel,
+    literal,
+    split_offset,
+    template_kernel,
+)
+
+# Kernel sources of expression sets seen before (the symbolic systems share expression objects
+# between leaves of one shape): id-key -> (expressions kept alive, feedthrough, kernels).
+_KERNEL_MEMO: dict[tuple, tuple] = {}
+_KERNEL_MEMO_SIZE = 4096
+
+
+def _memoized(arrays, make):
+    """``make()`` for expression arrays seen before (by the identity of their elements; the
+    arrays are kept alive with the result, so no identity is reused)."""
+    key = tuple(tuple(id(a) for a in array) for array in arrays)
+    hit = _KERNEL_MEMO.get(key)
+    if hit is None:
+        if len(_KERNEL_MEMO) >= _KERNEL_MEMO_SIZE:
+            _KERNEL_MEMO.clear()
+        hit = _KERNEL_MEMO[key] = (arrays, make())
+    return hit[1]
+
+
+def _variables_of(y) -> set[int]:
+    if isinstance(y, Variable):
+        return {y.get_id()}
+    return {v.get_id() for v in y.GetVariables()} if isinstance(y, Expression) else set()
+
+
+def _leaf_kernels(e) -> tuple[bool, tuple]:
+    """(feedthrough, kernels) of one leaf's LeafExpressions ``e``; each kernel is (source, offsets).
+
+    Without feedthrough (outputs from the state only) the outputs and the derivatives are two
+    kernels, since the outputs are needed before the inputs are known; otherwise one kernel.
+    """
+    inputs = {v.get_id() for v in e.input}
+    feedthrough = _memoized((e.input, e.output), lambda: any(inputs & _variables_of(y) for y in e.output))
+    if feedthrough:
+        return True, (_memoized((e.state, e.input, e.output, e.dynamics),
+                                lambda: kernel("KERNEL", e.state, e.input, e.output, e.dynamics)),)
+    return False, (_memoized((e.state, e.input, e.output), lambda: kernel("KERNEL", e.state, e.input, e.output)),
+                   _memoized((e.state, e.input, e.dynamics),
+                             lambda: kernel("KERNEL", e.state, e.input, derivatives=e.dynamics)))
+
+
+_PRELUDE = """#include <math.h>
+#include <string.h>
+typedef void (*kernel_t)(const double *, const double *, const double *, double *, double *);
+/* One kernel call: state, input, parameter, output and derivative offsets (-1: none), inputs to gather. */
+struct call { kernel_t kernel; int s, u, n_in, p, y, d; };
+"""
+
+
+def rhs_source(leaves, num_states: int) -> str:
+    """C for ``void flexform_rhs(const double *x, double *xdot)`` over the diagram's state layout.
+
+    ``leaves``: objects with ``expressions`` (LeafExpressions), ``first_state`` (index of the
+    leaf's state in x), ``inputs`` (per input element ("y", leaf, k): element k of that leaf's
+    output, or ("c", value)) and ``path``. Outputs go to a signal buffer, inputs are gathered from
+    it by an index table; a table of calls runs the kernels: first the outputs of the leaves
+    without direct feedthrough, then the leaves with feedthrough in dependency order, then the
+    remaining derivatives. (A table, not one line per call: the compiler's time then grows with
+    the number of distinct kernels, not with the team.)
+
+    Raises:
+        UnsupportedExpression: an expression the generator cannot write, or an algebraic loop.
+    """
+    texts: dict[str, str] = {}  # kernel source -> function name
+    info = {}
+    y_offset, num_outputs = {}, 0
+    for leaf in leaves:
+        feedthrough, kernels = _leaf_kernels(leaf.expressions)
+        names = [texts.setdefault(text, f"k{len(texts)}") for text, _ in kernels]
+        info[id(leaf)] = (feedthrough, names, kernels[0][1])
+        y_offset[id(leaf)] = num_outputs
+        num_outputs += len(leaf.expressions.output)
+    constants, table, u_offset = [], [], {}
+    for leaf in leaves:
+        u_offset[id(leaf)] = len(table)
+        for atom in leaf.inputs:
+            if atom[0] == "y":
+                table.append(y_offset[id(atom[1])] + atom[2])
+            else:
+                table.append(num_outputs + len(constants))
+                constants.append(atom[1])
+    offsets, p_offset = [], {}
+    for leaf in leaves:
+        p_offset[id(leaf)] = len(offsets)
+        offsets.extend(info[id(leaf)][2])
+
+    def call(leaf, name, with_input, with_output, with_derivative) -> str:
+        fields = [name, leaf.first_state, u_offset[id(leaf)], len(leaf.expressions.input) if with_input else 0,
+                  p_offset[id(leaf)] if with_output else -1, y_offset[id(leaf)] if with_output else -1,
+                  leaf.first_state if with_derivative else -1]
+        return "{" + ", ".join(map(str, fields)) + "}"
+
+    first, middle, last = [], [], []
+    for leaf in leaves:
+        if not info[id(leaf)][0]:
+            first.append(call(leaf, info[id(leaf)][1][0], False, True, False))
+            last.append(call(leaf, info[id(leaf)][1][1], True, False, True))
+    for leaf in _dependency_order([leaf for leaf in leaves if info[id(leaf)][0]]):
+        middle.append(call(leaf, info[id(leaf)][1][0], True, True, True))
+    calls = first + middle + last
+    kernels = "".join(text.replace("KERNEL", name, 1) for text, name in texts.items())
+    return (_PRELUDE + kernels + array("double", "P", offsets, literal) + array("double", "C", constants, literal)
+            + array("int", "G", table, str) + array("struct call", "CALLS", calls, str)
+            + f"void flexform_rhs(const double *restrict x, double *restrict xdot) {{\n"
+            f"  double sig[{num_outputs + len(constants) or 1}];\n  double u[{len(table) or 1}];\n"
+            f"  memcpy(sig + {num_outputs}, C, {len(constants)} * sizeof(double));\n"
+            f"  for (int i = 0; i < {len(calls)}; ++i) {{\n"
+            f"    const struct call *c = &CALLS[i];\n"
+            f"    for (int k = 0; k < c->n_in; ++k) u[c->u + k] = sig[G[c->u + k]];\n"
+            f"    c->kernel(x + c->s, u + c->u, c->p < 0 ? 0 : P + c->p, c->y < 0 ? 0 : sig + c->y,\n"
+            f"              c->d < 0 ? 0 : xdot + c->d);\n  }}\n}}\n")
+
+
+def _dependency_order(leaves) -> list:
+    """``leaves`` (all with direct feedthrough) so that each comes after those whose outputs it reads."""
+    pending = {id(leaf): leaf for leaf in leaves}
+    done, order = set(), []
+    while pending:
+        ready = [leaf for leaf in pending.values()
+                 if all(a[0] != "y" or id(a[1]) not in pending or id(a[1]) == id(leaf) for a in leaf.inputs)]
+        if not ready:
+            names = ", ".join(sorted(leaf.path for leaf in pending.values()))
+            raise UnsupportedExpression(f"algebraic loop between {names}")
+        for leaf in ready:
+            if any(a[0] == "y" and id(a[1]) == id(leaf) for a in leaf.inputs):
+                raise UnsupportedExpression(f"algebraic loop: {leaf.path} reads its own output")
+            order.append(leaf)
+            done.add(id(leaf))
+            del pending[id(leaf)]
+    return order
+
+
+
+
+class SumWriter:
+    """Writes sums c + Σ_k term_k (Drake's Add, summed in its order) as a table of template-kernel
+    calls: terms that differ only in the states they read and in their constants share one C
+    function, so U of a team of 256 compiles as a few kernels and tables.
+
+    Args:
+        position: variable id -> index of that variable in the state vector ``x``.
+
+    ``add`` each sum, then ``source()`` gives ``static void sums(const double *x, double *acc,
+    double *g)`` setting acc[k] to the k-th sum (and adding the gradients asked for to ``g``).
+    """
+
+    def __init__(self, position: dict[int, int], prefix: str = "e"):
+        self.position = position
+        self.prefix = prefix
+        self.kernels: dict[str, str] = {}
+        self.index: list[int] = []
+        self.constants: list[float] = []
+        self.initial: list[float] = []
+        self.calls: list[str] = []
+
+    def add(self, expression, gradient: bool = False) -> int:
+        """Adds a sum; returns its index in ``acc``. With ``gradient``, its terms add ∂/∂x to ``g``."""
+        target = len(self.initial)
+        if isinstance(expression, (float, int)):
+            expression = Expression(float(expression))
+        if expression.get_kind() == _CONSTANT:
+            self.initial.append(expression.Evaluate())
+            return target
+        split = split_offset(expression)
+        constant, terms = split if split is not None else (0.0, [expression])
+        self.initial.append(constant)
+        for term in terms:  # never constants: Drake keeps those in the sum's own constant
+            text, variables, constants = template_kernel(term, gradient)
+            name = self.kernels.setdefault(text, f"{self.prefix}{len(self.kernels)}")
+            self.calls.append(f"{{{name}, {len(self.index)}, {len(self.constants)}, {target}, {int(gradient)}}}")
+            self.index.extend(self.position[v.get_id()] for v in variables)
+            self.constants.extend(constants)
+        return target
+
+    def source(self) -> str:
+        kernels = "".join(text.replace("KERNEL", name, 1) for text, name in self.kernels.items())
+        return ("typedef double (*term_t)(const double *, const int *, const double *, double *);\n"
+                "struct term { term_t kernel; int ix, c, target, gradient; };\n" + kernels
+                + array("int", "IX", self.index, str) + array("double", "CE", self.constants, literal)
+                + array("double", "INITIAL", self.initial, literal) + array("struct term", "TERMS", self.calls, str)
+                + "static void sums(const double *restrict x, double *restrict acc, double *restrict g) {\n"
+                f"  for (int k = 0; k < {len(self.initial)}; ++k) acc[k] = INITIAL[k];\n"
+                f"  for (int i = 0; i < {len(self.calls)}; ++i) {{\n    const struct term *t = &TERMS[i];\n"
+                "    acc[t->target] += t->kernel(x, IX + t->ix, CE + t->c, t->gradient ? g : 0);\n  }\n}\n")

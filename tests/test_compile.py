@@ -1,0 +1,229 @@
+"""The compiled twin (sim/compile.py) is the formation diagram, evaluated as one C function.
+
+Derivatives are compared with the interpreted diagram's at random states (every kind mix, both
+methods, friction on and off, random teams); trajectories with one fixed-step integrator (the same
+arithmetic map, so rounding-level differences stay rounding-level); U, U̇ and U̇_ideal with the
+interpreted ``lyapunov_rates``. With an error-controlled integrator the twin takes the same steps
+up to rounding of the step-size controller, so its samples agree only to ~1e-11 s in time
+(measured on Case 2 at RK5 1e-6) and no tighter trajectory claim is made for that case here.
+"""
+
+import json
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
+
+from flexform_drake.scenario.paper import paper_case
+from flexform_drake.scenario.teams import triangulated_strip
+from flexform_drake.sim import compile as twin_module
+from flexform_drake.sim import toolchain
+from flexform_drake.sim.compile import compile_formation
+from flexform_drake.sim.diagram import build_formation_diagram
+from flexform_drake.sim.simulation import simulate
+from flexform_drake.systems.lyapunov import lyapunov_rates, lyapunov_value
+
+FRICTION = {"viscous_friction": 0.05, "coulomb_friction": 0.03}
+FIXED_STEP = 2e-3  # s, runge_kutta2 (fixed step in Drake)
+
+
+@pytest.fixture(autouse=True)
+def cache(tmp_path_factory, monkeypatch):
+    """Every test compiles into one session-wide temporary cache (not the user's)."""
+    directory = tmp_path_factory.getbasetemp() / "twin-cache"
+    monkeypatch.setenv(toolchain.CACHE_ENV, str(directory))
+    return directory
+
+
+def _twin(handles):
+    twin = compile_formation(handles)
+    assert twin is not None, "the twin should compile here"
+    return twin
+
+
+def _random_state(num_states, rng):
+    return rng.uniform(-np.pi, np.pi, num_states) * rng.uniform(0.2, 1.0, num_states)
+
+
+def _assert_derivatives_equal(handles, rng, samples=4):
+    twin = _twin(handles)
+    context = handles.diagram.CreateDefaultContext()
+    twin_context = twin.diagram.CreateDefaultContext()
+    for _ in range(samples):
+        x = _random_state(context.num_continuous_states(), rng)
+        context.SetContinuousState(x)
+        twin.system.GetMyMutableContextFromRoot(twin_context).SetContinuousState(x)
+        expected = handles.diagram.EvalTimeDerivatives(context).CopyToVector()
+        actual = twin.diagram.EvalTimeDerivatives(twin_context).CopyToVector()
+        scale = max(1.0, float(np.max(np.abs(expected))))
+        np.testing.assert_allclose(actual, expected, rtol=0, atol=1e-12 * scale)
+    return twin
+
+
+SCENARIOS = {
+    "case2": lambda: paper_case(2),
+    "case3-displacement": lambda: paper_case(3, "displacement"),
+    "case4": lambda: paper_case(4),
+    "strip9-mixed": lambda: triangulated_strip(9, num_underactuated=5, seed=4),
+    "strip7-displacement": lambda: triangulated_strip(7, num_underactuated=3, method="displacement", seed=2),
+}
+
+
+@pytest.mark.parametrize("friction", [False, True], ids=["ideal", "friction"])
+@pytest.mark.parametrize("name", sorted(SCENARIOS))
+def test_twin_derivatives_equal_the_diagram(name, friction, rng):
+    handles = build_formation_diagram(SCENARIOS[name](), disturbances=FRICTION if friction else None)
+    _assert_derivatives_equal(handles, rng)
+
+
+@pytest.mark.parametrize("method", ["distance", "displacement"])
+def test_twin_of_a_random_team(random_scenario, method, rng):
+    """Random kinds, link parameters, β and bases: nothing in the twin assumes the paper's arms."""
+    _assert_derivatives_equal(build_formation_diagram(random_scenario(6, method=method)), rng)
+
+
+def test_twin_has_the_layout_and_ports_of_the_diagram(case2):
+    handles = build_formation_diagram(case2)
+    twin = _twin(handles)
+    system = twin.system
+    assert system.get_name() == "compiled_formation"
+    assert system.num_input_ports() == 0
+    assert twin.diagram.CreateDefaultContext().num_continuous_states() == \
+        handles.diagram.CreateDefaultContext().num_continuous_states()
+    for i in range(case2.num_manipulators):
+        assert system.GetOutputPort(f"manipulator_{i + 1}_state").size() == 4
+        assert system.GetOutputPort(f"controller_{i + 1}_dissipated_energy").size() == 1
+    assert system.GetOutputPort("U").size() == 1
+    # the same slices as the interpreted diagram's, and the same initial state
+    context = handles.diagram.CreateDefaultContext()
+    handles.set_initial_state(context)
+    np.testing.assert_array_equal(twin.initial_state(), context.get_continuous_state_vector().CopyToVector())
+    x = context.get_continuous_state_vector().CopyToVector()
+    for plant, controller, (first, w) in zip(handles.plants, handles.controllers, twin.state_slices):
+        np.testing.assert_array_equal(plant.GetOutputPort("state").Eval(plant.GetMyContextFromRoot(context)),
+                                      x[first:first + 4])
+        W = controller.GetOutputPort("dissipated_energy").Eval(controller.GetMyContextFromRoot(context))
+        np.testing.assert_array_equal(W, x[w:w + 1])
+
+
+def test_arms_and_controllers_of_one_shape_share_kernels():
+    """A 12-arm strip has 24 symbolic leaves but only a few distinct shapes: one C kernel per shape."""
+    handles = build_formation_diagram(triangulated_strip(12, num_underactuated=2, seed=1))
+    sources, _ = twin_module.generate_sources(handles)
+    kernels = sources["rhs.c"].count("static void k")
+    assert kernels < 24, kernels
+
+
+def _fixed_step_logs(handles, duration):
+    simulator = Simulator(handles.diagram)
+    root = simulator.get_mutable_context()
+    handles.set_initial_state(root)
+    ResetIntegratorFromFlags(simulator, "runge_kutta2", FIXED_STEP)
+    simulator.Initialize()
+    simulator.AdvanceTo(duration)
+    logs = [lg.FindLog(root) for lg in handles.state_loggers]
+    states = np.stack([lg.data().T for lg in logs], axis=1)
+    dissipated = np.stack([lg.FindLog(root).data()[0] for lg in handles.dissipation_loggers], axis=1)
+    return logs[0].sample_times(), states, dissipated
+
+
+@pytest.mark.parametrize("name, friction", [("case2", False), ("case2", True), ("strip7-displacement", True)])
+def test_trajectories_equal_with_one_integrator(name, friction):
+    handles = build_formation_diagram(SCENARIOS[name](), disturbances=FRICTION if friction else None)
+    t_diagram, x_diagram, w_diagram = _fixed_step_logs(handles, 2.0)
+    t_twin, x_twin, w_twin = _fixed_step_logs(_twin(handles), 2.0)
+    np.testing.assert_array_equal(t_twin, t_diagram)
+    np.testing.assert_allclose(x_twin, x_diagram, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(w_twin, w_diagram, rtol=0, atol=1e-9)
+
+
+def test_simulate_takes_the_same_steps_compiled_or_not(case2):
+    """Same integrator and error control: the same step sequence, up to the rounding of the step-size
+    controller (measured over 0.5 s: sample times within 5e-12 s, states within 6e-10)."""
+    runs = [simulate(case2, duration=0.5, integrator="runge_kutta5", accuracy=1e-6, compiled=c) for c in (True, False)]
+    compiled, interpreted = runs
+    assert compiled.steps == interpreted.steps
+    np.testing.assert_allclose(compiled.times, interpreted.times, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(compiled.states, interpreted.states, rtol=0, atol=1e-8)
+    assert compiled.monitor.status == interpreted.monitor.status == "ok"
+
+
+def test_cli_interpreted_runs_the_diagram_itself(monkeypatch, capsys):
+    from flexform_drake.cli import main
+
+    finals = {}
+    for flags in ([], ["--interpreted"]):
+        main(["simulate", "case2", "--duration", "1", "--no-figures", "--json", *flags])
+        finals[bool(flags)] = np.array(json.loads(capsys.readouterr().out)["final_q"])
+    np.testing.assert_allclose(finals[True], finals[False], rtol=0, atol=1e-7)
+
+    def refuse(handles, **kwargs):
+        raise AssertionError("--interpreted compiled the diagram")
+
+    monkeypatch.setattr(twin_module, "compile_formation", refuse)
+    main(["simulate", "case2", "--duration", "0.2", "--no-figures", "--json", "--interpreted"])
+
+
+@pytest.mark.parametrize("friction", [False, True], ids=["ideal", "friction"])
+def test_lyapunov_rates_equal_the_interpreted_ones(random_scenario, friction, rng):
+    handles = build_formation_diagram(random_scenario(5), disturbances=FRICTION if friction else None)
+    twin = _twin(handles)
+    context = handles.diagram.CreateDefaultContext()
+    twin_context = twin.diagram.CreateDefaultContext()
+    for _ in range(4):
+        x = _random_state(context.num_continuous_states(), rng)
+        context.SetContinuousState(x)
+        twin.system.GetMyMutableContextFromRoot(twin_context).SetContinuousState(x)
+        expected = lyapunov_rates(handles, context)
+        actual = twin.lyapunov_rates(twin_context)
+        for a, e in zip(actual, expected):
+            assert a == pytest.approx(e, rel=1e-12, abs=1e-12 * expected.scale)
+        assert actual.scale == pytest.approx(expected.scale, rel=1e-12)
+        U_port = twin.system.GetOutputPort("U").Eval(twin.system.GetMyContextFromRoot(twin_context))[0]
+        states = np.array([x[first:first + 4] for first, _ in twin.state_slices])
+        assert U_port == pytest.approx(lyapunov_value(handles.scenario, states), rel=1e-13)
+
+
+def test_a_second_build_does_not_invoke_the_compiler(case2, monkeypatch, tmp_path):
+    monkeypatch.setenv(toolchain.CACHE_ENV, str(tmp_path))
+    first = _twin(build_formation_diagram(case2))
+    assert not first.cached
+
+    def no_compiler(*args, **kwargs):
+        raise AssertionError("the compiler was invoked for a cached library")
+
+    monkeypatch.setattr(toolchain.subprocess, "Popen", no_compiler)
+    monkeypatch.setattr(toolchain.subprocess, "run", no_compiler)
+    second = _twin(build_formation_diagram(case2))
+    assert second.cached
+    assert second.library.path == first.library.path
+
+
+def test_without_a_compiler_simulate_runs_the_diagram(case2, monkeypatch, tmp_path, capsys):
+    monkeypatch.setenv(toolchain.CACHE_ENV, str(tmp_path))  # empty: nothing cached
+    monkeypatch.setenv("CC", "/nonexistent/cc")
+    assert compile_formation(build_formation_diagram(case2)) is None
+    notice = capsys.readouterr().err.strip().splitlines()
+    assert len(notice) == 1 and "no C compiler found" in notice[0]
+    result = simulate(case2, duration=0.2)
+    assert "interpreted" in capsys.readouterr().err
+    assert result.monitor.status == "ok" and result.states.shape[1] == 4
+
+
+def test_a_failing_compiler_falls_back(case2, monkeypatch, tmp_path, capsys):
+    monkeypatch.setenv(toolchain.CACHE_ENV, str(tmp_path))
+    monkeypatch.setattr(toolchain, "CFLAGS", (*toolchain.CFLAGS, "-fno-such-flag-anywhere"))
+    assert compile_formation(build_formation_diagram(case2)) is None
+    assert "failed" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("build, reason", [
+    (dict(implementation="python"), "manipulator_1"),
+    (dict(disturbances={"torque_limit": 1.0}), "saturation_1"),
+    (dict(disturbances={"camera_noise": 0.001}), "camera_"),
+    (dict(disturbances={"camera_rate": 50.0}), "camera_"),
+], ids=["python", "saturation", "noise", "sampling"])
+def test_systems_the_twin_cannot_read_fall_back_with_the_reason(case2, build, reason, capsys):
+    assert compile_formation(build_formation_diagram(case2, **build)) is None
+    notice = capsys.readouterr().err.strip().splitlines()
+    assert len(notice) == 1 and reason in notice[0], notice
