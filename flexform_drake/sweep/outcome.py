@@ -77,17 +77,17 @@ def monitor_verdict(max_rise: float, U_initial: float, accuracy: float, atol: fl
 
 
 def _guard_tripped(monitor) -> tuple[bool, str]:
-    """(whether the guard stopped or flagged the run, its text) from ``SimulationResult.monitor``.
+    """(whether the divergence guard tripped, the verdict's text) from ``SimulationResult.monitor``.
 
-    The guard's tolerance is the divergence threshold, so any verdict other than "ok" means the
-    run diverged (whether the monitor stopped it or, under disturbances, only reported it).
+    The guard's tolerance on the rise of U is the divergence threshold (``divergence_guard``), so a
+    failed rise check ("integrated"), a non-finite state or U past the bound means the run diverged,
+    whether the monitor stopped it or, under disturbances, only reported it. A failed identity
+    check (U̇ against eq. (31)) alone is not a divergence.
     """
     status = getattr(monitor, "status", None)
-    if status is None:  # the verdict as plain text: "ok", a failure message or "reported: ..."
+    if status is None:  # a verdict as plain text: "ok", a failure message or "reported: ..."
         return monitor != "ok", str(monitor)
-    # "reported" alone is eq. (31) failing under disturbances (not divergence); a reported rise of U
-    # beyond the guard's tolerance (the integrated check) is.
-    tripped = status in ("stopped", "diverged") or (status == "reported" and monitor.check == "integrated")
+    tripped = status == "diverged" or (status != "ok" and monitor.check in ("integrated", "finite", "bound"))
     return tripped, f"{status}: {monitor.message}"
 
 
