@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 from pydrake.geometry import Meshcat, MeshcatAnimation, MeshcatParams
 
+from flexform_drake import checks
 from flexform_drake.model import kinematics
 from flexform_drake.viz.visualizer import ROOT, FormationVisualizer, arm_colour, to_world
 
@@ -65,10 +66,8 @@ def show_in_meshcat(result, meshcat: Meshcat, *, playback_speed: float | None = 
     """
     duration = float(result.times[-1] - result.times[0])
     speed = default_playback_speed(duration) if playback_speed is None else playback_speed
-    if not (isinstance(speed, int | float) and math.isfinite(speed) and speed > 0):
-        raise ValueError(f"playback_speed: must be a positive number, got {playback_speed!r}")
-    if not (isinstance(fps, int | float) and math.isfinite(fps) and fps > 0):
-        raise ValueError(f"fps: must be a positive number, got {fps!r}")
+    speed = checks.positive("playback_speed", speed)
+    fps = checks.positive("fps", fps, high=1000.0)  # recorded frames per second of playback
     scenario = result.scenario
     meshcat.DeleteRecording()
     visualizer = FormationVisualizer(meshcat, scenario, publish_period=None, playback_speed=speed,

@@ -29,6 +29,7 @@ from pydrake.geometry import Box, Meshcat, Rgba, Sphere
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
+from flexform_drake import checks
 from flexform_drake.systems.lyapunov import state_port_name
 from flexform_drake.viz.geometry import arm_points, desired_shape
 
@@ -130,10 +131,8 @@ class FormationVisualizer(LeafSystem):
         super().__init__()
         if not isinstance(meshcat, Meshcat):
             raise TypeError(f"meshcat: expected a pydrake.geometry.Meshcat, got {type(meshcat).__name__}")
-        if publish_period is not None and not (math.isfinite(publish_period) and publish_period > 0):
-            raise ValueError(f"publish_period: must be a positive number of seconds, got {publish_period!r}")
-        if not (math.isfinite(playback_speed) and playback_speed > 0):
-            raise ValueError(f"playback_speed: must be positive, got {playback_speed!r}")
+        checks.optional_positive("publish_period", publish_period, unit="s")
+        checks.positive("playback_speed", playback_speed)
         self.set_name("formation_visualizer")
         self._meshcat, self._scenario, self._speed = meshcat, scenario, float(playback_speed)
         n = scenario.num_manipulators
