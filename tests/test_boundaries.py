@@ -83,6 +83,18 @@ def test_a_device_as_out_is_refused(work, capsys):
     _refused(capsys, ["diagram", "case2", "--out", "full.png", "--format", "dot"], "is not a regular file")
 
 
+def test_the_installed_command_refuses_a_device_in_one_line(work):
+    """The real process (not main() in-process): exit 2, one line on stderr, no traceback."""
+    (work / "full.png").symlink_to("/dev/full")
+    flexform = Path(sys.executable).with_name("flexform")
+    proc = subprocess.run([str(flexform), "draw", "case2", "--out", "full.png"], capture_output=True, text=True,
+                          timeout=120, cwd=work)
+    assert proc.returncode == 2 and proc.stdout == ""
+    assert proc.stderr.strip().splitlines() == [
+        "flexform draw: error: --out 'full.png' (a link to '/dev/full'): is not a regular file (a device, pipe or "
+        "socket)"]
+
+
 def test_a_full_disk_during_the_write_leaves_the_old_file_intact(work, capsys, monkeypatch):
     """ENOSPC in the middle of writing: one line naming the path and the reason, the old diagram is
     byte-identical and no temporary file is left beside it."""
@@ -270,3 +282,28 @@ def test_simulate_names_a_bad_max_step_and_a_fixed_step_integrator():
     assert lines[0].startswith("ValueError: max_step: "), lines[0]
     assert lines[1].startswith("ValueError: integrator: ") and "explicit_euler" in lines[1], lines[1]
     assert lines[2].startswith("ValueError: duration: must be at most"), lines[2]
+
+
+# --- one declaration per field (issue 11, item 3): YAML keys, flags and bounds from disturbances.SPECS -----
+
+
+def test_each_disturbance_field_is_declared_once_and_every_entry_point_applies_it():
+    import argparse
+
+    from flexform_drake.cli import disturbance_flags
+    from flexform_drake.scenario.disturbances import SPECS, Disturbances
+
+    parser = argparse.ArgumentParser()
+    disturbance_flags.add_disturbance_arguments(parser)
+    helps = {a.option_strings[0]: a.help for a in parser._actions if a.option_strings}
+    for name, spec in SPECS.items():
+        assert spec.flag in helps and spec.help in helps[spec.flag]
+        too_big = str(spec.maximum * 10 if not spec.integer else spec.maximum + 1)
+        with pytest.raises(ValueError) as from_yaml:
+            Disturbances.from_dict({name: float(too_big) if not spec.integer else int(too_big)})
+        with pytest.raises(ValueError) as from_flag:
+            disturbance_flags.disturbances_from_args(parser.parse_args([spec.flag, too_big]))
+        yaml_reason = str(from_yaml.value).split(": ", 1)[1]
+        flag_reason = str(from_flag.value).split(": ", 1)[1]
+        assert str(from_flag.value).startswith(f"{spec.flag}: must be at most")
+        assert yaml_reason == flag_reason, (yaml_reason, flag_reason)
