@@ -179,6 +179,16 @@ def tighten(system: System, lo, hi) -> np.ndarray:
     return np.column_stack([lo, hi])
 
 
+def _split_direction(width, JX) -> int:
+    """The side to bisect: largest smear max_i |J_ij| w_j (the side that moves e most), else the widest;
+    a side already narrower than a millionth of the widest is never chosen."""
+    if JX is None:
+        return int(np.argmax(width))
+    smear = np.array([max(upper(JX[r, c].abs_upper()) for r in range(JX.nrows())) for c in range(JX.ncols())]) * width
+    smear[width < 1e-6 * np.max(width)] = -1.0
+    return int(np.argmax(smear))
+
+
 def _all_finite(M) -> bool:
     return all(M[r, c].is_finite() for r in range(M.nrows()) for c in range(M.ncols()))
 
@@ -251,7 +261,7 @@ def search(system: System, lo, hi, budget: Budget, *, min_width: float, mode: st
                     stack.append(contracted)
                     continue
         width = hi - lo
-        j = int(np.argmax(width))
+        j = _split_direction(width, JX if _all_finite(JX) else None)
         if width[j] < min_width:
             out.unresolved.append((lo, hi, "minimum width (singular or unseparated)"))
             continue
