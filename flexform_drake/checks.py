@@ -33,7 +33,7 @@ Functions:
     max_step(value, name="max_step", *, text=False)                    >= MIN_STEP s (capped at MAX_DURATION).
     choice(name, value, choices)                                       one of ``choices``, with "did you mean".
     unknown_key(name, key, allowed) -> ValueError                      the error for a misspelt mapping key.
-    did_you_mean(word, options) -> str                                 ' (did you mean 'x'?)' or ''.
+    did_you_mean(word, options, cutoff=0.5) -> str                     ' (did you mean 'x'?)' or ''.
     show(value, limit=60) -> str                                       a bounded repr, safe for any value.
 
 Documented upper bounds (module constants; physical magnitudes far beyond any formation of desk-
@@ -328,10 +328,10 @@ def max_step(value, name: str = "max_step", *, text: bool = False) -> float | No
 # Names: choices and mapping keys, with "did you mean".
 
 
-def did_you_mean(word, options: Iterable) -> str:
-    """``" (did you mean 'x'?)"`` for the closest of ``options`` (difflib, cutoff 0.5), else ``""``."""
+def did_you_mean(word, options: Iterable, cutoff: float = 0.5) -> str:
+    """``" (did you mean 'x'?)"`` for the closest of ``options`` (difflib similarity >= ``cutoff``), else ``""``."""
     word = str(word)[:100]
-    close = difflib.get_close_matches(word, [str(o) for o in options], n=1, cutoff=0.5)
+    close = difflib.get_close_matches(word, [str(o) for o in options], n=1, cutoff=cutoff)
     return f" (did you mean {close[0]!r}?)" if close else ""
 
 

@@ -6,6 +6,7 @@ import json
 import sys
 from pathlib import Path
 
+from flexform_drake.checks import did_you_mean, show
 from flexform_drake.scenario.paper import paper_case, paper_cases
 from flexform_drake.scenario.scenario import Scenario
 
@@ -28,7 +29,8 @@ def resolve_scenario(spec: str, method: str | None = None) -> Scenario:
         if method is not None and method != scenario.method.value:
             scenario = scenario.replace(method=method, name=f"{scenario.name}-{method}")
         return scenario
-    raise ValueError(f"scenario: {spec!r} is neither a paper case ({', '.join(paper_cases())}) nor a file")
+    raise ValueError(f"scenario: {show(spec)} is neither a paper case ({', '.join(paper_cases())}) nor a file"
+                     f"{did_you_mean(spec.lower(), paper_cases(), cutoff=0.85)}")
 
 
 def print_json(obj) -> None:
