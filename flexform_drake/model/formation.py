@@ -13,6 +13,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from flexform_drake import checks
+
 
 class Method(enum.Enum):
     DISTANCE = "distance"
@@ -25,7 +27,9 @@ class Method(enum.Enum):
         try:
             return cls(str(value).strip().lower())
         except ValueError:
-            raise ValueError(f"method: unknown method {value!r} (expected 'distance' or 'displacement')") from None
+            hint = checks.did_you_mean(value, [m.value for m in cls])
+            raise ValueError(f"method: unknown method {checks.show(value)}{hint}; expected 'distance' or "
+                             "'displacement'") from None
 
     @property
     def p(self) -> int:

@@ -35,7 +35,7 @@ class Kind(enum.Enum):
         aliases = {"fa": cls.FULLY_ACTUATED, "fully-actuated": cls.FULLY_ACTUATED, "full": cls.FULLY_ACTUATED,
                    "ap": cls.AP, "active-passive": cls.AP, "pa": cls.PA, "passive-active": cls.PA}
         if key not in aliases:
-            raise ValueError(f"kind: unknown manipulator kind {value!r} (expected 'fa', 'ap' or 'pa')")
+            raise ValueError(f"kind: unknown manipulator kind {checks.show(value)} (expected 'fa', 'ap' or 'pa')")
         return aliases[key]
 
     @property
