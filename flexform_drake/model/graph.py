@@ -50,7 +50,8 @@ class FormationGraph:
                 if any(float(v) != int(v) for v in edge):
                     raise ValueError
             except (TypeError, ValueError):
-                raise ValueError(f"graph: edge {k + 1} must be a pair of node indices, got {edge!r}") from None
+                raise ValueError(f"graph: edge {k + 1} must be a pair of node indices, "
+                                 f"got {checks.show(edge)}") from None
             for v in (i, j):
                 if not 0 <= v < self.num_nodes:
                     raise ValueError(f"graph: edge {k + 1} ({i}, {j}) names node {v}, but there are {self.num_nodes} "
@@ -87,7 +88,8 @@ class FormationGraph:
                 if len(pair) != 2 or any(float(v) != int(v) for v in edge):
                     raise ValueError
             except (TypeError, ValueError):
-                raise ValueError(f"graph: edge {k + 1} must be a pair of manipulator numbers, got {edge!r}") from None
+                raise ValueError(f"graph: edge {k + 1} must be a pair of manipulator numbers, "
+                                 f"got {checks.show(edge)}") from None
             for v in pair:
                 if not 1 <= v <= num_nodes:
                     raise ValueError(f"graph: edge {k + 1} {pair} names manipulator {v}, but manipulators are "

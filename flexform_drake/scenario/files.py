@@ -118,7 +118,7 @@ def _read_graph(r: Reader, value, fields: dict) -> None:
         tail, head = (r.integer(path, v) for v in pair)
         for v in (tail, head):
             if not 1 <= v <= n:
-                raise r.error(path, f"manipulator {v} does not exist (numbers run from 1 to {n}), got {edge!r}")
+                raise r.error(path, f"manipulator {v} does not exist (numbers run from 1 to {n}), got {_show(edge)}")
         edges.append((tail - 1, head - 1))
     fields["graph"] = r.checked("graph.edges", lambda: FormationGraph(n, edges), {"graph": "graph.edges"})
 
