@@ -139,6 +139,14 @@ def _parse_text(name: str, value: str) -> int | float:
         raise ValueError(f"{name}: expected a number, got {show(value)}") from None
 
 
+def _real(name: str, value, text: bool):
+    """(value, float): a command-line string replaced by the number it holds (so messages show that
+    number), and its float value (+-inf for an integer beyond the float range)."""
+    if text and isinstance(value, str):
+        value = _parse_text(name, value)
+    return value, _to_float(name, value, text)
+
+
 def _to_float(name: str, value, text: bool) -> float:
     if isinstance(value, bool) or value is None:
         raise CheckTypeError(f"{name}: expected a number, got {show(value)}")
@@ -169,9 +177,7 @@ def number(name: str, value, *, low: float | None = None, high: float | None = N
         CheckTypeError: not a real number (bool, None, a list, a string unless ``text``).
         ValueError: NaN, infinite, too large for a float, or outside the bounds.
     """
-    if text and isinstance(value, str):
-        value = _parse_text(name, value)  # messages show a command-line value as the number it holds
-    x = _to_float(name, value, text)
+    value, x = _real(name, value, text)
     if math.isnan(x) or (math.isinf(x) and not isinstance(value, numbers.Integral)):
         raise ValueError(f"{name}: must be finite, got {show(value)}")
     if low is not None and (x < low or (low_open and x == low)):
@@ -284,43 +290,38 @@ def positive_array(name: str, value, size: int, *, high: float | None = None, un
 # Simulation settings (the scenario, ``simulate`` and the CLI share these).
 
 
+def _setting(name: str, value, text: bool, valid, reason: str, within, limit: str) -> float:
+    """The shape of the simulation settings below: ``valid(x, value)`` or ``<name>: <reason>``, then
+    ``within(x)`` or ``<name>: <limit>`` (the documented bound)."""
+    value, x = _real(name, value, text)
+    if not valid(x, value):
+        raise ValueError(f"{name}: {reason}, got {show(value)}")
+    if not within(x):
+        raise ValueError(f"{name}: {limit}, got {show(value)}")
+    return x
+
+
 def duration(value, name: str = "duration", *, text: bool = False) -> float:
     """Simulated time in (0, MAX_DURATION] s."""
-    if text and isinstance(value, str):
-        value = _parse_text(name, value)  # messages show a command-line value as the number it holds
-    x = _to_float(name, value, text)
-    if not (x > 0 and (math.isfinite(x) or isinstance(value, numbers.Integral))):
-        raise ValueError(f"{name}: must be positive and finite (seconds), got {show(value)}")
-    if x > MAX_DURATION:
-        raise ValueError(f"{name}: must be at most MAX_DURATION = {MAX_DURATION:g} s, got {show(value)}")
-    return x
+    return _setting(name, value, text, lambda x, v: x > 0 and (math.isfinite(x) or isinstance(v, numbers.Integral)),
+                    "must be positive and finite (seconds)", lambda x: x <= MAX_DURATION,
+                    f"must be at most MAX_DURATION = {MAX_DURATION:g} s")
 
 
 def accuracy(value, name: str = "accuracy", *, text: bool = False) -> float | None:
     """Integrator target accuracy in [MIN_ACCURACY, 1); None (the integrator's default) passes through."""
     if value is None:
         return None
-    if text and isinstance(value, str):
-        value = _parse_text(name, value)  # messages show a command-line value as the number it holds
-    x = _to_float(name, value, text)
-    if not (math.isfinite(x) and 0 < x < 1):
-        raise ValueError(f"{name}: must lie in (0, 1), got {show(value)}")
-    if x < MIN_ACCURACY:
-        raise ValueError(f"{name}: must be at least MIN_ACCURACY = {MIN_ACCURACY:g}, got {show(value)}")
-    return x
+    return _setting(name, value, text, lambda x, v: math.isfinite(x) and 0 < x < 1, "must lie in (0, 1)",
+                    lambda x: x >= MIN_ACCURACY, f"must be at least MIN_ACCURACY = {MIN_ACCURACY:g}")
 
 
 def max_step(value, name: str = "max_step", *, text: bool = False) -> float | None:
     """The integrator's largest step in [MIN_STEP, MAX_DURATION] s; None (no cap) passes through."""
     if value is None:
         return None
-    if text and isinstance(value, str):
-        value = _parse_text(name, value)  # messages show a command-line value as the number it holds
-    x = _to_float(name, value, text)
-    if not (math.isfinite(x) and x > 0):
-        raise ValueError(f"{name}: must be positive and finite (seconds), got {show(value)}")
-    if x < MIN_STEP:
-        raise ValueError(f"{name}: must be at least MIN_STEP = {MIN_STEP:g} s, got {show(value)}")
+    x = _setting(name, value, text, lambda x, v: math.isfinite(x) and x > 0, "must be positive and finite (seconds)",
+                 lambda x: x >= MIN_STEP, f"must be at least MIN_STEP = {MIN_STEP:g} s")
     return min(x, MAX_DURATION)
 
 
