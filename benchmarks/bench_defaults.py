@@ -32,8 +32,9 @@ ENERGY_LIMIT = 1e-6  # relative to U(0)
 CASES = [(n, m) for m in ("distance", "displacement") for n in (1, 2, 3)]
 CANDIDATES = ([("runge_kutta5", a) for a in (4e-5, 2e-5, 1e-5, 4e-6, 2e-6, 1e-6, 5e-7, 2e-7)]
               + [("runge_kutta3", a) for a in (4e-6, 2e-6, 1e-6, 5e-7, 2.5e-7, 1e-7)]
-              + [("radau3", a) for a in (4e-5, 2e-5, 1e-5, 4e-6, 2e-6, 1e-6)]
-              + [("radau1", a) for a in (2e-6, 1e-6, 5e-7)])
+              + [("radau3", a) for a in (4e-5, 2e-5, 1e-5, 4e-6, 2e-6, 1e-6)])
+# radau1 (measured once, compiled twin): at 2e-6 and 1e-6 it misses both limits by far (1e-4 rad, 3e-3 U(0)) with
+# 1.4-1.9 million evaluations for the six runs, so it is not in the table.
 MAX_STEPS = (2.0,)
 
 

@@ -62,7 +62,7 @@ def measure(sizes, fidelity, repeats, interpreted_max) -> list[dict]:
         entries = []
         for path in paths.all_paths(interpreted=n <= interpreted_max):
             setting, first = paths.calibrate(path, scenario, fidelity, q_ref)
-            entries.append({"path": path, "name": path.name, "setting": setting,
+            entries.append({"path": path, "name": path.name, "kind": path.kind, "setting": setting,
                             "describe": first.get("setting") or path.describe(setting),
                             "deviation": first["deviation"], "evals": first["evals"],
                             "meets": first["deviation"] <= fidelity, "walls": [], "calls": []})
@@ -114,23 +114,22 @@ def plot(rows, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    names = list(dict.fromkeys(e["name"] for r in rows for e in r["paths"]))
-    for name in names:
+    fig, ax = plt.subplots(figsize=(9, 4.8))
+    kinds = {e["name"]: e["kind"] for r in rows for e in r["paths"]}
+    for name in dict.fromkeys(e["name"] for r in rows for e in r["paths"]):
         pts = [(r["n"], 1e6 * e["per_arm_second"]) for r in rows for e in r["paths"] if e["name"] == name]
-        if pts:
-            ax.plot(*zip(*pts), marker="o", label=name)
+        ax.plot(*zip(*pts), marker="o", linestyle="--" if kinds[name] == "peer" else "-", label=name)
     if rows[0]["build"]:
         pts = [(r["n"], 1e6 * (next(e for e in r["paths"] if e["name"].startswith("flexform-drake default"))["wall"]
                                + r["build"]["uncached"]["total"]) / (r["n"] * DURATION)) for r in rows]
-        ax.plot(*zip(*pts), marker="s", linestyle="--", color="k", label="default + uncached build")
+        ax.plot(*zip(*pts), marker="s", linestyle=":", color="k", label="default simulate() + uncached build")
     ax.set_xscale("log", base=2)
     ax.set_yscale("log")
     ax.set_xlabel("arms N")
     ax.set_ylabel("wall µs per arm per simulated second")
     ax.set_title("Equal fidelity: final q within 1e-7 rad of the tight reference")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
