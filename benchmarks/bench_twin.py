@@ -63,7 +63,7 @@ def build_row(n: int) -> dict:
         first = twin_module.compile_formation(handles, cache_dir=cache)
         compiler_cpu = _children_cpu() - cpu
         second = twin_module.compile_formation(build_formation_diagram(strip(n)), cache_dir=cache)
-    sources, _ = twin_module.generate_sources(handles)
+    sources, _, _ = twin_module.generate_sources(handles)
     return {"N": n, "diagram_s": diagram, "generate_s": first.timings["generate"],
             "compile_s": first.timings["compile"], "compiler_cpu_s": compiler_cpu,
             "uncached_s": first.timings["total"], "cached_s": second.timings["total"], "cache_hit": second.cached,
@@ -136,7 +136,7 @@ def eval_row(n: int) -> dict:
            "twin_leaf_us": 1e6 * _per_call(lambda: twin.system.CalcTimeDerivatives(context, derivatives)),
            "interpreted_us": 1e6 * _per_call(lambda: handles.diagram.CalcTimeDerivatives(d_context, d_derivatives),
                                              number=max(20, 2000 // n))}
-    sources, _ = twin_module.generate_sources(handles)
+    sources, _, _ = twin_module.generate_sources(handles)
     for flag in ("-O1", "-O2"):
         saved = toolchain.CFLAGS
         toolchain.CFLAGS = (flag, *saved[1:])
@@ -145,7 +145,7 @@ def eval_row(n: int) -> dict:
                 cpu = _children_cpu()
                 path, _ = toolchain.build_library(sources, cache)
                 row[f"compiler_cpu{flag}_s"] = _children_cpu() - cpu
-                other = CompiledLibrary(path, lib.num_states)
+                other = CompiledLibrary(path, lib.num_states, lib.external_size, lib.signal_size)
                 row[f"c{flag}_us"] = 1e6 * _per_call(lambda: other._rhs(xa, ya))  # noqa: B023
         finally:
             toolchain.CFLAGS = saved

@@ -3,9 +3,11 @@
 Derivatives are compared with the interpreted diagram's at random states (every kind mix, both
 methods, friction on and off, random teams); trajectories with one fixed-step integrator (the same
 arithmetic map, so rounding-level differences stay rounding-level); U, U̇ and U̇_ideal with the
-interpreted ``lyapunov_rates``. With an error-controlled integrator the twin takes the same steps
-up to rounding of the step-size controller, so its samples agree only to ~1e-11 s in time
-(measured on Case 2 at RK5 1e-6) and no tighter trajectory claim is made for that case here.
+interpreted ``lyapunov_rates``; cameras and saturations kept as they are (partial compilation);
+the fallback when a system can be neither compiled nor kept, or no compiler works. With an
+error-controlled integrator the twin takes the same steps up to the rounding of the step-size
+controller (sample times within ~1e-11 s, measured on Case 2 at RK5 1e-6), so that comparison
+is short.
 """
 
 import json
@@ -13,6 +15,7 @@ import json
 import numpy as np
 import pytest
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
+from pydrake.systems.framework import LeafSystem
 
 from flexform_drake.scenario.paper import paper_case
 from flexform_drake.scenario.teams import triangulated_strip
@@ -21,6 +24,7 @@ from flexform_drake.sim import toolchain
 from flexform_drake.sim.compile import compile_formation
 from flexform_drake.sim.diagram import build_formation_diagram
 from flexform_drake.sim.simulation import simulate
+from flexform_drake.systems.controller import control_torque, dissipation_rate, neighbour_port_name
 from flexform_drake.systems.lyapunov import lyapunov_rates, lyapunov_value
 
 FRICTION = {"viscous_friction": 0.05, "coulomb_friction": 0.03}
@@ -109,7 +113,7 @@ def test_twin_has_the_layout_and_ports_of_the_diagram(case2):
 def test_arms_and_controllers_of_one_shape_share_kernels():
     """A 12-arm strip has 24 symbolic leaves but only a few distinct shapes: one C kernel per shape."""
     handles = build_formation_diagram(triangulated_strip(12, num_underactuated=2, seed=1))
-    sources, _ = twin_module.generate_sources(handles)
+    sources, _, _ = twin_module.generate_sources(handles)
     kernels = sources["rhs.c"].count("static void k")
     assert kernels < 24, kernels
 
@@ -217,13 +221,66 @@ def test_a_failing_compiler_falls_back(case2, monkeypatch, tmp_path, capsys):
     assert "failed" in capsys.readouterr().err
 
 
+class _UserController(LeafSystem):
+    """A controller a user wrote: the law of eq. (27) in Python, W_i as continuous state."""
+
+    def __init__(self, local):
+        LeafSystem.__init__(self)
+        self.local = local
+        self._state = self.DeclareVectorInputPort("state", 4)
+        self._neighbours = {j: self.DeclareVectorInputPort(neighbour_port_name(j), 4) for j, _ in local.neighbours}
+        self.DeclareVectorOutputPort("actuation", local.manipulator.num_active, self._calc)
+        self.DeclareStateOutputPort("dissipated_energy", self.DeclareContinuousState(1))
+
+    def DoCalcTimeDerivatives(self, context, derivatives):
+        derivatives.get_mutable_vector().SetAtIndex(0, dissipation_rate(self.local, self._state.Eval(context)))
+
+    def _calc(self, context, output):
+        measurements = {j: port.Eval(context) for j, port in self._neighbours.items()}
+        output.SetFromVector(control_torque(self.local, self._state.Eval(context), measurements))
+
+
 @pytest.mark.parametrize("build, reason", [
     (dict(implementation="python"), "manipulator_1"),
-    (dict(disturbances={"torque_limit": 1.0}), "saturation_1"),
-    (dict(disturbances={"camera_noise": 0.001}), "camera_"),
-    (dict(disturbances={"camera_rate": 50.0}), "camera_"),
-], ids=["python", "saturation", "noise", "sampling"])
-def test_systems_the_twin_cannot_read_fall_back_with_the_reason(case2, build, reason, capsys):
+    (dict(controller_factory=lambda local: _UserController(local) if local.index == 1 else None), "controller_2"),
+], ids=["python", "user-controller"])
+def test_systems_the_twin_cannot_keep_fall_back_with_the_reason(case2, build, reason, capsys):
     assert compile_formation(build_formation_diagram(case2, **build)) is None
     notice = capsys.readouterr().err.strip().splitlines()
-    assert len(notice) == 1 and reason in notice[0], notice
+    assert len(notice) == 1 and reason in notice[0] and "continuous state" in notice[0], notice
+
+
+KEPT = {
+    "saturation": {"torque_limit": 1.0},
+    "noise": {"camera_noise": 0.001},
+    "sampling": {"camera_rate": 50.0},
+    "noise-sampling-delay-friction": {"camera_noise": 0.002, "camera_rate": 40.0, "camera_delay": 0.05,
+                                      "viscous_friction": 0.02},
+}
+
+
+@pytest.mark.parametrize("name", sorted(KEPT))
+def test_cameras_and_saturations_are_kept_as_they_are(case2, name, rng):
+    """Partial compilation: the symbolic part compiled, copies of the cameras / saturations wired
+    as in the diagram (seeded and filled alike): same derivatives, rates and trajectories."""
+    handles = build_formation_diagram(case2, disturbances=KEPT[name])
+    twin = _twin(handles)
+    kept = {k.original.get_name() for k in twin.system.wiring.kept}
+    assert kept == {s.get_name() for s in [*handles.cameras, *handles.saturations] if s is not None}
+    context = handles.diagram.CreateDefaultContext()
+    handles.set_initial_state(context)
+    twin_context = twin.diagram.CreateDefaultContext()
+    twin.set_initial_state(twin_context)
+    for _ in range(3):
+        x = _random_state(context.num_continuous_states(), rng)
+        context.SetContinuousState(x)
+        twin.system.GetMyMutableContextFromRoot(twin_context).SetContinuousState(x)
+        expected = handles.diagram.EvalTimeDerivatives(context).CopyToVector()
+        actual = twin.diagram.EvalTimeDerivatives(twin_context).CopyToVector()
+        np.testing.assert_allclose(actual, expected, rtol=0, atol=1e-12 * max(1.0, float(np.max(np.abs(expected)))))
+        rates, twin_rates = lyapunov_rates(handles, context), twin.lyapunov_rates(twin_context)
+        np.testing.assert_allclose(twin_rates, rates, rtol=0, atol=1e-12 * rates.scale)
+    t_diagram, x_diagram, _ = _fixed_step_logs(handles, 1.0)
+    t_twin, x_twin, _ = _fixed_step_logs(twin, 1.0)
+    np.testing.assert_array_equal(t_twin, t_diagram)
+    np.testing.assert_allclose(x_twin, x_diagram, rtol=0, atol=1e-9)

@@ -17,9 +17,15 @@ eq. (31). ``toolchain.py`` compiles it with the system C compiler and caches the
 hash of its source; ``twin.py`` wraps it in a Diagram with the same state layout, loggers and
 ``U`` output that ``simulate()`` reads.
 
-Fallback: with no compiler, a failed compilation, or a diagram holding systems the twin cannot
-read (cameras with noise/sampling/delay, saturation, the Python implementation, user systems),
-``compile_formation`` prints one line saying why and returns None; the caller runs the diagram.
+Systems other than symbolic leaves and routing that sit directly in the root diagram (cameras
+with noise, sampling or delay; torque saturations) are *kept*: copied (Drake's ``Clone``) into
+the twin's Diagram and wired to it as they were, their state copied from the interpreted
+diagram's initial context, so only the symbolic part is compiled.
+
+Fallback: with no compiler, a failed compilation, or a diagram holding systems the twin can
+neither read nor keep (systems with continuous state that are not symbolic: the Python
+implementation, a user's own controller; systems that cannot be cloned), ``compile_formation``
+prints one line saying why and returns None; the caller runs the diagram.
 """
 
 from __future__ import annotations
@@ -42,7 +48,7 @@ from pydrake.systems.primitives import (
 
 from flexform_drake.model.dynamics import friction_torque
 from flexform_drake.sim import codegen, csources, toolchain
-from flexform_drake.sim.twin import CompiledFormation, CompiledLibrary, Layout, twin_diagram
+from flexform_drake.sim.twin import CompiledFormation, CompiledLibrary, Layout, Wiring, twin_diagram
 from flexform_drake.systems.controller import LocalFormation, dissipation_rate
 from flexform_drake.systems.lyapunov import lyapunov_value
 from flexform_drake.systems.symbolic import leaf_expressions
@@ -66,7 +72,12 @@ class _Leaf:
 
 
 class _Reader:
-    """Resolves every leaf input element to its source: ("y", leaf, k) an output element, ("c", value) a constant."""
+    """Resolves every leaf input element to its source: ("y", leaf, k) an output element,
+    ("c", value) a constant, ("e", k) element k of the twin's external input (an output of a kept system).
+
+    Systems directly in the root diagram that hold anything but symbolic leaves and routing
+    (cameras, saturations, ...) are *kept*: the twin copies them and wires them as they were.
+    """
 
     ROUTING = (Multiplexer, Demultiplexer, PassThrough, ConstantVectorSource)
 
@@ -75,22 +86,39 @@ class _Reader:
         self.parent = {}
         self.leaves = {}  # id(system) -> _Leaf
         self.order = []
+        self.kept = []  # systems of the root diagram copied into the twin as they are
+        self.external = []  # (kept system, output port index, first element, size): the twin's inputs
+        self._external = {}
         self._connections = {}  # id(diagram) -> {(id(system), input index): (system, output index)}
         self._exported = {}  # id(diagram) -> {(id(system), input index): diagram input index}
         self._contexts = []
-        self._walk(root, [id(s) for s in ignore])
+        self._ignore = {id(s) for s in ignore}
+        self._walk(root)
 
-    def _walk(self, diagram: Diagram, ignore) -> None:
+    def _readable(self, system) -> bool:
+        if id(system) in self._ignore or isinstance(system, (VectorLogSink, *self.ROUTING)):
+            return True
+        if isinstance(system, SymbolicVectorSystem):
+            return leaf_expressions(self.parent[id(system)], system) is not None
+        if isinstance(system, Diagram):
+            for child in system.GetSystems():
+                self.parent[id(child)] = system
+            return all(self._readable(child) for child in system.GetSystems())
+        return False
+
+    def _walk(self, diagram: Diagram) -> None:
         self._connections[id(diagram)] = {(id(s), int(i)): (src, int(o))
                                           for (s, i), (src, o) in diagram.connection_map().items()}
         self._exported[id(diagram)] = {(id(s), int(i)): k for k in range(diagram.num_input_ports())
                                        for s, i in diagram.GetInputPortLocators(InputPortIndex(k))}
         for system in diagram.GetSystems():
             self.parent[id(system)] = diagram
-            if id(system) in ignore or isinstance(system, VectorLogSink):
+            if id(system) in self._ignore or isinstance(system, VectorLogSink):
                 continue
-            if isinstance(system, Diagram):
-                self._walk(system, ignore)
+            if diagram is self.root and not self._readable(system):
+                self.kept.append(system)
+            elif isinstance(system, Diagram):
+                self._walk(system)
             elif isinstance(system, SymbolicVectorSystem):
                 expressions = leaf_expressions(diagram, system)
                 if expressions is None:
@@ -102,7 +130,19 @@ class _Reader:
             elif not isinstance(system, self.ROUTING):
                 raise NotCompilable(f"{system.GetSystemPathname()} ({type(system).__name__}) is not a symbolic system")
 
+    def is_kept(self, system) -> bool:
+        return any(system is k for k in self.kept)
+
     def output_atoms(self, system, port: int) -> list:
+        if self.is_kept(system):
+            key = (id(system), port)
+            if key not in self._external:
+                size = system.get_output_port(port).size()
+                first = sum(e[3] for e in self.external)
+                self.external.append((system, port, first, size))
+                self._external[key] = first
+            first = self._external[key]
+            return [("e", first + k) for k in range(system.get_output_port(port).size())]
         if isinstance(system, Diagram):
             inner, index = system.get_output_port_locator(OutputPortIndex(port))
             return self.output_atoms(inner, int(index))
@@ -121,25 +161,66 @@ class _Reader:
             return [("c", float(v)) for v in system.get_source_value(context).CopyToVector()]
         raise NotCompilable(f"{system.GetSystemPathname()} ({type(system).__name__}) is not a symbolic system")
 
+    def source_of(self, system, port: int):
+        """(system, output port) feeding input ``port`` of ``system`` in its own diagram, or None."""
+        return self._connections[id(self.parent[id(system)])].get((id(system), port))
+
     def input_atoms(self, system, port: int) -> list:
         diagram = self.parent[id(system)]
-        key = (id(system), port)
-        source = self._connections[id(diagram)].get(key)
+        source = self.source_of(system, port)
         if source is not None:
             return self.output_atoms(*source)
-        k = self._exported[id(diagram)].get(key)
+        k = self._exported[id(diagram)].get((id(system), port))
         if k is None or diagram is self.root:
             raise NotCompilable(f"input port {system.get_input_port(port).get_name()!r} of "
                                 f"{system.GetSystemPathname()} is not connected inside the diagram")
         return self.input_atoms(diagram, k)
 
 
+@dataclasses.dataclass
+class Kept:
+    """A system of the root diagram the twin keeps as it is: a copy of it (``clone``) and its wiring.
+
+    ``inputs``: per input port, ("twin", atoms) fed by the compiled part, ("kept", k, port) fed by
+    kept system k's output port, or None if unconnected.
+    """
+
+    original: object
+    clone: object
+    inputs: list
+
+
+def _kept_systems(reader: _Reader) -> list[Kept]:
+    """Copies of the kept systems (Drake's ``Clone``: scalar conversion) and where their inputs come from."""
+    kept = []
+    for system in reader.kept:
+        name = f"{system.GetSystemPathname()} ({type(system).__name__})"
+        if system.CreateDefaultContext().num_continuous_states():
+            raise NotCompilable(f"{name} is not a symbolic system and has continuous state")
+        try:
+            clone = system.Clone()
+        except (RuntimeError, TypeError, ValueError):
+            clone = None
+        if clone is None:
+            raise NotCompilable(f"{name} cannot be copied into the twin (it does not support scalar conversion)")
+        clone.set_name(system.get_name())
+        kept.append(Kept(system, clone, []))
+    for k in kept:
+        for port in range(k.original.num_input_ports()):
+            source = reader.source_of(k.original, port)
+            if source is None:
+                k.inputs.append(None)
+            elif reader.is_kept(source[0]):
+                k.inputs.append(("kept", next(i for i, o in enumerate(kept) if o.original is source[0]), source[1]))
+            else:
+                k.inputs.append(("twin", reader.output_atoms(*source)))
+    return kept
+
+
 def _layout(handles, reader: _Reader) -> Layout:
     """Each leaf's first state index and each manipulator's slice, from the diagram's own context."""
     diagram = handles.diagram
     context = diagram.CreateDefaultContext()
-    if context.num_discrete_state_groups() or context.num_abstract_states():
-        raise NotCompilable("the diagram has discrete or abstract state (camera sampling, delay or noise)")
     n = context.num_continuous_states()
     context.SetContinuousState(np.arange(n, dtype=float))
     total = 0
@@ -208,32 +289,74 @@ def _energy_source(handles, layout: Layout) -> str:
                         f"for (int k = 0; k < {n}; ++k) {{ rate += g[k] * xdot[k]; scale += fabs(g[k] * xdot[k]); }}",
                         "out[0] = acc[0];", "out[1] = rate;", "out[2] = -(acc[1] + acc[2]);",
                         "out[3] = scale + acc[3] + acc[1] + fabs(acc[2]);"])
-    return ("#include <math.h>\nvoid flexform_rhs(const double *restrict x, double *restrict xdot);\n"
+    return ("#include <math.h>\n"
+            "void flexform_eval(const double *restrict x, const double *restrict e, double *restrict xdot,\n"
+            "                   double *restrict sig_out);\n"
             + sums.source()
-            + f"void flexform_energy(const double *restrict x, double *restrict out) {{\n"
-            f"  double xdot[{n}];\n  flexform_rhs(x, xdot);\n  {body}\n}}\n")
+            + "void flexform_energy(const double *restrict x, const double *restrict e, double *restrict out) {\n"
+            f"  double xdot[{n}];\n  flexform_eval(x, e, xdot, 0);\n  {body}\n}}\n")
 
 
-def generate_sources(handles) -> tuple[dict[str, str], Layout]:
-    """The C sources of the twin of ``handles`` (a FormationDiagram) and the state layout.
+def _wiring(reader: _Reader, kept: list[Kept], index: dict) -> Wiring:
+    """The twin's ports towards the kept systems, with the inputs each output depends on."""
+    block = {}
+    for p, (_, _, first, size) in enumerate(reader.external):
+        block.update({k: p for k in range(first, first + size)})
+    depends = {}
+
+    def leaf_depends(leaf) -> set:
+        if id(leaf) not in depends:
+            depends[id(leaf)] = set()
+            if csources.leaf_feedthrough(leaf.expressions):
+                depends[id(leaf)] = set().union(*(atom_depends(a) for a in leaf.inputs))
+        return depends[id(leaf)]
+
+    def atom_depends(atom) -> set:
+        return leaf_depends(atom[1]) if atom[0] == "y" else {block[atom[1]]} if atom[0] == "e" else set()
+
+    def row(atom):
+        return index[id(atom[1])] + atom[2] if atom[0] == "y" else index["e"] + atom[1] if atom[0] == "e" else None
+
+    wiring = Wiring(kept=kept, signal_size=index["size"])
+    for system, port, _, size in reader.external:
+        wiring.inputs.append((f"from_{system.get_name()}_{system.get_output_port(port).get_name()}", size))
+        wiring.input_sources.append((next(i for i, k in enumerate(kept) if k.original is system), port))
+    for k in kept:
+        for port, source in enumerate(k.inputs):
+            if source is not None and source[0] == "twin":
+                atoms = source[1]
+                wiring.outputs.append((f"to_{k.original.get_name()}_{k.original.get_input_port(port).get_name()}",
+                                       [row(a) for a in atoms], [a[1] if a[0] == "c" else 0.0 for a in atoms],
+                                       sorted(set().union(*(atom_depends(a) for a in atoms)))))
+    return wiring
+
+
+def generate_sources(handles) -> tuple[dict[str, str], Layout, Wiring]:
+    """The C sources of the twin of ``handles`` (a FormationDiagram), its state layout and its wiring
+    to the systems it keeps as they are.
 
     Raises:
-        NotCompilable: the diagram holds systems the twin cannot read (the message names one).
+        NotCompilable: the diagram holds systems the twin cannot read or keep (the message names one).
     """
     if handles.diagram is None:
         raise NotCompilable("the FormationDiagram has no built diagram (it was added into a caller's builder)")
     reader = _Reader(handles.diagram, ignore=[handles.lyapunov])
+    kept = _kept_systems(reader)
     layout = _layout(handles, reader)
     for leaf in reader.order:
         _check_expressions(leaf)
         leaf.inputs = reader.input_atoms(leaf.system, 0)
+    if not reader.order:
+        raise NotCompilable("the diagram holds no symbolic systems")
     codegen.raise_recursion_limit()
     try:
-        rhs = csources.rhs_source(reader.order, layout.num_states)
+        external = sum(e[3] for e in reader.external)
+        rhs, index = csources.rhs_source(reader.order, layout.num_states, external)
         energy = _energy_source(handles, layout)
+        wiring = _wiring(reader, kept, index)
     except codegen.UnsupportedExpression as error:
         raise NotCompilable(str(error)) from None
-    return {"rhs.c": rhs, "energy.c": energy}, layout
+    return {"rhs.c": rhs, "energy.c": energy}, layout, wiring
 
 
 def compile_formation(handles, *, cache_dir=None, quiet: bool = False) -> CompiledFormation | None:
@@ -251,16 +374,16 @@ def compile_formation(handles, *, cache_dir=None, quiet: bool = False) -> Compil
     """
     start = time.perf_counter()
     try:
-        sources, layout = generate_sources(handles)
+        sources, layout, wiring = generate_sources(handles)
         generated = time.perf_counter()
         path, compiled = toolchain.build_library(sources, cache_dir)
-        library = CompiledLibrary(path, layout.num_states)
+        library = CompiledLibrary(path, layout.num_states, wiring.external_size, wiring.signal_size)
     except (NotCompilable, toolchain.CompilerUnavailable, OSError) as error:
         if not quiet:
             print(f"flexform: running the interpreted diagram (no compiled twin: {error})", file=sys.stderr)
         return None
     done = time.perf_counter()
-    diagram, system, state_loggers, dissipation_loggers = twin_diagram(handles, library, layout,
+    diagram, system, state_loggers, dissipation_loggers = twin_diagram(handles, library, layout, wiring,
                                                                         log=bool(handles.state_loggers))
     return CompiledFormation(diagram, system, handles, library, state_loggers, dissipation_loggers,
                              cached=not compiled, timings={"generate": generated - start, "compile": done - generated,

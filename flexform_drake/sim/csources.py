@@ -68,16 +68,27 @@ struct call { kernel_t kernel; int s, u, n_in, p, y, d; };
 """
 
 
-def rhs_source(leaves, num_states: int) -> str:
-    """C for ``void flexform_rhs(const double *x, double *xdot)`` over the diagram's state layout.
+def leaf_feedthrough(expressions) -> bool:
+    """Whether any output of a leaf depends on its input (then its outputs wait for its inputs)."""
+    return _leaf_kernels(expressions)[0]
+
+
+def rhs_source(leaves, num_states: int, num_external: int = 0) -> tuple[str, dict]:
+    """C for ``flexform_eval(x, e, xdot, sig)`` and ``flexform_rhs(x, xdot)`` over the diagram's state layout.
 
     ``leaves``: objects with ``expressions`` (LeafExpressions), ``first_state`` (index of the
     leaf's state in x), ``inputs`` (per input element ("y", leaf, k): element k of that leaf's
-    output, or ("c", value)) and ``path``. Outputs go to a signal buffer, inputs are gathered from
+    output, ("e", k): element k of the external input ``e``, or ("c", value)) and ``path``.
+    Outputs go to a signal buffer sig = [leaf outputs, e, constants], inputs are gathered from
     it by an index table; a table of calls runs the kernels: first the outputs of the leaves
     without direct feedthrough, then the leaves with feedthrough in dependency order, then the
     remaining derivatives. (A table, not one line per call: the compiler's time then grows with
-    the number of distinct kernels, not with the team.)
+    the number of distinct kernels, not with the team.) ``flexform_eval`` copies sig out if asked
+    (``sig`` non-null); ``flexform_rhs`` is it without external input.
+
+    Returns:
+        (source, index): ``index[id(leaf)]`` is where the leaf's outputs start in sig; e starts
+        at ``index["e"]``, and sig has ``index["size"]`` elements.
 
     Raises:
         UnsupportedExpression: an expression the generator cannot write, or an algebraic loop.
@@ -91,14 +102,17 @@ def rhs_source(leaves, num_states: int) -> str:
         info[id(leaf)] = (feedthrough, names, kernels[0][1])
         y_offset[id(leaf)] = num_outputs
         num_outputs += len(leaf.expressions.output)
+    first_constant = num_outputs + num_external
     constants, table, u_offset = [], [], {}
     for leaf in leaves:
         u_offset[id(leaf)] = len(table)
         for atom in leaf.inputs:
             if atom[0] == "y":
                 table.append(y_offset[id(atom[1])] + atom[2])
+            elif atom[0] == "e":
+                table.append(num_outputs + atom[1])
             else:
-                table.append(num_outputs + len(constants))
+                table.append(first_constant + len(constants))
                 constants.append(atom[1])
     offsets, p_offset = [], {}
     for leaf in leaves:
@@ -119,17 +133,27 @@ def rhs_source(leaves, num_states: int) -> str:
     for leaf in _dependency_order([leaf for leaf in leaves if info[id(leaf)][0]]):
         middle.append(call(leaf, info[id(leaf)][1][0], True, True, True))
     calls = first + middle + last
+    size = first_constant + len(constants)
     kernels = "".join(text.replace("KERNEL", name, 1) for text, name in texts.items())
-    return (_PRELUDE + kernels + array("double", "P", offsets, literal) + array("double", "C", constants, literal)
-            + array("int", "G", table, str) + array("struct call", "CALLS", calls, str)
-            + f"void flexform_rhs(const double *restrict x, double *restrict xdot) {{\n"
-            f"  double sig[{num_outputs + len(constants) or 1}];\n  double u[{len(table) or 1}];\n"
-            f"  memcpy(sig + {num_outputs}, C, {len(constants)} * sizeof(double));\n"
-            f"  for (int i = 0; i < {len(calls)}; ++i) {{\n"
-            f"    const struct call *c = &CALLS[i];\n"
-            f"    for (int k = 0; k < c->n_in; ++k) u[c->u + k] = sig[G[c->u + k]];\n"
-            f"    c->kernel(x + c->s, u + c->u, c->p < 0 ? 0 : P + c->p, c->y < 0 ? 0 : sig + c->y,\n"
-            f"              c->d < 0 ? 0 : xdot + c->d);\n  }}\n}}\n")
+    source = (_PRELUDE + kernels + array("double", "P", offsets, literal) + array("double", "C", constants, literal)
+              + array("int", "G", table, str) + array("struct call", "CALLS", calls, str)
+              + "void flexform_eval(const double *restrict x, const double *restrict e, double *restrict xdot,\n"
+              "                   double *restrict sig_out) {\n"
+              f"  double sig[{size or 1}], u[{len(table) or 1}], scratch[{num_states or 1}];\n"
+              "  double *restrict dx = xdot ? xdot : scratch;\n"
+              f"  if (e) memcpy(sig + {num_outputs}, e, {num_external} * sizeof(double));\n"
+              f"  else memset(sig + {num_outputs}, 0, {num_external} * sizeof(double));\n"
+              f"  memcpy(sig + {first_constant}, C, {len(constants)} * sizeof(double));\n"
+              f"  for (int i = 0; i < {len(calls)}; ++i) {{\n"
+              "    const struct call *c = &CALLS[i];\n"
+              "    for (int k = 0; k < c->n_in; ++k) u[c->u + k] = sig[G[c->u + k]];\n"
+              "    c->kernel(x + c->s, u + c->u, c->p < 0 ? 0 : P + c->p, c->y < 0 ? 0 : sig + c->y,\n"
+              "              c->d < 0 ? 0 : dx + c->d);\n  }\n"
+              f"  if (sig_out) memcpy(sig_out, sig, {size} * sizeof(double));\n}}\n"
+              "void flexform_rhs(const double *restrict x, double *restrict xdot) { flexform_eval(x, 0, xdot, 0); }\n")
+    index = dict(y_offset)
+    index.update(e=num_outputs, size=size)
+    return source, index
 
 
 def _dependency_order(leaves) -> list:

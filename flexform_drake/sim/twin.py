@@ -10,7 +10,8 @@ import ctypes
 import dataclasses
 
 import numpy as np
-from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem, ValueProducer
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
 from flexform_drake.systems.lyapunov import LyapunovRates
@@ -28,54 +29,103 @@ class Layout:
     state_slices: tuple
 
 
-class CompiledLibrary:
-    """The loaded shared library: ``rhs(x) -> ẋ`` and ``energy(x) -> (U, U̇, U̇_ideal)`` on float arrays."""
+@dataclasses.dataclass
+class Wiring:
+    """How the twin meets the systems it keeps as they are (empty for the paper's loop).
 
-    def __init__(self, path, num_states: int):
+    ``inputs``: the twin's input ports, (name, size), one per kept system's output port that the
+    compiled part reads; their values, stacked, are the external input e. ``outputs``: the twin's
+    output ports feeding kept systems, (name, rows of the signal buffer, constant values where a
+    row is None, input ports the values depend on). ``kept``: the kept systems (``compile.Kept``).
+    """
+
+    inputs: list = dataclasses.field(default_factory=list)
+    input_sources: list = dataclasses.field(default_factory=list)  # (kept index, output port) per input
+    outputs: list = dataclasses.field(default_factory=list)
+    kept: list = dataclasses.field(default_factory=list)
+    signal_size: int = 0
+
+    @property
+    def external_size(self) -> int:
+        return sum(size for _, size in self.inputs)
+
+
+class CompiledLibrary:
+    """The loaded shared library on float arrays: ``rhs(x, e) -> ẋ``, ``signals(x, e)`` (every
+    signal of the compiled part) and ``energy(x, e) -> LyapunovRates`` (U, U̇, U̇_ideal, scale).
+    ``e``: the external input (values of the kept systems' outputs; None: zeros)."""
+
+    def __init__(self, path, num_states: int, external_size: int = 0, signal_size: int = 0):
         self.path = path
         self.num_states = num_states
+        self.external_size = external_size
+        self.signal_size = signal_size
         self._lib = ctypes.CDLL(str(path))
         self._rhs = self._lib.flexform_rhs
+        self._rhs.argtypes = (ctypes.c_void_p, ctypes.c_void_p)
+        self._eval = self._lib.flexform_eval
+        self._eval.argtypes = (ctypes.c_void_p,) * 4
         self._energy = self._lib.flexform_energy
-        for f in (self._rhs, self._energy):
-            f.argtypes = (ctypes.c_void_p, ctypes.c_void_p)
+        self._energy.argtypes = (ctypes.c_void_p,) * 3
+        for f in (self._rhs, self._eval, self._energy):
             f.restype = None
         self._xdot = np.zeros(num_states)
         self._xdot_address = self._xdot.ctypes.data
+        self._sig = np.zeros(max(signal_size, 1))
         self._out = np.zeros(4)
-        self._out_address = self._out.ctypes.data
 
-    def rhs(self, x) -> np.ndarray:
-        """ẋ = f(x) (a view on a buffer reused by the next call)."""
+    def _x(self, x) -> np.ndarray:
         x = np.ascontiguousarray(x, dtype=float)
         if x.shape != (self.num_states,):
             raise ValueError(f"x: expected {self.num_states} states, got shape {x.shape}")
-        self._rhs(x.ctypes.data, self._xdot_address)
+        return x
+
+    def _e(self, e):
+        if e is None:
+            return None
+        e = np.ascontiguousarray(e, dtype=float)
+        if e.shape != (self.external_size,):
+            raise ValueError(f"e: expected {self.external_size} external inputs, got shape {e.shape}")
+        return e
+
+    def rhs(self, x, e=None) -> np.ndarray:
+        """ẋ = f(x, e) (a view on a buffer reused by the next call)."""
+        x, e = self._x(x), self._e(e)
+        self._eval(x.ctypes.data, None if e is None else e.ctypes.data, self._xdot_address, None)
         return self._xdot
 
-    def energy(self, x) -> LyapunovRates:
-        """LyapunovRates (U of eq. (29), ∂U/∂x · f(x), -Σ k_D |q̇^a|² - friction power; scale) at ``x``."""
-        x = np.ascontiguousarray(x, dtype=float)
-        if x.shape != (self.num_states,):
-            raise ValueError(f"x: expected {self.num_states} states, got shape {x.shape}")
-        self._energy(x.ctypes.data, self._out_address)
+    def signals(self, x, e=None) -> np.ndarray:
+        """Every signal of the compiled part at (x, e): leaf outputs, e, constants."""
+        x, e = self._x(x), self._e(e)
+        self._eval(x.ctypes.data, None if e is None else e.ctypes.data, None, self._sig.ctypes.data)
+        return self._sig
+
+    def energy(self, x, e=None) -> LyapunovRates:
+        """LyapunovRates (U of eq. (29), ∂U/∂x · ẋ, -Σ k_D |q̇^a|² - friction power; scale) at (x, e)."""
+        x, e = self._x(x), self._e(e)
+        self._energy(x.ctypes.data, None if e is None else e.ctypes.data, self._out.ctypes.data)
         return LyapunovRates(*self._out)
 
 
 class CompiledFormationSystem(LeafSystem):
-    """The whole closed loop as one LeafSystem evaluating the compiled ẋ = f(x).
+    """The closed loop as one LeafSystem evaluating the compiled ẋ = f(x, e).
 
     State: the formation diagram's continuous state, in the diagram's own layout.
-    Ports (all outputs, from the state only; no inputs):
-        x (size of the state): the continuous state.
-        manipulator_<i>_state (4): [q (rad), q̇ (rad/s)] of arm i; controller_<i>_dissipated_energy (1, J): W_i.
-        U (1, J): the Lyapunov function of eq. (29).
+    Ports:
+        x (output, size of the state): the continuous state.
+        manipulator_<i>_state (output, 4): [q (rad), q̇ (rad/s)]; controller_<i>_dissipated_energy (output, 1, J).
+        U (output, 1, J): the Lyapunov function of eq. (29).
+        With kept systems (``Wiring``): one input port ``from_<system>_<port>`` per kept output
+        the compiled part reads, one output port ``to_<system>_<port>`` per kept input it feeds
+        (depending on the state and on the inputs it needs only).
     """
 
-    def __init__(self, library: CompiledLibrary, layout: Layout, names=("manipulator", "controller")):
+    def __init__(self, library: CompiledLibrary, layout: Layout, wiring: Wiring | None = None,
+                 names=("manipulator", "controller")):
         LeafSystem.__init__(self)
         self.library = library
         self.layout = layout
+        self.wiring = wiring = wiring or Wiring()
         index = self.DeclareContinuousState(layout.num_states)
         self.DeclareStateOutputPort("x", index)
         state_only = {self.xc_ticket()}
@@ -85,13 +135,30 @@ class CompiledFormationSystem(LeafSystem):
             self.DeclareVectorOutputPort(f"{names[1]}_{i + 1}_dissipated_energy", 1, self._slice_calc(w, w + 1),
                                          prerequisites_of_calc=state_only)
         self.DeclareVectorOutputPort("U", 1, self._calc_U, prerequisites_of_calc=state_only)
+        self._inputs = [self.DeclareVectorInputPort(name, size) for name, size in wiring.inputs]
+        # Signals that need the state only are computed once per state (a cache entry), however
+        # many kept systems read them.
+        self._state_signals = self.DeclareCacheEntry(
+            "state_signals", ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(0)),
+                                           calc=self._calc_state_signals), {self.xc_ticket()})
+        for name, rows, values, depends in wiring.outputs:
+            tickets = {self.xc_ticket(), *(self._inputs[k].ticket() for k in depends)}
+            self.DeclareVectorOutputPort(name, len(rows), self._signal_calc(rows, values, depends),
+                                         prerequisites_of_calc=tickets)
         # Fixed buffers with their addresses taken once: the per-call cost is then one copy in,
         # the C call and one copy out (numpy's .ctypes.data alone costs more than the C function).
-        self._rhs = library._rhs
+        self._rhs, self._evaluate = library._rhs, library._eval
         self._x = np.zeros(layout.num_states)
         self._x_address = self._x.ctypes.data
         self._xdot = np.zeros(layout.num_states)
         self._xdot_address = self._xdot.ctypes.data
+        self._e = np.zeros(max(wiring.external_size, 1))
+        self._e_address = self._e.ctypes.data
+        self._e_slices = []
+        first = 0
+        for _, size in wiring.inputs:
+            self._e_slices.append(slice(first, first + size))
+            first += size
 
     @staticmethod
     def _slice_calc(start: int, stop: int):
@@ -99,12 +166,40 @@ class CompiledFormationSystem(LeafSystem):
             output.SetFromVector(context.get_continuous_state_vector().CopyToVector()[start:stop])
         return calc
 
+    def external_input(self, context, ports=None) -> np.ndarray:
+        """e from the input ports (only ``ports``, others 0, if given)."""
+        e = np.zeros(self.wiring.external_size)
+        for k in range(len(self._inputs)) if ports is None else ports:
+            e[self._e_slices[k]] = self._inputs[k].Eval(context)
+        return e
+
+    def _signal_calc(self, rows, values, depends):
+        rows_or_zero = np.array([0 if r is None else r for r in rows], dtype=int)
+        constant = np.array([r is None for r in rows])
+        values = np.array(values, dtype=float)
+
+        def calc(context, output):
+            if depends:
+                signals = self.library.signals(context.get_continuous_state_vector().CopyToVector(),
+                                               self.external_input(context, depends))
+            else:
+                signals = self._state_signals.Eval(context)
+            output.SetFromVector(np.where(constant, values, signals[rows_or_zero]))
+        return calc
+
+    def _calc_state_signals(self, context, value):
+        value.set_value(self.library.signals(context.get_continuous_state_vector().CopyToVector()).copy())
+
     def DoCalcTimeDerivatives(self, context, derivatives):
         self._x[:] = context.get_continuous_state_vector().value()
-        self._rhs(self._x_address, self._xdot_address)
+        if self._inputs:
+            self._e[:self.wiring.external_size] = self.external_input(context)
+            self._evaluate(self._x_address, self._e_address, self._xdot_address, None)
+        else:
+            self._rhs(self._x_address, self._xdot_address)
         derivatives.SetFromVector(self._xdot)
 
-    def _calc_U(self, context, output):
+    def _calc_U(self, context, output):  # U reads the state only; e does not enter it
         output.SetAtIndex(0, self.library.energy(context.get_continuous_state_vector().CopyToVector())[0])
 
 
@@ -181,26 +276,54 @@ class CompiledFormation:
     def state_slices(self) -> tuple:
         return self.system.layout.state_slices
 
-    def initial_state(self) -> np.ndarray:
-        """x(0) as the interpreted diagram's ``set_initial_state`` writes it (same layout)."""
+    def _initial_context(self):
         context = self.source.diagram.CreateDefaultContext()
         self.source.set_initial_state(context)
-        return context.get_continuous_state_vector().CopyToVector()
+        return context
+
+    def initial_state(self) -> np.ndarray:
+        """x(0) as the interpreted diagram's ``set_initial_state`` writes it (same layout)."""
+        return self._initial_context().get_continuous_state_vector().CopyToVector()
 
     def set_initial_state(self, root_context) -> None:
-        """Writes every manipulator's q(0), q̇(0) (and W_i = 0) into ``root_context`` of ``diagram``."""
-        self.system.GetMyMutableContextFromRoot(root_context).SetContinuousState(self.initial_state())
+        """Writes every manipulator's q(0), q̇(0) (and W_i = 0) into ``root_context`` of ``diagram``,
+        and into each kept system's copy the state the interpreted diagram starts with (camera
+        holds and delay lines filled, noise seeded)."""
+        source = self._initial_context()
+        self.system.GetMyMutableContextFromRoot(root_context).SetContinuousState(
+            source.get_continuous_state_vector().CopyToVector())
+        for kept in self.system.wiring.kept:
+            kept.clone.GetMyMutableContextFromRoot(root_context).SetStateAndParametersFrom(
+                kept.original.GetMyContextFromRoot(source))
 
     def lyapunov_rates(self, root_context) -> LyapunovRates:
         """(U, U̇, U̇_ideal) at the state of ``root_context``: U of eq. (29), U̇ = ∂U/∂x · ẋ with the
-        compiled ẋ, and -Σ k_D |q̇^a|² (eq. (31)) minus the friction power."""
-        x = self.system.GetMyContextFromRoot(root_context).get_continuous_state_vector().CopyToVector()
-        return self.library.energy(x)
+        compiled ẋ (the kept systems' current outputs entering it), and -Σ k_D |q̇^a|² (eq. (31))
+        minus the friction power."""
+        context = self.system.GetMyContextFromRoot(root_context)
+        x = context.get_continuous_state_vector().CopyToVector()
+        e = self.system.external_input(context) if self.system.wiring.inputs else None
+        return self.library.energy(x, e)
 
 
-def twin_diagram(handles, library: CompiledLibrary, layout: Layout, log: bool):
+def twin_diagram(handles, library: CompiledLibrary, layout: Layout, wiring: Wiring, log: bool):
+    """The Diagram of the twin: the compiled system, copies of the kept systems wired as in the
+    interpreted diagram, and (``log``) one state logger."""
     builder = DiagramBuilder()
-    system = builder.AddNamedSystem("compiled_formation", CompiledFormationSystem(library, layout))
+    system = builder.AddNamedSystem("compiled_formation", CompiledFormationSystem(library, layout, wiring))
+    clones = [builder.AddNamedSystem(k.clone.get_name(), k.clone) for k in wiring.kept]
+    port = 0
+    for kept, clone in zip(wiring.kept, clones):
+        for index, source in enumerate(kept.inputs):
+            if source is None:
+                continue
+            if source[0] == "kept":
+                builder.Connect(clones[source[1]].get_output_port(source[2]), clone.get_input_port(index))
+            else:
+                builder.Connect(system.GetOutputPort(wiring.outputs[port][0]), clone.get_input_port(index))
+                port += 1
+    for name, (k, output) in zip((name for name, _ in wiring.inputs), wiring.input_sources):
+        builder.Connect(clones[k].get_output_port(output), system.GetInputPort(name))
     state_loggers, dissipation_loggers = [], []
     if log:
         logger = LogVectorOutput(system.GetOutputPort("x"), builder)
