@@ -72,9 +72,9 @@ def test_interval_equations_enclose_the_float_and_autodiff_equations():
     for _ in range(5):
         q = rng.uniform(-math.pi, math.pi, 6)
         box = [intervals.ball(v - 1e-9, v + 1e-9) for v in q]
-        for ball, value in zip(eqs.residual.evaluate(box), equations.residual(sc, q)):
+        for ball, value in zip(eqs.residual_at(box), equations.residual(sc, q)):
             assert ball.contains(float(value))
-        for ball, value in zip(eqs.jacobian.evaluate(box), equations.residual_jacobian(sc, q).flat):
+        for ball, value in zip(eqs.jacobian_at(box), equations.residual_jacobian(sc, q).flat):
             assert ball.contains(float(value))
         for ball, value in zip(eqs.end_effectors.evaluate(box), equations.active_end_effectors(sc, q).flat):
             assert ball.contains(float(value))
@@ -206,3 +206,23 @@ def test_cli_certificate_json_and_exit_code(capsys):
 def test_cli_bad_budget_exits_2(capsys):
     code = cli.main(["reachable", "case4", "--starts", "5", "--certify", "--budget-seconds", "0"])
     assert code == 2 and "budget_seconds" in capsys.readouterr().err
+
+
+def test_displacement_certifies_a_spanning_tree():
+    sc = paper_case(2, "displacement")
+    edges = certify.certified_edges(sc)
+    assert len(edges) == sc.num_manipulators - 1 and set(edges) <= set(sc.graph.edges)
+    assert certify.certified_edges(paper_case(2)) == tuple(paper_case(2).graph.edges)
+    for case in (3, 4):  # the multistart finds none either (best max|e| 0.03 m for Case 3)
+        assert certify.certify(paper_case(case, "displacement"), budget_seconds=30).status == "empty"
+
+
+@pytest.mark.slow
+def test_displacement_case2_exactly_eight_joint_solutions_two_shapes():
+    sc = paper_case(2, "displacement")
+    cert = certify.certify(sc, budget_seconds=80)
+    assert cert.status == "finite" and cert.num_joint_solutions == 8 and cert.num_shapes == 2
+    points = _multistart_points(sc, starts=100)
+    assert points and all(any(_in_box(q, s.box) for s in cert.solutions) for q in points)
+    for s in cert.solutions:  # all 10 edge equations hold at the tree system's solutions
+        assert np.max(np.abs(equations.residual(sc, _newton(sc, s.box)))) < 1e-12

@@ -1,15 +1,16 @@
 """Interval branch-and-bound over a box of active joint angles, with Krawczyk and rank tests.
 
-The search takes the S_W equations e(q^a) = 0 (eqs. (32)-(36)) as ``IntervalTape`` objects (the
-residual e and its symbolic Jacobian de/dq^a) and splits the box until every piece is
+The search takes the S_W equations e(q^a) = 0 (eqs. (32)-(36)) as interval functions (the residual e
+and its symbolic Jacobian de/dq^a, ``certify.IntervalEquations``) and splits the box until every piece is
 
 - **excluded**: some e_k is provably non-zero on the box (natural interval extension, or the
   mean-value form e(c) + J(X)(X - c)), or the Krawczyk operator maps the box outside itself;
 - a **root box** (m >= k equations for k unknowns): K(X) = c - Y e(c) + (I - Y J(X))(X - c) lies in
   the interior of X, with Y = pinv(J(c)). Then Y e has exactly one zero in X; for m = k that zero is
   the unique zero of e in X (existence and uniqueness); for m > k e has *at most one* zero in X,
-  and the box is excluded if e is provably non-zero on K(X) (otherwise it stays unresolved:
-  existence of a solution of an over-determined system cannot be shown in floating point);
+  and the box is excluded if e is provably non-zero on a tight enclosure of the zero of Y e
+  (obtained by iterating X <- K(X) ∩ X; otherwise it stays unresolved: existence of a solution of an
+  over-determined system cannot be shown in floating point);
 - a **regular box** (m < k): J(X) Z is provably invertible for Z = pinv(J(c)) (|| I - J(X) Z || < 1),
   so J has full row rank m on X and e = 0 is, inside X, a smooth manifold of dimension k - m;
 - **unresolved**: narrower than ``min_width`` and none of the above (a singular root, a singular
@@ -66,14 +67,17 @@ class SearchResult:
 
 
 class System:
-    """e and de/dq on a subset ``free`` of the variables, the others fixed at ``fixed`` (floats)."""
+    """e and de/dq on a subset ``free`` of the n variables q, the others fixed at ``fixed`` (floats).
 
-    def __init__(self, residual_tape, jacobian_tape, num_variables: int, free=None, fixed=None):
-        self.F, self.J = residual_tape, jacobian_tape
+    ``equations`` has ``residual_at(q)`` (m arb balls) and ``jacobian_at(q)`` (m x n, flat) for a list
+    of n arb balls, and ``num_equations`` (``certify.IntervalEquations``)."""
+
+    def __init__(self, equations, num_variables: int, free=None, fixed=None):
+        self.equations = equations
         self.n = num_variables
         self.free = tuple(range(num_variables)) if free is None else tuple(free)
         self.fixed = dict(fixed or {})
-        self.m = len(residual_tape.outputs)
+        self.m = equations.num_equations
         self.k = len(self.free)
         self._cols = [c for c in self.free]
 
@@ -86,11 +90,11 @@ class System:
         return full
 
     def residual(self, X) -> list:
-        return self.F.evaluate(self._inputs(X))
+        return self.equations.residual_at(self._inputs(X))
 
     def jacobian(self, X):
         """de/dq on the free variables, an m x k arb_mat."""
-        flat = self.J.evaluate(self._inputs(X))
+        flat = self.equations.jacobian_at(self._inputs(X))
         return to_arb_matrix([flat[r * self.n + c] for r in range(self.m) for c in self._cols], self.m, self.k)
 
 
@@ -205,8 +209,8 @@ def _krawczyk_step(system, lo, hi, ilo, ihi, lin, out):
     if np.all(klo > ilo) and np.all(khi < ihi):
         if system.m == system.k:
             out.roots.append(RootBox(np.column_stack([ilo, ihi]), tighten(system, ilo, ihi), True))
-        elif _excludes_zero(system.residual(K)):  # the one zero of Y e is not a zero of e
-            out.excluded += 1
+        elif _excludes_zero(system.residual(_balls(*tighten(system, ilo, ihi).T))):
+            out.excluded += 1  # the one zero of Y e in X (tightly enclosed) is not a zero of e
         else:
             out.unresolved.append((lo, hi, "at most one solution (over-determined)"))
         return True, None

@@ -37,6 +37,8 @@ from flexform_drake import checks
 from flexform_drake.analysis import equations
 from flexform_drake.analysis.boxsearch import Budget, RootBox, System, same_root_on_torus, search
 from flexform_drake.analysis.intervals import IntervalTape, arb, ball, lower, require_flint, upper
+from flexform_drake.model import formation
+from flexform_drake.model.formation import Method
 from flexform_drake.model.parameters import Kind
 from flexform_drake.scenario.scenario import Scenario
 
@@ -56,37 +58,76 @@ METHOD = "krawczyk-arb"
 class IntervalEquations:
     """The S_W equations of one scenario compiled for arb evaluation.
 
-    residual: e(q^a), m outputs; jacobian: de/dq^a, m x n; end_effectors: x̂(q^a), N x 2 (m).
+    residual: e(q^a, x*) = f_G(x̂(q^a)) - f_G(x*) on ``edges`` (m outputs); jacobian: de/dq^a (m x n);
+    end_effectors: x̂(q^a) (N x 2, m). The tapes' inputs are the n active angles, then x* (2N values,
+    fixed at ``x_star``: the scenario's doubles, taken exactly).
     """
 
     scenario: Scenario
+    edges: tuple
     residual: IntervalTape
     jacobian: IntervalTape
     end_effectors: IntervalTape
+    x_star: tuple  # arb point balls
 
     @property
     def num_variables(self) -> int:
-        return len(self.residual.variables)
+        return len(self.end_effectors.variables)
 
     @property
     def num_equations(self) -> int:
         return len(self.residual.outputs)
 
+    def residual_at(self, q_balls) -> list:
+        return self.residual.evaluate(list(q_balls) + list(self.x_star))
+
+    def jacobian_at(self, q_balls) -> list:
+        return self.jacobian.evaluate(list(q_balls) + list(self.x_star))
+
+
+def certified_edges(scenario: Scenario) -> tuple:
+    """The edges whose equations are certified: all of them for the distance method; for the
+    displacement method a spanning tree (breadth first from manipulator 1, edges kept as oriented in
+    the graph). x̂_i - x̂_j = x*_i - x*_j on a tree implies it on every other edge exactly (sum the
+    tree equations along the cycle the edge closes), so the two systems have the same solutions."""
+    edges = tuple(scenario.graph.edges)
+    if scenario.method is not Method.DISPLACEMENT:
+        return edges
+    reached, tree, frontier = {0}, [], [0]
+    while frontier:
+        node = frontier.pop(0)
+        for i, j in edges:
+            if node in (i, j) and (j if i == node else i) not in reached:
+                other = j if i == node else i
+                reached.add(other)
+                tree.append((i, j))
+                frontier.append(other)
+    return tuple(e for e in edges if e in tree)
+
 
 def interval_equations(scenario: Scenario) -> IntervalEquations:
-    """Builds e(q^a), de/dq^a and x̂(q^a) on symbolic Variables through ``analysis.equations``."""
+    """Builds e(q^a) = f_G(x̂(q^a)) - f_G(x*) (eqs. (35)/(36)), de/dq^a and x̂(q^a) on symbolic
+    Variables, with x̂ from ``equations.active_end_effectors`` (eqs. (32)-(34)) and f_G from
+    ``formation.formation_function``: the library's functions. x* enters as Variables too, fixed at
+    its doubles when evaluated, so f_G(x*) is exact (not the float target, which is rounded)."""
     require_flint()
     from pydrake.symbolic import Expression, Jacobian, Variable
 
-    n = equations.num_variables(scenario)
-    variables = [Variable(f"qa_{k}") for k in range(n)]
-    q = np.array([Expression(v) for v in variables], dtype=object)
+    n, N = equations.num_variables(scenario), scenario.num_manipulators
+    q_vars = [Variable(f"qa_{k}") for k in range(n)]
+    x_vars = [Variable(f"xstar_{i}_{c}") for i in range(N) for c in "xy"]
+    q = np.array([Expression(v) for v in q_vars], dtype=object)
+    x_star = np.array([Expression(v) for v in x_vars], dtype=object).reshape(N, 2)
+    edges = certified_edges(scenario)
     with np.errstate(invalid="ignore"):  # numpy flags spurious "invalid" after ufuncs on object arrays
-        e = equations.residual(scenario, q)
         x_hat = equations.active_end_effectors(scenario, q)
-        J = Jacobian(np.asarray(e, dtype=object), variables)
-    return IntervalEquations(scenario, IntervalTape(e, variables), IntervalTape(J, variables),
-                             IntervalTape(x_hat, variables))
+        e = (formation.formation_function(scenario.method, x_hat, edges)
+             - formation.formation_function(scenario.method, x_star, edges))
+        J = Jacobian(np.asarray(e, dtype=object), q_vars)
+    inputs = q_vars + x_vars
+    return IntervalEquations(scenario, edges, IntervalTape(e, inputs), IntervalTape(J, inputs),
+                             IntervalTape(x_hat, q_vars),
+                             tuple(ball(float(v), float(v)) for v in np.asarray(scenario.x_star).reshape(-1)))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -134,6 +175,7 @@ class Certificate:
     budget_seconds: float
     notes: tuple
     wall_seconds: float = math.nan
+    edges: tuple = ()  # the (0-based) edges whose equations were certified
 
     @property
     def num_joint_solutions(self) -> int:
@@ -158,6 +200,7 @@ class Certificate:
         return {
             "status": self.status, "dimension": self.dimension, "method": METHOD,
             "num_variables": self.num_variables, "num_equations": self.num_equations,
+            "edges": [list(e) for e in self.edges],
             "joint_solutions": [s.box.tolist() for s in self.solutions],
             "num_joint_solutions": self.num_joint_solutions, "num_shapes": self.num_shapes,
             "solutions": [s.to_dict() for s in self.solutions],
@@ -301,18 +344,23 @@ def certify(scenario: Scenario, *, budget_seconds: float = DEFAULT_BUDGET_SECOND
     t0, wall = time.process_time(), time.perf_counter()
     eqs = interval_equations(scenario)
     n, m = eqs.num_variables, eqs.num_equations
-    notes = ["equations certified as Drake's symbolic expressions with their double constants taken exactly",
+    notes = ["equations certified as Drake's symbolic expressions with their double constants taken exactly; "
+             "f_G(x*) evaluated exactly from the doubles of x*",
              "seconds and budget_seconds are CPU seconds of this process"]
+    if len(eqs.edges) < scenario.graph.num_edges:
+        notes.append(f"displacement method: the equations of the spanning tree {[list(e) for e in eqs.edges]} "
+                     "(0-based); every other edge's equation is the sum of tree equations along its cycle, so "
+                     "the solutions are the same")
     if m >= n:
         cert = _certify_isolated(eqs, budget_seconds, max_boxes, min_width, singular_tol, t0, notes)
     else:
         cert = _certify_manifold(eqs, budget_seconds, max_boxes, min_width, singular_tol, slice_values, t0, notes)
-    return dataclasses.replace(cert, wall_seconds=time.perf_counter() - wall)
+    return dataclasses.replace(cert, wall_seconds=time.perf_counter() - wall, edges=eqs.edges)
 
 
 def _certify_isolated(eqs, budget_seconds, max_boxes, min_width, singular_tol, t0, notes) -> Certificate:
     n, m = eqs.num_variables, eqs.num_equations
-    system = System(eqs.residual, eqs.jacobian, n)
+    system = System(eqs, n)
     res = search(system, np.full(n, -DOMAIN), np.full(n, DOMAIN), Budget(budget_seconds, max_boxes),
                  min_width=min_width, mode="roots")
     roots, ambiguous = _merge_roots(res.roots)
@@ -340,7 +388,7 @@ def _certify_manifold(eqs, budget_seconds, max_boxes, min_width, singular_tol, s
         remaining = SLICE_SHARE * budget_seconds - (time.process_time() - t0)
         if remaining <= 0:
             break
-        system = System(eqs.residual, eqs.jacobian, n, free=free, fixed={i: float(value) for i in fixed_indices})
+        system = System(eqs, n, free=free, fixed={i: float(value) for i in fixed_indices})
         res = search(system, np.full(m, -DOMAIN), np.full(m, DOMAIN), Budget(remaining, max_boxes),
                      min_width=min_width, mode="roots")
         explored += res.explored
@@ -350,7 +398,7 @@ def _certify_manifold(eqs, budget_seconds, max_boxes, min_width, singular_tol, s
             points, _ = _solutions(eqs, system, roots, singular_tol)
             complete = not res.unresolved and not ambiguous
             break
-    system = System(eqs.residual, eqs.jacobian, n)
+    system = System(eqs, n)
     remaining = max(budget_seconds - (time.process_time() - t0), 1e-3)
     res = search(system, np.full(n, -DOMAIN), np.full(n, DOMAIN), Budget(remaining, max(max_boxes - explored, 1)),
                  min_width=min_width, mode="rank")
@@ -394,15 +442,15 @@ def certified_empty(scenario: Scenario, budget_seconds: float = DEFAULT_BUDGET_S
             remaining = SLICE_SHARE * budget_seconds - (time.process_time() - t0)
             if remaining <= 0:
                 break
-            system = System(eqs.residual, eqs.jacobian, n, free=range(n - m, n),
+            system = System(eqs, n, free=range(n - m, n),
                             fixed={i: float(value) for i in range(n - m)})
             res = search(system, np.full(m, -DOMAIN), np.full(m, DOMAIN), Budget(remaining, DEFAULT_MAX_BOXES),
                          min_width=MIN_WIDTH, mode="roots", stop_at_root=True)
             if res.roots:
                 return False
-        mode, system = "rank", System(eqs.residual, eqs.jacobian, n)
+        mode, system = "rank", System(eqs, n)
     else:
-        mode, system = "roots", System(eqs.residual, eqs.jacobian, n)
+        mode, system = "roots", System(eqs, n)
     remaining = max(budget_seconds - (time.process_time() - t0), 1e-3)
     res = search(system, np.full(n, -DOMAIN), np.full(n, DOMAIN), Budget(remaining, DEFAULT_MAX_BOXES),
                  min_width=MIN_WIDTH, mode=mode, stop_at_root=True)
