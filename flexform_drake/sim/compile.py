@@ -58,6 +58,11 @@ class NotCompilable(ValueError):
     """The diagram holds something the twin cannot read; the message says what."""
 
 
+# What the twin reads of a FormationDiagram.
+HANDLES = ("diagram", "scenario", "plants", "controllers", "lyapunov", "state_loggers", "disturbances",
+           "set_initial_state")
+
+
 # --- Reading the diagram ---------------------------------------------------------------------------
 
 @dataclasses.dataclass(eq=False)
@@ -338,6 +343,9 @@ def generate_sources(handles) -> tuple[dict[str, str], Layout, Wiring]:
     Raises:
         NotCompilable: the diagram holds systems the twin cannot read or keep (the message names one).
     """
+    missing = [name for name in HANDLES if not hasattr(handles, name)]
+    if missing:
+        raise NotCompilable(f"{type(handles).__name__} has no {', '.join(missing)} (not a FormationDiagram)")
     if handles.diagram is None:
         raise NotCompilable("the FormationDiagram has no built diagram (it was added into a caller's builder)")
     reader = _Reader(handles.diagram, ignore=[handles.lyapunov])
@@ -378,13 +386,17 @@ def compile_formation(handles, *, cache_dir=None, quiet: bool = False) -> Compil
         generated = time.perf_counter()
         path, compiled = toolchain.build_library(sources, cache_dir)
         library = CompiledLibrary(path, layout.num_states, wiring.external_size, wiring.signal_size)
+        done = time.perf_counter()
+        try:
+            diagram, system, state_loggers, dissipation_loggers = twin_diagram(
+                handles, library, layout, wiring, log=bool(handles.state_loggers))
+        except RuntimeError as error:  # Drake refused the wiring: say so and run the diagram
+            first = (str(error).strip().splitlines() or [type(error).__name__])[0]
+            raise NotCompilable(f"the twin's diagram could not be built: {first}") from None
     except (NotCompilable, toolchain.CompilerUnavailable, OSError) as error:
         if not quiet:
             print(f"flexform: running the interpreted diagram (no compiled twin: {error})", file=sys.stderr)
         return None
-    done = time.perf_counter()
-    diagram, system, state_loggers, dissipation_loggers = twin_diagram(handles, library, layout, wiring,
-                                                                        log=bool(handles.state_loggers))
     return CompiledFormation(diagram, system, handles, library, state_loggers, dissipation_loggers,
                              cached=not compiled, timings={"generate": generated - start, "compile": done - generated,
                                                            "total": time.perf_counter() - start})
