@@ -29,6 +29,7 @@ from collections.abc import Iterator
 from flexform_drake import checks
 
 DEFAULT_CONNECT_TIMEOUT = 10.0  # s to reach a --scheduler before giving up
+HANDSHAKE_GRACE = 2.0  # s beyond the timeout for the scheduler's answer (see _connect_client)
 MAX_CONNECT_TIMEOUT = 3600.0  # s
 MAX_WORKERS = 1024  # processes of a LocalCluster or pool on this machine
 KINDS = ("dask", "process", "serial")
@@ -109,20 +110,44 @@ def limit_threads() -> None:
 
 
 def _connect_client(scheduler: str, timeout: float):
+    """A Client connected to ``scheduler`` within ``timeout`` s, else ConnectionError (one line).
+
+    Dask's own ``timeout`` bounds reaching the address, not its handshake: a server that accepts
+    the connection and never answers (not a Dask scheduler) would hang it for ever. So the Client
+    is made in a daemon thread and given up on after the deadline (the thread is left to the OS).
+    """
     import logging
+    import threading
 
     from distributed import Client
 
     quiet = logging.getLogger("distributed")
     level = quiet.level
     quiet.setLevel(logging.CRITICAL)  # the one-line error below says it; no log lines on stderr
+    outcome: dict = {}
+
+    def make():
+        try:
+            outcome["client"] = Client(scheduler, timeout=timeout, set_as_default=False)
+        except BaseException as exc:  # noqa: BLE001 - handed to the caller below
+            outcome["error"] = exc
+
+    thread = threading.Thread(target=make, name="flexform-connect", daemon=True)
     try:
-        return Client(scheduler, timeout=timeout, set_as_default=False)
-    except (OSError, TimeoutError) as exc:
-        raise ConnectionError(f"--scheduler: cannot reach {scheduler} within {timeout:g} s "
-                              f"({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})") from None
+        thread.start()
+        thread.join(timeout + HANDSHAKE_GRACE)
     finally:
         quiet.setLevel(level)
+    if thread.is_alive():
+        raise ConnectionError(f"--scheduler: {scheduler} accepted the connection but did not answer as a Dask "
+                              f"scheduler within {timeout + HANDSHAKE_GRACE:g} s")
+    exc = outcome.get("error")
+    if isinstance(exc, (OSError, TimeoutError)):
+        raise ConnectionError(f"--scheduler: cannot reach {scheduler} within {timeout:g} s "
+                              f"({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})") from None
+    if exc is not None:
+        raise exc
+    return outcome["client"]
 
 
 @contextlib.contextmanager

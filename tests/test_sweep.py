@@ -521,23 +521,36 @@ def _flexform(args, timeout=60):
     return done, time.monotonic() - start
 
 
-@pytest.mark.parametrize("overwrite", [False, True], ids=["resume", "overwrite"])
-def test_an_unreachable_scheduler_fails_in_bounded_time_and_changes_nothing(overwrite, tmp_path, finished_sweep):
-    """The documented default --connect-timeout (10 s) with --overwrite; 1 s otherwise."""
+@pytest.fixture
+def silent_server():
+    """A TCP address that accepts connections and never answers (not a Dask scheduler)."""
+    import socket
+
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(8)
+    yield f"tcp://127.0.0.1:{server.getsockname()[1]}"
+    server.close()
+
+
+def test_an_unreachable_scheduler_fails_in_bounded_time_and_changes_nothing(tmp_path, finished_sweep, silent_server):
+    """--overwrite against a closed port with the documented default --connect-timeout (10 s); a resume against
+    a server that accepts and never answers (1 s + the handshake grace); a fresh output: no file left."""
     out = _copy_finished(finished_sweep, tmp_path)
     before = _snapshot(tmp_path)
-    spec = A_SPEC if not overwrite else ["case2", "--vary", "k_s=0.1:0.2", "--overwrite"]
-    timeout = [] if overwrite else ["--connect-timeout", "1"]
-    done, elapsed = _flexform(["sweep"] + spec + ["--out", str(out), "--scheduler", "tcp://127.0.0.1:1"] + timeout)
-    wait = sweep.DEFAULT_CONNECT_TIMEOUT if overwrite else 1.0
-    _assert_refused(done.returncode, done.stderr, f"--scheduler: cannot reach tcp://127.0.0.1:1 within {wait:g} s")
-    assert wait <= elapsed < 30.0
-    assert _snapshot(tmp_path) == before
-    if not overwrite:  # a fresh output in directories still to be made: nothing is left behind
-        done, _ = _flexform(["sweep"] + A_SPEC + ["--out", str(tmp_path / "new" / "dir" / "b.csv"), "--scheduler",
-                                                  "tcp://127.0.0.1:1", "--connect-timeout", "1"])
-        _assert_refused(done.returncode, done.stderr, "cannot reach tcp://127.0.0.1:1")
+    cases = [(["case2", "--vary", "k_s=0.1:0.2", "--overwrite", "--scheduler", "tcp://127.0.0.1:1"],
+              "--scheduler: cannot reach tcp://127.0.0.1:1 within 10 s", sweep.DEFAULT_CONNECT_TIMEOUT),
+             (A_SPEC + ["--scheduler", silent_server, "--connect-timeout", "1"],
+              f"--scheduler: {silent_server} accepted the connection but did not answer as a Dask scheduler", 1.0)]
+    for args, message, wait in cases:
+        done, elapsed = _flexform(["sweep"] + args + ["--out", str(out)])
+        _assert_refused(done.returncode, done.stderr, message)
+        assert wait <= elapsed < 30.0
         assert _snapshot(tmp_path) == before
+    done, _ = _flexform(["sweep"] + A_SPEC + ["--out", str(tmp_path / "new" / "dir" / "b.csv"), "--scheduler",
+                                              "tcp://127.0.0.1:1", "--connect-timeout", "1"])
+    _assert_refused(done.returncode, done.stderr, "cannot reach tcp://127.0.0.1:1 within 1 s")
+    assert _snapshot(tmp_path) == before  # the store and the directories made for it are gone
 
 
 def test_a_live_sweep_keeps_its_output_against_every_path(tmp_path, finished_sweep, capsys, no_cluster):
