@@ -6,6 +6,7 @@ of certified joint-angle solutions and shapes, the boxes processed (explored / e
 column is less sensitive to a shared machine). Rows:
 
 - ``case4``, ``case3``: the paper's over-determined and square cases (expected: empty; 4 / 2).
+- ``case2-displacement``: Case 2 with the displacement method (spanning-tree equations, square).
 - ``case2``: the 1-dimensional case: slice points, then the rank certificate over the whole torus
   (``--case2-budget``, default 1800 s: the full curve certificate needs a few minutes of CPU).
 - ``strip<n> seed s``: ``teams.triangulated_strip(n, num_underactuated=3, seed=s)`` for n = 4, 5, 6:
@@ -86,6 +87,7 @@ def main(argv=None) -> int:
     parser.add_argument("--json", action="store_true", help="print the rows as JSON too")
     args = parser.parse_args(argv)
     rows = [run_row("case4", paper_case(4), args.budget), run_row("case3", paper_case(3), args.budget),
+            run_row("case2-displacement", paper_case(2, "displacement"), args.budget),
             run_row("case2", paper_case(2), args.case2_budget)]
     for seed in range(args.seeds):
         rows.append(run_row(f"random3 seed {seed}", random_triangle_team(seed), args.budget))

@@ -2,10 +2,12 @@
 
 The multistart of ``analysis.reachable`` samples S_W; this module proves things about it, for teams
 small enough, by interval branch-and-bound (``analysis.boxsearch``) over the torus of active joint
-angles q^a. The equations are not written again: ``equations.residual`` (eqs. (32)-(36), the
-formation function on the virtual end-effectors of the active angles) and ``equations.active_end_effectors``
-are called on ``pydrake.symbolic`` Variables, Drake differentiates the residual symbolically, and
-``analysis.intervals`` evaluates both Expression trees in arb balls (python-flint).
+angles q^a. The equations are not written again: ``analysis.interval_equations`` builds
+e = f_G(x̂(q^a)) - f_G(x*) (eqs. (32)-(36)) from the library's ``equations.active_end_effectors`` and
+``formation.formation_function`` on ``pydrake.symbolic`` Variables, Drake differentiates it
+symbolically, and ``analysis.intervals`` evaluates the Expression trees in arb balls (python-flint).
+The displacement method is certified on the equations of a spanning tree (the same solutions).
+The result is a ``analysis.certificate.Certificate``.
 
 Statuses (``Certificate.status``):
 
@@ -36,9 +38,9 @@ import numpy as np
 from flexform_drake import checks
 from flexform_drake.analysis import equations
 from flexform_drake.analysis.boxsearch import Budget, RootBox, System, same_root_on_torus, search
-from flexform_drake.analysis.intervals import IntervalTape, arb, ball, lower, require_flint, upper
-from flexform_drake.model import formation
-from flexform_drake.model.formation import Method
+from flexform_drake.analysis.certificate import METHOD, Certificate, CertifiedSolution
+from flexform_drake.analysis.interval_equations import IntervalEquations, certified_edges, interval_equations
+from flexform_drake.analysis.intervals import arb, ball, lower, upper
 from flexform_drake.model.parameters import Kind
 from flexform_drake.scenario.scenario import Scenario
 
@@ -50,190 +52,6 @@ MAX_BOXES = 10**9
 MAX_BUDGET_SECONDS = 86400.0  # s: a day
 SLICE_VALUES = (-0.7, 0.7, -2.1, 2.1, 0.0)  # rad: values tried in turn for the fixed angles of a slice
 SLICE_SHARE = 0.3  # fraction of the time budget the slice points may use
-MAX_LISTED_BOXES = 200  # unresolved boxes listed in the JSON (all are counted)
-METHOD = "krawczyk-arb"
-
-
-@dataclasses.dataclass(frozen=True)
-class IntervalEquations:
-    """The S_W equations of one scenario compiled for arb evaluation.
-
-    residual: e(q^a, x*) = f_G(x̂(q^a)) - f_G(x*) on ``edges`` (m outputs); jacobian: de/dq^a (m x n);
-    end_effectors: x̂(q^a) (N x 2, m). The tapes' inputs are the n active angles, then x* (2N values,
-    fixed at ``x_star``: the scenario's doubles, taken exactly).
-    """
-
-    scenario: Scenario
-    edges: tuple
-    residual: IntervalTape
-    jacobian: IntervalTape
-    end_effectors: IntervalTape
-    x_star: tuple  # arb point balls
-
-    @property
-    def num_variables(self) -> int:
-        return len(self.end_effectors.variables)
-
-    @property
-    def num_equations(self) -> int:
-        return len(self.residual.outputs)
-
-    def residual_at(self, q_balls) -> list:
-        return self.residual.evaluate(list(q_balls) + list(self.x_star))
-
-    def jacobian_at(self, q_balls) -> list:
-        return self.jacobian.evaluate(list(q_balls) + list(self.x_star))
-
-
-def certified_edges(scenario: Scenario) -> tuple:
-    """The edges whose equations are certified: all of them for the distance method; for the
-    displacement method a spanning tree (breadth first from manipulator 1, edges kept as oriented in
-    the graph). x̂_i - x̂_j = x*_i - x*_j on a tree implies it on every other edge exactly (sum the
-    tree equations along the cycle the edge closes), so the two systems have the same solutions."""
-    edges = tuple(scenario.graph.edges)
-    if scenario.method is not Method.DISPLACEMENT:
-        return edges
-    reached, tree, frontier = {0}, [], [0]
-    while frontier:
-        node = frontier.pop(0)
-        for i, j in edges:
-            if node in (i, j) and (j if i == node else i) not in reached:
-                other = j if i == node else i
-                reached.add(other)
-                tree.append((i, j))
-                frontier.append(other)
-    return tuple(e for e in edges if e in tree)
-
-
-def interval_equations(scenario: Scenario) -> IntervalEquations:
-    """Builds e(q^a) = f_G(x̂(q^a)) - f_G(x*) (eqs. (35)/(36)), de/dq^a and x̂(q^a) on symbolic
-    Variables, with x̂ from ``equations.active_end_effectors`` (eqs. (32)-(34)) and f_G from
-    ``formation.formation_function``: the library's functions. x* enters as Variables too, fixed at
-    its doubles when evaluated, so f_G(x*) is exact (not the float target, which is rounded)."""
-    require_flint()
-    from pydrake.symbolic import Expression, Jacobian, Variable
-
-    n, N = equations.num_variables(scenario), scenario.num_manipulators
-    q_vars = [Variable(f"qa_{k}") for k in range(n)]
-    x_vars = [Variable(f"xstar_{i}_{c}") for i in range(N) for c in "xy"]
-    q = np.array([Expression(v) for v in q_vars], dtype=object)
-    x_star = np.array([Expression(v) for v in x_vars], dtype=object).reshape(N, 2)
-    edges = certified_edges(scenario)
-    with np.errstate(invalid="ignore"):  # numpy flags spurious "invalid" after ufuncs on object arrays
-        x_hat = equations.active_end_effectors(scenario, q)
-        e = (formation.formation_function(scenario.method, x_hat, edges)
-             - formation.formation_function(scenario.method, x_star, edges))
-        J = Jacobian(np.asarray(e, dtype=object), q_vars)
-    inputs = q_vars + x_vars
-    return IntervalEquations(scenario, edges, IntervalTape(e, inputs), IntervalTape(J, inputs),
-                             IntervalTape(x_hat, q_vars),
-                             tuple(ball(float(v), float(v)) for v in np.asarray(scenario.x_star).reshape(-1)))
-
-
-@dataclasses.dataclass(frozen=True)
-class CertifiedSolution:
-    """One certified point of S_W.
-
-    box: (n, 2) [lo, hi] per active angle (rad): the box in which it is the only solution.
-    enclosure: (n, 2) a tight box holding it. x_hat: (N, 2, 2) enclosure of its x̂ (m), [lo, hi] per
-    coordinate. x_hat_box: (N, 2, 2) enclosure of x̂ over the whole ``box`` (for drawing).
-    shape: index of its virtual end-effector shape. assumptions: one dict per manipulator
-    (A1-A3 with the margin as an interval; holds True / False / None = on the edge, undecided).
-    """
-
-    box: np.ndarray
-    enclosure: np.ndarray
-    x_hat: np.ndarray
-    x_hat_box: np.ndarray
-    shape: int
-    assumptions: tuple
-
-    def to_dict(self) -> dict:
-        return {"box": self.box.tolist(), "enclosure": self.enclosure.tolist(), "x_hat": self.x_hat.tolist(),
-                "x_hat_box": self.x_hat_box.tolist(), "shape": self.shape, "assumptions": list(self.assumptions)}
-
-
-@dataclasses.dataclass(frozen=True)
-class Certificate:
-    """What the interval search proved about S_W (see the module docstring for each status)."""
-
-    scenario: str
-    status: str
-    dimension: int | None
-    num_variables: int
-    num_equations: int
-    solutions: tuple
-    num_shapes: int
-    slice_fixed: dict
-    slice_points: tuple
-    slice_complete: bool
-    boxes_explored: int
-    boxes_excluded: int
-    boxes_regular: int
-    unresolved: tuple  # ((lo, hi) arrays, reason)
-    seconds: float
-    budget_seconds: float
-    notes: tuple
-    wall_seconds: float = math.nan
-    edges: tuple = ()  # the (0-based) edges whose equations were certified
-
-    @property
-    def num_joint_solutions(self) -> int:
-        return len(self.solutions)
-
-    @property
-    def certified(self) -> bool:
-        return self.status != "unresolved"
-
-    @property
-    def unresolved_fraction(self) -> float:
-        """Share of the torus volume (2 pi)^n that the unresolved boxes cover (0 when certified)."""
-        total = 0.0
-        for (lo, hi), _ in self.unresolved:
-            total += float(np.prod(np.minimum(hi - lo, 2 * math.pi)))
-        return min(1.0, total / (2 * math.pi) ** self.num_variables)
-
-    def to_dict(self) -> dict:
-        reasons: dict[str, int] = {}
-        for _, reason in self.unresolved:
-            reasons[reason] = reasons.get(reason, 0) + 1
-        return {
-            "status": self.status, "dimension": self.dimension, "method": METHOD,
-            "num_variables": self.num_variables, "num_equations": self.num_equations,
-            "edges": [list(e) for e in self.edges],
-            "joint_solutions": [s.box.tolist() for s in self.solutions],
-            "num_joint_solutions": self.num_joint_solutions, "num_shapes": self.num_shapes,
-            "solutions": [s.to_dict() for s in self.solutions],
-            "slice": {"fixed": {str(k): v for k, v in self.slice_fixed.items()},
-                      "points": [s.to_dict() for s in self.slice_points], "complete": self.slice_complete},
-            "boxes_explored": self.boxes_explored, "boxes_excluded": self.boxes_excluded,
-            "boxes_regular": self.boxes_regular, "boxes_unresolved": len(self.unresolved),
-            "unresolved_reasons": reasons, "unresolved_fraction": self.unresolved_fraction,
-            "unresolved_boxes": [np.column_stack(b).tolist() for b, _ in self.unresolved[:MAX_LISTED_BOXES]],
-            "seconds": self.seconds, "wall_seconds": self.wall_seconds, "budget_seconds": self.budget_seconds,
-            "notes": list(self.notes),
-        }
-
-    def summary(self) -> str:
-        """One line; says "certified" only for a certified status."""
-        left = (f"{len(self.unresolved)} boxes unresolved ({100 * self.unresolved_fraction:.3g} % of the torus) "
-                f"after {self.boxes_explored} boxes, {self.seconds:.1f} s")
-        if self.status == "empty":
-            return f"certified empty ({self.boxes_explored} boxes excluded, {self.seconds:.1f} s)"
-        if self.status == "finite":
-            return (f"certified finite: exactly {self.num_joint_solutions} joint-angle solutions, "
-                    f"{self.num_shapes} shapes ({self.boxes_explored} boxes, {self.seconds:.1f} s)")
-        if self.status in ("curve", "manifold"):
-            return (f"certified {self.status} (dimension {self.dimension}, smooth and compact, "
-                    f"{len(self.slice_points)} certified slice points; {self.boxes_explored} boxes, "
-                    f"{self.seconds:.1f} s)")
-        found = []
-        if self.solutions:
-            found.append(f"{self.num_joint_solutions} certified solutions so far")
-        if self.slice_points:
-            found.append(f"{len(self.slice_points)} certified slice points"
-                         f"{' (all of the slice)' if self.slice_complete else ''}: S_W is not empty")
-        return "not certified (unresolved: " + "; ".join(found + [left]) + ")"
 
 
 def _assumption_checks(scenario: Scenario, enclosure: np.ndarray, singular_tol: float) -> tuple:
@@ -461,5 +279,5 @@ def certified_empty(scenario: Scenario, budget_seconds: float = DEFAULT_BUDGET_S
     return None
 
 
-__all__ = ["Certificate", "CertifiedSolution", "IntervalEquations", "certified_empty", "certify",
-           "interval_equations"]
+__all__ = ["METHOD", "Certificate", "CertifiedSolution", "IntervalEquations", "certified_edges", "certified_empty",
+           "certify", "interval_equations"]
