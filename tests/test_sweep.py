@@ -533,7 +533,8 @@ def silent_server():
     server.close()
 
 
-def test_an_unreachable_scheduler_fails_in_bounded_time_and_changes_nothing(tmp_path, finished_sweep, silent_server):
+def test_an_unreachable_scheduler_fails_in_bounded_time_and_changes_nothing(tmp_path, finished_sweep, silent_server,
+                                                                           capsys):
     """--overwrite against a closed port with the documented default --connect-timeout (10 s); a resume against
     a server that accepts and never answers (1 s + the handshake grace); a fresh output: no file left."""
     out = _copy_finished(finished_sweep, tmp_path)
@@ -547,9 +548,9 @@ def test_an_unreachable_scheduler_fails_in_bounded_time_and_changes_nothing(tmp_
         _assert_refused(done.returncode, done.stderr, message)
         assert wait <= elapsed < 30.0
         assert _snapshot(tmp_path) == before
-    done, _ = _flexform(["sweep"] + A_SPEC + ["--out", str(tmp_path / "new" / "dir" / "b.csv"), "--scheduler",
-                                              "tcp://127.0.0.1:1", "--connect-timeout", "1"])
-    _assert_refused(done.returncode, done.stderr, "cannot reach tcp://127.0.0.1:1 within 1 s")
+    code = main(["sweep"] + A_SPEC + ["--out", str(tmp_path / "new" / "dir" / "b.csv"), "--scheduler",
+                                      "tcp://127.0.0.1:1", "--connect-timeout", "1"])
+    _assert_refused(code, capsys.readouterr().err, "cannot reach tcp://127.0.0.1:1 within 1 s")
     assert _snapshot(tmp_path) == before  # the store and the directories made for it are gone
 
 
