@@ -67,12 +67,12 @@ def test_case2_json_is_one_object_and_nothing_else(case2_json):
 def test_case2_json_reports_the_paper_result(case2_json):
     data = json.loads(case2_json[0].stdout)
     assert data["converged"] is True and data["verdict"] == "formation reached"
-    assert data["monitor"] == "ok"
+    assert data["monitor"]["status"] == "ok" and data["monitor"]["check"] is None
     assert data["max_formation_error"] < 1e-6
     assert data["U_final"] < 1e-10 * data["U_initial"]
     initial = paper_case(2).initial_state.reshape(4, 4)  # rows (q_i, q̇_i)
     assert data["U_initial"] == pytest.approx(lyapunov_value(paper_case(2), initial), rel=1e-12)
-    assert 0 <= data["max_U_rise"] <= data["accuracy"] * data["U_initial"]
+    assert 0 <= data["max_U_rise"] <= 2 * data["energy_drift"] + 1e-12 * data["U_initial"]
     assert data["steps"] > 10 and data["wall_seconds"] > 0
     assert data["duration"] == pytest.approx(100.0)
     # the passive joints q_3,2 and q_4,1 go to zero (Lemmas 2.1, 2.2)
@@ -138,12 +138,15 @@ def test_integrator_and_accuracy_are_passed_to_the_simulator(capsys):
 def test_python_implementation_gives_the_symbolic_trajectory(capsys):
     finals = {}
     for impl in ("symbolic", "python"):
-        main(["simulate", "case2", "--duration", "2", "--implementation", impl, "--no-figures", "--json"])
+        main(["simulate", "case2", "--duration", "1", "--accuracy", "1e-9", "--implementation", impl, "--no-figures",
+              "--json"])
         data = json.loads(capsys.readouterr().out)
         assert data["implementation"] == impl
         finals[impl] = np.array(data["final_q"])
-    # Same equations, same integrator; the step sequences differ only by round-off.
-    np.testing.assert_allclose(finals["python"], finals["symbolic"], atol=1e-6)
+    # Same equations, same integrator; the step sequences differ only by round-off, which error
+    # control turns into differences of order the accuracy A (measured: 15 A here, 8 A at RK5's
+    # default 5e-7), hence a tight A and a bound of 100 A.
+    np.testing.assert_allclose(finals["python"], finals["symbolic"], rtol=0, atol=1e-7)
 
 
 # --- bad input: exit 2, one line, no traceback ----------------------------------------------------
@@ -167,9 +170,10 @@ def test_installed_command_rejects_bad_input_with_one_line(args, fragment, tmp_p
     (["case2", "--duration", "inf"], "duration: must be positive and finite"),
     (["case2", "--accuracy", "0"], "accuracy: must lie in (0, 1)"),
     (["case2", "--integrator", "explicit_euler"], "'explicit_euler' is fixed-step"),
-    (["case2", "--integrator", "cenic"], "'cenic' cannot integrate these systems"),
-    (["case2", "--integrator", "rk45"], "integrator: unknown scheme 'rk45'"),
-    (["case2", "--animate", "movie.mp4"], "animate: expected a .html file"),
+    (["case2", "--integrator", "cenic"], "'cenic' needs a MultibodyPlant"),
+    (["case2", "--integrator", "rk45"], "integrator: unknown choice 'rk45'"),
+    (["case2", "--duration", "1e308"], "duration: must be at most MAX_DURATION"),
+    (["case2", "--animate", "movie.mp4"], "animate: expected a .html"),
     (["case2", "--no-figures", "--out", "figs"], "give either --out or --no-figures"),
     (["case2", "--starts", "-1"], "starts: must be at least 0"),
     (["case2", "--seed", "x"], "seed: expected an integer"),
@@ -256,7 +260,7 @@ def _negative_damping(local):
     return FormationController(dataclasses.replace(local, k_d=-local.k_d))
 
 
-def test_monitor_failure_exits_1_and_names_the_rise(monkeypatch, capsys):
+def test_monitor_failure_exits_1_and_names_the_check(monkeypatch, capsys):
     real = simulation.simulate
     monkeypatch.setattr(simulation, "simulate",
                         lambda scenario, **kw: real(scenario, controller_factory=_negative_damping, **kw))
@@ -264,17 +268,138 @@ def test_monitor_failure_exits_1_and_names_the_rise(monkeypatch, capsys):
     captured = capsys.readouterr()
     assert rc == 1
     assert "Traceback" not in captured.err
-    assert "formation NOT reached" in captured.out + captured.err
-    assert "Lyapunov function rose by" in captured.out + captured.err
+    last = captured.out.strip().splitlines()[-1]
+    assert last.startswith("formation NOT reached: the Lyapunov monitor stopped the run at t = ")
+    assert "(identity check): eq. (31) violated" in last
+
+
+def _monitor(status, check=None, message="m", time=None):
+    return {"status": status, "check": check, "message": message, "time": time, "max_violation": 0.0}
 
 
 def test_verdict_lists_every_reason():
-    summary = {"converged": False, "monitor": "Lyapunov function rose by 1 J", "duration": 3.0,
-               "max_formation_error": 0.5, "max_final_velocity": 2.0,
+    summary = {"converged": False, "monitor": _monitor("stopped", "integrated", "U rose by 1 J", 3.0),
+               "duration": 3.0, "max_formation_error": 0.5, "max_final_velocity": 2.0,
                "reachable": {"found": False, "starts": 7}}
     text = cli_simulate.verdict(summary)
-    assert text.startswith("formation NOT reached: the Lyapunov monitor stopped the run at t = 3 s")
+    assert text.startswith("formation NOT reached: the Lyapunov monitor stopped the run at t = 3 s "
+                           "(integrated check): U rose by 1 J")
     assert "max |e_k| = 0.5" in text and "max |q̇| = 2 rad/s" in text and "S_W found empty in 7 starts" in text
+
+
+def test_verdict_of_a_reported_violation_does_not_say_stopped():
+    summary = {"converged": False, "monitor": _monitor("reported", "identity", "eq. (31) violated at 9 checks"),
+               "duration": 5.0, "max_formation_error": 0.5, "max_final_velocity": 2.0}
+    text = cli_simulate.verdict(summary)
+    assert "stopped" not in text and "the Lyapunov monitor reported: eq. (31) violated at 9 checks" in text
+    summary.update(converged=True)
+    assert cli_simulate.verdict(summary).startswith("formation reached; the Lyapunov monitor reported: ")
+
+
+def _assumption(manipulator, holds, angle=0.0):
+    return {"manipulator": manipulator, "assumption": "A1", "angle_name": f"q_{manipulator},2 + beta_{manipulator}",
+            "angle": angle, "spacing": np.pi, "margin": abs(angle), "holds": holds}
+
+
+def test_verdict_says_when_the_formation_stalled_at_a_singular_configuration():
+    summary = {"converged": False, "monitor": _monitor("ok"), "duration": 100.0, "max_formation_error": 6e-3,
+               "max_final_velocity": 1e-5, "final_assumptions": [_assumption(1, True, 0.5), _assumption(2, False)]}
+    text = cli_simulate.verdict(summary)
+    assert ("the formation stalled at a singular configuration: A1 of manipulator 2 (q_2,2 + beta_2 = 0 rad) "
+            "fails (Assumption 3.1)") in text
+    summary["max_final_velocity"] = 0.5  # still moving: singular, not stalled
+    assert "a singular configuration at the final state: A1 of manipulator 2" in cli_simulate.verdict(summary)
+    summary["final_assumptions"] = [_assumption(1, True, 0.5)]
+    assert "singular" not in cli_simulate.verdict(summary)
+
+
+def test_a_team_that_stalls_stretched_out_is_told_so():
+    """Two fully actuated arms facing each other along the X axis, told to come closer: both end
+    fully stretched (q_i,2 = 0, where A1 fails) with the formation far off and U no longer falling."""
+    from flexform_drake.model.graph import FormationGraph
+    from flexform_drake.model.parameters import Kind, LinkParameters, Manipulator
+    from flexform_drake.scenario.scenario import Scenario
+
+    arms = tuple(Manipulator(kind=Kind.FULLY_ACTUATED, base=np.array([x, 0.0]), beta=0.0, params=LinkParameters(),
+                             q0=np.array([q1, 0.0])) for x, q1 in ((0.0, 0.0), (5.0, np.pi)))
+    sc = Scenario(manipulators=arms, graph=FormationGraph(2, [(0, 1)]), method="distance",
+                  x_star=np.array([[0.0, 0.0], [0.5, 0.0]]), k_s=0.5, k_d=0.4, duration=20.0, name="stretched")
+    result = simulation.simulate(sc)
+    summary = result.summary()
+    summary["final_assumptions"] = cli_simulate.final_assumptions(result)
+    assert result.monitor.status == "ok" and summary["max_formation_error"] > 1
+    text = cli_simulate.verdict(summary)
+    assert "the formation stalled at a singular configuration: A1 of manipulator 1 (q_1,2 + beta_1 = " in text
+    assert "A1 of manipulator 2" in text and text.endswith("fail (Assumption 3.1)")
+
+
+def test_final_assumptions_are_checked_at_the_last_state():
+    """Arm 2 (fully actuated) at full stretch, q_2,2 = 0: A1 fails there; the others hold."""
+    sc = paper_case(2)
+    states = np.array([[0.3, 0.7, 0, 0], [0.4, 0.0, 0, 0], [0.5, 0.0, 0, 0], [0.0, 0.6, 0, 0]])[None]
+    checks = cli_simulate.final_assumptions(type("Result", (), {"scenario": sc, "states": states})())
+    assert [(c["manipulator"], c["assumption"], c["holds"]) for c in checks] == [
+        (1, "A1", True), (2, "A1", False), (3, "A2", True), (4, "A3", True)]
+
+
+# --- the monitor's verdict in the issue's runs -------------------------------------------------
+
+
+def test_camera_noise_run_prints_reported_not_stopped(monkeypatch, tmp_path, capsys):
+    """The issue's run: the monitor reports (noise voids eq. (31)); the run goes the full 5 s."""
+    monkeypatch.chdir(tmp_path)
+    assert main(["simulate", "case2", "--camera-noise", "0.02", "--duration", "5", "--accuracy", "1e-4", "--json",
+                 "--no-figures"]) == 1
+    data = json.loads(capsys.readouterr().out)
+    monitor = data["monitor"]
+    assert set(monitor) == {"status", "check", "message", "time", "max_violation"}
+    assert monitor["status"] == "reported" and monitor["check"] == "identity"
+    assert 0 < monitor["time"] <= 5 and monitor["max_violation"] > 1e-6
+    assert data["duration"] == pytest.approx(5.0)
+    # the last line printed without --json
+    assert "stopped" not in data["verdict"]
+    assert re.search(r"the Lyapunov monitor reported: eq. \(31\) violated at \d+ of \d+ checks", data["verdict"])
+
+
+def test_one_percent_stiffness_mismatch_is_reported(monkeypatch, tmp_path, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(["simulate", "case2", "--stiffness-mismatch", "0.01", "--duration", "5", "--json",
+                 "--no-figures"]) == 1
+    monitor = json.loads(capsys.readouterr().out)["monitor"]
+    assert monitor["status"] == "reported" and monitor["check"] == "identity"
+    assert monitor["max_violation"] > 1e-4  # W; the identity's tolerance is ~1e-10 W here
+
+
+def test_a_diverging_run_ends_quickly_with_diverged_at_t(monkeypatch, tmp_path, capsys):
+    """Case 2 with a 30 % stiffness mismatch spins up (330 rad/s by 2 s); the bound stops it before."""
+    monkeypatch.chdir(tmp_path)
+    assert main(["simulate", "case2", "--stiffness-mismatch", "0.3", "--duration", "30", "--no-figures"]) == 1
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    t = float(re.search(r"the run diverged at t = ([0-9.]+) s: U = ", last).group(1))
+    assert 0.5 < t < 2.0
+
+
+def test_header_comes_before_the_work_and_quiet_silences_it(monkeypatch, capsys):
+    def refuse(*args, **kwargs):
+        raise cli_simulate.CommandError("stop here", 1)
+
+    monkeypatch.setattr(cli_simulate, "check_reachable", refuse)
+    assert main(["simulate", "case2", "--no-figures"]) == 1
+    captured = capsys.readouterr()
+    assert captured.out.startswith("case2: distance-based, 4 manipulators (FA FA AP PA), 5 edges; symbolic")
+    assert main(["simulate", "case2", "--no-figures", "--quiet"]) == 1
+    assert capsys.readouterr().out == ""
+
+
+def test_progress_bar_on_stderr_for_runs_longer_than_the_delay(monkeypatch, capsys):
+    monkeypatch.setattr(simulation, "PROGRESS_DELAY", 0.0)
+    assert main(["simulate", "case2", "--duration", "1", "--no-figures", "--starts", "0"]) == 1
+    captured = capsys.readouterr()
+    assert "case2 (simulated s)" in captured.err and "/1 s" in captured.err
+    assert "simulated s" not in captured.out
+    for flag in ("--quiet", "--json"):
+        main(["simulate", "case2", "--duration", "1", "--no-figures", "--starts", "0", flag])
+        assert "simulated s" not in capsys.readouterr().err
 
 
 # --- animation ----------------------------------------------------------------------------------

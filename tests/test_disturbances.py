@@ -108,7 +108,7 @@ def test_viscous_friction_keeps_U_non_increasing_and_converges():
     scenario = paper_case(2, disturbances=Disturbances(viscous_friction=0.02))
     result = simulate(scenario)
     summary = result.summary()
-    assert result.monitor == "ok"
+    assert result.monitor.status == "ok"
     assert summary["converged"], summary
     assert summary["max_formation_error"] < 1e-6 and summary["max_final_passive_angle"] < 1e-6
     U = result.U
@@ -135,7 +135,7 @@ def test_friction_dissipates_exactly_the_missing_energy():
 def test_coulomb_friction_keeps_U_non_increasing():
     scenario = paper_case(2, duration=30.0, disturbances=Disturbances(coulomb_friction=0.02, coulomb_smoothing=0.01))
     result = simulate(scenario)
-    assert result.monitor == "ok"
+    assert result.monitor.status == "ok"
     errors = np.max(np.abs(result.formation_errors()), axis=1)
     assert errors[-1] < 1e-2 * errors[0]
 

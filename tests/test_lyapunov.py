@@ -1,21 +1,28 @@
 """The Lyapunov function U of eq. (29), the energy balance of eq. (31), and a monitor that can fail."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import EventStatus, LeafSystem
 
 from flexform_drake.model import kinematics
+from flexform_drake.scenario.disturbances import Disturbances
+from flexform_drake.scenario.paper import paper_case
 from flexform_drake.sim.diagram import build_formation_diagram
 from flexform_drake.sim.simulation import simulate
-from flexform_drake.systems.controller import control_torque, dissipation_rate, neighbour_port_name
+from flexform_drake.systems import monitor as monitor_module
+from flexform_drake.systems.controller import control_torque, dissipation_rate, local_gradient, neighbour_port_name
 from flexform_drake.systems.lyapunov import (
     LyapunovFunction,
-    LyapunovMonitor,
+    LyapunovRates,
+    MonitorVerdict,
     lyapunov_terms,
     lyapunov_value,
     state_port_name,
 )
+from flexform_drake.systems.monitor import IDENTITY_RTOL, LyapunovMonitor
 
 
 def _random_states(scenario, rng):
@@ -121,18 +128,75 @@ def test_energy_balance_holds_along_case2(case2, implementation, duration):
     assert np.all(np.diff(U_t) <= 1e-10 * U0)  # non-increasing along the log
 
 
-def test_simulation_result_energy_balance_is_constant(case2):
-    """With the default integrator (and its accuracy), U + Σ W drifts by less than the monitor tolerance."""
+def test_simulation_result_energy_balance_is_what_the_monitor_measured(case2):
+    """U + Σ W stays U(0) up to the integration error, and the monitor's energy_drift is that error."""
     result = simulate(case2, duration=10.0)
-    assert result.monitor == "ok"
+    assert result.monitor.status == "ok"
     drift = np.max(np.abs(result.energy_balance - result.U[0]))
-    assert drift < result.accuracy * result.U[0]
+    assert 0 < result.energy_drift <= drift  # the monitor sees a subset of the logged steps
+    assert drift < 1e-2 * result.U[0]
+
+
+# --- The exact rate of eq. (31) at states of the built diagram.
+
+
+def _random_context(handles, rng):
+    context = handles.diagram.CreateDefaultContext()
+    context.SetContinuousState(rng.uniform(-2, 2, context.num_continuous_states()))
+    return context
+
+
+@pytest.mark.parametrize("implementation", ["symbolic", "python"])
+@pytest.mark.parametrize("method", ["distance", "displacement"])
+def test_lyapunov_rates_satisfy_eq_31_to_rounding(method, implementation, rng):
+    handles = build_formation_diagram(paper_case(2, method=method), implementation=implementation, log=False)
+    worst = 0.0
+    for _ in range(20):
+        U, U_dot, ideal = rates = handles.lyapunov_rates(_random_context(handles, rng))
+        worst = max(worst, abs(U_dot - ideal) / rates.scale)
+    assert worst < 8 * np.finfo(float).eps  # measured: 2 ulps; the monitor allows IDENTITY_RTOL = 1e-12
+
+
+def test_lyapunov_rates_with_friction_and_random_teams_satisfy_eq_31(random_scenario, rng):
+    friction = Disturbances(viscous_friction=0.05, coulomb_friction=0.02)
+    for sc in (paper_case(3, disturbances=friction), random_scenario(6), random_scenario(5, method="displacement")):
+        handles = build_formation_diagram(sc, log=False)
+        for _ in range(10):
+            context = _random_context(handles, rng)
+            U, U_dot, ideal = rates = handles.lyapunov_rates(context)
+            assert abs(U_dot - ideal) <= 8 * np.finfo(float).eps * rates.scale
+            assert U == pytest.approx(handles.lyapunov.GetOutputPort("U").Eval(
+                handles.lyapunov.GetMyContextFromRoot(context))[0], rel=1e-14)
+    assert ideal < 0  # friction and damping remove energy
+
+
+def test_lyapunov_rate_is_the_time_derivative_of_U(case2, rng):
+    """U̇ against a central difference of U along ẋ (an independent check of the AutoDiff gradient)."""
+    handles = build_formation_diagram(case2, log=False)
+    context = _random_context(handles, rng)
+    x = context.get_continuous_state_vector().CopyToVector()
+    xdot = handles.diagram.EvalTimeDerivatives(context).CopyToVector()
+    h = 1e-6
+
+    def U_at(y):
+        context.SetContinuousState(y)
+        return handles.lyapunov_rates(context)[0]
+
+    central = (U_at(x + h * xdot) - U_at(x - h * xdot)) / (2 * h)
+    context.SetContinuousState(x)
+    assert handles.lyapunov_rates(context)[1] == pytest.approx(central, rel=1e-7)
 
 
 # --- The monitor must be able to fail: deliberately wrong controllers with FormationController's ports.
 
 class _TestController(LeafSystem):
-    """Same ports as FormationController; ``variant`` selects a (possibly wrong) control law."""
+    """Same ports as FormationController; ``variant`` selects a (possibly wrong) control law.
+
+    Variants: "correct"; "no_spring_compensation"; "negative_damping" (k_D < 0 on every joint);
+    "spring_short_1pct" (K^a q^a compensated 1 % short); "flipped_kd_joint" (the sign of k_D on the
+    first active joint only); "flipped_edge" (the sign of the first incident edge's term of ê_i).
+    The small variants are wired on one controller only (``_factory(variant, only=i)``).
+    """
 
     def __init__(self, local, variant):
         LeafSystem.__init__(self)
@@ -149,58 +213,149 @@ class _TestController(LeafSystem):
         state = self._state.Eval(context)
         measurements = {j: port.Eval(context) for j, port in self._neighbours.items()}
         local = self.local
+        m = local.manipulator
+        active = list(m.active_joints)
         gains = np.concatenate([[local.k_d], local.k_s])
         if self.variant == "negative_damping":
             gains[0] = -local.k_d
         u = control_torque(local, state, measurements, gains)
         if self.variant == "no_spring_compensation":
-            active = list(local.manipulator.active_joints)
-            u = u - local.manipulator.params.stiffness[active] * state[active]
+            u = u - m.params.stiffness[active] * state[active]
+        elif self.variant == "spring_short_1pct":
+            u = u - 0.01 * m.params.stiffness[active] * state[active]
+        elif self.variant == "flipped_kd_joint":
+            u[0] += 2 * local.k_d * state[2 + active[0]]
+        elif self.variant == "flipped_edge":
+            one = dataclasses.replace(local, edges=local.edges[:1], targets=local.targets[:1], k_s=local.k_s[:1])
+            x_hat = {j: kinematics.virtual_end_effector_from_measurement(model, measurements[j])
+                     for j, model in local.neighbours}
+            e_one = local_gradient(one, kinematics.virtual_end_effector(m, state[:2]), x_hat, one.k_s)
+            J = kinematics.virtual_jacobian(m, state[:2])
+            u = u + 2 * np.array([J[0, c] * e_one[0] + J[1, c] * e_one[1] for c in range(len(active))])
         output.SetFromVector(u)
 
 
-def _factory(variant):
-    return lambda local: _TestController(local, variant)
+def _factory(variant, only=None):
+    return lambda local: _TestController(local, variant if only in (None, local.index) else "correct")
 
 
 @pytest.mark.parametrize("variant", ["no_spring_compensation", "negative_damping"])
-def test_monitor_stops_a_wrong_controller(case2, variant):
+def test_monitor_stops_a_wrong_controller_in_a_hand_built_simulator(case2, variant):
     """Drake's Simulator reports a failed monitor by raising from AdvanceTo (kEventHandlerFailed)."""
     handles = build_formation_diagram(case2, implementation="python", controller_factory=_factory(variant))
     simulator = Simulator(handles.diagram)
     root = simulator.get_mutable_context()
     handles.set_initial_state(root)
     simulator.get_mutable_integrator().set_target_accuracy(1e-8)
-    monitor = LyapunovMonitor(port=handles.lyapunov.GetOutputPort("U"),
-                              subcontext_of=handles.lyapunov.GetMyContextFromRoot, accuracy=1e-8)
+    monitor = LyapunovMonitor(rates=handles.lyapunov_rates)
     monitor.attach(simulator)
     simulator.Initialize()
-    with pytest.raises(RuntimeError, match=r"System failed with message.*Lyapunov function rose by"):
+    with pytest.raises(RuntimeError, match=r"System failed with message.*eq\. \(31\) violated"):
         simulator.AdvanceTo(20.0)
     assert root.get_time() < 1.0
-    assert monitor.failure is not None and monitor.failure.startswith("Lyapunov function rose by")
-    assert monitor.max_rise > monitor.tolerance
+    assert monitor.stopped.status == "stopped" and monitor.stopped.check == "identity"
+    assert monitor.stopped.time == root.get_time()
 
 
-@pytest.mark.parametrize("variant", ["no_spring_compensation", "negative_damping"])
-def test_simulate_reports_the_monitor_failure(case2, variant):
-    result = simulate(case2, duration=20.0, implementation="python", controller_factory=_factory(variant))
-    assert result.monitor.startswith("Lyapunov function rose by")
-    assert result.times[-1] < 20.0
+@pytest.mark.parametrize("variant, only", [("spring_short_1pct", 2), ("flipped_kd_joint", 0), ("flipped_edge", 1),
+                                           ("no_spring_compensation", None), ("negative_damping", None)])
+def test_simulate_stops_a_wrong_controller_within_the_first_second(case2, variant, only):
+    """Default settings (the scenario's 100 s, the default integrator, accuracy and check period)."""
+    result = simulate(case2, controller_factory=_factory(variant, only))
+    verdict = result.monitor
+    assert verdict.status == "stopped" and verdict.check == "identity", verdict
+    assert 0 < verdict.time < 1.0 and result.times[-1] == pytest.approx(verdict.time)
+    assert verdict.message.startswith(f"eq. (31) violated at t = {verdict.time:.6g} s")
+    assert verdict.max_violation > 1e3 * IDENTITY_RTOL * abs(result.U[0])
     assert result.summary()["converged"] is False
 
 
 def test_monitor_passes_the_correct_law_in_the_same_harness(case2):
     """Control experiment: the test controller with the right law is not stopped."""
     result = simulate(case2, duration=2.0, implementation="python", controller_factory=_factory("correct"))
-    assert result.monitor == "ok"
+    assert result.monitor.status == "ok", result.monitor
     assert result.times[-1] == pytest.approx(2.0)
     assert result.U[-1] < 0.9 * result.U[0]
-    assert result.max_U_rise <= result.accuracy * result.U[0]
 
 
-def test_monitor_tolerance_is_tied_to_accuracy():
-    monitor = LyapunovMonitor(port=None, subcontext_of=None, accuracy=1e-6, U_initial=2.0)
-    assert monitor.tolerance == pytest.approx(1e-6 * 2.0 + monitor.atol)
-    explicit = LyapunovMonitor(port=None, subcontext_of=None, accuracy=1e-6, rtol=1e-3, U_initial=2.0)
-    assert explicit.tolerance == pytest.approx(2e-3 + explicit.atol)
+def test_monitor_reports_a_wrong_controller_when_not_enforcing(case2):
+    result = simulate(case2, duration=1.0, monitor_enforce=False, controller_factory=_factory("spring_short_1pct", 2))
+    assert result.monitor.status == "reported" and result.monitor.check == "identity"
+    assert result.times[-1] == pytest.approx(1.0)
+    assert "reported, not enforced" in result.monitor.message
+
+
+def test_divergence_is_a_verdict_not_a_hang(case2):
+    """30 % stiffness mismatch: the arms spin up (330 rad/s by 2 s, then the integrator crawls)."""
+    result = simulate(case2.replace(disturbances=Disturbances(stiffness_mismatch=0.3)), duration=30.0)
+    verdict = result.monitor
+    assert verdict.status == "diverged" and verdict.check == "bound"
+    assert verdict.message.startswith(f"diverged at t = {verdict.time:.6g} s: U = ")
+    assert 0.5 < verdict.time < 2.0 and result.times[-1] == pytest.approx(verdict.time)
+    assert verdict.max_violation > monitor_module.DIVERGENCE_FACTOR * result.U[0]
+    assert result.wall_seconds < 20
+
+
+# --- The monitor's logic on given rates.
+
+
+class _Context:
+    """The few root-context methods the monitor calls."""
+
+    def __init__(self, t, x=(0.0,)):
+        self.t, self.x = t, np.asarray(x, float)
+
+    def get_time(self):
+        return self.t
+
+    def get_continuous_state_vector(self):
+        return type("V", (), {"CopyToVector": lambda _: self.x})()
+
+
+def test_integrated_tolerance_comes_from_the_measured_energy_balance():
+    U = {0.0: 2.0, 1.0: 1.5, 2.0: 1.5 + 1e-7}
+    W = {0.0: 0.0, 1.0: 0.5 + 3e-7, 2.0: 0.5}  # balance error 3e-7 J at t = 1
+    monitor = LyapunovMonitor(rates=lambda c: LyapunovRates(U[c.t], 0.0, 0.0, 1.0), dissipated=lambda c: W[c.t])
+    for t in (0.0, 1.0, 2.0):
+        assert monitor(_Context(t)).severity() != EventStatus.Severity.kFailed
+    assert monitor.max_drift == pytest.approx(3e-7)
+    assert monitor.integrated_tolerance == pytest.approx(2 * 3e-7 + monitor_module.ROUNDING_ULPS * 2.2e-16 * 2.0)
+    assert monitor.max_rise == pytest.approx(1e-7) and monitor.verdict().status == "ok"
+    balanced = {0.0: 0.0, 1.0: 0.5, 2.0: 0.5 - 1e-7}  # U + W = U(0) at every check: no error measured
+    tight = LyapunovMonitor(rates=lambda c: LyapunovRates(U[c.t], 0.0, 0.0, 1.0), dissipated=lambda c: balanced[c.t])
+    statuses = [tight(_Context(t)).severity() for t in (0.0, 1.0, 2.0)]
+    assert statuses[-1] == EventStatus.Severity.kFailed  # then a 1e-7 J rise is too much
+    assert tight.stopped.check == "integrated" and tight.stopped.time == 2.0
+
+
+def test_identity_tolerance_is_relative_to_the_scale():
+    def run(error, scale):
+        m = LyapunovMonitor(rates=lambda c: LyapunovRates(1.0, -1.0 + error, -1.0, scale))
+        return m.check(_Context(0.5)).severity(), m
+
+    assert run(0.9e-12, 1.0)[0] != EventStatus.Severity.kFailed
+    severity, m = run(1.1e-12, 1.0)
+    assert severity == EventStatus.Severity.kFailed and m.stopped.check == "identity"
+    assert m.stopped.max_violation == pytest.approx(1.1e-12)
+    assert run(1e-9, 1e4)[0] != EventStatus.Severity.kFailed
+
+
+def test_non_finite_state_and_speed_bound_diverge():
+    m = LyapunovMonitor(rates=lambda c: LyapunovRates(1.0, 0.0, 0.0, 1.0))
+    assert m(_Context(0.3, [1.0, np.nan])).severity() == EventStatus.Severity.kFailed
+    assert m.stopped.status == "diverged" and m.stopped.check == "finite" and m.stopped.time == 0.3
+    fast = LyapunovMonitor(rates=lambda c: LyapunovRates(1.0, 0.0, 0.0, 1.0), velocity_indices=[1])
+    assert fast(_Context(0.1, [0.0, 2 * monitor_module.MAX_SPEED])).severity() == EventStatus.Severity.kFailed
+    assert fast.stopped.check == "bound"
+
+
+def test_verdict_is_typed_and_serialisable():
+    verdict = MonitorVerdict("reported", "identity", "eq. (31) violated", 0.5, 2.0)
+    assert verdict.to_dict() == {"status": "reported", "check": "identity", "message": "eq. (31) violated",
+                                 "time": 0.5, "max_violation": 2.0}
+    assert str(verdict) == "reported: eq. (31) violated" and not verdict.stopped_run and not verdict.ok
+    assert MonitorVerdict("diverged", "bound", "diverged at t = 1 s", 1.0, 5.0).stopped_run
+    with pytest.raises(ValueError, match="^status:"):
+        MonitorVerdict("fine")
+    with pytest.raises(ValueError, match="^check:"):
+        MonitorVerdict("stopped", "vibes")

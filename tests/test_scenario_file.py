@@ -64,7 +64,7 @@ def test_committed_file_simulates(name):
     result = simulate(load_scenario(DIAGRAMS / f"{name}.yaml"), duration=0.5)
     assert result.times[-1] == pytest.approx(0.5)
     assert np.all(np.isfinite(result.states))
-    assert result.monitor == "ok"
+    assert result.monitor.status == "ok"
 
 
 @pytest.mark.parametrize("name", ["case2", "case3"])

@@ -4,11 +4,14 @@ import json
 
 import numpy as np
 import pytest
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
 from scipy.optimize import least_squares
 
 from flexform_drake.model import formation, kinematics
 from flexform_drake.scenario.paper import PAPER_X_STAR, paper_case
+from flexform_drake.sim import simulation
 from flexform_drake.sim.simulation import simulate
+from flexform_drake.systems.monitor import DRIFT_FACTOR, EPS, ROUNDING_ULPS
 from flexform_drake.testing import assert_lyapunov_nonincreasing
 
 CONVERGED = 1e-6
@@ -78,7 +81,8 @@ def test_summary_is_json_with_the_issue_fields(case2_run):
         assert key in summary
     np.testing.assert_allclose(summary["final_q"], case2_run.q[-1], rtol=0, atol=0)
     assert np.shape(summary["final_x_end"]) == (4, 2)
-    assert summary["monitor"] == "ok" and summary["converged"] is True
+    assert summary["monitor"]["status"] == "ok" and summary["converged"] is True
+    assert summary["monitor"] == case2_run.monitor.to_dict()
     assert summary["max_formation_error"] == pytest.approx(np.max(np.abs(case2_run.formation_errors()[-1])))
     assert summary["steps"] == case2_run.steps > 0
 
@@ -127,13 +131,118 @@ def test_axis_aligned_square_puts_arm_2_at_full_stretch_for_displacement():
     assert s[-1] < 1e-6 * s[0]
 
 
-def test_simulate_refuses_bad_settings(case2_run):
-    sc = case2_run.scenario
-    with pytest.raises(ValueError, match=r"^duration:"):
-        simulate(sc, duration=-1.0)
-    with pytest.raises(ValueError, match=r"^accuracy:"):
-        simulate(sc, accuracy=2.0)
-    with pytest.raises(ValueError, match=r"^integrator: unknown scheme 'rk99'"):
-        simulate(sc, duration=0.1, integrator="rk99")
-    with pytest.raises(ValueError, match=r"^implementation:"):
-        simulate(sc, duration=0.1, implementation="fortran")
+# --- the correct law never trips the monitor (no false alarms) -------------------------------------
+
+
+def _assert_monitor_silent(result):
+    verdict = result.monitor
+    assert verdict.status == "ok", verdict
+    assert result.times[-1] == pytest.approx(100.0)
+    # the integrated check's tolerance: twice the energy-balance error the monitor measured
+    assert result.max_U_rise <= DRIFT_FACTOR * result.energy_drift + ROUNDING_ULPS * EPS * result.U[0]
+    assert result.U[-1] < result.U[0]  # (Case 4 distance: S_W is empty, U stays away from 0)
+
+
+@pytest.mark.parametrize("case, method", [(c, m) for c in (1, 2, 3, 4) for m in ("distance", "displacement")
+                                          if (c, m) not in ((2, "distance"), (3, "distance"))])
+def test_correct_law_never_trips_the_monitor_in_a_paper_case(case, method):
+    """100 s of each paper case (Cases 2 and 3 distance: the module's runs, below)."""
+    _assert_monitor_silent(simulate(paper_case(case, method=method), duration=100.0))
+
+
+@pytest.mark.parametrize("run", ["case2_run", "case3_run"])
+def test_correct_law_never_trips_the_monitor_in_cases_2_and_3(run, request):
+    _assert_monitor_silent(request.getfixturevalue(run))
+
+
+@pytest.mark.parametrize("num_nodes, method", [(5, "distance"), (6, "displacement"), (8, "distance")])
+def test_correct_law_never_trips_the_monitor_in_a_random_team(random_scenario, num_nodes, method):
+    result = simulate(random_scenario(num_nodes, method=method), duration=100.0)
+    assert result.monitor.status == "ok", result.monitor
+    assert result.max_U_rise <= DRIFT_FACTOR * result.energy_drift + ROUNDING_ULPS * EPS * result.U[0]
+
+
+# --- arguments, SimulatorConfig, progress --------------------------------------------------------
+
+
+@pytest.mark.parametrize("kwargs, pattern", [
+    (dict(duration=-1.0), r"^duration: must be positive"),
+    (dict(duration=float("inf")), r"^duration: must be positive and finite"),
+    (dict(duration=1e308), r"^duration: must be at most MAX_DURATION = 10000 s"),
+    (dict(duration="5"), r"^duration: expected a number"),
+    (dict(accuracy=2.0), r"^accuracy: must lie in \(0, 1\)"),
+    (dict(accuracy=0.0), r"^accuracy: must lie in \(0, 1\)"),
+    (dict(max_step=0), r"^max_step: must be positive and finite"),
+    (dict(max_step=float("nan")), r"^max_step: must be positive and finite"),
+    (dict(max_step=-1.0), r"^max_step: must be positive and finite"),
+    (dict(integrator="rk99"), r"^integrator: unknown choice 'rk99'"),
+    (dict(integrator="radau"), r"^integrator: unknown choice 'radau' \(did you mean 'radau[13]'\?\)"),
+    (dict(integrator="explicit_euler"), r"^integrator: 'explicit_euler' is fixed-step \(no error estimate"),
+    (dict(integrator="cenic"), r"^integrator: 'cenic' needs a MultibodyPlant"),
+    (dict(config="radau3"), r"^config: expected a pydrake SimulatorConfig"),
+    (dict(config=SimulatorConfig(use_error_control=False)), r"^config.use_error_control: must be True"),
+    (dict(config=SimulatorConfig(integration_scheme="runge_kutta2")), r"^config.integration_scheme: 'runge_kutta2' "
+                                                                       r"is fixed-step"),
+    (dict(config=SimulatorConfig(accuracy=0.0)), r"^config.accuracy: must lie in \(0, 1\)"),
+    (dict(config=SimulatorConfig(max_step_size=0.0)), r"^config.max_step_size: must be positive"),
+    (dict(config=SimulatorConfig(start_time=1.0)), r"^config.start_time: must be 0"),
+    (dict(monitor="yes"), r"^monitor: expected True or False"),
+    (dict(progress=1), r"^progress: expected True or False"),
+    (dict(monitor_period=0.0), r"^monitor_period:"),
+    (dict(implementation="fortran"), r"^implementation:"),
+])
+def test_simulate_refuses_bad_arguments_naming_them(kwargs, pattern):
+    with pytest.raises(ValueError, match=pattern):
+        simulate(paper_case(2), **kwargs)
+
+
+def test_simulate_refuses_a_non_scenario():
+    with pytest.raises(TypeError, match=r"^scenario: expected a Scenario"):
+        simulate("case2")
+
+
+def test_every_drake_scheme_is_either_usable_or_refused_with_its_reason():
+    """The table of simulation.py against Drake: error-controlled schemes run with error control."""
+    from pydrake.systems.analysis import GetIntegrationSchemes
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource, Integrator
+
+    schemes = set(GetIntegrationSchemes())
+    assert schemes == set(simulation.ERROR_CONTROLLED_SCHEMES) | set(simulation.REFUSED_SCHEMES)
+    for scheme in sorted(schemes - {"cenic"}):
+        builder = DiagramBuilder()
+        integrator = builder.AddSystem(Integrator(1))
+        source = builder.AddSystem(ConstantVectorSource([1.0]))
+        builder.Connect(source.get_output_port(), integrator.get_input_port())
+        simulator = Simulator(builder.Build())
+        ApplySimulatorConfig(SimulatorConfig(integration_scheme=scheme, accuracy=1e-3), simulator)
+        fixed = simulator.get_integrator().get_fixed_step_mode()
+        assert fixed == (scheme in simulation.REFUSED_SCHEMES), scheme
+
+
+def test_config_is_applied_and_the_keywords_map_onto_it():
+    sc = paper_case(2)
+    config = SimulatorConfig(integration_scheme="runge_kutta3", accuracy=1e-5, max_step_size=0.25)
+    by_config = simulate(sc, duration=1.0, config=config)
+    by_keywords = simulate(sc, duration=1.0, integrator="runge_kutta3", accuracy=1e-5, max_step=0.25)
+    assert by_config.integrator == "runge_kutta3" and by_config.accuracy == 1e-5
+    np.testing.assert_array_equal(by_config.states, by_keywords.states)
+    np.testing.assert_array_equal(by_config.times, by_keywords.times)
+    assert np.max(np.diff(by_config.times)) <= 0.25 + 1e-12
+    override = simulate(sc, duration=1.0, config=config, accuracy=1e-3)  # a keyword overrides the field
+    assert override.accuracy == 1e-3 and override.integrator == "runge_kutta3"
+    default = simulation.simulator_config(sc)
+    assert default.integration_scheme == simulation.default_integrator(4)
+    assert default.max_step_size == simulation.DEFAULT_MAX_STEP and default.use_error_control
+
+
+def test_progress_bar_over_simulated_time_on_stderr(monkeypatch, capsys):
+    monkeypatch.setattr(simulation, "PROGRESS_DELAY", 0.0)
+    quiet = simulate(paper_case(2), duration=1.0)
+    assert capsys.readouterr().err == ""
+    shown = simulate(paper_case(2), duration=1.0, progress=True)
+    err = capsys.readouterr().err
+    assert "case2 (simulated s)" in err and "/1 s" in err
+    np.testing.assert_array_equal(quiet.states, shown.states)  # watching does not change the run
+    simulate(paper_case(2), duration=1.0, progress=True, monitor=False)
+    assert "case2 (simulated s)" in capsys.readouterr().err

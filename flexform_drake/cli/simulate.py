@@ -8,13 +8,16 @@ monitor failed, or the S_W check found no reachable desired shape (refused unles
 
 from __future__ import annotations
 
-import math
 import time
 from pathlib import Path
 
+from flexform_drake import checks
 from flexform_drake.cli import CommandError
 from flexform_drake.cli.common import add_scenario_argument, print_json, resolve_scenario
 from flexform_drake.sim.diagram import IMPLEMENTATIONS
+
+# Below this joint speed (rad/s) a run that ends away from the formation has stalled there.
+STALLED_VELOCITY = 1e-3
 
 
 def register(subparsers) -> None:
@@ -47,6 +50,8 @@ def register(subparsers) -> None:
     p.add_argument("--out", metavar="DIR", default=None, help="directory for the figures (default out/<scenario>)")
     p.add_argument("--no-figures", action="store_true", help="write no figures")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout and nothing else")
+    p.add_argument("--quiet", action="store_true",
+                   help="no header before the work and no progress bar (only the final report)")
     p.add_argument("--animate", metavar="FILE.html", default=None,
                    help="also record a Meshcat animation of the arms and save it as self-contained HTML")
     p.add_argument("--reference-shape", action="store_true",
@@ -78,71 +83,39 @@ def _number(name: str, text) -> float | None:
 
 
 def _duration(text) -> float | None:
-    value = _number("duration", text)
-    if value is not None and not (math.isfinite(value) and value > 0):
-        raise CommandError(f"duration: must be positive and finite (seconds), got {text}")
-    return value
+    """(0, checks.MAX_DURATION] s, or None (the scenario's)."""
+    from flexform_drake import checks
+
+    return None if text is None else checks.duration(text, text=True)
 
 
 def _accuracy(text) -> float | None:
-    value = _number("accuracy", text)
-    if value is not None and not (math.isfinite(value) and 0 < value < 1):
-        raise CommandError(f"accuracy: must lie in (0, 1), got {text}")
-    return value
+    from flexform_drake import checks
+
+    return checks.accuracy(text, text=True)
 
 
 def _count(name: str, text, minimum: int) -> int:
-    try:
-        value = int(str(text))
-    except ValueError:
-        raise CommandError(f"{name}: expected an integer, got {text!r}") from None
-    if value < minimum:
-        raise CommandError(f"{name}: must be at least {minimum}, got {value}")
-    return value
+    return checks.integer(name, str(text), low=minimum, high=checks.MAX_COUNT, text=True)
 
 
 def check_integrator(name: str | None) -> str | None:
-    """``name`` if it is a Drake scheme with error control that can run a formation diagram."""
-    if name is None:
-        return None
-    from pydrake.systems.analysis import GetIntegrationSchemes
+    """``name`` if it is a Drake scheme with error control (``simulation.check_integrator``), else exit 2."""
+    from flexform_drake.sim.simulation import check_integrator as check
 
-    schemes = GetIntegrationSchemes()
-    if name in schemes and _integrator_problem(name) is None:
-        return name
-    usable = ", ".join(s for s in schemes if _integrator_problem(s) is None)
-    if name not in schemes:
-        raise CommandError(f"integrator: unknown scheme {name!r} (expected one of {usable})")
-    raise CommandError(f"integrator: {name!r} {_integrator_problem(name)}; use one of {usable}")
-
-
-def _integrator_problem(scheme: str) -> str | None:
-    """Why ``scheme`` cannot run here (None: it can), tried on a one-state system."""
-    from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
-    from pydrake.systems.primitives import Integrator
-
-    simulator = Simulator(Integrator(1))
     try:
-        integrator = ResetIntegratorFromFlags(simulator, scheme, 0.1)
-    except RuntimeError:
-        return "cannot integrate these systems (it needs a MultibodyPlant)"
-    try:
-        integrator.set_target_accuracy(1e-3)
-        simulator.Initialize()
-    except RuntimeError:
-        return "is fixed-step (no error control)"
-    return None
+        return check(name)
+    except ValueError as exc:
+        raise CommandError(str(exc)) from None
 
 
 def _animation_path(text: str | None) -> Path | None:
+    """Checked before any work (``cli.output.check_output_file``): a writable place for a .html file."""
     if text is None:
         return None
-    path = Path(text)
-    if path.suffix.lower() not in (".html", ".htm"):
-        raise CommandError(f"animate: expected a .html file, got {text!r}")
-    if path.is_dir():
-        raise CommandError(f"animate: {text!r} is a directory")
-    return path
+    from flexform_drake.cli.output import check_output_file
+
+    return check_output_file(text, what="--animate", suffixes=(".html", ".htm"))
 
 
 def _out_dir(args, scenario) -> Path | None:
@@ -150,12 +123,11 @@ def _out_dir(args, scenario) -> Path | None:
         if args.out is not None:
             raise CommandError("out: give either --out or --no-figures, not both")
         return None
+    from flexform_drake.cli.output import check_output_dir
     from flexform_drake.viz.figures import safe_file_stem
 
-    out = Path(args.out) if args.out is not None else Path("out") / safe_file_stem(scenario.name)
-    if out.exists() and not out.is_dir():
-        raise CommandError(f"out: {str(out)!r} exists and is not a directory")
-    return out
+    out = args.out if args.out is not None else Path("out") / safe_file_stem(scenario.name)
+    return check_output_dir(out, what="--out")  # before any work: a writable directory, or one that can be made
 
 
 # ---------------------------------------------------------------------------------------------
@@ -222,33 +194,64 @@ def use_reference_shape(scenario, starts: int, seed: int):
 
 
 def verdict(summary: dict) -> str:
-    """'formation reached' or 'formation NOT reached: <why>' from a SimulationResult summary."""
+    """'formation reached' or 'formation NOT reached: <why>' from a SimulationResult summary.
+
+    A monitor that only reported a violation (disturbances) does not fail the run, but is named.
+    """
     from flexform_drake.sim.simulation import CONVERGED_FORMATION_ERROR, CONVERGED_VELOCITY
 
+    monitor = summary["monitor"]
     if summary["converged"]:
-        return "formation reached"
+        note = "; the Lyapunov monitor reported: " + monitor["message"] \
+            if monitor["status"] == "reported" else ""
+        return "formation reached" + note
     why = []
-    if summary["monitor"] != "ok":
-        why.append(f"the Lyapunov monitor stopped the run at t = {summary['duration']:.4g} s: {summary['monitor']}")
+    if monitor["status"] == "stopped":
+        why.append(f"the Lyapunov monitor stopped the run at t = {summary['duration']:.4g} s ({monitor['check']} "
+                   f"check): {monitor['message']}")
+    elif monitor["status"] == "diverged":
+        why.append(f"the run {monitor['message']}")
     if not summary["max_formation_error"] < CONVERGED_FORMATION_ERROR:
         why.append(f"max |e_k| = {summary['max_formation_error']:.3g} at t = {summary['duration']:.4g} s "
                    f"(needs < {CONVERGED_FORMATION_ERROR:g})")
     if not summary["max_final_velocity"] < CONVERGED_VELOCITY:
         why.append(f"max |q̇| = {summary['max_final_velocity']:.3g} rad/s (needs < {CONVERGED_VELOCITY:g})")
+    failing = [a for a in summary.get("final_assumptions") or () if not a["holds"]]
+    if failing and monitor["status"] in ("ok", "reported"):
+        at_rest = summary["max_final_velocity"] < STALLED_VELOCITY
+        names = ", ".join(f"{a['assumption']} of manipulator {a['manipulator']} ({a['angle_name']} = "
+                          f"{a['angle']:.4g} rad)" for a in failing)
+        why.append(("the formation stalled at a singular configuration: " if at_rest else
+                    "a singular configuration at the final state: ") + f"{names} "
+                   f"{'fails' if len(failing) == 1 else 'fail'} (Assumption 3.1)")
+    if monitor["status"] == "reported":
+        why.append(f"the Lyapunov monitor reported: {monitor['message']}")
     reach = summary.get("reachable")
     if reach is not None and not reach["found"]:
         why.append(f"S_W found empty in {reach['starts']} starts (simulated with --force)")
     return "formation NOT reached: " + "; ".join(why)
 
 
-def format_summary(result, summary: dict) -> str:
-    """The human-readable report printed without --json."""
+def final_assumptions(result) -> list[dict]:
+    """A1-A3 of Assumption 3.1 at the run's final active angles (``analysis.equations.check_assumptions``)."""
+    from flexform_drake.analysis.equations import check_assumptions
+
+    final = result.states[-1]
+    q_active = [final[i, j] for i, m in enumerate(result.scenario.manipulators) for j in m.active_joints]
+    return [c.to_dict() for c in check_assumptions(result.scenario, q_active)]
+
+
+def header(scenario, implementation: str, integrator: str, accuracy: float) -> str:
+    """The report's first line: what is simulated, and how."""
+    kinds = " ".join(m.kind.value.upper() for m in scenario.manipulators)
+    return (f"{scenario.name}: {scenario.method.value}-based, {scenario.num_manipulators} manipulators ({kinds}), "
+            f"{scenario.graph.num_edges} edges; {implementation} systems, {integrator} at accuracy {accuracy:g}")
+
+
+def format_summary(result, summary: dict, with_header: bool = True) -> str:
+    """The human-readable report printed without --json (``with_header``: start with ``header``)."""
     sc = result.scenario
-    kinds = " ".join(m.kind.value.upper() for m in sc.manipulators)
-    lines = [f"{sc.name}: {sc.method.value}-based, {sc.num_manipulators} manipulators ({kinds}), "
-             f"{sc.graph.num_edges} edges; {summary['implementation']} systems, "
-             f"{result.integrator} at accuracy {result.accuracy:g}",
-             ""]
+    lines = [header(sc, summary["implementation"], result.integrator, result.accuracy), ""] if with_header else []
     reach = summary.get("reachable")
     if reach is None:
         lines.append("S_W check: skipped (--starts 0)")
@@ -281,7 +284,9 @@ def format_summary(result, summary: dict) -> str:
               f"  max |q̇|                      {summary['max_final_velocity']:.3g} rad/s",
               f"  max |passive angle|          {summary['max_final_passive_angle']:.3g} rad",
               f"  U(0) -> U(t_f)               {summary['U_initial']:.6g} J -> {summary['U_final']:.3g} J",
-              f"  largest rise of U            {summary['max_U_rise']:.3g} J (monitor: {summary['monitor']})",
+              f"  largest rise of U            {summary['max_U_rise']:.3g} J",
+              f"  Lyapunov monitor             {summary['monitor']['status']}: {summary['monitor']['message']}",
+              f"  A1-A3 at t_f                 {_assumptions_text(summary['final_assumptions'])}",
               f"  steps, derivative evals      {summary['steps']}, {summary['derivative_evaluations']}",
               f"  wall time                    {summary['wall_seconds']:.3f} s (AdvanceTo)",
               ""]
@@ -293,6 +298,14 @@ def format_summary(result, summary: dict) -> str:
     return "\n".join(lines)
 
 
+def _assumptions_text(assumptions: list[dict]) -> str:
+    failing = [a for a in assumptions if not a["holds"]]
+    if not failing:
+        return f"hold (smallest margin {min(a['margin'] for a in assumptions):.3g} rad)" if assumptions else "-"
+    return "FAIL: " + ", ".join(f"{a['assumption']} of manipulator {a['manipulator']} ({a['angle_name']} = "
+                                f"{a['angle']:.4g} rad)" for a in failing)
+
+
 # ---------------------------------------------------------------------------------------------
 
 
@@ -301,7 +314,7 @@ def run(args) -> int:
     accuracy = _accuracy(args.accuracy)
     integrator = check_integrator(args.integrator)
     starts = _count("starts", args.starts, 0)
-    seed = _count("seed", args.seed, 0)
+    seed = checks.seed("seed", str(args.seed), text=True)
     animation = _animation_path(args.animate)
     scenario = resolve_scenario(args.scenario, args.method)
     # --- Disturbances (issue 6): the flags override the scenario's disturbances field by field. ---
@@ -312,6 +325,12 @@ def run(args) -> int:
         scenario = scenario.replace(disturbances=disturbances)
     # --- end of disturbances ---
     out_dir = _out_dir(args, scenario)
+    from flexform_drake.sim.simulation import simulate, simulator_config
+
+    config = simulator_config(scenario, integrator=integrator, accuracy=accuracy)
+    chatty = not (args.json or args.quiet)
+    if chatty:  # at once: the S_W check, the simulation and the figures take a while
+        print(header(scenario, args.implementation, config.integration_scheme, config.accuracy) + "\n", flush=True)
 
     reference = None
     if args.reference_shape:
@@ -319,10 +338,8 @@ def run(args) -> int:
     else:
         reach = check_reachable(scenario, starts, seed, args.force)
 
-    from flexform_drake.sim.simulation import simulate
-
     try:
-        result = simulate(scenario, duration=duration, accuracy=accuracy, integrator=integrator,
+        result = simulate(scenario, duration=duration, config=config, progress=chatty,
                           implementation=args.implementation)
     except RuntimeError as exc:
         # Drake reports some failures (e.g. a monitor's) by raising from AdvanceTo.
@@ -337,25 +354,34 @@ def run(args) -> int:
 
         reference["final_distance"] = float(np.max(np.abs(result.x_hat[-1] - np.asarray(reference["x_hat"]))))
     summary["reference_shape"] = reference
+    summary["final_assumptions"] = final_assumptions(result)
+    import contextlib
+
+    from flexform_drake.cli.output import atomic_path, staged_directory
+
     figures = []
-    if out_dir is not None:
-        from flexform_drake.viz.figures import save_figures
-
-        figures = [str(p) for p in save_figures(result, out_dir)]
-    summary["figures"] = figures
     summary["animation"] = None
-    if animation is not None:
-        from flexform_drake.viz.animation import save_animation
+    # Nothing partial (cli.output): the figures are staged beside out_dir and appear together, after the
+    # animation has been written to a temporary name and renamed; a failure leaves neither behind.
+    with staged_directory(out_dir) if out_dir is not None else contextlib.nullcontext() as stage:
+        if stage is not None:
+            from flexform_drake.viz.figures import save_figures
 
-        animation.parent.mkdir(parents=True, exist_ok=True)
-        try:
-            summary["animation"] = str(save_animation(result, animation))
-        except RuntimeError as exc:  # e.g. Meshcat could not open a port
-            raise CommandError(f"animate: could not record the animation: {str(exc).strip().splitlines()[0]}",
-                               1) from None
+            figures = [str(out_dir / p.name) for p in save_figures(result, stage)]
+        if animation is not None:
+            from flexform_drake.viz.animation import save_animation
+
+            try:
+                with atomic_path(animation) as tmp:
+                    save_animation(result, tmp)
+            except RuntimeError as exc:  # e.g. Meshcat could not open a port
+                raise CommandError(f"animate: could not record the animation: "
+                                   f"{str(exc).strip().splitlines()[0]}", 1) from None
+            summary["animation"] = str(animation)
+    summary["figures"] = figures
     summary["verdict"] = verdict(summary)
     if args.json:
         print_json(summary)
     else:
-        print(format_summary(result, summary))
+        print(format_summary(result, summary, with_header=args.quiet))
     return 0 if summary["converged"] else 1

@@ -75,6 +75,12 @@ class FormationDiagram:
                 camera.set_initial_state(camera.GetMyMutableContextFromRoot(root_context),
                                          kinematics.camera_measurement(m, m.q0))
 
+    def lyapunov_rates(self, root_context):
+        """(U, U̇, U̇_ideal) of eqs. (29), (31) at ``root_context``; see ``systems.lyapunov.lyapunov_rates``."""
+        from flexform_drake.systems.lyapunov import lyapunov_rates
+
+        return lyapunov_rates(self, root_context)
+
 
 IMPLEMENTATIONS = ("symbolic", "python")
 

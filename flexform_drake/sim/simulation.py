@@ -1,19 +1,22 @@
-"""Simulating a formation scenario with Drake's Simulator, and the result it returns."""
+"""Simulating a formation scenario with Drake's Simulator (``simulate``); the result is ``sim.result``."""
 
 from __future__ import annotations
 
-import dataclasses
-import functools
 import time
 
 import numpy as np
-from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
 from pydrake.systems.framework import EventStatus
 
-from flexform_drake.model import formation, kinematics
+from flexform_drake import checks
 from flexform_drake.scenario.scenario import Scenario
 from flexform_drake.sim.diagram import build_formation_diagram
-from flexform_drake.systems.lyapunov import LyapunovMonitor, lyapunov_value, virtual_end_effectors
+from flexform_drake.sim.result import CONVERGED_FORMATION_ERROR, CONVERGED_VELOCITY, SimulationResult
+from flexform_drake.systems.lyapunov import MonitorVerdict, reference_energy, state_layout
+from flexform_drake.systems.monitor import LyapunovMonitor
+
+__all__ = ["CONVERGED_FORMATION_ERROR", "CONVERGED_VELOCITY", "SimulationResult", "check_integrator",
+           "default_accuracy", "default_integrator", "simulate", "simulator_config"]
 
 # Integrator defaults, chosen by fidelity (benchmarks/bench_defaults.py, docs/performance.md): the
 # cheapest setting that ends paper Cases 1-3, both methods, within 1e-6 rad of a tight reference
@@ -40,216 +43,184 @@ def default_integrator(num_manipulators: int) -> str:
 
 def default_accuracy(integrator: str) -> float:
     return DEFAULT_ACCURACY.get(integrator, FALLBACK_ACCURACY)
-# Convergence thresholds reported in the summary (the paper's "desired shape reached").
-CONVERGED_FORMATION_ERROR = 1e-6
-CONVERGED_VELOCITY = 1e-6
+
+# Drake's schemes (GetIntegrationSchemes) that estimate their error, so that a target accuracy
+# means something; the others, and why simulate refuses them (tests/test_simulation.py probes both).
+ERROR_CONTROLLED_SCHEMES = ("bogacki_shampine3", "implicit_euler", "radau1", "radau3", "runge_kutta3",
+                            "runge_kutta5", "velocity_implicit_euler")
+REFUSED_SCHEMES = {
+    "explicit_euler": "is fixed-step (no error estimate, so no accuracy control)",
+    "runge_kutta2": "is fixed-step (no error estimate, so no accuracy control)",
+    "semi_explicit_euler": "is fixed-step (no error estimate, so no accuracy control)",
+    "cenic": "needs a MultibodyPlant named 'plant' (a contact integrator)",
+}
+# The progress bar appears only for runs that take longer than this (wall seconds).
+PROGRESS_DELAY = 1.0
 
 
-@dataclasses.dataclass
-class SimulationResult:
-    """Time series of one run. Arrays are indexed [sample, manipulator, ...].
+def check_integrator(name, argument: str = "integrator") -> str | None:
+    """``name`` if it is one of ERROR_CONTROLLED_SCHEMES (None passes through), else a one-line ValueError."""
+    if name is None:
+        return None
+    if isinstance(name, str) and name in REFUSED_SCHEMES:
+        raise ValueError(f"{argument}: {name!r} {REFUSED_SCHEMES[name]}; use one of "
+                         f"{', '.join(ERROR_CONTROLLED_SCHEMES)}")
+    return checks.choice(argument, name, ERROR_CONTROLLED_SCHEMES)
 
-    Attributes:
-        scenario: the Scenario simulated.
-        times: (T,) s, one sample per integrator step. states: (T, N, 4) [q (rad), q̇ (rad/s)].
-        dissipated: (T, N) J, each controller's dissipated energy W_i.
-        monitor: "ok", the Lyapunov monitor's failure message, or "reported: <message>" when a
-            rise was only reported (report-only mode under disturbances).
-        max_U_rise: largest rise of U over its running minimum seen by the monitor (J).
-        wall_seconds: wall time of ``AdvanceTo``. steps: integrator steps taken.
-        derivative_evaluations: number of time-derivative evaluations.
+
+def simulator_config(scenario: Scenario, *, integrator: str | None = None, accuracy: float | None = None,
+                     max_step: float | None = None, config: SimulatorConfig | None = None) -> SimulatorConfig:
+    """The SimulatorConfig ``simulate`` applies, every field checked (ValueError naming it).
+
+    Precedence, field by field: the explicit argument, then ``config``, then the defaults
+    (``default_integrator(N)``; the scenario's accuracy, else ``default_accuracy(scheme)``;
+    DEFAULT_MAX_STEP). A given ``config`` must use error control and start at t = 0.
     """
+    if config is None:
+        base = SimulatorConfig(integration_scheme=default_integrator(scenario.num_manipulators),
+                               max_step_size=DEFAULT_MAX_STEP, accuracy=np.nan, use_error_control=True)
+    elif not isinstance(config, SimulatorConfig):
+        raise checks.CheckTypeError(f"config: expected a pydrake SimulatorConfig or None, got {checks.show(config)}")
+    else:
+        base = config
+        if not base.use_error_control:
+            raise ValueError("config.use_error_control: must be True (the monitor and the defaults rely on the "
+                             "integrator's error control)")
+        if base.start_time != 0.0:
+            raise ValueError(f"config.start_time: must be 0 (runs start at t = 0), got {base.start_time!r}")
+        checks.non_negative("config.target_realtime_rate", base.target_realtime_rate)
+    prefix = "" if config is None else "config."
+    scheme = check_integrator(integrator) if integrator is not None else check_integrator(
+        base.integration_scheme, f"{prefix}integration_scheme")
+    step = checks.max_step(max_step) if max_step is not None else checks.max_step(
+        base.max_step_size, f"{prefix}max_step_size")
+    if accuracy is not None:
+        target = checks.accuracy(accuracy)
+    elif config is not None:
+        target = checks.accuracy(base.accuracy, "config.accuracy")
+    elif scenario.accuracy is not None:
+        target = checks.accuracy(scenario.accuracy, "scenario.accuracy")
+    else:
+        target = default_accuracy(scheme)
+    return SimulatorConfig(integration_scheme=scheme, max_step_size=step, accuracy=target, use_error_control=True,
+                           start_time=0.0, target_realtime_rate=base.target_realtime_rate,
+                           publish_every_time_step=base.publish_every_time_step)
 
-    scenario: Scenario
-    times: np.ndarray
-    states: np.ndarray
-    dissipated: np.ndarray
-    monitor: str
-    max_U_rise: float
-    wall_seconds: float
-    steps: int
-    derivative_evaluations: int
-    integrator: str
-    accuracy: float
-    dense: object = None  # PiecewisePolynomial of the diagram's continuous state (dense output)
-    state_slices: tuple = ()  # per manipulator: (plant state index, controller W index) in ``dense``
 
-    def resample(self, num: int = 1000, times=None) -> "SimulationResult":
-        """The same run at ``times`` (default: ``num`` uniform times), for plotting: integrator
-        steps grow long once the arms settle. Uses the integrator's dense output where Drake
-        provides it (explicit Runge-Kutta schemes), otherwise a cubic spline through the steps.
-        """
-        times = np.linspace(self.times[0], self.times[-1], num) if times is None else np.asarray(times, float)
-        if self.dense is not None:
-            x = self.dense.vector_values(times).T
-            states = np.stack([x[:, i:i + 4] for i, _ in self.state_slices], axis=1)
-            dissipated = np.stack([x[:, w] for _, w in self.state_slices], axis=1)
-        else:
-            from scipy.interpolate import CubicSpline
-
-            keep = np.concatenate([[True], np.diff(self.times) > 0])
-            states = CubicSpline(self.times[keep], self.states[keep], axis=0)(times)
-            dissipated = CubicSpline(self.times[keep], self.dissipated[keep], axis=0)(times)
-        return dataclasses.replace(self, times=times, states=states, dissipated=dissipated)
-
-    @functools.cached_property
-    def U(self) -> np.ndarray:
-        """(T,) the Lyapunov function of eq. (29) at every sample (J)."""
-        return np.array([lyapunov_value(self.scenario, row) for row in self.states])
-
-    @property
-    def energy_balance(self) -> np.ndarray:
-        """(T,) U + Σ W_i: constant (= U(0)) by eq. (31), up to integration error (J)."""
-        return self.U + self.dissipated.sum(axis=1)
-
-    @property
-    def q(self) -> np.ndarray:
-        return self.states[:, :, :2]
-
-    @property
-    def v(self) -> np.ndarray:
-        return self.states[:, :, 2:]
-
-    def _end_effectors(self, states) -> np.ndarray:
-        """(T, N, 2) x_end of the rows of ``states`` (T, N, 4)."""
-        ms = self.scenario.manipulators
-        return np.array([[kinematics.end_effector_position(m, s[:2]) for m, s in zip(ms, row)] for row in states])
-
-    def _distance_errors(self, x) -> np.ndarray:
-        lengths = np.stack([np.linalg.norm(x[:, i] - x[:, j], axis=1) for i, j in self.scenario.graph.edges], axis=1)
-        return lengths - self.scenario.desired_lengths
-
-    @property
-    def x_end(self) -> np.ndarray:
-        """(T, N, 2) actual end-effector positions (m)."""
-        return self._end_effectors(self.states)
-
-    @property
-    def x_hat(self) -> np.ndarray:
-        """(T, N, 2) virtual end-effector positions (m), eqs. (16)-(19)."""
-        return np.array([virtual_end_effectors(self.scenario, row) for row in self.states])
-
-    def formation_errors(self, virtual: bool = False) -> np.ndarray:
-        """(T, p|E|) e = f_G(x) - f_G(x*) of the actual (or virtual) end-effectors, eq. (24)."""
-        sc = self.scenario
-        xs = self.x_hat if virtual else self.x_end
-        return np.array([formation.formation_error(sc.method, x, sc.graph.edges, sc.target) for x in xs])
-
-    def distance_errors(self) -> np.ndarray:
-        """(T, |E|) ||x_i^end - x_j^end|| - d_k, the inner-distance errors of Fig. 6 (m)."""
-        return self._distance_errors(self.x_end)
-
-    def summary(self) -> dict:
-        """Plain-data summary (JSON-serialisable)."""
-        sc = self.scenario
-        final = self.states[-1]
-        final_x_end = self._end_effectors(final[None])[0]  # only the last sample: no full time series
-        U_initial = lyapunov_value(sc, self.states[0])
-        U_final = lyapunov_value(sc, final)
-        max_e = float(np.max(np.abs(formation.formation_error(sc.method, final_x_end, sc.graph.edges, sc.target))))
-        max_v = float(np.max(np.abs(final[:, 2:])))
-        passive = [float(final[i, j]) for i, m in enumerate(self.scenario.manipulators) for j in m.passive_joints]
-        converged = max_e < CONVERGED_FORMATION_ERROR and max_v < CONVERGED_VELOCITY
-        return {
-            "scenario": self.scenario.name,
-            "method": self.scenario.method.value,
-            "duration": float(self.times[-1]),
-            "final_q": final[:, :2].tolist(),
-            "final_x_end": final_x_end.tolist(),
-            "final_x_hat": virtual_end_effectors(sc, final).tolist(),
-            "max_formation_error": max_e,
-            "max_distance_error": float(np.max(np.abs(self._distance_errors(final_x_end[None])[0]))),
-            "max_final_velocity": max_v,
-            "max_final_passive_angle": float(np.max(np.abs(passive))) if passive else 0.0,
-            "converged": bool(converged and (self.monitor == "ok" or self.monitor.startswith("reported"))),
-            "U_initial": float(U_initial),
-            "U_final": float(U_final),
-            "max_U_rise": float(self.max_U_rise),
-            "monitor": self.monitor,
-            "integrator": self.integrator,
-            "accuracy": self.accuracy,
-            "wall_seconds": self.wall_seconds,
-            "steps": self.steps,
-            "derivative_evaluations": self.derivative_evaluations,
-        }
+def _flag(name: str, value) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise checks.CheckTypeError(f"{name}: expected True or False, got {checks.show(value)}")
+    return bool(value)
 
 
 def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: float | None = None,
-             integrator: str | None = None, max_step: float = DEFAULT_MAX_STEP, monitor: bool = True,
-             monitor_period: float | None = None, monitor_rtol: float | None = None,
-             monitor_enforce: bool | None = None, build=build_formation_diagram, **build_kwargs) -> SimulationResult:
+             integrator: str | None = None, max_step: float | None = None, config: SimulatorConfig | None = None,
+             monitor: bool = True, monitor_period: float | None = None, monitor_rtol: float | None = None,
+             monitor_enforce: bool | None = None, progress: bool = False,
+             build=build_formation_diagram, **build_kwargs) -> SimulationResult:
     """Runs ``scenario`` with an error-controlled integrator and returns the logged result.
+
+    Every argument is checked before anything is built (ValueError or TypeError naming it).
 
     Args:
         scenario: what to simulate; its ``duration`` and ``accuracy`` are the defaults.
-        integrator: a Drake integrator scheme name ("radau3", "runge_kutta5", "runge_kutta3", ...);
-            default ``default_integrator(N)``. accuracy: default the scenario's, else the integrator's.
-        max_step: largest integrator step (s).
-        monitor: stop with a failure when U rises (LyapunovMonitor), checking U every
-            ``monitor_period`` simulated seconds (default duration / MONITOR_CHECKS) with relative
-            tolerance ``monitor_rtol`` (default: the accuracy). ``monitor_enforce``: stop on a rise
-            (default), or only report it — the default when disturbances other than friction
-            are on (noise, sampling, delay, saturation, model mismatch: U need not decrease).
+        duration: simulated time (s), in (0, checks.MAX_DURATION]; default the scenario's.
+        config: a pydrake ``SimulatorConfig``, applied with ``ApplySimulatorConfig``; it must use
+            error control. ``integrator`` (a scheme of ERROR_CONTROLLED_SCHEMES, default
+            ``default_integrator(N)``), ``accuracy`` (in (0, 1); default the config's, else the
+            scenario's, else ``default_accuracy``) and ``max_step`` (s, > 0; default DEFAULT_MAX_STEP)
+            override its fields (see ``simulator_config``).
+        monitor: check Theorem 3.1 along the run (``systems.monitor.LyapunovMonitor``: eq. (31) at
+            every check, U never rising beyond the measured energy-balance error, divergence), every
+            ``monitor_period`` simulated seconds (default duration / MONITOR_CHECKS). ``monitor_rtol``:
+            a fixed tolerance rtol x U(0) for the rise of U instead of the measured one (the sweep's
+            divergence guard). ``monitor_enforce``: stop on a failed check (default for the paper's
+            loop and friction), or only report it (default when noise, sampling, delay, saturation
+            or a model mismatch are wired: eq. (31) need not hold). Divergence always stops the run.
+        progress: show a tqdm bar over simulated time on stderr (after PROGRESS_DELAY wall seconds).
         build: diagram factory with the signature of ``build_formation_diagram``; ``build_kwargs``
             are passed to it (e.g. ``implementation="python"``).
 
     Returns:
-        SimulationResult. When the monitor stops the run, the result ends there and
-        ``monitor`` holds the reason.
+        SimulationResult. When the monitor stops the run (status "stopped" or "diverged"), the
+        result ends there and ``result.monitor`` says which check tripped, when and by how much.
     """
-    duration = scenario.duration if duration is None else float(duration)
-    integrator = integrator or default_integrator(scenario.num_manipulators)
-    if accuracy is None:
-        accuracy = scenario.accuracy if scenario.accuracy is not None else default_accuracy(integrator)
-    accuracy = float(accuracy)
-    if not (np.isfinite(duration) and duration > 0):
-        raise ValueError(f"duration: must be positive, got {duration!r}")
-    if not (0 < accuracy < 1):
-        raise ValueError(f"accuracy: must lie in (0, 1), got {accuracy!r}")
+    if not isinstance(scenario, Scenario):
+        raise checks.CheckTypeError(f"scenario: expected a Scenario, got {checks.show(scenario)}")
+    duration = checks.duration(scenario.duration if duration is None else duration)
+    cfg = simulator_config(scenario, integrator=integrator, accuracy=accuracy, max_step=max_step, config=config)
+    monitor = _flag("monitor", monitor)
+    progress = _flag("progress", progress)
+    period = duration / MONITOR_CHECKS if monitor_period is None else checks.positive("monitor_period",
+                                                                                     monitor_period, unit="s")
+    if monitor_rtol is not None:
+        monitor_rtol = checks.positive("monitor_rtol", monitor_rtol)
+    if monitor_enforce is not None:
+        monitor_enforce = _flag("monitor_enforce", monitor_enforce)
+    if not callable(build):
+        raise checks.CheckTypeError(f"build: expected a diagram factory (callable), got {checks.show(build)}")
+
     handles = build(scenario, **build_kwargs)
     simulator = Simulator(handles.diagram)
+    ApplySimulatorConfig(cfg, simulator)
     root = simulator.get_mutable_context()
     handles.set_initial_state(root)
-    try:
-        ResetIntegratorFromFlags(simulator, integrator, max_step)
-    except RuntimeError:
-        raise ValueError(f"integrator: unknown scheme {integrator!r} "
-                         "(e.g. radau3, runge_kutta5, runge_kutta3)") from None
-    simulator.get_mutable_integrator().set_target_accuracy(accuracy)
-    if monitor_enforce is None:  # the disturbances the factory actually wired (None: the paper's loop)
-        d = handles.disturbances
+    layout = getattr(handles, "state_slices", None) or state_layout(handles)
+    bar = _progress_bar(scenario, duration) if progress else None
+    on_step = None if bar is None else (lambda t: bar.update(min(t, duration) - bar.n))
+    d = handles.disturbances  # what the factory actually wired (None: the paper's loop)
+    if monitor_enforce is None:
         monitor_enforce = d is None or d.only_dissipative
     watcher = None
     if monitor:
-        period = duration / MONITOR_CHECKS if monitor_period is None else float(monitor_period)
-        watcher = LyapunovMonitor(port=handles.lyapunov.GetOutputPort("U"),
-                                  subcontext_of=handles.lyapunov.GetMyContextFromRoot,
-                                  accuracy=accuracy, rtol=monitor_rtol, period=period, enforce=monitor_enforce)
+        w_index = [w for _, w in layout]
+        v_index = [i + k for i, _ in layout for k in (2, 3)]
+        U0 = None
+        if monitor_rtol is not None:
+            from flexform_drake.systems.lyapunov import lyapunov_value
+
+            U0 = float(lyapunov_value(scenario, scenario.initial_state.reshape(-1, 4)))
+        watcher = LyapunovMonitor(
+            rates=handles.lyapunov_rates,
+            dissipated=lambda ctx: float(np.sum(ctx.get_continuous_state_vector().CopyToVector()[w_index])),
+            velocity_indices=np.array(v_index, dtype=int),
+            period=period, enforce=monitor_enforce, friction_power=_friction_power(handles, layout),
+            rise_tolerance=None if U0 is None else monitor_rtol * U0, reference_energy=reference_energy(scenario),
+            progress=on_step)
         watcher.attach(simulator)
-    simulator.Initialize()
+    elif on_step is not None:
+        def show_progress(ctx):
+            on_step(ctx.get_time())
+            return EventStatus.DidNothing()
+
+        simulator.set_monitor(show_progress)
     integ = simulator.get_mutable_integrator()
     # Drake's implicit integrators abort in StopDenseIntegration after a rejected first step
     # (RemoveFinalSegment on an empty trajectory), so dense output is used for explicit ones only.
-    use_dense = integrator.startswith(("runge_kutta", "bogacki"))
-    if use_dense:
-        integ.StartDenseIntegration()
+    use_dense = cfg.integration_scheme.startswith(("runge_kutta", "bogacki"))
     start = time.perf_counter()
-    verdict = "ok"
+    dense_started = False
     try:
+        simulator.Initialize()
+        if use_dense:
+            integ.StartDenseIntegration()
+            dense_started = True
         simulator.AdvanceTo(duration)
     except RuntimeError:
         # Drake raises (rather than returning kEventHandlerFailed) when a monitor fails.
-        if watcher is None or watcher.failure is None:
+        if watcher is None or watcher.stopped is None:
             raise
-        verdict = watcher.failure
+    finally:
+        if bar is not None:
+            bar.close()
     wall = time.perf_counter() - start
-    dense = integ.StopDenseIntegration() if use_dense else None
-    if verdict == "ok" and watcher is not None:
-        watcher.period = 0.0
-        if watcher.check(root).severity() == EventStatus.Severity.kFailed:
-            verdict = watcher.failure
-        elif watcher.failure is not None:  # report-only mode
-            verdict = f"reported: {watcher.failure}"
+    dense = integ.StopDenseIntegration() if dense_started else None
+    verdict = MonitorVerdict("ok", None, "not monitored (monitor=False)")
+    if watcher is not None:
+        if watcher.stopped is None:
+            watcher.period = 0.0
+            watcher.check(root)  # the final state, whatever the period
+        verdict = watcher.verdict()
     logs = [lg.FindLog(root) for lg in handles.state_loggers]
     times = logs[0].sample_times()
     states = np.stack([lg.data().T for lg in logs], axis=1)
@@ -258,19 +229,29 @@ def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: flo
                             max_U_rise=watcher.max_rise if watcher else float("nan"), wall_seconds=wall,
                             steps=int(integ.get_num_steps_taken()),
                             derivative_evaluations=int(integ.get_num_derivative_evaluations()),
-                            integrator=integrator, accuracy=accuracy, dense=dense,
-                            state_slices=_state_slices(handles))
+                            integrator=cfg.integration_scheme, accuracy=float(cfg.accuracy), dense=dense,
+                            state_slices=tuple(layout), energy_drift=watcher.max_drift if watcher else float("nan"))
 
 
-def _state_slices(handles) -> tuple:
-    """Where each plant's state and each controller's W sit in the diagram's continuous state."""
-    diagram = handles.diagram
-    context = diagram.CreateDefaultContext()
-    size = context.num_continuous_states()
-    context.SetContinuousState(np.arange(size, dtype=float))
-    slices = []
-    for plant, controller in zip(handles.plants, handles.controllers):
-        first = int(plant.GetOutputPort("state").Eval(plant.GetMyContextFromRoot(context))[0])
-        w = int(controller.GetOutputPort("dissipated_energy").Eval(controller.GetMyContextFromRoot(context))[0])
-        slices.append((first, w))
-    return tuple(slices)
+def _friction_power(handles, layout):
+    """x -> Σ_i q̇_i · τ_f,i(q̇_i) (W) over the continuous state x, or None without friction."""
+    plants = getattr(handles, "plants", None)
+    d = handles.disturbances
+    frictions = ([getattr(p, "friction", None) for p in plants] if plants is not None
+                 else [d.friction if d is not None else None] * len(layout))
+    arms = [(first, f) for (first, _), f in zip(layout, frictions, strict=True) if f is not None and not f.is_zero]
+    if not arms:
+        return None
+    from flexform_drake.model.dynamics import friction_torque
+
+    return lambda x: sum(float(np.dot(x[i + 2:i + 4], friction_torque(f, x[i + 2:i + 4]))) for i, f in arms)
+
+
+def _progress_bar(scenario: Scenario, duration: float):
+    import sys
+
+    from tqdm import tqdm
+
+    return tqdm(total=duration, unit="s", unit_scale=False, desc=f"{scenario.name} (simulated s)", file=sys.stderr,
+                delay=PROGRESS_DELAY, leave=False, dynamic_ncols=True,
+                bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.3g}/{total:.3g} s [{elapsed}<{remaining}]")

@@ -1,20 +1,24 @@
-"""The Lyapunov function U of eq. (29) as a system, and a Simulator monitor that checks U̇ <= 0.
+"""The Lyapunov function U of eq. (29) as a system, its exact rate along the diagram, and the monitor's verdict.
 
-U = V(e) + ½ q̇^T M(q) q̇ + ½ (q^u)^T K^u q^u, and along closed-loop trajectories
-U̇ = -k_D ||q̇^a||^2 (eq. (31)), so U must never rise beyond integration error.
+U = V(e) + ½ q̇^T M(q) q̇ + ½ (q^u)^T K^u q^u, and along closed-loop trajectories of eq. (27)
+U̇ = -Σ_i k_D ||q̇_i^a||^2 (eq. (31)); with joint friction τ_f (a disturbance), U̇ = -Σ_i k_D ||q̇_i^a||^2
+- Σ_i q̇_i · τ_f(q̇_i) <= 0. ``lyapunov_rates`` evaluates both sides of that identity at a state of a
+built diagram; ``systems.monitor.LyapunovMonitor`` checks it during a simulation and returns a
+``MonitorVerdict``.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import EventStatus, LeafSystem_
+from pydrake.autodiffutils import InitializeAutoDiff
+from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from flexform_drake.model import formation, kinematics
-from flexform_drake.model.dynamics import kinetic_energy
+from flexform_drake.model.dynamics import friction_torque, kinetic_energy
 
 
 def virtual_end_effectors(scenario, states) -> np.ndarray:
@@ -33,9 +37,14 @@ def lyapunov_terms(scenario, states) -> tuple:
 
 
 def lyapunov_value(scenario, states):
-    """U of eq. (29) for states of shape (N, 4)."""
+    """U of eq. (29) for states of shape (N, 4) (any scalar type: float, AutoDiffXd, Expression)."""
     V, T, P = lyapunov_terms(scenario, states)
     return V + T + P
+
+
+def reference_energy(scenario) -> float:
+    """E_ref = Σ_i ½ (K_i1 + K_i2) (1 rad)^2 (J): the springs' energy at 1 rad, a scale for U when U(0) = 0."""
+    return float(sum(0.5 * (m.params.K1 + m.params.K2) for m in scenario.manipulators))
 
 
 def state_port_name(i: int) -> str:
@@ -85,70 +94,141 @@ def LyapunovFunction_(T):
 LyapunovFunction = LyapunovFunction_[None]
 
 
-@dataclasses.dataclass
-class LyapunovMonitor:
-    """A ``Simulator.set_monitor`` callback that fails the run when U rises.
+# ---------------------------------------------------------------------------------------------
+# The exact rate U̇ = ∂U/∂x · ẋ (eq. (31)) at a state of a built diagram.
 
-    U (eq. (29)) is evaluated whenever at least ``period`` simulated seconds have passed since
-    the last check (``period=0``: after every step), so the cost is bounded by the number of
-    checks, not of steps; a rise that lasts longer than ``period`` is always caught. A rise is U
-    minus the smallest U seen so far; it may not exceed ``tolerance = rtol * U(0) + atol``, with
-    ``rtol`` defaulting to the integrator's target accuracy: an error-controlled integrator keeps
-    each step's relative error near it, and the honest drift measured in the tests is far below.
 
-    With ``enforce=False`` (the verdict is *reported*, e.g. under camera noise, where U need not
-    decrease) a rise is recorded in ``failure`` but the run goes on; a non-finite U always stops it.
+class LyapunovRates(tuple):
+    """(U, U̇, U̇_ideal) as a 3-tuple, with ``scale`` (W) as an attribute.
 
-    Attributes after a run: ``max_rise`` (J), ``U_initial``, ``U_last``, ``checks``, ``failure``.
+    U (J) of eq. (29); U̇ = ∂U/∂x · ẋ (W) with ẋ the diagram's own time derivatives; U̇_ideal =
+    -Σ_i k_D ||q̇_i^a||^2 - friction power (W), the right-hand side of eq. (31). ``scale`` is the
+    size of the terms that the floating-point evaluation of U̇ sums and cancels (Σ_k |∂U/∂x_k ẋ_k|
+    plus the spring powers Σ |q̇ K q|, which the controllers' compensation K^a q^a cancels inside
+    ẋ): rounding makes |U̇ - U̇_ideal| a few ulps of it, never of |U̇| itself. NaN when unknown.
     """
 
-    port: object  # the LyapunovFunction's U output port
-    subcontext_of: object  # callable: root context -> the LyapunovFunction's context
-    accuracy: float = 1e-8
-    rtol: float | None = None
-    atol: float = 1e-14
-    period: float = 0.0
-    enforce: bool = True
-    max_rise: float = 0.0
-    U_initial: float | None = None
-    U_min: float = np.inf
-    U_last: float | None = None
-    checks: int = 0
-    failure: str | None = None
-    _next_check: float = -np.inf
+    def __new__(cls, U: float, U_dot: float, U_dot_ideal: float, scale: float = math.nan):
+        self = super().__new__(cls, (float(U), float(U_dot), float(U_dot_ideal)))
+        self.scale = float(scale)
+        return self
+
+
+def state_layout(handles) -> tuple:
+    """Per manipulator (index of its plant's q_1 in the diagram's continuous state, index of its controller's W).
+
+    Found by writing each state's own index into a fresh context and reading the plants' ``state``
+    and the controllers' ``dissipated_energy`` outputs back, so no layout is assumed.
+    """
+    context = handles.diagram.CreateDefaultContext()
+    context.SetContinuousState(np.arange(context.num_continuous_states(), dtype=float))
+    layout = []
+    for plant, controller in zip(handles.plants, handles.controllers, strict=True):
+        first = int(plant.GetOutputPort("state").Eval(plant.GetMyContextFromRoot(context))[0])
+        w = int(controller.GetOutputPort("dissipated_energy").Eval(controller.GetMyContextFromRoot(context))[0])
+        layout.append((first, w))
+    return tuple(layout)
+
+
+def ideal_rate(scenario, states, frictions=None) -> tuple[float, float]:
+    """(U̇_ideal, Σ |terms|): -Σ_i k_D,i ||q̇_i^a||^2 (eq. (31)) - Σ_i q̇_i · τ_f,i(q̇_i) for states (N, 4).
+
+    ``frictions``: the plants' JointFriction per manipulator (None entries: none). The gains and the
+    active joints are the scenario's (the theorem's), not those of whatever controller is wired.
+    """
+    damping = sum(float(scenario.k_d[i]) * sum(s[2 + j] ** 2 for j in m.active_joints)
+                  for i, (m, s) in enumerate(zip(scenario.manipulators, states, strict=True)))
+    power = 0.0
+    for f, s in zip(frictions or [None] * len(states), states):
+        if f is not None and not f.is_zero:
+            power += float(np.dot(s[2:4], friction_torque(f, s[2:4])))
+    return -(damping + power), damping + abs(power)
+
+
+def rates_from_states(scenario, states, derivatives, frictions=None) -> LyapunovRates:
+    """``LyapunovRates`` from the plants' states (N, 4) and their time derivatives (N, 4).
+
+    ∂U/∂x by AutoDiff of ``lyapunov_value`` (the library's U, eq. (29)).
+    """
+    states = np.asarray(states, dtype=float)
+    n = len(states)
+    U_ad = lyapunov_value(scenario, InitializeAutoDiff(states.reshape(-1)).reshape(n, 4))
+    gradient = np.asarray(U_ad.derivatives()).reshape(-1)
+    terms = gradient * np.asarray(derivatives, dtype=float).reshape(-1)
+    ideal, ideal_scale = ideal_rate(scenario, states, frictions)
+    stiffness = np.array([m.params.stiffness for m in scenario.manipulators])
+    spring_power = float(np.sum(np.abs(states[:, 2:] * stiffness * states[:, :2])))
+    scale = float(np.sum(np.abs(terms))) + spring_power + ideal_scale
+    return LyapunovRates(U_ad.value(), float(np.sum(terms)), ideal, scale)
+
+
+def lyapunov_rates(handles, root_context) -> LyapunovRates:
+    """(U, U̇, U̇_ideal) of a built FormationDiagram at ``root_context`` (see ``LyapunovRates``).
+
+    ẋ is ``handles.diagram.EvalTimeDerivatives``: whatever the wired controllers, cameras and
+    saturations do enters U̇, while U̇_ideal is what eq. (31) says for the scenario's gains.
+    """
+    layout = handles.__dict__.get("_lyapunov_layout")
+    if layout is None:
+        layout = handles.__dict__["_lyapunov_layout"] = state_layout(handles)
+    x = root_context.get_continuous_state_vector().CopyToVector()
+    xdot = handles.diagram.EvalTimeDerivatives(root_context).CopyToVector()
+    states = np.array([x[i:i + 4] for i, _ in layout])
+    derivatives = np.array([xdot[i:i + 4] for i, _ in layout])
+    frictions = [getattr(p, "friction", None) for p in handles.plants]
+    return rates_from_states(handles.scenario, states, derivatives, frictions)
+
+
+# ---------------------------------------------------------------------------------------------
+# The verdict.
+
+VERDICT_STATUSES = ("ok", "stopped", "reported", "diverged")
+VERDICT_CHECKS = ("integrated", "identity", "finite", "bound")
+
+
+@dataclasses.dataclass(frozen=True)
+class MonitorVerdict:
+    """What the Lyapunov monitor concluded about a run.
+
+    Attributes:
+        status: "ok" (every check passed); "stopped" (a check failed and the run was stopped there,
+            the default for the paper's loop and under friction); "reported" (a check failed but the
+            run went on: disturbances under which U need not decrease); "diverged" (stopped: the state
+            or U became non-finite or U passed the divergence bound).
+        check: which check tripped: "identity" (U̇ = U̇_ideal of eq. (31) at a check),
+            "integrated" (U rose above its running minimum), "finite", "bound"; None when ok.
+        message: one line for people.
+        time: simulated time (s) of the violation (the largest one when reported); None when ok.
+        max_violation: the largest violation of ``check`` in its own unit: |U̇ - U̇_ideal| (W) for
+            "identity", the rise of U (J) for "integrated", U (J) for "bound"; 0 when ok.
+    """
+
+    status: str = "ok"
+    check: str | None = None
+    message: str = "ok"
+    time: float | None = None
+    max_violation: float = 0.0
+
+    def __post_init__(self):
+        if self.status not in VERDICT_STATUSES:
+            raise ValueError(f"status: expected one of {', '.join(VERDICT_STATUSES)}, got {self.status!r}")
+        if self.check is not None and self.check not in VERDICT_CHECKS:
+            raise ValueError(f"check: expected one of {', '.join(VERDICT_CHECKS)} or None, got {self.check!r}")
 
     @property
-    def tolerance(self) -> float:
-        rtol = self.accuracy if self.rtol is None else self.rtol
-        return rtol * (self.U_initial or 0.0) + self.atol
+    def ok(self) -> bool:
+        return self.status == "ok"
 
-    def __call__(self, root_context):
-        if root_context.get_time() < self._next_check:
-            return EventStatus.DidNothing()
-        return self.check(root_context)
+    @property
+    def stopped_run(self) -> bool:
+        """True when the monitor ended the run early ("stopped" or "diverged")."""
+        return self.status in ("stopped", "diverged")
 
-    def check(self, root_context):
-        """Evaluates U now; returns EventStatus.Failed on a rise beyond the tolerance."""
-        t = root_context.get_time()
-        self._next_check = t + self.period
-        U = float(self.port.Eval(self.subcontext_of(root_context))[0])
-        self.checks += 1
-        self.U_last = U
-        if self.U_initial is None:
-            self.U_initial = U
-        if not np.isfinite(U):
-            self.failure = f"U is not finite at t = {t:.6g} s"
-            return EventStatus.Failed(None, self.failure)
-        rise = U - self.U_min
-        if rise > self.max_rise:
-            self.max_rise = rise
-        if rise > self.tolerance and (self.enforce or self.failure is None):
-            self.failure = (f"Lyapunov function rose by {rise:.3e} J (tolerance {self.tolerance:.1e} J) "
-                            f"at t = {t:.6g} s: U = {U:.6e} J")
-            if self.enforce:
-                return EventStatus.Failed(None, self.failure)
-        self.U_min = min(self.U_min, U)
-        return EventStatus.Succeeded()
+    def to_dict(self) -> dict:
+        """Plain data for JSON: the five fields."""
+        return dataclasses.asdict(self)
 
-    def attach(self, simulator: Simulator) -> None:
-        simulator.set_monitor(self)
+    def __str__(self) -> str:
+        if self.message.startswith(self.status):
+            return self.message
+        return f"{self.status}: {self.message}"

@@ -1,0 +1,228 @@
+"""A Simulator monitor that checks Theorem 3.1 along a run: eq. (31) exactly, U never rising, no divergence.
+
+Three checks, at most every ``period`` simulated seconds (the finiteness of the state after every step):
+
+- **identity** (eq. (31)): U̇ = ∂U/∂x · ẋ, from the diagram's own derivatives, must equal
+  U̇_ideal = -Σ_i k_D ||q̇_i^a||^2 - friction power. Both sides are evaluated at the same state, so
+  the integrator plays no part: they agree to rounding, |U̇ - U̇_ideal| <= IDENTITY_RTOL x scale,
+  where scale is the size of the terms summed and cancelled (``lyapunov.LyapunovRates``). Measured
+  at random states of the paper's cases and of random teams: at most 2 ulps of the scale
+  (4e-16); IDENTITY_RTOL = 1e-12 leaves ~4500 ulps for larger teams and longer sums, and is still
+  8-10 orders below the violations it must catch (a 1 % wrong spring compensation changes U̇ by
+  ~1e-2 of the spring power).
+- **integrated**: U must not rise above its running minimum by more than the integration error,
+  measured as it happens: the energy balance B = U + Σ_i W_i equals U(0) exactly by eq. (31) (the
+  controllers integrate W_i), so |B - U(0)| is the integrator's error in U + ΣW. A rise of the
+  computed U over its running minimum is at most the error at both ends: tolerance =
+  DRIFT_FACTOR (2) x the largest |B - U(0)| so far + ROUNDING_ULPS ulps of U(0). Under friction
+  the friction's work W_f (not integrated by the controllers) is added to B, integrated by the
+  trapezoid rule over the integrator's steps: the measured error then includes that quadrature
+  error (Case 2 with B = 0.02 at the defaults: 1.3e-3 J, against ~1e-7 J without friction), so the
+  integrated check is looser there, while the identity check is as tight as ever.
+- **divergence**: a non-finite state or U, or U above DIVERGENCE_FACTOR x max(U(0), E_ref)
+  (E_ref = Σ ½ (K_1 + K_2) (1 rad)^2, so that a team starting at rest is guarded too; since
+  ½ q̇^T M q̇ <= U this also bounds every joint speed), or a joint speed above MAX_SPEED, stops the
+  run with status "diverged". An ideal closed loop never comes near: U <= U(0).
+
+With ``enforce`` (the paper's loop, and friction alone) a failed identity or integrated check stops
+the run; without (noise, sampling, delay, saturation, model mismatch: eq. (31) need not hold) the
+largest violation of each check is recorded and reported. ``verdict()`` gives the MonitorVerdict.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import EventStatus
+
+from flexform_drake.systems.lyapunov import MonitorVerdict
+
+EPS = float(np.finfo(float).eps)
+IDENTITY_RTOL = 1e-12
+DRIFT_FACTOR = 2.0
+ROUNDING_ULPS = 64
+DIVERGENCE_FACTOR = 100.0
+MAX_SPEED = 1e3  # rad/s: about 160 revolutions per second
+
+
+@dataclasses.dataclass
+class _Worst:
+    """The largest violation of one check: value, when, the tolerance then, and how many checks failed."""
+
+    value: float = 0.0
+    time: float | None = None
+    tolerance: float = 0.0
+    count: int = 0
+
+    def record(self, value: float, time: float, tolerance: float) -> None:
+        self.count += 1
+        if self.time is None or value > self.value:
+            self.value, self.time, self.tolerance = value, time, tolerance
+
+
+@dataclasses.dataclass
+class LyapunovMonitor:
+    """A ``Simulator.set_monitor`` callback for the checks of this module.
+
+    Args:
+        rates: root context -> (U, U̇, U̇_ideal) (``FormationDiagram.lyapunov_rates``); a ``scale``
+            attribute on the result (``LyapunovRates``) sets the identity tolerance, else |U̇| + |U̇_ideal|.
+        dissipated: root context -> Σ_i W_i (J), for the energy balance; None: rounding-only tolerance.
+        velocity_indices: where the joint velocities sit in the continuous state, for the speed
+            bound; None: not checked.
+        period: simulated seconds between checks (0: after every step).
+        enforce: stop on a failed identity or integrated check (else report it).
+        friction_power: continuous state -> Σ_i q̇_i · τ_f(q̇_i) (W), when the plants have friction; its
+            integral over the steps (trapezoid rule) enters the energy balance.
+        identity: check eq. (31) pointwise (False: only the integrated and divergence checks).
+        rise_tolerance: a fixed tolerance (J) for the integrated check instead of the measured one.
+        reference_energy: E_ref of the divergence bound (J). progress: callable(t) after every step.
+
+    Attributes after a run: ``checks``, ``U_initial``, ``U_last``, ``max_rise`` (J), ``max_drift``
+    (J, the largest energy-balance error), ``max_identity_error`` (W), ``max_identity_ratio``
+    (|U̇ - U̇_ideal| / scale), ``stopped`` (the MonitorVerdict that ended the run, or None).
+    """
+
+    rates: Callable
+    dissipated: Callable | None = None
+    velocity_indices: object = None
+    period: float = 0.0
+    enforce: bool = True
+    friction_power: Callable | None = None
+    identity: bool = True
+    rise_tolerance: float | None = None
+    reference_energy: float = 0.0
+    progress: Callable | None = None
+    checks: int = 0
+    U_initial: float | None = None
+    U_last: float | None = None
+    U_min: float = np.inf
+    max_rise: float = 0.0
+    max_drift: float = 0.0
+    max_identity_error: float = 0.0
+    max_identity_ratio: float = 0.0
+    stopped: MonitorVerdict | None = None
+    friction_work: float = 0.0
+    _last_power: tuple | None = None
+    _next_check: float = -np.inf
+    _identity_worst: _Worst = dataclasses.field(default_factory=_Worst)
+    _rise_worst: _Worst = dataclasses.field(default_factory=_Worst)
+
+    @property
+    def divergence_bound(self) -> float:
+        """U above this (J) is divergence: DIVERGENCE_FACTOR x max(U(0), E_ref)."""
+        return DIVERGENCE_FACTOR * max(self.U_initial or 0.0, self.reference_energy)
+
+    @property
+    def integrated_tolerance(self) -> float:
+        """Largest allowed rise of U over its running minimum now (J)."""
+        if self.rise_tolerance is not None:
+            return float(self.rise_tolerance)
+        return DRIFT_FACTOR * self.max_drift + ROUNDING_ULPS * EPS * (self.U_initial or 0.0)
+
+    def __call__(self, root_context):
+        t = root_context.get_time()
+        if self.progress is not None:
+            self.progress(t)
+        x = root_context.get_continuous_state_vector().CopyToVector()
+        if not np.all(np.isfinite(x)):
+            return self._stop("diverged", "finite", f"diverged at t = {t:.6g} s: the state is not finite", t, np.inf)
+        if self.friction_power is not None:
+            power = float(self.friction_power(x))
+            if self._last_power is not None and t > self._last_power[0]:
+                self.friction_work += 0.5 * (power + self._last_power[1]) * (t - self._last_power[0])
+            self._last_power = (t, power)
+        if self.velocity_indices is not None:
+            speed = float(np.max(np.abs(x[self.velocity_indices]), initial=0.0))
+            if speed > MAX_SPEED:
+                return self._stop("diverged", "bound", f"diverged at t = {t:.6g} s: a joint turns at {speed:.3g} "
+                                  f"rad/s, beyond MAX_SPEED = {MAX_SPEED:g} rad/s", t, speed)
+        if t < self._next_check:
+            return EventStatus.DidNothing()
+        return self.check(root_context)
+
+    def check(self, root_context):
+        """Runs every check now; returns EventStatus.Failed when the run must stop."""
+        t = root_context.get_time()
+        self._next_check = t + self.period
+        rates = self.rates(root_context)
+        U, U_dot, U_dot_ideal = (float(r) for r in rates)
+        self.checks += 1
+        self.U_last = U
+        if self.U_initial is None:
+            self.U_initial = U
+        if not (np.isfinite(U) and np.isfinite(U_dot)):
+            return self._stop("diverged", "finite", f"diverged at t = {t:.6g} s: U or U̇ is not finite", t, np.inf)
+        if U > self.divergence_bound:
+            return self._stop("diverged", "bound", f"diverged at t = {t:.6g} s: U = {U:.3e} J passed the divergence "
+                              f"bound {self.divergence_bound:.3e} J (= {DIVERGENCE_FACTOR:g} x max(U(0), E_ref))",
+                              t, U)
+        if self.identity:
+            status = self._check_identity(t, U_dot, U_dot_ideal, getattr(rates, "scale", np.nan))
+            if status is not None:
+                return status
+        return self._check_rise(t, U, root_context) or EventStatus.Succeeded()
+
+    def _check_identity(self, t, U_dot, U_dot_ideal, scale):
+        if not np.isfinite(scale):
+            scale = abs(U_dot) + abs(U_dot_ideal)
+        error = abs(U_dot - U_dot_ideal)
+        tolerance = IDENTITY_RTOL * scale
+        self.max_identity_error = max(self.max_identity_error, error)
+        if scale > 0:
+            self.max_identity_ratio = max(self.max_identity_ratio, error / scale)
+        if error <= tolerance:
+            return None
+        self._identity_worst.record(error, t, tolerance)
+        if self.enforce:
+            return self._stop("stopped", "identity", f"eq. (31) violated at t = {t:.6g} s: U̇ = {U_dot:.6e} W but "
+                              f"-Σ k_D ||q̇^a||² - friction power = {U_dot_ideal:.6e} W (difference {error:.2e} W, "
+                              f"tolerance {tolerance:.1e} W)", t, error)
+        return None
+
+    def _check_rise(self, t, U, root_context):
+        if self.dissipated is not None:
+            B = U + float(self.dissipated(root_context)) + self.friction_work
+            self.max_drift = max(self.max_drift, abs(B - self.U_initial))
+        rise = U - self.U_min
+        self.max_rise = max(self.max_rise, rise)
+        self.U_min = min(self.U_min, U)
+        tolerance = self.integrated_tolerance
+        if rise <= tolerance:
+            return None
+        self._rise_worst.record(rise, t, tolerance)
+        if self.enforce:
+            return self._stop("stopped", "integrated", f"U rose by {rise:.3e} J above its running minimum at "
+                              f"t = {t:.6g} s (tolerance {tolerance:.1e} J, from the measured energy-balance "
+                              f"error): U = {U:.6e} J", t, rise)
+        return None
+
+    def _stop(self, status, check, message, t, violation):
+        self.stopped = MonitorVerdict(status, check, message, float(t), float(violation))
+        return EventStatus.Failed(None, message)
+
+    def verdict(self) -> MonitorVerdict:
+        """The verdict so far: the stop, else the largest reported violations, else ok."""
+        if self.stopped is not None:
+            return self.stopped
+        ident, rise = self._identity_worst, self._rise_worst
+        if ident.count == 0 and rise.count == 0:
+            return MonitorVerdict("ok", None, f"ok: eq. (31) held at {self.checks} checks (largest |U̇ - U̇_ideal| = "
+                                  f"{self.max_identity_ratio:.1e} of its scale); largest rise of U "
+                                  f"{self.max_rise:.2e} J (tolerance {self.integrated_tolerance:.1e} J)")
+        parts = []
+        if ident.count:
+            parts.append(f"eq. (31) violated at {ident.count} of {self.checks} checks, most at t = {ident.time:.6g} s "
+                         f"(|U̇ - U̇_ideal| = {ident.value:.2e} W, tolerance {ident.tolerance:.1e} W)")
+        if rise.count:
+            parts.append(f"U rose at {rise.count} checks, most by {rise.value:.3e} J at t = {rise.time:.6g} s "
+                         f"(tolerance {rise.tolerance:.1e} J)")
+        worst, check = (rise, "integrated") if rise.count else (ident, "identity")
+        message = "; ".join(parts) + " (reported, not enforced)"
+        return MonitorVerdict("reported", check, message, worst.time, worst.value)
+
+    def attach(self, simulator: Simulator) -> None:
+        simulator.set_monitor(self)
