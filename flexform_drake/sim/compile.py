@@ -261,7 +261,23 @@ def _expression(value) -> Expression:
 
 # --- C sources --------------------------------------------------------------------------------------
 
+# Energy sources of scenarios seen before in this process: (id(scenario), layout, frictions) ->
+# (scenario kept alive, source). U depends on nothing else, so a rebuild skips its generation.
+_ENERGY_MEMO: dict[tuple, tuple] = {}
+
+
 def _energy_source(handles, layout: Layout) -> str:
+    frictions = tuple(getattr(plant, "friction", None) for plant in handles.plants)
+    key = (id(handles.scenario), layout, frictions)
+    hit = _ENERGY_MEMO.get(key)
+    if hit is None or hit[0] is not handles.scenario:
+        if len(_ENERGY_MEMO) >= 64:
+            _ENERGY_MEMO.clear()
+        hit = _ENERGY_MEMO[key] = (handles.scenario, _write_energy_source(handles, layout))
+    return hit[1]
+
+
+def _write_energy_source(handles, layout: Layout) -> str:
     """C for ``flexform_energy(x, out)``: out = [U, U̇, U̇_ideal, scale] as ``LyapunovRates``.
 
     U of eq. (29) is the library's ``lyapunov_value`` on symbolic states. U̇ = Σ_k ∂U/∂x_k ẋ_k
