@@ -284,3 +284,12 @@ def test_cameras_and_saturations_are_kept_as_they_are(case2, name, rng):
     t_twin, x_twin, _ = _fixed_step_logs(twin, 1.0)
     np.testing.assert_array_equal(t_twin, t_diagram)
     np.testing.assert_allclose(x_twin, x_diagram, rtol=0, atol=1e-9)
+
+
+def test_an_unusable_cache_directory_falls_back(case2, monkeypatch, tmp_path, capsys):
+    taken = tmp_path / "a-file"
+    taken.write_text("not a directory")
+    monkeypatch.setenv(toolchain.CACHE_ENV, str(taken))
+    assert compile_formation(build_formation_diagram(case2)) is None
+    notice = capsys.readouterr().err.strip().splitlines()
+    assert len(notice) == 1 and str(taken) in notice[0], notice
