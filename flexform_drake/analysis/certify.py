@@ -92,7 +92,7 @@ def _solutions(eqs: IntervalEquations, system: System, roots: list[RootBox], sin
     """Certified solutions with x̂ enclosures, grouped into shapes whose x̂ enclosures overlap."""
     full = []
     for r in roots:
-        box, enc = (np.array([[v, v] for v in [0.0] * system.n]) for _ in range(2))
+        box, enc = np.zeros((system.n, 2)), np.zeros((system.n, 2))
         for i, v in system.fixed.items():
             box[i] = enc[i] = (v, v)
         for j, i in enumerate(system.free):
