@@ -260,13 +260,14 @@ KEPT = {
 
 
 @pytest.mark.parametrize("name", sorted(KEPT))
-def test_cameras_and_saturations_are_kept_as_they_are(case2, name, rng):
-    """Partial compilation: the symbolic part compiled, copies of the cameras / saturations wired
-    as in the diagram (seeded and filled alike): same derivatives, rates and trajectories."""
+def test_cameras_are_kept_and_saturations_compiled(case2, name, rng):
+    """Partial compilation: the symbolic part and the saturations (stateless: their equations from
+    Drake's symbolic conversion) compiled, copies of the cameras (noise, sampling, delay) wired as
+    in the diagram (seeded and filled alike): same derivatives, rates and trajectories."""
     handles = build_formation_diagram(case2, disturbances=KEPT[name])
     twin = _twin(handles)
     kept = {k.original.get_name() for k in twin.system.wiring.kept}
-    assert kept == {s.get_name() for s in [*handles.cameras, *handles.saturations] if s is not None}
+    assert kept == {camera.get_name() for camera in handles.cameras if camera is not None}
     context = handles.diagram.CreateDefaultContext()
     handles.set_initial_state(context)
     twin_context = twin.diagram.CreateDefaultContext()

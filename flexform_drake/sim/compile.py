@@ -17,10 +17,10 @@ eq. (31). ``toolchain.py`` compiles it with the system C compiler and caches the
 hash of its source; ``twin.py`` wraps it in a Diagram with the same state layout, loggers and
 ``U`` output that ``simulate()`` reads.
 
-Systems other than symbolic leaves and routing that sit directly in the root diagram (cameras
-with noise, sampling or delay; torque saturations) are *kept*: copied (Drake's ``Clone``) into
-the twin's Diagram and wired to it as they were, their state copied from the interpreted
-diagram's initial context, so only the symbolic part is compiled.
+Stateless leaves whose outputs Drake's symbolic scalar conversion gives (torque saturations) are
+compiled from those expressions. Other systems directly in the root diagram (cameras with noise,
+sampling or delay) are *kept*: copied (Drake's ``Clone``) into the twin's Diagram and wired to
+it as they were, their state copied from the interpreted diagram's initial context.
 
 Fallback: with no compiler, a failed compilation, or a diagram holding systems the twin can
 neither read nor keep (systems with continuous state that are not symbolic: the Python
@@ -36,7 +36,7 @@ import time
 
 import numpy as np
 from pydrake.symbolic import Expression, MakeVectorVariable
-from pydrake.systems.framework import Diagram, InputPortIndex, OutputPortIndex
+from pydrake.systems.framework import Diagram, InputPortIndex, OutputPortIndex, PortDataType
 from pydrake.systems.primitives import (
     ConstantVectorSource,
     Demultiplexer,
@@ -51,7 +51,7 @@ from flexform_drake.sim import codegen, csources, toolchain
 from flexform_drake.sim.twin import CompiledFormation, CompiledLibrary, Layout, Wiring, twin_diagram
 from flexform_drake.systems.controller import LocalFormation, dissipation_rate
 from flexform_drake.systems.lyapunov import lyapunov_value
-from flexform_drake.systems.symbolic import leaf_expressions
+from flexform_drake.systems.symbolic import LeafExpressions, leaf_expressions
 
 
 class NotCompilable(ValueError):
@@ -67,13 +67,59 @@ HANDLES = ("diagram", "scenario", "plants", "controllers", "lyapunov", "state_lo
 
 @dataclasses.dataclass(eq=False)
 class _Leaf:
-    """A SymbolicVectorSystem of the diagram: its expressions, state slice and input wiring."""
+    """A leaf the twin compiles: its expressions, state slice and input wiring.
 
-    system: SymbolicVectorSystem
+    A SymbolicVectorSystem (expressions recorded beside it), or a stateless leaf whose outputs
+    Drake's own symbolic scalar conversion gives (e.g. a Saturation: min(max(u, lower), upper));
+    ``in_offsets`` / ``out_offsets``: where each port starts in the leaf's input / output vector.
+    """
+
+    system: object
     path: str
     expressions: object  # LeafExpressions
     first_state: int
     inputs: list = dataclasses.field(default_factory=list)  # one atom per input element
+    in_offsets: tuple = (0,)
+    out_offsets: tuple = (0,)
+
+
+def _offsets(ports) -> tuple:
+    return tuple(int(v) for v in np.cumsum([0] + [p.size() for p in ports])[:-1])
+
+
+def _converted_expressions(system):
+    """LeafExpressions of a stateless, parameter-free leaf with vector ports from Drake's symbolic
+    scalar conversion (its outputs with its inputs as variables), or None if it has none or the
+    C generator cannot write them."""
+    ports = [system.get_input_port(k) for k in range(system.num_input_ports())]
+    ports += [system.get_output_port(k) for k in range(system.num_output_ports())]
+    if any(p.get_data_type() != PortDataType.kVectorValued for p in ports):
+        return None
+    try:
+        context = system.CreateDefaultContext()
+        if (context.num_continuous_states() or context.num_discrete_state_groups() or context.num_abstract_states()
+                or context.num_numeric_parameter_groups()
+                or context.num_abstract_parameters() or not system.num_output_ports()):
+            return None
+        symbolic = system.ToSymbolicMaybe()
+        if symbolic is None:
+            return None
+        context = symbolic.CreateDefaultContext()
+        inputs = []
+        for k in range(symbolic.num_input_ports()):
+            u = MakeVectorVariable(symbolic.get_input_port(k).size(), f"u{k}")
+            symbolic.get_input_port(k).FixValue(context, u)
+            inputs.append(u)
+        outputs = [symbolic.get_output_port(k).Eval(context) for k in range(symbolic.num_output_ports())]
+    except (RuntimeError, TypeError, ValueError):  # abstract ports, no symbolic support, ...
+        return None
+    expressions = LeafExpressions(np.zeros(0, dtype=object), np.concatenate(inputs) if inputs else np.zeros(0, object),
+                                  np.zeros(0, dtype=object), np.concatenate(outputs))
+    try:
+        codegen.kernel("probe", expressions.state, expressions.input, expressions.output)
+    except codegen.UnsupportedExpression:
+        return None
+    return expressions
 
 
 class _Reader:
@@ -98,6 +144,7 @@ class _Reader:
         self._exported = {}  # id(diagram) -> {(id(system), input index): diagram input index}
         self._contexts = []
         self._ignore = {id(s) for s in ignore}
+        self._conversions = {}
         self._walk(root)
 
     def _readable(self, system) -> bool:
@@ -109,7 +156,12 @@ class _Reader:
             for child in system.GetSystems():
                 self.parent[id(child)] = system
             return all(self._readable(child) for child in system.GetSystems())
-        return False
+        return self._converted(system) is not None
+
+    def _converted(self, system):
+        if id(system) not in self._conversions:
+            self._conversions[id(system)] = _converted_expressions(system)
+        return self._conversions[id(system)]
 
     def _walk(self, diagram: Diagram) -> None:
         self._connections[id(diagram)] = {(id(s), int(i)): (src, int(o))
@@ -132,7 +184,15 @@ class _Reader:
                 leaf = _Leaf(system, system.GetSystemPathname(), expressions, -1)
                 self.leaves[id(system)] = leaf
                 self.order.append(leaf)
-            elif not isinstance(system, self.ROUTING):
+            elif isinstance(system, self.ROUTING):
+                continue
+            elif self._converted(system) is not None:
+                leaf = _Leaf(system, system.GetSystemPathname(), self._converted(system), -1,
+                             in_offsets=_offsets(system.get_input_port(k) for k in range(system.num_input_ports())),
+                             out_offsets=_offsets(system.get_output_port(k) for k in range(system.num_output_ports())))
+                self.leaves[id(system)] = leaf
+                self.order.append(leaf)
+            else:
                 raise NotCompilable(f"{system.GetSystemPathname()} ({type(system).__name__}) is not a symbolic system")
 
     def is_kept(self, system) -> bool:
@@ -152,7 +212,9 @@ class _Reader:
             inner, index = system.get_output_port_locator(OutputPortIndex(port))
             return self.output_atoms(inner, int(index))
         if id(system) in self.leaves:
-            return [("y", self.leaves[id(system)], k) for k in range(system.get_output_port(port).size())]
+            leaf = self.leaves[id(system)]
+            first = leaf.out_offsets[port]
+            return [("y", leaf, first + k) for k in range(system.get_output_port(port).size())]
         if isinstance(system, Multiplexer):
             return [a for k in range(system.num_input_ports()) for a in self.input_atoms(system, k)]
         if isinstance(system, Demultiplexer):
@@ -247,6 +309,8 @@ def _layout(handles, reader: _Reader) -> Layout:
 
 def _check_expressions(leaf: _Leaf) -> None:
     """The recorded expressions are this leaf's: each state's dynamics equals the leaf's own."""
+    if not isinstance(leaf.system, SymbolicVectorSystem):
+        return  # converted by Drake from the system itself
     e = leaf.expressions
     if len(e.input) != leaf.system.get_input_port(0).size() or len(e.output) != leaf.system.get_output_port(0).size():
         raise NotCompilable(f"{leaf.path}: recorded expressions do not match the leaf's port sizes")
@@ -369,7 +433,7 @@ def generate_sources(handles) -> tuple[dict[str, str], Layout, Wiring]:
     layout = _layout(handles, reader)
     for leaf in reader.order:
         _check_expressions(leaf)
-        leaf.inputs = reader.input_atoms(leaf.system, 0)
+        leaf.inputs = [a for k in range(leaf.system.num_input_ports()) for a in reader.input_atoms(leaf.system, k)]
     if not reader.order:
         raise NotCompilable("the diagram holds no symbolic systems")
     codegen.raise_recursion_limit()
