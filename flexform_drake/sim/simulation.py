@@ -116,8 +116,9 @@ def _flag(name: str, value) -> bool:
 def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: float | None = None,
              integrator: str | None = None, max_step: float | None = None, config: SimulatorConfig | None = None,
              monitor: bool = True, monitor_period: float | None = None, monitor_rtol: float | None = None,
-             monitor_enforce: bool | None = None, progress: bool = False,
-             build=build_formation_diagram, **build_kwargs) -> SimulationResult:
+             monitor_enforce: bool | None = None, progress: bool = False, compiled: bool = True,
+             build=build_formation_diagram,
+             **build_kwargs) -> SimulationResult:
     """Runs ``scenario`` with an error-controlled integrator and returns the logged result.
 
     Every argument is checked before anything is built (ValueError or TypeError naming it).
@@ -138,6 +139,9 @@ def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: flo
             loop and friction), or only report it (default when noise, sampling, delay, saturation
             or a model mismatch are wired: eq. (31) need not hold). Divergence always stops the run.
         progress: show a tqdm bar over simulated time on stderr (after PROGRESS_DELAY wall seconds).
+        compiled: simulate the diagram's compiled twin (``sim.compile.compile_formation``: one C
+            function over the same state layout; same integrator, same results to rounding); it
+            falls back to the diagram itself, with a one-line notice, when it cannot compile.
         build: diagram factory with the signature of ``build_formation_diagram``; ``build_kwargs``
             are passed to it (e.g. ``implementation="python"``).
 
@@ -151,6 +155,7 @@ def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: flo
     cfg = simulator_config(scenario, integrator=integrator, accuracy=accuracy, max_step=max_step, config=config)
     monitor = _flag("monitor", monitor)
     progress = _flag("progress", progress)
+    compiled = _flag("compiled", compiled)
     period = duration / MONITOR_CHECKS if monitor_period is None else checks.positive("monitor_period",
                                                                                      monitor_period, unit="s")
     if monitor_rtol is not None:
@@ -161,6 +166,10 @@ def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: flo
         raise checks.CheckTypeError(f"build: expected a diagram factory (callable), got {checks.show(build)}")
 
     handles = build(scenario, **build_kwargs)
+    if compiled:
+        from flexform_drake.sim.compile import compile_formation
+
+        handles = compile_formation(handles) or handles
     simulator = Simulator(handles.diagram)
     ApplySimulatorConfig(cfg, simulator)
     root = simulator.get_mutable_context()
