@@ -136,6 +136,7 @@ def test_scenario_and_tasks_pickle():
     (["--vary", "k_s=0.1:0.5", "--integrator", "bogus"], "--integrator: unknown choice 'bogus'"),
     (["--vary", "k_s=0.1:0.5", "--integrator", "runge_kuta3"], "--integrator: unknown choice 'runge_kuta3' (did you "
                                                                "mean 'runge_kutta3'?)"),
+    (["--vary", "k_s=0.1:0.5", "--integrator", "explicit_euler"], "--integrator: 'explicit_euler' is fixed-step"),
     (["--vary", "k_s=0.1:0.5", "--scheduler", "http://127.0.0.1:8786"], "--scheduler: unsupported scheme 'http'"),
     (["--vary", "k_s=0.1:0.5", "--scheduler", "tcp://127.0.0.1"], "--scheduler: expected tcp://HOST:PORT with a "
                                                                   "port in 1..65535"),
@@ -289,10 +290,16 @@ def test_settling_time_and_tail_average():
     assert sweep.tail_average(t, t, fraction=0.2) == pytest.approx(9.0)
 
 
-def test_monitor_verdict_uses_the_monitors_tolerance():
-    assert sweep.monitor_verdict(0.0, 4.0, 1e-2) == "ok"
-    assert sweep.monitor_verdict(0.039, 4.0, 1e-2) == "ok"
-    assert sweep.monitor_verdict(0.041, 4.0, 1e-2).startswith("U rose by 4.100e-02 J")
+def test_only_a_divergence_stops_a_sample_and_counts_as_diverged():
+    """An over-estimated spring (f_K = +0.1) diverges (docs/sweep.md); camera noise makes U rise, which the
+    monitor reports without stopping the run or calling it a divergence."""
+    bad, noisy = (sweep.run_sample(sweep.SweepSpec(paper_case(2), [vary], samples=1, duration=20.0).task(0))
+                  for vary in ("stiffness_mismatch=0.1", "camera_noise=0.01"))
+    assert bad["diverged"] and not bad["converged"] and bad["monitor"].startswith("diverged: ")
+    assert bad["simulated_time"] < 20.0 and np.isnan(bad["settling_time"])
+    assert bad["max_U_rise"] > 100 * bad["U_initial"]  # the monitor's divergence bound, DIVERGENCE_FACTOR = 100
+    assert noisy["monitor"].startswith("reported: ") and not noisy["diverged"]
+    assert noisy["simulated_time"] == 20.0 and noisy["error"] == ""
 
 
 # --- On a real LocalCluster ----------------------------------------------------------------------------

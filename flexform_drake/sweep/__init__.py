@@ -24,11 +24,8 @@ from flexform_drake.executors import (
 from flexform_drake.sweep.fields import FIELDS, FieldInfo, Variation, parse_variation
 from flexform_drake.sweep.noise import log_log_slope, noise_scaling, plot_noise_scaling
 from flexform_drake.sweep.outcome import (
-    DIVERGENCE_FACTOR,
     OUTCOME_DEFAULTS,
-    divergence_guard,
     max_formation_errors,
-    monitor_verdict,
     outcome,
     run_sample,
     settling_time,
@@ -47,10 +44,10 @@ from flexform_drake.sweep.spec import (
 from flexform_drake.sweep.store import ResultStore, database_path, read_table, stored_rows
 
 __all__ = [
-    "DEFAULT_CONNECT_TIMEOUT", "DEFAULT_SAMPLES", "DEFAULT_THRESHOLD", "DIVERGENCE_FACTOR", "FIELDS",
+    "DEFAULT_CONNECT_TIMEOUT", "DEFAULT_SAMPLES", "DEFAULT_THRESHOLD", "FIELDS",
     "LOCAL_CLUSTER_CONFIG", "OUTCOME_DEFAULTS", "FieldInfo", "ResultStore", "SampleTask", "SerialExecutor",
     "SweepReport", "SweepSpec", "Variation", "check_scheduler_address", "dask_client", "database_path",
-    "divergence_guard", "log_log_slope", "max_formation_errors", "monitor_verdict", "noise_scaling", "open_executor",
+    "log_log_slope", "max_formation_errors", "noise_scaling", "open_executor",
     "outcome", "parse_variation", "perturb_q0", "plot_noise_scaling", "read_table", "run_sample", "run_sweep",
     "sample_scenario", "settling_time", "simulate_guarded", "stored_rows", "tail_average",
 ]

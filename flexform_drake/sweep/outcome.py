@@ -3,9 +3,9 @@
 Outcome per sample (one row): initial/final/tail formation error (max |e_k|, eq. (24)), final
 velocity, settling time (the first time after which max |e_k| stays below ``threshold``),
 ``converged`` (final max |e_k| and max |q̇| both below ``threshold``, no divergence), the largest
-rise of U (eq. (29)) seen by the Lyapunov monitor and its verdict with the monitor's usual
-tolerance (reported, not enforced: the monitor only stops runs that diverge, see
-``divergence_guard``), ``diverged``, wall time, sample id and seed.
+rise of U (eq. (29)) seen by the Lyapunov monitor and its verdict (reported, not enforced: the
+monitor stops only a run that diverges, by its own divergence bound; see ``simulate_guarded``),
+``diverged``, wall time, sample id and seed.
 """
 
 from __future__ import annotations
@@ -21,9 +21,6 @@ from flexform_drake.model import formation, kinematics
 from flexform_drake.scenario.scenario import Scenario
 from flexform_drake.sweep.spec import SampleTask, sample_scenario
 
-# The monitor stops a run whose U rose above its running minimum by more than DIVERGENCE_FACTOR x
-# max(U(0), E_ref), E_ref = Σ_i ½ (K_i1 + K_i2) (1 rad)² (the springs' energy at 1 rad): a divergence.
-DIVERGENCE_FACTOR = 10.0
 TAIL_FRACTION = 0.25  # tail_formation_error: time average of max |e_k| over this last share of the run
 MAX_ERROR_SAMPLES = 4000  # formation errors are evaluated on at most this many logged samples
 
@@ -66,29 +63,14 @@ def tail_average(times: np.ndarray, values: np.ndarray, fraction: float = TAIL_F
     return float(np.sum(0.5 * (v[1:] + v[:-1]) * np.diff(t)) / (t[-1] - t[0]))
 
 
-def monitor_verdict(max_rise: float, U_initial: float, accuracy: float, atol: float = 1e-14) -> str:
-    """The LyapunovMonitor's verdict on a run's largest U rise, with its default tolerance."""
-    tolerance = accuracy * U_initial + atol
-    if not np.isfinite(max_rise):
-        return "U is not finite"
-    if max_rise <= tolerance:
-        return "ok"
-    return f"U rose by {max_rise:.3e} J (tolerance {tolerance:.1e} J)"
+def _verdict(monitor) -> tuple[bool, str]:
+    """(whether the run diverged, the monitor column) from a ``MonitorVerdict``.
 
-
-def _guard_tripped(monitor) -> tuple[bool, str]:
-    """(whether the divergence guard tripped, the verdict's text) from ``SimulationResult.monitor``.
-
-    The guard's tolerance on the rise of U is the divergence threshold (``divergence_guard``), so a
-    failed rise check ("integrated"), a non-finite state or U past the bound means the run diverged,
-    whether the monitor stopped it or, under disturbances, only reported it. A failed identity
-    check (U̇ against eq. (31)) alone is not a divergence.
+    The sweep's monitor only reports (``simulate_guarded``), so "diverged" — a non-finite state or
+    U, or U past ``monitor.DIVERGENCE_FACTOR`` x max(U(0), E_ref) — is the one status that stops a
+    run; "reported" (e.g. U rising under camera noise) is kept in the column but is no divergence.
     """
-    status = getattr(monitor, "status", None)
-    if status is None:  # a verdict as plain text: "ok", a failure message or "reported: ..."
-        return monitor != "ok", str(monitor)
-    tripped = status == "diverged" or (status != "ok" and monitor.check in ("integrated", "finite", "bound"))
-    return tripped, f"{status}: {monitor.message}"
+    return monitor.status == "diverged", "ok" if monitor.ok else f"{monitor.status}: {monitor.message}"
 
 
 def outcome(result, threshold: float) -> dict:
@@ -104,8 +86,8 @@ def outcome(result, threshold: float) -> dict:
     U0 = float(lyapunov_value(sc, states[0]))
     U1 = float(lyapunov_value(sc, states[-1])) if finite else float("nan")
     final_velocity = float(np.max(np.abs(states[-1, :, 2:]))) if finite else float("nan")
-    tripped, guard_text = _guard_tripped(result.monitor)
-    diverged = (not finite) or tripped or float(times[-1]) < 0.999999 * sc.duration
+    diverged, verdict = _verdict(result.monitor)
+    diverged = diverged or (not finite) or float(times[-1]) < 0.999999 * sc.duration
     final_error = float(errors[-1])
     converged = bool(not diverged and final_error < threshold and final_velocity < threshold)
     return {
@@ -120,33 +102,19 @@ def outcome(result, threshold: float) -> dict:
         "U_initial": U0,
         "U_final": U1,
         "max_U_rise": float(result.max_U_rise),
-        "monitor": guard_text if tripped else monitor_verdict(float(result.max_U_rise), U0, result.accuracy),
+        "monitor": verdict,
         "simulated_time": float(times[-1]),
         "steps": int(result.steps),
         "sim_wall_seconds": float(result.wall_seconds),
     }
 
 
-def divergence_guard(scenario: Scenario) -> tuple[float, float]:
-    """(U(0), the ``monitor_rtol`` that makes the monitor stop only a diverging run).
-
-    The monitor's tolerance is rtol U(0) + atol; the rtol returned makes it DIVERGENCE_FACTOR x
-    max(U(0), E_ref), so a run that starts at rest on S_W (U(0) = 0) is guarded too.
-    """
-    from flexform_drake.systems.lyapunov import lyapunov_value
-
-    U0 = float(lyapunov_value(scenario, scenario.initial_state.reshape(-1, 4)))
-    reference = sum(0.5 * (m.params.K1 + m.params.K2) for m in scenario.manipulators)
-    guard = DIVERGENCE_FACTOR * max(U0, reference)
-    return U0, (guard / U0 if U0 > 0 else float("inf"))
-
-
 def simulate_guarded(scenario: Scenario, **kwargs):
-    """``simulation.simulate`` with the Lyapunov monitor as a divergence guard only (see ``outcome``)."""
+    """``simulation.simulate`` with the Lyapunov monitor reporting only: every check is recorded in
+    the verdict, and only its divergence bound stops the run (``outcome`` reads the verdict)."""
     from flexform_drake.sim.simulation import simulate
 
-    _, rtol = divergence_guard(scenario)
-    return simulate(scenario, monitor=True, monitor_rtol=rtol, **kwargs)
+    return simulate(scenario, monitor=True, monitor_enforce=False, **kwargs)
 
 
 def run_sample(task: SampleTask) -> dict:

@@ -28,15 +28,6 @@ DEFAULT_SAMPLES = 16
 MAX_TOTAL = checks.MAX_COUNT  # samples of one sweep (samples per grid point x grid points)
 
 
-def check_integrator(name):
-    """``name`` if it is one of Drake's integration schemes (None: simulate's default)."""
-    if name is None:
-        return None
-    from pydrake.systems.analysis import GetIntegrationSchemes
-
-    return checks.choice("--integrator", name, list(GetIntegrationSchemes()))
-
-
 @dataclasses.dataclass(frozen=True)
 class SweepSpec:
     """What a sweep computes; equal specs give equal samples (ids, seeds and values).
@@ -84,7 +75,9 @@ class SweepSpec:
         set_("duration", None if self.duration is None else checks.duration(self.duration, "--duration"))
         set_("threshold", checks.positive("--threshold", self.threshold))
         set_("accuracy", checks.accuracy(self.accuracy, "--accuracy"))
-        object.__setattr__(self, "integrator", check_integrator(self.integrator))
+        from flexform_drake.sim.simulation import check_integrator  # an error-controlled scheme
+
+        object.__setattr__(self, "integrator", check_integrator(self.integrator, "--integrator"))
         if self.total > MAX_TOTAL:
             raise ValueError(f"--samples: the sweep would have {self.total} samples ({self.samples} per grid point x "
                              f"{self.grid_points} grid points); at most {MAX_TOTAL}")
