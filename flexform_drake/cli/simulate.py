@@ -47,6 +47,9 @@ def register(subparsers) -> None:
     p.add_argument("--implementation", choices=IMPLEMENTATIONS, default="symbolic",
                    help="symbolic (default: the equations as Drake symbolic systems, C++ evaluation) or python "
                         "(the reference LeafSystems; same trajectories, much slower)")
+    p.add_argument("--interpreted", action="store_true",
+                   help="simulate the block diagram itself instead of its compiled twin (one C function with the "
+                        "same state layout, used by default when a C compiler is available; same results)")
     p.add_argument("--out", metavar="DIR", default=None, help="directory for the figures (default out/<scenario>)")
     p.add_argument("--no-figures", action="store_true", help="write no figures")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout and nothing else")
@@ -340,7 +343,7 @@ def run(args) -> int:
 
     try:
         result = simulate(scenario, duration=duration, config=config, progress=chatty,
-                          implementation=args.implementation)
+                          implementation=args.implementation, compiled=not args.interpreted)
     except RuntimeError as exc:
         # Drake reports some failures (e.g. a monitor's) by raising from AdvanceTo.
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
