@@ -6,8 +6,9 @@ Three checks, at most every ``period`` simulated seconds (the finiteness of the 
   U̇_ideal = -Σ_i k_D ||q̇_i^a||^2 - friction power. Both sides are evaluated at the same state, so
   the integrator plays no part: they agree to rounding, |U̇ - U̇_ideal| <= IDENTITY_RTOL x scale,
   where scale is the size of the terms summed and cancelled (``lyapunov.LyapunovRates``). Measured
-  at random states of the paper's cases and of random teams: at most 2 ulps of the scale
-  (4e-16); IDENTITY_RTOL = 1e-12 leaves ~4500 ulps for larger teams and longer sums, and is still
+  at random states of the paper's cases and of random teams: at most 2 ulps of the scale (4e-16);
+  along runs at most 14 ulps (3.1e-15, friction); IDENTITY_RTOL = 1e-12 leaves a margin of ~300 for
+  larger teams and longer sums, and is still
   8-10 orders below the violations it must catch (a 1 % wrong spring compensation changes U̇ by
   ~1e-2 of the spring power).
 - **integrated**: U must not rise above its running minimum by more than the integration error,
