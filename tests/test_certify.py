@@ -226,3 +226,19 @@ def test_displacement_case2_exactly_eight_joint_solutions_two_shapes():
     assert points and all(any(_in_box(q, s.box) for s in cert.solutions) for q in points)
     for s in cert.solutions:  # all 10 edge equations hold at the tree system's solutions
         assert np.max(np.abs(equations.residual(sc, _newton(sc, s.box)))) < 1e-12
+
+
+def test_figure_draws_one_rectangle_per_certified_box():
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    from flexform_drake.analysis import reachable
+    from flexform_drake.viz import certified_figure
+
+    sc = _random_team(1)
+    cert = certify.certify(sc, budget_seconds=30)
+    fig = certified_figure.figure_2_certified([reachable.solve_reachable(sc, starts=20)], [cert])
+    (ax,) = [a for a in fig.axes if a.get_visible()]
+    assert sum(isinstance(p, Rectangle) for p in ax.patches) == cert.num_joint_solutions > 0
+    assert "certified: exactly" in ax.get_title()
+    plt.close(fig)

@@ -17,6 +17,18 @@ from flexform_drake.viz.reachable_figure import plot_projection
 MIN_DRAWN = 0.02  # m: rectangles narrower than this are drawn as markers too (they would be invisible)
 
 
+def _short_status(cert) -> str:
+    """The certificate in a few words (the full text is ``Certificate.summary``)."""
+    if cert.status == "empty":
+        return "certified empty"
+    if cert.status == "finite":
+        return f"certified: exactly {cert.num_joint_solutions} joint solutions, {cert.num_shapes} shapes"
+    if cert.status in ("curve", "manifold"):
+        return f"certified smooth {cert.status} (dimension {cert.dimension})"
+    found = f"; {len(cert.slice_points)} certified slice points" if cert.slice_points else ""
+    return f"unresolved within {cert.budget_seconds:g} s CPU{found}"
+
+
 def plot_certified(result, certificate, ax=None):
     """One Fig. 2 panel with the certified boxes' x̂_1 enclosures; returns the Axes.
 
@@ -29,9 +41,8 @@ def plot_certified(result, certificate, ax=None):
 
     if ax is None:
         _, ax = plt.subplots(figsize=(4.5, 4.2))
-    plot_projection(result, ax, title=f"{result.scenario.name}: {certificate.summary()}")
-    ax.title.set_fontsize(7)
-    ax.title.set_wrap(True)
+    plot_projection(result, ax, title=f"{result.scenario.name}: {result.classification.text}\n"
+                                      f"{_short_status(certificate)}")
     boxes = list(certificate.solutions) + list(certificate.slice_points)
     label = "x̂_1 over a certified box" if certificate.solutions else "x̂_1 over a certified slice point's box"
     for k, s in enumerate(boxes):
