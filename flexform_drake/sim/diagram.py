@@ -125,6 +125,8 @@ def add_formation(builder: DiagramBuilder, scenario: Scenario, *, implementation
     """
     if not isinstance(builder, DiagramBuilder):
         raise TypeError(f"builder: expected a pydrake DiagramBuilder, got {type(builder).__name__}")
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario: expected a Scenario, got {type(scenario).__name__}")
     if implementation not in IMPLEMENTATIONS:
         raise ValueError(f"implementation: expected one of {IMPLEMENTATIONS}, got {implementation!r}")
     d = as_disturbances(scenario.disturbances if disturbances is None else disturbances)
