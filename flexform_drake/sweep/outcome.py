@@ -68,7 +68,7 @@ def _verdict(monitor) -> tuple[bool, str]:
 
     The sweep's monitor only reports (``simulate_guarded``), so "diverged" — a non-finite state or
     U, or U past ``monitor.DIVERGENCE_FACTOR`` x max(U(0), E_ref) — is the one status that stops a
-    run; "reported" (e.g. U rising under camera noise) is kept in the column but is no divergence.
+    run; "reported" (e.g. eq. (31) broken by camera noise) is kept in the column but is no divergence.
     """
     return monitor.status == "diverged", "ok" if monitor.ok else f"{monitor.status}: {monitor.message}"
 
