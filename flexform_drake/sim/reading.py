@@ -1,0 +1,291 @@
+"""Reading a built formation Diagram for its compiled twin: leaves, wiring and state layout.
+
+Walks the Diagram's tree and resolves every input element of every leaf the twin compiles to
+its source — another leaf's output element, a constant, or an output of a system the twin keeps
+as it is — through ``connection_map``, the exported-port locators, Multiplexer, Demultiplexer,
+PassThrough and ConstantVectorSource. The leaves are SymbolicVectorSystems (expressions recorded
+beside them, ``systems/symbolic.py``) and stateless leaves whose outputs Drake's symbolic scalar
+conversion gives; systems directly in the root diagram that are neither are *kept* (cloned).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from pydrake.symbolic import Expression, MakeVectorVariable
+from pydrake.systems.framework import Diagram, InputPortIndex, OutputPortIndex, PortDataType
+from pydrake.systems.primitives import (
+    ConstantVectorSource,
+    Demultiplexer,
+    Multiplexer,
+    PassThrough,
+    SymbolicVectorSystem,
+    VectorLogSink,
+)
+
+from flexform_drake.sim import codegen
+from flexform_drake.sim.twin import Layout
+from flexform_drake.systems.symbolic import LeafExpressions, leaf_expressions
+
+
+class NotCompilable(ValueError):
+    """The diagram holds something the twin cannot read; the message says what."""
+
+
+@dataclasses.dataclass(eq=False)
+class Leaf:
+    """A leaf the twin compiles: its expressions, state slice and input wiring.
+
+    A SymbolicVectorSystem (expressions recorded beside it), or a stateless leaf whose outputs
+    Drake's own symbolic scalar conversion gives (e.g. a Saturation: min(max(u, lower), upper));
+    ``in_offsets`` / ``out_offsets``: where each port starts in the leaf's input / output vector.
+    """
+
+    system: object
+    path: str
+    expressions: object  # LeafExpressions
+    first_state: int
+    inputs: list = dataclasses.field(default_factory=list)  # one atom per input element
+    in_offsets: tuple = (0,)
+    out_offsets: tuple = (0,)
+
+
+def _offsets(ports) -> tuple:
+    return tuple(int(v) for v in np.cumsum([0] + [p.size() for p in ports])[:-1])
+
+
+def _converted_expressions(system):
+    """LeafExpressions of a stateless, parameter-free leaf with vector ports from Drake's symbolic
+    scalar conversion (its outputs with its inputs as variables), or None if it has none or the
+    C generator cannot write them."""
+    ports = [system.get_input_port(k) for k in range(system.num_input_ports())]
+    ports += [system.get_output_port(k) for k in range(system.num_output_ports())]
+    if any(p.get_data_type() != PortDataType.kVectorValued for p in ports):
+        return None
+    try:
+        context = system.CreateDefaultContext()
+        if (context.num_continuous_states() or context.num_discrete_state_groups() or context.num_abstract_states()
+                or context.num_numeric_parameter_groups()
+                or context.num_abstract_parameters() or not system.num_output_ports()):
+            return None
+        symbolic = system.ToSymbolicMaybe()
+        if symbolic is None:
+            return None
+        context = symbolic.CreateDefaultContext()
+        inputs = []
+        for k in range(symbolic.num_input_ports()):
+            u = MakeVectorVariable(symbolic.get_input_port(k).size(), f"u{k}")
+            symbolic.get_input_port(k).FixValue(context, u)
+            inputs.append(u)
+        outputs = [symbolic.get_output_port(k).Eval(context) for k in range(symbolic.num_output_ports())]
+    except (RuntimeError, TypeError, ValueError):  # abstract ports, no symbolic support, ...
+        return None
+    expressions = LeafExpressions(np.zeros(0, dtype=object), np.concatenate(inputs) if inputs else np.zeros(0, object),
+                                  np.zeros(0, dtype=object), np.concatenate(outputs))
+    try:
+        codegen.kernel("probe", expressions.state, expressions.input, expressions.output)
+    except codegen.UnsupportedExpression:
+        return None
+    return expressions
+
+
+class Reader:
+    """Resolves every leaf input element to its source: ("y", leaf, k) an output element,
+    ("c", value) a constant, ("e", k) element k of the twin's external input (an output of a kept system).
+
+    Systems directly in the root diagram that hold anything but symbolic leaves and routing
+    (cameras, saturations, ...) are *kept*: the twin copies them and wires them as they were.
+    """
+
+    ROUTING = (Multiplexer, Demultiplexer, PassThrough, ConstantVectorSource)
+
+    def __init__(self, root: Diagram, ignore=()):
+        self.root = root
+        self.parent = {}
+        self.leaves = {}  # id(system) -> Leaf
+        self.order = []
+        self.kept = []  # systems of the root diagram copied into the twin as they are
+        self.external = []  # (kept system, output port index, first element, size): the twin's inputs
+        self._external = {}
+        self._connections = {}  # id(diagram) -> {(id(system), input index): (system, output index)}
+        self._exported = {}  # id(diagram) -> {(id(system), input index): diagram input index}
+        self._contexts = []
+        self._ignore = {id(s) for s in ignore}
+        self._conversions = {}
+        self._walk(root)
+
+    def _readable(self, system) -> bool:
+        if id(system) in self._ignore or isinstance(system, (VectorLogSink, *self.ROUTING)):
+            return True
+        if isinstance(system, SymbolicVectorSystem):
+            return leaf_expressions(self.parent[id(system)], system) is not None
+        if isinstance(system, Diagram):
+            for child in system.GetSystems():
+                self.parent[id(child)] = system
+            return all(self._readable(child) for child in system.GetSystems())
+        return self._converted(system) is not None
+
+    def _converted(self, system):
+        if id(system) not in self._conversions:
+            self._conversions[id(system)] = _converted_expressions(system)
+        return self._conversions[id(system)]
+
+    def _walk(self, diagram: Diagram) -> None:
+        self._connections[id(diagram)] = {(id(s), int(i)): (src, int(o))
+                                          for (s, i), (src, o) in diagram.connection_map().items()}
+        self._exported[id(diagram)] = {(id(s), int(i)): k for k in range(diagram.num_input_ports())
+                                       for s, i in diagram.GetInputPortLocators(InputPortIndex(k))}
+        for system in diagram.GetSystems():
+            self.parent[id(system)] = diagram
+            if id(system) in self._ignore or isinstance(system, VectorLogSink):
+                continue
+            if diagram is self.root and not self._readable(system):
+                self.kept.append(system)
+            elif isinstance(system, Diagram):
+                self._walk(system)
+            elif isinstance(system, SymbolicVectorSystem):
+                expressions = leaf_expressions(diagram, system)
+                if expressions is None:
+                    raise NotCompilable(f"{system.GetSystemPathname()}: a SymbolicVectorSystem whose expressions "
+                                        "were not recorded (see systems/symbolic.py LeafExpressions)")
+                leaf = Leaf(system, system.GetSystemPathname(), expressions, -1)
+                self.leaves[id(system)] = leaf
+                self.order.append(leaf)
+            elif isinstance(system, self.ROUTING):
+                continue
+            elif self._converted(system) is not None:
+                leaf = Leaf(system, system.GetSystemPathname(), self._converted(system), -1,
+                             in_offsets=_offsets(system.get_input_port(k) for k in range(system.num_input_ports())),
+                             out_offsets=_offsets(system.get_output_port(k) for k in range(system.num_output_ports())))
+                self.leaves[id(system)] = leaf
+                self.order.append(leaf)
+            else:
+                raise NotCompilable(f"{system.GetSystemPathname()} ({type(system).__name__}) is not a symbolic system")
+
+    def is_kept(self, system) -> bool:
+        return any(system is k for k in self.kept)
+
+    def output_atoms(self, system, port: int) -> list:
+        if self.is_kept(system):
+            key = (id(system), port)
+            if key not in self._external:
+                size = system.get_output_port(port).size()
+                first = sum(e[3] for e in self.external)
+                self.external.append((system, port, first, size))
+                self._external[key] = first
+            first = self._external[key]
+            return [("e", first + k) for k in range(system.get_output_port(port).size())]
+        if isinstance(system, Diagram):
+            inner, index = system.get_output_port_locator(OutputPortIndex(port))
+            return self.output_atoms(inner, int(index))
+        if id(system) in self.leaves:
+            leaf = self.leaves[id(system)]
+            first = leaf.out_offsets[port]
+            return [("y", leaf, first + k) for k in range(system.get_output_port(port).size())]
+        if isinstance(system, Multiplexer):
+            return [a for k in range(system.num_input_ports()) for a in self.input_atoms(system, k)]
+        if isinstance(system, Demultiplexer):
+            start = sum(system.get_output_port(k).size() for k in range(port))
+            return self.input_atoms(system, 0)[start:start + system.get_output_port(port).size()]
+        if isinstance(system, PassThrough):
+            return self.input_atoms(system, 0)
+        if isinstance(system, ConstantVectorSource):
+            context = system.CreateDefaultContext()
+            self._contexts.append(context)
+            return [("c", float(v)) for v in system.get_source_value(context).CopyToVector()]
+        raise NotCompilable(f"{system.GetSystemPathname()} ({type(system).__name__}) is not a symbolic system")
+
+    def source_of(self, system, port: int):
+        """(system, output port) feeding input ``port`` of ``system`` in its own diagram, or None."""
+        return self._connections[id(self.parent[id(system)])].get((id(system), port))
+
+    def input_atoms(self, system, port: int) -> list:
+        diagram = self.parent[id(system)]
+        source = self.source_of(system, port)
+        if source is not None:
+            return self.output_atoms(*source)
+        k = self._exported[id(diagram)].get((id(system), port))
+        if k is None or diagram is self.root:
+            raise NotCompilable(f"input port {system.get_input_port(port).get_name()!r} of "
+                                f"{system.GetSystemPathname()} is not connected inside the diagram")
+        return self.input_atoms(diagram, k)
+
+
+@dataclasses.dataclass
+class Kept:
+    """A system of the root diagram the twin keeps as it is: a copy of it (``clone``) and its wiring.
+
+    ``inputs``: per input port, ("twin", atoms) fed by the compiled part, ("kept", k, port) fed by
+    kept system k's output port, or None if unconnected.
+    """
+
+    original: object
+    clone: object
+    inputs: list
+
+
+def kept_systems(reader: Reader) -> list[Kept]:
+    """Copies of the kept systems (Drake's ``Clone``: scalar conversion) and where their inputs come from."""
+    kept = []
+    for system in reader.kept:
+        name = f"{system.GetSystemPathname()} ({type(system).__name__})"
+        if system.CreateDefaultContext().num_continuous_states():
+            raise NotCompilable(f"{name} is not a symbolic system and has continuous state")
+        try:
+            clone = system.Clone()
+        except (RuntimeError, TypeError, ValueError):
+            clone = None
+        if clone is None:
+            raise NotCompilable(f"{name} cannot be copied into the twin (it does not support scalar conversion)")
+        clone.set_name(system.get_name())
+        kept.append(Kept(system, clone, []))
+    for k in kept:
+        for port in range(k.original.num_input_ports()):
+            source = reader.source_of(k.original, port)
+            if source is None:
+                k.inputs.append(None)
+            elif reader.is_kept(source[0]):
+                k.inputs.append(("kept", next(i for i, o in enumerate(kept) if o.original is source[0]), source[1]))
+            else:
+                k.inputs.append(("twin", reader.output_atoms(*source)))
+    return kept
+
+
+def layout_of(handles, reader: Reader) -> Layout:
+    """Each leaf's first state index and each manipulator's slice, from the diagram's own context."""
+    diagram = handles.diagram
+    context = diagram.CreateDefaultContext()
+    n = context.num_continuous_states()
+    context.SetContinuousState(np.arange(n, dtype=float))
+    total = 0
+    for leaf in reader.order:
+        indices = leaf.system.GetMyContextFromRoot(context).get_continuous_state_vector().CopyToVector()
+        if len(indices) != len(leaf.expressions.state) or np.any(np.diff(indices) != 1):
+            raise NotCompilable(f"{leaf.path}: state layout is not one contiguous slice")
+        leaf.first_state = int(indices[0]) if len(indices) else 0
+        total += len(indices)
+    if total != n:
+        raise NotCompilable(f"{n - total} continuous states belong to systems other than symbolic leaves")
+    slices = []
+    for plant, controller in zip(handles.plants, handles.controllers, strict=True):
+        first = int(plant.GetOutputPort("state").Eval(plant.GetMyContextFromRoot(context))[0])
+        w = int(controller.GetOutputPort("dissipated_energy").Eval(controller.GetMyContextFromRoot(context))[0])
+        slices.append((first, w))
+    return Layout(n, tuple(slices))
+
+
+def check_expressions(leaf: Leaf) -> None:
+    """The recorded expressions are this leaf's: each state's dynamics equals the leaf's own."""
+    if not isinstance(leaf.system, SymbolicVectorSystem):
+        return  # converted by Drake from the system itself
+    e = leaf.expressions
+    if len(e.input) != leaf.system.get_input_port(0).size() or len(e.output) != leaf.system.get_output_port(0).size():
+        raise NotCompilable(f"{leaf.path}: recorded expressions do not match the leaf's port sizes")
+    for v, f in zip(e.state, e.dynamics, strict=True):
+        if not leaf.system.dynamics_for_variable(v).EqualTo(as_expression(f)):
+            raise NotCompilable(f"{leaf.path}: recorded dynamics differ from the leaf's")
+
+
+def as_expression(value) -> Expression:
+    return value if isinstance(value, Expression) else Expression(value)
