@@ -27,13 +27,14 @@ def register(subparsers) -> None:
         "simulate", help="simulate a scenario, print a summary and write the paper's figures (Figs. 5-7, U)",
         description="Builds the scenario's formation diagram (one plant and one distributed controller per "
                     "manipulator, eq. (27)), simulates it with Drake's Simulator and an error-controlled "
-                    "integrator while a monitor checks that U of eq. (29) never rises, then reports whether "
+                    "integrator while a monitor checks Theorem 3.1 (U̇ = -Σ k_D |q̇^a|² of eq. (31) at every "
+                    "check, U of eq. (29) never rising, no divergence), then reports whether "
                     "the desired formation was reached and writes <scenario>_trajectories.png, "
                     "_distance_errors.png, _joints.png and _lyapunov.png. Before simulating, a short "
                     "multistart looks for one point of S_W (Section 3.3); a scenario whose S_W is found "
                     "empty is refused unless --force.",
-        epilog="exit codes: 0 formation reached; 1 not reached, monitor failed, or S_W found empty "
-               "(refused); 2 bad input")
+        epilog="exit codes: 0 formation reached; 1 not reached, monitor stopped the run (or it diverged), or "
+               "S_W found empty (refused); 2 bad input")
     add_scenario_argument(p)
     p.add_argument("--duration", metavar="S", default=None,
                    help="simulated time in seconds (default: the scenario's; paper cases 100, their "
