@@ -82,7 +82,8 @@ class LyapunovMonitor:
         rise_tolerance: a fixed tolerance (J) for the integrated check instead of the measured one.
         reference_energy: E_ref of the divergence bound (J). progress: callable(t) after every step.
 
-    Attributes after a run: ``checks``, ``U_initial``, ``U_last``, ``max_rise`` (J), ``max_drift``
+    Attributes after a run: ``checks``, ``U_initial``, ``U_last``, ``max_rise`` (J) and its
+    ``max_rise_time``, ``max_drift``
     (J, the largest energy-balance error), ``max_identity_error`` (W), ``max_identity_ratio``
     (|U̇ - U̇_ideal| / scale), ``stopped`` (the MonitorVerdict that ended the run, or None).
     """
@@ -102,6 +103,7 @@ class LyapunovMonitor:
     U_last: float | None = None
     U_min: float = np.inf
     max_rise: float = 0.0
+    max_rise_time: float | None = None
     max_drift: float = 0.0
     max_identity_error: float = 0.0
     max_identity_ratio: float = 0.0
@@ -189,7 +191,8 @@ class LyapunovMonitor:
             B = U + float(self.dissipated(root_context)) + self.friction_work
             self.max_drift = max(self.max_drift, abs(B - self.U_initial))
         rise = U - self.U_min
-        self.max_rise = max(self.max_rise, rise)
+        if rise > self.max_rise:
+            self.max_rise, self.max_rise_time = rise, t
         self.U_min = min(self.U_min, U)
         tolerance = self.integrated_tolerance
         if rise <= tolerance:
@@ -221,6 +224,8 @@ class LyapunovMonitor:
         if rise.count:
             parts.append(f"U rose at {rise.count} checks, most by {rise.value:.3e} J at t = {rise.time:.6g} s "
                          f"(tolerance {rise.tolerance:.1e} J)")
+        elif self.max_rise > 0:  # within the balance error, which the disturbances' own work inflates here
+            parts.append(f"largest rise of U {self.max_rise:.3e} J at t = {self.max_rise_time:.6g} s")
         worst, check = (rise, "integrated") if rise.count else (ident, "identity")
         message = "; ".join(parts) + " (reported, not enforced)"
         return MonitorVerdict("reported", check, message, worst.time, worst.value)
