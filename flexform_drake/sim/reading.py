@@ -51,6 +51,12 @@ class Leaf:
     out_offsets: tuple = (0,)
 
 
+def _describe(system) -> str:
+    """'<path> (<type>)', the type without pydrake's template suffix (FormationController_𝓣float𝓤)."""
+    kind = type(system).__name__.split("_𝓣")[0]
+    return f"{system.GetSystemPathname().lstrip(':')} ({kind})"
+
+
 def _offsets(ports) -> tuple:
     return tuple(int(v) for v in np.cumsum([0] + [p.size() for p in ports])[:-1])
 
@@ -161,7 +167,7 @@ class Reader:
                 self.leaves[id(system)] = leaf
                 self.order.append(leaf)
             else:
-                raise NotCompilable(f"{system.GetSystemPathname()} ({type(system).__name__}) is not a symbolic system")
+                raise NotCompilable(f"{_describe(system)} is not a symbolic system")
 
     def is_kept(self, system) -> bool:
         return any(system is k for k in self.kept)
@@ -194,7 +200,7 @@ class Reader:
             context = system.CreateDefaultContext()
             self._contexts.append(context)
             return [("c", float(v)) for v in system.get_source_value(context).CopyToVector()]
-        raise NotCompilable(f"{system.GetSystemPathname()} ({type(system).__name__}) is not a symbolic system")
+        raise NotCompilable(f"{_describe(system)} is not a symbolic system")
 
     def source_of(self, system, port: int):
         """(system, output port) feeding input ``port`` of ``system`` in its own diagram, or None."""
@@ -229,7 +235,7 @@ def kept_systems(reader: Reader) -> list[Kept]:
     """Copies of the kept systems (Drake's ``Clone``: scalar conversion) and where their inputs come from."""
     kept = []
     for system in reader.kept:
-        name = f"{system.GetSystemPathname()} ({type(system).__name__})"
+        name = _describe(system)
         if system.CreateDefaultContext().num_continuous_states():
             raise NotCompilable(f"{name} is not a symbolic system and has continuous state")
         try:
