@@ -258,6 +258,14 @@ def run_loop(scenario, duration=None, rtol=1e-10, atol=1e-12, max_step=np.inf):
     return wall, int(evals), f.final_q(y)
 
 
+def reference_state(scenario, duration=None, rtol=1e-12, atol=1e-14) -> tuple[np.ndarray, np.ndarray]:
+    """The tight reference: final q (N, 2) and q̇ (N, 2) of the compiled loop at rtol 1e-12, atol 1e-14."""
+    f = NumbaFormation(scenario)
+    y, _, _ = f.integrate(scenario.duration if duration is None else duration, rtol, atol)
+    n = f.n
+    return y[:2 * n].reshape(n, 2), y[2 * n:].reshape(n, 2)
+
+
 def reference_q(scenario, duration=None, rtol=1e-12, atol=1e-14) -> np.ndarray:
-    """The tight reference: final q (N, 2) of the compiled loop at rtol 1e-12, atol 1e-14."""
-    return run_loop(scenario, duration, rtol=rtol, atol=atol)[2]
+    """The tight reference's final q (N, 2)."""
+    return reference_state(scenario, duration, rtol, atol)[0]

@@ -1,4 +1,4 @@
-"""Scoring a run by fidelity: its final q against the tight reference, and its energy balance.
+"""Scoring a run by fidelity: its final q and q̇ against the tight reference, and its energy balance.
 
 The reference is the numba Dormand-Prince loop of ``numba_peer.py`` at rtol 1e-12, atol 1e-14 (it agrees
 with scipy's DOP853 on the numpy peer to <= 1e-13 rad on paper Cases 1-3, both methods); without numba it
@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from scipy.integrate import solve_ivp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import scipy_peer  # noqa: E402
@@ -24,12 +25,20 @@ REFERENCE_RTOL = 1e-12
 REFERENCE_ATOL = 1e-14
 
 
-def reference_q(scenario, duration: float | None = None) -> np.ndarray:
-    """Final q (N, 2) of the tight reference run of ``scenario`` over ``duration`` (default: its own)."""
+def reference_state(scenario, duration: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Final q (N, 2) and q̇ (N, 2) of the tight reference run of ``scenario`` over ``duration`` (default: its own)."""
     duration = float(scenario.duration if duration is None else duration)
     if numba_peer is not None:
-        return numba_peer.reference_q(scenario, duration, rtol=REFERENCE_RTOL, atol=REFERENCE_ATOL)
-    return scipy_peer.run(scenario, duration=duration, rtol=REFERENCE_RTOL, atol=REFERENCE_ATOL, method="DOP853")[3]
+        return numba_peer.reference_state(scenario, duration, rtol=REFERENCE_RTOL, atol=REFERENCE_ATOL)
+    peer = scipy_peer.VectorizedFormation(scenario)
+    sol = solve_ivp(peer.rhs, (0.0, duration), peer.y0, method="DOP853", rtol=REFERENCE_RTOL, atol=REFERENCE_ATOL)
+    y, n = sol.y[:, -1], peer.n
+    return y[:2 * n].reshape(n, 2), y[2 * n:].reshape(n, 2)
+
+
+def reference_q(scenario, duration: float | None = None) -> np.ndarray:
+    """Final q (N, 2) of the tight reference run."""
+    return reference_state(scenario, duration)[0]
 
 
 def final_q(result) -> np.ndarray:
@@ -49,8 +58,10 @@ def energy_balance_error(result) -> float:
 
 
 def score(result, scenario=None) -> dict:
-    """{"deviation": final-q deviation from the reference (rad), "energy": relative energy-balance error}."""
+    """{"deviation": final-q deviation from the reference (rad), "velocity": final-q̇ deviation (rad/s),
+    "energy": relative energy-balance error}."""
     scenario = result.scenario if scenario is None else scenario
-    duration = float(result.times[-1])
-    return {"deviation": deviation(final_q(result), reference_q(scenario, duration)),
+    q_ref, v_ref = reference_state(scenario, float(result.times[-1]))
+    return {"deviation": deviation(final_q(result), q_ref),
+            "velocity": deviation(np.asarray(result.states[-1][:, 2:]), v_ref),
             "energy": energy_balance_error(result)}

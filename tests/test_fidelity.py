@@ -1,6 +1,6 @@
-"""The default simulate() is faithful: paper Cases 1-3, both methods, end within 1e-6 rad of an independent
-tight reference, with the energy balance of eq. (31) kept to 1e-6 U(0) — and still do at 2x looser accuracy
-(Drake RK5's final deviation is not monotone in the accuracy: one lucky setting proves nothing).
+"""The default simulate() is faithful: paper Cases 1-3, both methods, end within 1e-6 rad (and 1e-6 rad/s) of an
+independent tight reference, with the energy balance of eq. (31) kept to 1e-6 U(0) — and still do at 2x looser
+accuracy (Drake RK5's final deviation is not monotone in the accuracy: one lucky setting proves nothing).
 
 The reference is benchmarks/numba_peer.py (the closed loop written again from the paper's equations, sharing no
 code with the library) integrated by a compiled Dormand-Prince loop at rtol 1e-12, atol 1e-14.
@@ -25,6 +25,7 @@ numba_peer = pytest.importorskip("numba_peer", reason="numba (a dev extra) is no
 
 DEVIATION_LIMIT = 1e-6  # rad, issue 10
 ENERGY_LIMIT = 1e-6  # relative to U(0), issue 10
+VELOCITY_LIMIT = 1e-6  # rad/s: the final q̇ too (also the summary's convergence threshold)
 CASES = [pytest.param(n, m, id=f"case{n}-{m}", marks=[pytest.mark.slow] if m == "displacement" else [])
          for m in ("distance", "displacement") for n in (1, 2, 3)]
 
@@ -81,6 +82,13 @@ def test_default_final_q_within_1e6_rad_of_reference(case, method):
 
 
 @pytest.mark.parametrize("case, method", CASES)
+def test_default_final_velocity_within_1e6_of_reference(case, method):
+    """No chatter near rest: an explicit scheme at its stability bound leaves |q̇| ~ 1e-5 rad/s there."""
+    result, score = run(case, method)
+    assert score["velocity"] <= VELOCITY_LIMIT, (result.integrator, result.accuracy, score)
+
+
+@pytest.mark.parametrize("case, method", CASES)
 def test_default_energy_balance_within_1e6_of_U0(case, method):
     result, score = run(case, method)
     assert score["energy"] <= ENERGY_LIMIT, (result.integrator, result.accuracy, score)
@@ -89,8 +97,8 @@ def test_default_energy_balance_within_1e6_of_U0(case, method):
 @pytest.mark.parametrize("case, method", CASES)
 def test_default_has_margin_at_2x_looser_accuracy(case, method):
     result, score = run(case, method, looser=2.0)
-    assert score["deviation"] <= DEVIATION_LIMIT and score["energy"] <= ENERGY_LIMIT, \
-        (result.integrator, result.accuracy, score)
+    assert score["deviation"] <= DEVIATION_LIMIT and score["velocity"] <= VELOCITY_LIMIT \
+        and score["energy"] <= ENERGY_LIMIT, (result.integrator, result.accuracy, score)
 
 
 def test_a_loose_setting_is_caught():

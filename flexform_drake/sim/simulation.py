@@ -19,21 +19,24 @@ __all__ = ["CONVERGED_FORMATION_ERROR", "CONVERGED_VELOCITY", "SimulationResult"
            "default_accuracy", "default_integrator", "simulate", "simulator_config"]
 
 # Integrator defaults, chosen by fidelity (benchmarks/bench_defaults.py, docs/performance.md): the
-# cheapest setting that ends paper Cases 1-3, both methods, within 1e-6 rad of a tight reference
-# with |U + sum W_i - U(0)| <= 1e-6 U(0), and still does at 2x and 4x looser accuracy (RK5's final
-# deviation is not monotone in the accuracy). RK5 at 5e-7 (compiled twin): worst 7.6e-8 rad,
-# 1.9e-7 U(0). Its steps are bounded by stability (|lambda| ~ 25 /s near rest: ~0.1 s), not by the
-# accuracy, so tighter costs little (2e-7: +1 % evaluations). RK3 needs 2.5e-7 for the same margin
-# (+19 % evaluations); radau3 misses the energy balance (1e-4 U(0) at 1e-6). So RK5 at every size
-# (no size uses radau3 by default); a radau3 run asked for by name gets its most faithful setting.
+# cheapest setting that ends paper Cases 1-3, both methods, within 1e-6 rad and 1e-6 rad/s of a tight
+# reference with |U + sum W_i - U(0)| <= 1e-6 U(0), and still does at 2x and 4x looser accuracy
+# (RK5's final deviation is not monotone in the accuracy): RK5 at 5e-7 with steps of at most 0.1 s
+# (compiled twin: worst 7.5e-9 rad, 6.9e-8 rad/s, 2.0e-7 U(0)). RK5's steps are bounded by stability
+# (|lambda| ~ 16-25 /s near rest), not by the accuracy, so tighter costs little (2e-7: +1 %
+# evaluations). RK3 needs 2.5e-7 for the same margin (+19 %); radau3 misses the energy balance
+# (1e-4 U(0) at 1e-6). So RK5 at every size (no size uses radau3 by default); a radau3 run asked for
+# by name gets its most faithful setting.
 RADAU_MAX_MANIPULATORS = 0
 DEFAULT_ACCURACY = {"runge_kutta5": 5e-7, "runge_kutta3": 2.5e-7, "radau3": 1e-6}
 FALLBACK_ACCURACY = 1e-6
 # The monitor evaluates U at most this many times per run (evenly in simulated time).
 MONITOR_CHECKS = 500
-# Largest integrator step (s). RK5's steps stay near its stability bound (~0.1 s) on the paper cases,
-# so this cap binds only on slower teams and implicit schemes.
-DEFAULT_MAX_STEP = 2.0
+# Largest integrator step (s), just below RK5's stability bound near rest (~0.14-0.2 s on the paper
+# cases): at the bound the step-size controller chatters and leaves |q̇| ~ 1e-5 rad/s where the
+# reference is at rest to 1e-11 (2 s: 6.7e-6 rad/s off; 0.12 s: 1.1e-6; 0.1 s: 6.9e-8), for +6 %
+# evaluations (benchmarks/bench_defaults.py).
+DEFAULT_MAX_STEP = 0.1
 
 
 def default_integrator(num_manipulators: int) -> str:
@@ -182,6 +185,9 @@ def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: flo
         monitor_enforce = d is None or d.only_dissipative
     watcher = None
     if monitor:
+        if not callable(getattr(handles, "lyapunov_rates", None)):
+            raise TypeError(f"build: the monitor needs handles with lyapunov_rates(root_context) (a FormationDiagram "
+                            f"from add_formation or build_formation_diagram), got {type(handles).__name__}")
         w_index = [w for _, w in layout]
         v_index = [i + k for i, _ in layout for k in (2, 3)]
         U0 = None
