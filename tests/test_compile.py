@@ -240,14 +240,20 @@ class _UserController(LeafSystem):
         output.SetFromVector(control_torque(self.local, self._state.Eval(context), measurements))
 
 
-@pytest.mark.parametrize("build, reason", [
-    (dict(implementation="python"), "manipulator_1"),
-    (dict(controller_factory=lambda local: _UserController(local) if local.index == 1 else None), "controller_2"),
-], ids=["python", "user-controller"])
-def test_systems_the_twin_cannot_keep_fall_back_with_the_reason(case2, build, reason, capsys):
-    assert compile_formation(build_formation_diagram(case2, **build)) is None
+def test_a_user_controller_without_symbolic_support_falls_back_with_the_reason(case2, capsys):
+    factory = lambda local: _UserController(local) if local.index == 1 else None  # noqa: E731
+    assert compile_formation(build_formation_diagram(case2, controller_factory=factory)) is None
     notice = capsys.readouterr().err.strip().splitlines()
-    assert len(notice) == 1 and reason in notice[0] and "continuous state" in notice[0], notice
+    assert len(notice) == 1 and "controller_2 (_UserController)" in notice[0] and "continuous state" in notice[0]
+
+
+@pytest.mark.parametrize("friction", [False, True], ids=["ideal", "friction"])
+def test_the_python_implementation_compiles_from_its_own_symbolic_conversion(case2, friction, rng):
+    """The reference LeafSystems are templated on the scalar type: Drake's symbolic conversion of
+    each gives its equations, and the twin of the Python diagram equals that diagram."""
+    handles = build_formation_diagram(case2, implementation="python", disturbances=FRICTION if friction else None)
+    twin = _assert_derivatives_equal(handles, rng)
+    assert not twin.system.wiring.kept
 
 
 KEPT = {

@@ -17,15 +17,16 @@ ideal rate of eq. (31). ``toolchain.py`` compiles it with the system C compiler 
 library by the hash of its source; ``twin.py`` wraps it in a Diagram with the same state layout,
 loggers and ``U`` output that ``simulate()`` reads.
 
-Stateless leaves whose outputs Drake's symbolic scalar conversion gives (torque saturations) are
-compiled from those expressions. Other systems directly in the root diagram (cameras with noise,
-sampling or delay) are *kept*: copied (Drake's ``Clone``) into the twin's Diagram and wired to
-it as they were, their state copied from the interpreted diagram's initial context.
+Other leaves whose equations Drake's symbolic scalar conversion gives (torque saturations, the
+reference Python plants and controllers) are compiled from those expressions. Systems directly
+in the root diagram that are neither (cameras with noise, sampling or delay) are *kept*: copied
+(Drake's ``Clone``) into the twin's Diagram and wired to it as they were, their state copied
+from the interpreted diagram's initial context.
 
-Fallback: with no compiler, a failed compilation, or a diagram holding systems the twin can
-neither read nor keep (systems with continuous state that are not symbolic: the Python
-implementation, a user's own controller; systems that cannot be cloned), ``compile_formation``
-prints one line saying why and returns None; the caller runs the diagram.
+Fallback: with no compiler, a failed compilation, or a diagram holding a system the twin can
+neither read nor keep (continuous state without symbolic support, e.g. a user's own plain
+LeafSystem controller; no scalar conversion to clone it), ``compile_formation`` prints one line
+saying why and returns None; the caller runs the diagram.
 """
 
 from __future__ import annotations

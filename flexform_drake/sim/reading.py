@@ -4,8 +4,10 @@ Walks the Diagram's tree and resolves every input element of every leaf the twin
 its source — another leaf's output element, a constant, or an output of a system the twin keeps
 as it is — through ``connection_map``, the exported-port locators, Multiplexer, Demultiplexer,
 PassThrough and ConstantVectorSource. The leaves are SymbolicVectorSystems (expressions recorded
-beside them, ``systems/symbolic.py``) and stateless leaves whose outputs Drake's symbolic scalar
-conversion gives; systems directly in the root diagram that are neither are *kept* (cloned).
+beside them, ``systems/symbolic.py``) and leaves whose equations Drake's symbolic scalar
+conversion gives (Saturation; the reference Python plants and controllers, templated on the
+scalar type); systems directly in the root diagram that are neither (cameras: random and
+discrete state) are *kept* (cloned).
 """
 
 from __future__ import annotations
@@ -37,8 +39,9 @@ class NotCompilable(ValueError):
 class Leaf:
     """A leaf the twin compiles: its expressions, state slice and input wiring.
 
-    A SymbolicVectorSystem (expressions recorded beside it), or a stateless leaf whose outputs
-    Drake's own symbolic scalar conversion gives (e.g. a Saturation: min(max(u, lower), upper));
+    A SymbolicVectorSystem (expressions recorded beside it), or a leaf whose outputs and
+    derivatives Drake's own symbolic scalar conversion gives (e.g. a Saturation:
+    min(upper, max(lower, u)); a FlexibleJointManipulator);
     ``in_offsets`` / ``out_offsets``: where each port starts in the leaf's input / output vector.
     """
 
@@ -62,35 +65,46 @@ def _offsets(ports) -> tuple:
 
 
 def _converted_expressions(system):
-    """LeafExpressions of a stateless, parameter-free leaf with vector ports from Drake's symbolic
-    scalar conversion (its outputs with its inputs as variables), or None if it has none or the
-    C generator cannot write them."""
+    """LeafExpressions of a leaf from Drake's symbolic scalar conversion of it: its outputs and
+    state derivatives with its inputs and continuous state as variables and its numeric
+    parameters at their default values (as the diagram is simulated from a fresh context); None
+    if it has discrete or abstract state, abstract ports or parameters, no symbolic support, or
+    expressions the C generator cannot write. Typical: a Saturation (min(upper, max(lower, u))),
+    the reference Python plants and controllers (templated on the scalar type)."""
     ports = [system.get_input_port(k) for k in range(system.num_input_ports())]
     ports += [system.get_output_port(k) for k in range(system.num_output_ports())]
-    if any(p.get_data_type() != PortDataType.kVectorValued for p in ports):
+    if not system.num_output_ports() or any(p.get_data_type() != PortDataType.kVectorValued for p in ports):
         return None
     try:
-        context = system.CreateDefaultContext()
-        if (context.num_continuous_states() or context.num_discrete_state_groups() or context.num_abstract_states()
-                or context.num_numeric_parameter_groups()
-                or context.num_abstract_parameters() or not system.num_output_ports()):
-            return None
-        symbolic = system.ToSymbolicMaybe()
-        if symbolic is None:
-            return None
-        context = symbolic.CreateDefaultContext()
-        inputs = []
-        for k in range(symbolic.num_input_ports()):
-            u = MakeVectorVariable(symbolic.get_input_port(k).size(), f"u{k}")
-            symbolic.get_input_port(k).FixValue(context, u)
-            inputs.append(u)
-        outputs = [symbolic.get_output_port(k).Eval(context) for k in range(symbolic.num_output_ports())]
-    except (RuntimeError, TypeError, ValueError):  # abstract ports, no symbolic support, ...
+        with np.errstate(invalid="ignore"):  # numpy probes object arrays of Expressions with isnan
+            return _convert(system)
+    except (RuntimeError, TypeError, ValueError):  # no symbolic support, a non-symbolic calculation, ...
         return None
-    expressions = LeafExpressions(np.zeros(0, dtype=object), np.concatenate(inputs) if inputs else np.zeros(0, object),
-                                  np.zeros(0, dtype=object), np.concatenate(outputs))
+
+
+def _convert(system):
+    context = system.CreateDefaultContext()
+    if context.num_discrete_state_groups() or context.num_abstract_states() or context.num_abstract_parameters():
+        return None
+    symbolic = system.ToSymbolicMaybe()
+    if symbolic is None:
+        return None
+    context = symbolic.CreateDefaultContext()
+    x = MakeVectorVariable(context.num_continuous_states(), "x")
+    if len(x):
+        context.SetContinuousState(x)
+    inputs = []
+    for k in range(symbolic.num_input_ports()):
+        u = MakeVectorVariable(symbolic.get_input_port(k).size(), f"u{k}")
+        symbolic.get_input_port(k).FixValue(context, u)
+        inputs.append(u)
+    outputs = [symbolic.get_output_port(k).Eval(context) for k in range(symbolic.num_output_ports())]
+    dynamics = symbolic.EvalTimeDerivatives(context).CopyToVector() if len(x) else np.zeros(0, dtype=object)
+    expressions = LeafExpressions(np.asarray(x, dtype=object),
+                                  np.concatenate(inputs) if inputs else np.zeros(0, dtype=object),
+                                  np.asarray(dynamics, dtype=object), np.concatenate(outputs))
     try:
-        codegen.kernel("probe", expressions.state, expressions.input, expressions.output)
+        codegen.kernel("probe", expressions.state, expressions.input, expressions.output, expressions.dynamics)
     except codegen.UnsupportedExpression:
         return None
     return expressions
