@@ -110,6 +110,7 @@ class LyapunovMonitor:
     stopped: MonitorVerdict | None = None
     friction_work: float = 0.0
     _last_power: tuple | None = None
+    _B_initial: float | None = None
     _next_check: float = -np.inf
     _identity_worst: _Worst = dataclasses.field(default_factory=_Worst)
     _rise_worst: _Worst = dataclasses.field(default_factory=_Worst)
@@ -189,7 +190,9 @@ class LyapunovMonitor:
     def _check_rise(self, t, U, root_context):
         if self.dissipated is not None:
             B = U + float(self.dissipated(root_context)) + self.friction_work
-            self.max_drift = max(self.max_drift, abs(B - self.U_initial))
+            if self._B_initial is None:  # U(0) + Σ W_i(0): W_i need not start at 0 in a user's diagram
+                self._B_initial = B
+            self.max_drift = max(self.max_drift, abs(B - self._B_initial))
         rise = U - self.U_min
         if rise > self.max_rise:
             self.max_rise, self.max_rise_time = rise, t
