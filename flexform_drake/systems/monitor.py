@@ -33,6 +33,7 @@ largest violation of each check is recorded and reported. ``verdict()`` gives th
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -132,15 +133,17 @@ class LyapunovMonitor:
         if self.progress is not None:
             self.progress(t)
         x = root_context.get_continuous_state_vector().CopyToVector()
-        if not np.all(np.isfinite(x)):
+        # After every step, so cheaply: the sum is finite iff every entry is (or it overflowed, beyond any bound).
+        if not math.isfinite(x.sum()):
             return self._stop("diverged", "finite", f"diverged at t = {t:.6g} s: the state is not finite", t, np.inf)
         if self.friction_power is not None:
             power = float(self.friction_power(x))
             if self._last_power is not None and t > self._last_power[0]:
                 self.friction_work += 0.5 * (power + self._last_power[1]) * (t - self._last_power[0])
             self._last_power = (t, power)
-        if self.velocity_indices is not None:
-            speed = float(np.max(np.abs(x[self.velocity_indices]), initial=0.0))
+        if self.velocity_indices is not None and len(self.velocity_indices):
+            v = x[self.velocity_indices]
+            speed = max(float(v.max()), -float(v.min()))
             if speed > MAX_SPEED:
                 return self._stop("diverged", "bound", f"diverged at t = {t:.6g} s: a joint turns at {speed:.3g} "
                                   f"rad/s, beyond MAX_SPEED = {MAX_SPEED:g} rad/s", t, speed)
