@@ -20,6 +20,8 @@ from flexform_drake.systems.lyapunov import (
     MonitorVerdict,
     lyapunov_terms,
     lyapunov_value,
+    rates_from_states,
+    state_layout,
     state_port_name,
 )
 from flexform_drake.systems.monitor import IDENTITY_RTOL, LyapunovMonitor
@@ -167,6 +169,14 @@ def test_lyapunov_rates_with_friction_and_random_teams_satisfy_eq_31(random_scen
             assert abs(U_dot - ideal) <= 8 * np.finfo(float).eps * rates.scale
             assert U == pytest.approx(handles.lyapunov.GetOutputPort("U").Eval(
                 handles.lyapunov.GetMyContextFromRoot(context))[0], rel=1e-14)
+            # the symbolic gradient (lyapunov_rates) and the AutoDiff one (rates_from_states) agree
+            x = context.get_continuous_state_vector().CopyToVector()
+            xdot = handles.diagram.EvalTimeDerivatives(context).CopyToVector()
+            layout = state_layout(handles)
+            by_autodiff = rates_from_states(sc, np.array([x[i:i + 4] for i, _ in layout]),
+                                            np.array([xdot[i:i + 4] for i, _ in layout]),
+                                            [p.friction for p in handles.plants])
+            np.testing.assert_allclose(by_autodiff, rates, rtol=1e-12, atol=1e-12 * rates.scale)
     assert ideal < 0  # friction and damping remove energy
 
 
