@@ -15,6 +15,7 @@ from pydrake.solvers import IpoptSolver, MathematicalProgram, NloptSolver, Snopt
 
 from flexform_drake import checks
 from flexform_drake.analysis.equations import num_variables, residual
+from flexform_drake.executors import open_executor
 from flexform_drake.scenario.scenario import Scenario
 
 SOLVERS = ("snopt", "ipopt", "nlopt")
@@ -137,7 +138,8 @@ def max_abs(e) -> float:
 
 
 def run_starts(scenario, solver, formulation, starts, workers, progress):
-    """Solves from every start, in order; with ``workers`` > 1 in a process pool."""
+    """Solves from every start, in order; with ``workers`` > 1 on a process pool
+    (``executors.open_executor``). The result does not depend on ``workers``."""
     from tqdm import tqdm
 
     bar = tqdm(total=len(starts), desc=f"S_W {scenario.name}", unit="start", disable=not progress,
@@ -145,11 +147,9 @@ def run_starts(scenario, solver, formulation, starts, workers, progress):
     try:
         if workers == 1:
             return _solve_block(MultistartProgram(scenario, solver, formulation), starts, lambda: bar.update(1))
-        from concurrent.futures import ProcessPoolExecutor
-
         chunks = np.array_split(starts, min(len(starts), 8 * workers))
         outs = []
-        with ProcessPoolExecutor(max_workers=workers) as pool:
+        with open_executor(workers, kind="process") as pool:
             futures = [pool.submit(_solve_chunk, scenario, solver, formulation, c) for c in chunks]
             for f, c in zip(futures, chunks, strict=True):  # in order, so the result does not depend on timing
                 outs.append(f.result())
