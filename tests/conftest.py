@@ -1,12 +1,16 @@
 """Shared fixtures for the flexform-drake test suite."""
 
+import atexit
 import os
+import shutil
 import tempfile
 
 os.environ.setdefault("MPLBACKEND", "Agg")  # before anything imports matplotlib
 # The compiled twins of this session (and of the notebooks' kernels, which inherit the environment)
 # go to a fresh cache, not the user's: the suite then also measures the uncached build path.
-os.environ.setdefault("FLEXFORM_CACHE_DIR", tempfile.mkdtemp(prefix="flexform-test-cache-"))
+if "FLEXFORM_CACHE_DIR" not in os.environ:
+    os.environ["FLEXFORM_CACHE_DIR"] = tempfile.mkdtemp(prefix="flexform-test-cache-")
+    atexit.register(shutil.rmtree, os.environ["FLEXFORM_CACHE_DIR"], ignore_errors=True)
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
