@@ -40,6 +40,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
+from flexform_drake import checks
 from flexform_drake.systems.lyapunov import MonitorVerdict
 
 EPS = float(np.finfo(float).eps)
@@ -47,7 +48,7 @@ IDENTITY_RTOL = 1e-12
 DRIFT_FACTOR = 2.0
 ROUNDING_ULPS = 64
 DIVERGENCE_FACTOR = 100.0
-MAX_SPEED = 1e3  # rad/s: about 160 revolutions per second
+MAX_SPEED = checks.MAX_RATE  # rad/s (1e3, about 160 revolutions per second): the bound on any input velocity too
 
 
 @dataclasses.dataclass
