@@ -39,6 +39,7 @@ from flexform_drake.analysis import equations
 from flexform_drake.analysis.dimension import rank_dimension
 from flexform_drake.scenario.scenario import Scenario
 from flexform_drake.sim.diagram import build_formation_diagram
+from flexform_drake.systems.lyapunov import state_layout
 
 # An eigenvalue of A_mm counts as zero when |lambda| <= ZERO_RTOL * max |lambda|.
 ZERO_RTOL = 1e-7
@@ -154,16 +155,11 @@ class StabilityReport:
 
 def state_labels(handles, context) -> list[str]:
     """Names of the diagram's continuous states in order: manipulator_i.{q1,q2,v1,v2}, controller_i.W."""
-    n = context.num_continuous_states()
-    saved = context.get_continuous_state_vector().CopyToVector()
-    context.SetContinuousState(np.arange(n, dtype=float))
-    labels = [""] * n
-    groups = [(p, ("q1", "q2", "v1", "v2")) for p in handles.plants] + [(c, ("W",)) for c in handles.controllers]
-    for system, names in groups:
-        values = system.GetMyContextFromRoot(context).get_continuous_state_vector().CopyToVector()
-        for name, index in zip(names, values.astype(int)):
-            labels[index] = f"{system.get_name()}.{name}"
-    context.SetContinuousState(saved)
+    labels = [""] * context.num_continuous_states()
+    for plant, controller, (first, w) in zip(handles.plants, handles.controllers, state_layout(handles), strict=True):
+        for k, name in enumerate(("q1", "q2", "v1", "v2")):
+            labels[first + k] = f"{plant.get_name()}.{name}"
+        labels[w] = f"{controller.get_name()}.W"
     return labels
 
 
