@@ -47,9 +47,10 @@ def targets(defaults, fidelity, scaling) -> str:
         chosen = [r for r in defaults if r["margin"]]
         b = min(chosen, key=lambda r: r["evals"]) if chosen else None
         if b:
-            out.append(f"- Default within 1e-6 rad (Cases 1-3, both methods): worst {b['worst_deviation']:.1e} rad at "
-                       f"{b['integrator']} {b['accuracy']:.0e} — met. Energy balance <= 1e-6 U(0): worst "
-                       f"{b['worst_energy']:.1e} U(0) — met.")
+            out.append(f"- Default within 1e-6 rad (Cases 1-3, both methods): worst {b['worst_deviation']:.1e} rad "
+                       f"(q̇: {b.get('worst_velocity', float('nan')):.1e} rad/s) at {b['integrator']} "
+                       f"{b['accuracy']:.0e}, max step {b['max_step']:g} s — met. Energy balance <= 1e-6 U(0): "
+                       f"worst {b['worst_energy']:.1e} U(0) — met.")
     if fidelity:
         default = next(e for e in fidelity if e["name"] == DEFAULT)
         twin = next((e for e in fidelity if e["name"] == TWIN), None)
