@@ -1,6 +1,6 @@
 """Runs every benchmark in turn (`make bench`); each writes its tables under benchmarks/results/.
 
-    .venv/bin/python benchmarks/run_all.py            # all of them (about 30 minutes on 2 cores)
+    .venv/bin/python benchmarks/run_all.py            # all of them (about 40 minutes on 2 cores)
     .venv/bin/python benchmarks/run_all.py simulate   # only the named ones
 
 The machine is shared and noisy: each benchmark interleaves the runs it compares and reports
@@ -18,6 +18,7 @@ BENCHMARKS = {
     "defaults": ["bench_defaults.py"],  # issue 10, item 3: the default integrator and accuracy, by fidelity
     "fidelity": ["bench_fidelity.py"],  # issue 10, item 6: Case 2 at equal fidelity, every path
     "scaling": ["bench_fidelity_scaling.py"],  # issue 10, item 6: N = 4 ... 256 at equal fidelity, twin build
+    "twin": ["bench_twin.py"],  # issue 10, item 1: the compiled twin's build, run and per-evaluation costs
     "nesting": ["bench_nesting.py"],  # issue 5, target 2: where the growth comes from
     "reachable": ["bench_reachable.py"],  # issue 3
     "sweep": ["bench_sweep.py"],  # issue 6
