@@ -39,7 +39,11 @@ def measure(scenario, fidelity: float, repeats: int, interpreted: bool) -> list[
     q_ref = reference.reference_q(scenario)
     rows = []
     for path in paths.all_paths(interpreted):
-        setting, first = paths.calibrate(path, scenario, fidelity, q_ref)
+        try:
+            setting, first = paths.calibrate(path, scenario, fidelity, q_ref)
+        except RuntimeError as error:  # e.g. no C compiler: no twin to time
+            print(f"skipped {path.name}: {error}", flush=True)
+            continue
         rows.append({"path": path, "name": path.name, "kind": path.kind, "setting": setting,
                      "describe": first.get("setting") or path.describe(setting), "deviation": first["deviation"],
                      "evals": first["evals"], "meets": first["deviation"] <= fidelity, "walls": [], "calls": []})

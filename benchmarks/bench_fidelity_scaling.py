@@ -61,7 +61,11 @@ def measure(sizes, fidelity, repeats, interpreted_max) -> list[dict]:
         build = build_times(scenario) if paths.HAS_COMPILED else {}
         entries = []
         for path in paths.all_paths(interpreted=n <= interpreted_max):
-            setting, first = paths.calibrate(path, scenario, fidelity, q_ref)
+            try:
+                setting, first = paths.calibrate(path, scenario, fidelity, q_ref)
+            except RuntimeError as error:  # e.g. no C compiler: no twin to time
+                print(f"skipped {path.name}: {error}", flush=True)
+                continue
             entries.append({"path": path, "name": path.name, "kind": path.kind, "setting": setting,
                             "describe": first.get("setting") or path.describe(setting),
                             "deviation": first["deviation"], "evals": first["evals"],
