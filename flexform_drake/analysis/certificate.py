@@ -105,8 +105,9 @@ class Certificate:
         if self.status == "empty":
             return f"certified empty ({self.boxes_explored} boxes excluded, {self.seconds:.1f} s)"
         if self.status == "finite":
-            return (f"certified finite: exactly {self.num_joint_solutions} joint-angle solutions, "
-                    f"{self.num_shapes} shapes ({self.boxes_explored} boxes, {self.seconds:.1f} s)")
+            return (f"certified finite: exactly {self.num_joint_solutions} joint-angle solution"
+                    f"{'s' if self.num_joint_solutions != 1 else ''}, {self.num_shapes} shape"
+                    f"{'s' if self.num_shapes != 1 else ''} ({self.boxes_explored} boxes, {self.seconds:.1f} s)")
         if self.status in ("curve", "manifold"):
             return (f"certified {self.status} (dimension {self.dimension}, smooth and compact, "
                     f"{len(self.slice_points)} certified slice points; {self.boxes_explored} boxes, "
