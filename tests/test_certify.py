@@ -242,3 +242,14 @@ def test_figure_draws_one_rectangle_per_certified_box():
     assert sum(isinstance(p, Rectangle) for p in ax.patches) == cert.num_joint_solutions > 0
     assert "certified: exactly" in ax.get_title()
     plt.close(fig)
+
+
+def test_cli_all_certify_json_and_certified_figure(capsys, tmp_path):
+    code = cli.main(["reachable", "--all", "--starts", "10", "--certify", "--budget-seconds", "1", "--json",
+                     "--out", str(tmp_path)])
+    data = json.loads(capsys.readouterr().out)
+    assert code == 0
+    statuses = {c["scenario"]: c["certificate"]["status"] for c in data["cases"]}
+    assert statuses["case4"] == "empty"
+    assert statuses["case3"] == "unresolved"  # 1 s CPU is not enough for Case 3's ~4 s: not a guess
+    assert data["figure"].endswith("fig2_certified.png") and (tmp_path / "fig2_certified.png").stat().st_size > 0
