@@ -201,8 +201,17 @@ def test_case4_distance_is_refused_because_S_W_is_empty(capsys):
     assert main(["simulate", "case4", "--json"]) == 1
     captured = capsys.readouterr()
     assert captured.out == ""
-    _one_line_error(captured.err, "S_W is empty: no reachable desired shape found in 500 starts")
+    _one_line_error(captured.err, "S_W is certified empty (interval branch-and-bound")
     assert "use --force" in captured.err
+
+
+def test_an_uncertified_empty_sample_says_it_is_not_a_proof(capsys, monkeypatch):
+    """Without a certificate (budget spent, no python-flint) the refusal rests on the sample and says so."""
+    from flexform_drake.analysis import certify
+
+    monkeypatch.setattr(certify, "certified_empty", lambda scenario, budget: None)
+    assert main(["simulate", "case4", "--json"]) == 1
+    _one_line_error(capsys.readouterr().err, "S_W is empty as far as 500 starts show (not certified")
 
 
 def test_case4_forced_runs_and_reports_not_reached(capsys):

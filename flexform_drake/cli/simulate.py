@@ -152,14 +152,36 @@ def check_reachable(scenario, starts: int, seed: int, force: bool) -> dict | Non
     record = {"starts": starts, "seed": seed, "found": solution is not None,
               "wall_seconds": time.perf_counter() - t0}
     if solution is None:
+        # The sample found nothing; the interval certifier decides whether that is a proof.
+        record["certified_empty"] = empty = _certified_empty(scenario)
         if not force:
-            raise CommandError(f"S_W is empty: no reachable desired shape found in {starts} starts "
-                               "(paper Section 3.3); use --force to simulate anyway", 1)
+            if empty:
+                why = "S_W is certified empty (interval branch-and-bound, flexform reachable --certify)"
+            elif empty is False:
+                why = (f"no reachable desired shape found in {starts} starts, although S_W is certified "
+                       "non-empty (try more --starts)")
+            else:
+                why = f"S_W is empty as far as {starts} starts show (not certified within {CERTIFY_SECONDS:g} s)"
+            raise CommandError(f"{why} (paper Section 3.3); use --force to simulate anyway", 1)
         return record
     record.update(first_start=solution.first_start, x_hat=solution.x_hat.tolist(),
                   assumptions_hold=solution.assumptions_hold, failing=list(solution.failing),
                   margin=solution.margin)
     return record
+
+
+CERTIFY_SECONDS = 30.0  # CPU budget of the emptiness certificate when the sample finds nothing
+
+
+def _certified_empty(scenario) -> bool | None:
+    """True/False when the certifier proves S_W empty/non-empty within CERTIFY_SECONDS, else None
+    (also when python-flint is missing: the refusal then rests on the sample alone)."""
+    from flexform_drake.analysis import certify
+
+    try:
+        return certify.certified_empty(scenario, CERTIFY_SECONDS)
+    except RuntimeError:
+        return None
 
 
 def use_reference_shape(scenario, starts: int, seed: int):
