@@ -8,7 +8,7 @@ The public API, for notebooks and scripts::
     scenario = ff.paper_case(2)                  # or ff.load_scenario("my_team.yaml")
     handles = ff.build_formation_diagram(scenario)   # or ff.add_formation(builder, scenario)
     result = ff.simulate(scenario)
-    shapes = ff.solve_reachable(scenario)
+    shapes = ff.solve_reachable(scenario)       # sampled; ff.certify(scenario) proves it
 
 The package is layered; arrows point down only:
 
@@ -55,8 +55,16 @@ _EXPORTS = {
     "add_formation": "flexform_drake.sim.diagram",
     "build_formation_diagram": "flexform_drake.sim.diagram",
     "simulate": "flexform_drake.sim.simulation",
-    "SimulationResult": "flexform_drake.sim.simulation",
+    "SimulationResult": "flexform_drake.sim.result",
+    "MonitorVerdict": "flexform_drake.systems.lyapunov",
+    "compile_formation": "flexform_drake.sim.compile",
     "solve_reachable": "flexform_drake.analysis.reachable",
+    "Tolerances": "flexform_drake.analysis.results",
+    "certify": "flexform_drake.analysis.certify",
+    "FormationVisualizer": "flexform_drake.viz.visualizer",
+    "make_figures": "flexform_drake.viz.figures",
+    "save_animation": "flexform_drake.viz.animation",
+    "formation_graphviz": "flexform_drake.viz.graphviz",
 }
 
 __all__ = ["__version__", *_EXPORTS]

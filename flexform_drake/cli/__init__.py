@@ -41,6 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="flexform",
         description="Distributed end-effector formation control of flexible-joint manipulators (Drake).")
+    parser.add_argument("--version", action="version", version=_version_text())
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
     for name in SUBCOMMANDS:
         try:
@@ -51,6 +52,19 @@ def build_parser() -> argparse.ArgumentParser:
             raise
         module.register(sub)
     return parser
+
+
+def _version_text() -> str:
+    """'flexform-drake 0.1.0 (drake 1.51.1, Python 3.11.7)', read from the installed metadata (no Drake import)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    from flexform_drake import __version__
+
+    try:
+        drake = version("drake")
+    except PackageNotFoundError:
+        drake = "not installed"
+    return f"flexform-drake {__version__} (drake {drake}, Python {sys.version.split()[0]})"
 
 
 def main(argv: list[str] | None = None) -> int:
