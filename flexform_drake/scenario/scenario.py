@@ -1,4 +1,4 @@
-"""A formation scenario as plain data, and the paper's Cases 1-4 (Section 4).
+"""A formation scenario as plain data (the paper's Cases 1-4 are in ``scenario.paper``).
 
 A Scenario holds everything needed to build and simulate a diagram: the manipulators
 (kind, base, beta, parameters, q(0), q̇(0)), the formation graph, the desired shape (x* or
