@@ -221,7 +221,7 @@ class LyapunovMonitor:
             return self.stopped
         ident, rise = self._identity_worst, self._rise_worst
         if ident.count == 0 and rise.count == 0:
-            return MonitorVerdict("ok", None, f"ok: eq. (31) held at {self.checks} checks (largest |U̇ - U̇_ideal| = "
+            return MonitorVerdict("ok", None, f"eq. (31) held at {self.checks} checks (largest |U̇ - U̇_ideal| = "
                                   f"{self.max_identity_ratio:.1e} of its scale); largest rise of U "
                                   f"{self.max_rise:.2e} J (tolerance {self.integrated_tolerance:.1e} J)")
         parts = []
