@@ -1,6 +1,7 @@
 """Issue 10, item 6: scaling at equal fidelity — rigid triangulated strips of N = 4, 16, 64, 256 arms (3
 underactuated, distance method, 10 s simulated), every path timed at the loosest setting of its ladder whose final
-q is within ``--fidelity`` of the tight reference (as bench_fidelity.py), medians of interleaved runs.
+q is within ``--fidelity`` of the tight reference (as bench_fidelity.py), medians of runs interleaved over every
+size and path (so the ratios between sizes are measured side by side as well).
 
 Reported per N: wall (integration) and call for every path, the cost per arm per simulated second, the library's
 default path with the twin build included, and the twin build alone — uncached (a fresh cache directory: C
@@ -72,17 +73,21 @@ def measure(sizes, fidelity, repeats, interpreted_max) -> list[dict]:
                             "meets": first["deviation"] <= fidelity, "walls": [], "calls": []})
             print(f"N={n} calibrated {path.name}: {entries[-1]['describe']}, deviation {first['deviation']:.1e}",
                   flush=True)
-        for _ in range(repeats):
-            for e in entries:
-                out = e["path"].run(scenario, e["setting"])
+        rows.append({"n": n, "build": build, "paths": entries, "scenario": scenario})
+    # Timed runs interleaved over every size and path (the per-arm ratio between sizes is side by side too).
+    for _ in range(repeats):
+        for row in rows:
+            for e in row["paths"]:
+                out = e["path"].run(row["scenario"], e["setting"])
                 e["walls"].append(out["wall"])
                 e["calls"].append(out["call"])
-        for e in entries:
+    for row in rows:
+        for e in row["paths"]:
             e["wall"] = statistics.median(e["walls"])
             e["call"] = statistics.median(e["calls"])
-            e["per_arm_second"] = e["wall"] / (n * DURATION)
+            e["per_arm_second"] = e["wall"] / (row["n"] * DURATION)
             del e["path"]
-        rows.append({"n": n, "build": build, "paths": entries})
+        del row["scenario"]
     return rows
 
 

@@ -1,4 +1,4 @@
-"""The boundary policy (issue 13): bad input and failing output paths give one line and exit 2, before any
+"""The boundary policy: bad input and failing output paths give one line and exit 2, before any
 work, and leave nothing partial behind; the Python API names the bad argument.
 
 One case per class of the issue: (1) output paths (parent a regular file, a device as --out, a full disk
@@ -284,7 +284,7 @@ def test_simulate_names_a_bad_max_step_and_a_fixed_step_integrator():
     assert lines[2].startswith("ValueError: duration: must be at most"), lines[2]
 
 
-# --- one declaration per field (issue 11, item 3): YAML keys, flags and bounds from disturbances.SPECS -----
+# --- one declaration per field: YAML keys, flags and bounds from disturbances.SPECS -----
 
 
 def test_each_disturbance_field_is_declared_once_and_every_entry_point_applies_it():

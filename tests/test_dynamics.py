@@ -1,4 +1,4 @@
-"""Plant dynamics against Drake's MultibodyPlant, and the plants' port structure (issue 2, item 3).
+"""Plant dynamics against Drake's MultibodyPlant, and the plants' port structure.
 
 The MultibodyPlant is an independent model of the same arm: two rigid bodies with the paper's
 masses, CoM offsets and central inertias, two revolute joints about z (zero damping) and a

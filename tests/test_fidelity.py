@@ -23,8 +23,8 @@ import scipy_peer  # noqa: E402
 
 numba_peer = pytest.importorskip("numba_peer", reason="numba (a dev extra) is not installed: no tight reference")
 
-DEVIATION_LIMIT = 1e-6  # rad, issue 10
-ENERGY_LIMIT = 1e-6  # relative to U(0), issue 10
+DEVIATION_LIMIT = 1e-6  # rad, the fidelity every default run must reach
+ENERGY_LIMIT = 1e-6  # |U + sum W_i - U(0)| / U(0), eq. (31)
 VELOCITY_LIMIT = 1e-6  # rad/s: the final q̇ too (also the summary's convergence threshold)
 CASES = [pytest.param(n, m, id=f"case{n}-{m}", marks=[pytest.mark.slow] if m == "displacement" else [])
          for m in ("distance", "displacement") for n in (1, 2, 3)]

@@ -1,4 +1,4 @@
-"""Formation graph: incidence matrix, neighbours, rigidity, connectivity, bad input (issue 2, item 5)."""
+"""Formation graph: incidence matrix, neighbours, rigidity, connectivity, bad input."""
 
 import numpy as np
 import pytest

@@ -117,7 +117,7 @@ def test_both_implementations_have_the_same_diagram_shape(case2):
 
 @pytest.mark.parametrize("method", ["distance", "displacement"])
 def test_arms_of_one_shape_share_expressions_and_still_agree(rng, method):
-    """A strip's arms stand at different bases but share their expression trees (issue 5); the
+    """A strip's arms stand at different bases but share their expression trees; the
     derivatives stay those of the reference systems."""
     scenario = triangulated_strip(24, num_underactuated=2, method=method)
     counts = collections.Counter(controller_shape(LocalFormation.from_scenario(scenario, i))

@@ -1,4 +1,4 @@
-"""Manipulator parameters: paper defaults, alphas, validation (issue 2, item 1)."""
+"""Manipulator parameters: paper defaults, alphas, validation."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""Scenarios: the paper's Cases 1-4 and validation of inconsistent set-ups (issue 2, items 5-6)."""
+"""Scenarios: the paper's Cases 1-4 and validation of inconsistent set-ups."""
 
 import math
 

@@ -65,7 +65,7 @@ def register(subparsers) -> None:
                    help=f"random starts of the S_W check and of --reference-shape (default {DEFAULT_FIND_STARTS}; "
                         "0 skips the check)")
     p.add_argument("--seed", metavar="N", default="0", help="seed of those starts (default 0)")
-    # --- Disturbances (issue 6, flexform_drake.scenario.disturbances): --viscous-friction, --camera-noise, ... ---
+    # --- Disturbances (flexform_drake.scenario.disturbances): --viscous-friction, --camera-noise, ... ---
     from flexform_drake.cli.disturbance_flags import add_disturbance_arguments
 
     add_disturbance_arguments(p)
@@ -343,7 +343,7 @@ def run(args) -> int:
     seed = checks.seed("seed", str(args.seed), text=True)
     animation = _animation_path(args.animate)
     scenario = resolve_scenario(args.scenario, args.method)
-    # --- Disturbances (issue 6): the flags override the scenario's disturbances field by field. ---
+    # --- Disturbances: the flags override the scenario's disturbances field by field. ---
     from flexform_drake.cli.disturbance_flags import disturbances_from_args
 
     disturbances = disturbances_from_args(args, scenario.disturbances)

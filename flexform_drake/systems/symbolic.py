@@ -16,7 +16,7 @@ camera measurement, and each controller reads the bases it needs from a Constant
 ``constants``. Arms and controllers of the same shape then share one set of expression trees
 (Drake's expressions are immutable and reference counted; ``plant_expressions`` and
 ``controller_expressions`` are cached per shape), so a team of 256 evaluates a few shapes' trees
-instead of 512 private copies that no longer fit in the processor's cache (issue 5).
+instead of 512 private copies that no longer fit in the processor's cache.
 
 Why the wrappers: Drake 1.51 aborts when a *stateless* SymbolicVectorSystem sits in a continuous
 diagram (``DoCalcTimeDerivatives``: 'dynamics_.size() > 0'), and a SymbolicVectorSystem has one
