@@ -1,4 +1,4 @@
-"""Issue 10, item 3: the default integrator, accuracy and max step, chosen by fidelity.
+"""The default integrator, accuracy and max step, chosen by fidelity.
 
 For every candidate (integrator, accuracy, max step) and every paper case 1-3, distance (100 s) and
 displacement (1000 s), ``simulate`` runs with the monitor on; each run is scored by its final-q and final-q̇
@@ -43,7 +43,7 @@ CANDIDATES = ([("runge_kutta5", a, h) for h in (2.0, 0.15, 0.12, 0.1) for a in R
 
 
 def sim_kwargs(interpreted: bool) -> dict:
-    """``compiled=False`` when asked for and when simulate() knows the switch (the compiled twin, issue 10)."""
+    """``compiled=False`` when asked for and when simulate() knows the switch (the compiled twin)."""
     if "compiled" in inspect.signature(simulate).parameters:
         return {"compiled": not interpreted}
     return {}

@@ -1,4 +1,4 @@
-"""Issue 10, item 6: paper Case 2 (distance, 100 s) at equal fidelity — every path scored by its final-q deviation
+"""Paper Case 2 (distance, 100 s) at equal fidelity — every path scored by its final-q deviation
 from the tight reference and timed at the loosest setting of its ladder that is within ``--fidelity`` (1e-7 rad).
 
 Paths (benchmarks/paths.py): numpy RHS + solve_ivp (RK45, DOP853), numba RHS + solve_ivp (RK45, DOP853), a numba

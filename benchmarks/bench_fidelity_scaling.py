@@ -1,4 +1,4 @@
-"""Issue 10, item 6: scaling at equal fidelity — rigid triangulated strips of N = 4, 16, 64, 256 arms (3
+"""Scaling at equal fidelity — rigid triangulated strips of N = 4, 16, 64, 256 arms (3
 underactuated, distance method, 10 s simulated), every path timed at the loosest setting of its ladder whose final
 q is within ``--fidelity`` of the tight reference (as bench_fidelity.py), medians of runs interleaved over every
 size and path (so the ratios between sizes are measured side by side as well).

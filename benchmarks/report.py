@@ -1,4 +1,4 @@
-"""The issue-10 targets, each with its measured figure, from the JSON that bench_defaults.py, bench_fidelity.py and
+"""The performance targets, each with its measured figure, from the JSON that bench_defaults.py, bench_fidelity.py and
 bench_fidelity_scaling.py wrote (no new measurement): the summary tables of docs/performance.md.
 
 Run:  .venv/bin/python benchmarks/report.py [--results benchmarks/results]

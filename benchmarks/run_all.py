@@ -15,13 +15,13 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 BENCHMARKS = {
-    "defaults": ["bench_defaults.py"],  # issue 10, item 3: the default integrator and accuracy, by fidelity
-    "fidelity": ["bench_fidelity.py"],  # issue 10, item 6: Case 2 at equal fidelity, every path
-    "scaling": ["bench_fidelity_scaling.py"],  # issue 10, item 6: N = 4 ... 256 at equal fidelity, twin build
-    "twin": ["bench_twin.py"],  # issue 10, item 1: the compiled twin's build, run and per-evaluation costs
-    "nesting": ["bench_nesting.py"],  # issue 5, target 2: where the growth comes from
-    "reachable": ["bench_reachable.py"],  # issue 3
-    "sweep": ["bench_sweep.py"],  # issue 6
+    "defaults": ["bench_defaults.py"],  # the default integrator, accuracy and max step, by fidelity
+    "fidelity": ["bench_fidelity.py"],  # Case 2 at equal fidelity, every path
+    "scaling": ["bench_fidelity_scaling.py"],  # N = 4 ... 256 at equal fidelity, twin build
+    "twin": ["bench_twin.py"],  # the compiled twin's build, run and per-evaluation costs
+    "nesting": ["bench_nesting.py"],  # where the per-arm growth comes from
+    "reachable": ["bench_reachable.py"],  # the reachable-shape search
+    "sweep": ["bench_sweep.py"],  # Dask sweeps
 }
 
 
