@@ -1,6 +1,6 @@
 """Runs every benchmark in turn (`make bench`); each writes its tables under benchmarks/results/.
 
-    .venv/bin/python benchmarks/run_all.py            # all of them (about 40 minutes on 2 cores)
+    .venv/bin/python benchmarks/run_all.py            # all of them (about an hour on 2 cores)
     .venv/bin/python benchmarks/run_all.py simulate   # only the named ones
 
 The machine is shared and noisy: each benchmark interleaves the runs it compares and reports
@@ -22,6 +22,7 @@ BENCHMARKS = {
     "nesting": ["bench_nesting.py"],  # where the per-arm growth comes from
     "reachable": ["bench_reachable.py"],  # the reachable-shape search
     "sweep": ["bench_sweep.py"],  # Dask sweeps
+    "certify": ["bench_certify.py"],  # interval certificates of S_W (Case 2's curve alone takes minutes of CPU)
 }
 
 
