@@ -107,7 +107,7 @@ def twin_bare(scenario, accuracy, cache_dir=None):
     simulator = Simulator(twin.diagram)
     root = simulator.get_mutable_context()
     twin.set_initial_state(root)
-    integrator = simulation.default_integrator(scenario.num_manipulators)
+    integrator = simulation.DEFAULT_INTEGRATOR
     ResetIntegratorFromFlags(simulator, integrator, simulation.DEFAULT_MAX_STEP)
     simulator.get_mutable_integrator().set_target_accuracy(accuracy)
     simulator.Initialize()

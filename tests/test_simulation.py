@@ -232,7 +232,7 @@ def test_config_is_applied_and_the_keywords_map_onto_it():
     override = simulate(sc, duration=1.0, config=config, accuracy=1e-3)  # a keyword overrides the field
     assert override.accuracy == 1e-3 and override.integrator == "runge_kutta3"
     default = simulation.simulator_config(sc)
-    assert default.integration_scheme == simulation.default_integrator(4)
+    assert default.integration_scheme == simulation.DEFAULT_INTEGRATOR
     assert default.max_step_size == simulation.DEFAULT_MAX_STEP and default.use_error_control
 
 

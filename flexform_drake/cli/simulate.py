@@ -170,7 +170,7 @@ def check_reachable(scenario, starts: int, seed: int, force: bool) -> dict | Non
     return record
 
 
-CERTIFY_SECONDS = 30.0  # CPU budget of the emptiness certificate when the sample finds nothing
+CERTIFY_SECONDS = 10.0  # CPU budget of the emptiness certificate when the sample finds nothing
 
 
 def _certified_empty(scenario) -> bool | None:

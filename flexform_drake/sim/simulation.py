@@ -16,7 +16,7 @@ from flexform_drake.systems.lyapunov import MonitorVerdict, reference_energy, st
 from flexform_drake.systems.monitor import LyapunovMonitor
 
 __all__ = ["CONVERGED_FORMATION_ERROR", "CONVERGED_VELOCITY", "SimulationResult", "check_integrator",
-           "default_accuracy", "default_integrator", "simulate", "simulator_config"]
+           "DEFAULT_INTEGRATOR", "default_accuracy", "simulate", "simulator_config"]
 
 # Integrator defaults, chosen by fidelity (benchmarks/bench_defaults.py, docs/performance.md): the
 # cheapest setting that ends paper Cases 1-3, both methods, within 1e-6 rad and 1e-6 rad/s of a tight
@@ -25,9 +25,9 @@ __all__ = ["CONVERGED_FORMATION_ERROR", "CONVERGED_VELOCITY", "SimulationResult"
 # (compiled twin: worst 7.5e-9 rad, 6.9e-8 rad/s, 2.0e-7 U(0)). RK5's steps are bounded by stability
 # (|lambda| ~ 16-25 /s near rest), not by the accuracy, so tighter costs little (2e-7: +1 %
 # evaluations). RK3 needs 2.5e-7 for the same margin (+19 %); radau3 misses the energy balance
-# (1e-4 U(0) at 1e-6). So RK5 at every size (no size uses radau3 by default); a radau3 run asked for
-# by name gets its most faithful setting.
-RADAU_MAX_MANIPULATORS = 0
+# (1e-4 U(0) at 1e-6). So RK5 at every team size; a radau3 or RK3 run asked for by name gets its most
+# faithful setting.
+DEFAULT_INTEGRATOR = "runge_kutta5"
 DEFAULT_ACCURACY = {"runge_kutta5": 5e-7, "runge_kutta3": 2.5e-7, "radau3": 1e-6}
 FALLBACK_ACCURACY = 1e-6
 # The monitor evaluates U at most this many times per run (evenly in simulated time).
@@ -37,11 +37,6 @@ MONITOR_CHECKS = 500
 # reference is at rest to 1e-11 (2 s: 6.7e-6 rad/s off; 0.12 s: 1.1e-6; 0.1 s: 6.9e-8), for +6 %
 # evaluations (benchmarks/bench_defaults.py).
 DEFAULT_MAX_STEP = 0.1
-
-
-def default_integrator(num_manipulators: int) -> str:
-    """The integrator ``simulate`` uses when none is given."""
-    return "radau3" if num_manipulators <= RADAU_MAX_MANIPULATORS else "runge_kutta5"
 
 
 def default_accuracy(integrator: str) -> float:
@@ -76,11 +71,11 @@ def simulator_config(scenario: Scenario, *, integrator: str | None = None, accur
     """The SimulatorConfig ``simulate`` applies, every field checked (ValueError naming it).
 
     Precedence, field by field: the explicit argument, then ``config``, then the defaults
-    (``default_integrator(N)``; the scenario's accuracy, else ``default_accuracy(scheme)``;
+    (``DEFAULT_INTEGRATOR``; the scenario's accuracy, else ``default_accuracy(scheme)``;
     DEFAULT_MAX_STEP). A given ``config`` must use error control and start at t = 0.
     """
     if config is None:
-        base = SimulatorConfig(integration_scheme=default_integrator(scenario.num_manipulators),
+        base = SimulatorConfig(integration_scheme=DEFAULT_INTEGRATOR,
                                max_step_size=DEFAULT_MAX_STEP, accuracy=np.nan, use_error_control=True)
     elif not isinstance(config, SimulatorConfig):
         raise checks.CheckTypeError(f"config: expected a pydrake SimulatorConfig or None, got {checks.show(config)}")
@@ -131,7 +126,7 @@ def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: flo
         duration: simulated time (s), in (0, checks.MAX_DURATION]; default the scenario's.
         config: a pydrake ``SimulatorConfig``, applied with ``ApplySimulatorConfig``; it must use
             error control. ``integrator`` (a scheme of ERROR_CONTROLLED_SCHEMES, default
-            ``default_integrator(N)``), ``accuracy`` (in (0, 1); default the config's, else the
+            ``DEFAULT_INTEGRATOR``), ``accuracy`` (in (0, 1); default the config's, else the
             scenario's, else ``default_accuracy``) and ``max_step`` (s, > 0; default DEFAULT_MAX_STEP)
             override its fields (see ``simulator_config``).
         monitor: check Theorem 3.1 along the run (``systems.monitor.LyapunovMonitor``: eq. (31) at

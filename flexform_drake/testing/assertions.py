@@ -15,11 +15,10 @@ from flexform_drake.model import formation, kinematics
 
 # The paper's "desired shape reached" threshold, as in SimulationResult.summary().
 DEFAULT_TOL = 1e-6
-# Allowed rise of U relative to U(0). Measured with simulate()'s defaults (Radau3, accuracy 1e-2):
-# the logged U of Cases 2, 3, displacement Case 2 and tests/examples/my_team.yaml never rises at all
-# (largest rise 0 J) although U + Σ W_i drifts by up to 2.4e-3 U(0); 1e-9 leaves room for rounding
-# and other integrators while a 2 s push of 0.5 N m on one arm of Case 2 (a rise of 2.5e-3 U(0),
-# notebook 5) is caught. The integrator's accuracy (1 % by default) would let that push through.
+# Allowed rise of U relative to U(0). With simulate()'s defaults the logged U of Cases 2, 3,
+# displacement Case 2 and tests/examples/my_team.yaml never rises at all (largest rise 0 J); 1e-9
+# leaves room for rounding and other integrators while a 2 s push of 0.5 N m on one arm of Case 2
+# (a rise of 2.5e-3 U(0), notebook 5) is caught; a tolerance of 1 % of U(0) would let it through.
 DEFAULT_RTOL = 1e-9
 
 
