@@ -12,7 +12,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from flexform_drake.cli import main
+from flexform_drake.cli import main, sw_check
 from flexform_drake.cli import simulate as cli_simulate
 from flexform_drake.model import kinematics
 from flexform_drake.scenario.paper import paper_case
@@ -240,7 +240,7 @@ def test_starts_0_skips_the_check(capsys):
 
 
 def test_reference_shape_replaces_x_star_without_changing_the_targets():
-    scenario, record, reach = cli_simulate.use_reference_shape(paper_case(3), starts=200, seed=0)
+    scenario, record, reach = sw_check.use_reference_shape(paper_case(3), starts=200, seed=0)
     np.testing.assert_array_equal(scenario.x_star, record["x_hat"])
     np.testing.assert_allclose(scenario.desired_lengths, paper_case(3).desired_lengths, atol=1e-8)
     assert record["margin"] > 0 and reach["found"] and reach["assumptions_hold"]
