@@ -28,6 +28,7 @@ from pydrake.systems.primitives import (
 
 from flexform_drake.sim import codegen
 from flexform_drake.sim.twin import Layout
+from flexform_drake.systems.lyapunov import state_layout
 from flexform_drake.systems.symbolic import LeafExpressions, leaf_expressions
 
 
@@ -287,12 +288,7 @@ def layout_of(handles, reader: Reader) -> Layout:
         total += len(indices)
     if total != n:
         raise NotCompilable(f"{n - total} continuous states belong to systems other than symbolic leaves")
-    slices = []
-    for plant, controller in zip(handles.plants, handles.controllers, strict=True):
-        first = int(plant.GetOutputPort("state").Eval(plant.GetMyContextFromRoot(context))[0])
-        w = int(controller.GetOutputPort("dissipated_energy").Eval(controller.GetMyContextFromRoot(context))[0])
-        slices.append((first, w))
-    return Layout(n, tuple(slices))
+    return Layout(n, state_layout(handles))
 
 
 def check_expressions(leaf: Leaf) -> None:
