@@ -14,7 +14,7 @@ import json
 
 import numpy as np
 import pytest
-from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
+from fixed_step import fixed_step_logs
 from pydrake.systems.framework import LeafSystem
 
 from flexform_drake.scenario.paper import paper_case
@@ -28,7 +28,6 @@ from flexform_drake.systems.controller import control_torque, dissipation_rate, 
 from flexform_drake.systems.lyapunov import lyapunov_rates, lyapunov_value
 
 FRICTION = {"viscous_friction": 0.05, "coulomb_friction": 0.03}
-FIXED_STEP = 2e-3  # s, runge_kutta2 (fixed step in Drake)
 
 
 @pytest.fixture(autouse=True)
@@ -118,24 +117,11 @@ def test_arms_and_controllers_of_one_shape_share_kernels():
     assert kernels < 24, kernels
 
 
-def _fixed_step_logs(handles, duration):
-    simulator = Simulator(handles.diagram)
-    root = simulator.get_mutable_context()
-    handles.set_initial_state(root)
-    ResetIntegratorFromFlags(simulator, "runge_kutta2", FIXED_STEP)
-    simulator.Initialize()
-    simulator.AdvanceTo(duration)
-    logs = [lg.FindLog(root) for lg in handles.state_loggers]
-    states = np.stack([lg.data().T for lg in logs], axis=1)
-    dissipated = np.stack([lg.FindLog(root).data()[0] for lg in handles.dissipation_loggers], axis=1)
-    return logs[0].sample_times(), states, dissipated
-
-
 @pytest.mark.parametrize("name, friction", [("case2", False), ("case2", True), ("strip7-displacement", True)])
 def test_trajectories_equal_with_one_integrator(name, friction):
     handles = build_formation_diagram(SCENARIOS[name](), disturbances=FRICTION if friction else None)
-    t_diagram, x_diagram, w_diagram = _fixed_step_logs(handles, 2.0)
-    t_twin, x_twin, w_twin = _fixed_step_logs(_twin(handles), 2.0)
+    t_diagram, x_diagram, w_diagram = fixed_step_logs(handles, 2.0)
+    t_twin, x_twin, w_twin = fixed_step_logs(_twin(handles), 2.0)
     np.testing.assert_array_equal(t_twin, t_diagram)
     np.testing.assert_allclose(x_twin, x_diagram, rtol=0, atol=1e-9)
     np.testing.assert_allclose(w_twin, w_diagram, rtol=0, atol=1e-9)
@@ -287,8 +273,8 @@ def test_cameras_are_kept_and_saturations_compiled(case2, name, rng):
         np.testing.assert_allclose(actual, expected, rtol=0, atol=1e-12 * max(1.0, float(np.max(np.abs(expected)))))
         rates, twin_rates = lyapunov_rates(handles, context), twin.lyapunov_rates(twin_context)
         np.testing.assert_allclose(twin_rates, rates, rtol=0, atol=1e-12 * rates.scale)
-    t_diagram, x_diagram, _ = _fixed_step_logs(handles, 1.0)
-    t_twin, x_twin, _ = _fixed_step_logs(twin, 1.0)
+    t_diagram, x_diagram, _ = fixed_step_logs(handles, 1.0)
+    t_twin, x_twin, _ = fixed_step_logs(twin, 1.0)
     np.testing.assert_array_equal(t_twin, t_diagram)
     np.testing.assert_allclose(x_twin, x_diagram, rtol=0, atol=1e-9)
 

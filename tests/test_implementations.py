@@ -14,14 +14,12 @@ import collections
 
 import numpy as np
 import pytest
-from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
+from fixed_step import fixed_step_logs
 
 from flexform_drake.scenario.teams import triangulated_strip
 from flexform_drake.sim.diagram import build_formation_diagram
 from flexform_drake.systems.controller import LocalFormation
 from flexform_drake.systems.symbolic import controller_expressions, controller_shape, plant_expressions
-
-FIXED_STEP = 2e-3  # s, runge_kutta2 (fixed step in Drake)
 
 
 def _random_states(scenario, rng):
@@ -50,17 +48,7 @@ def _assert_derivatives_agree(python, symbolic, rng, samples=4):
 
 
 def _fixed_step_run(scenario, implementation, duration):
-    handles = build_formation_diagram(scenario, implementation=implementation)
-    simulator = Simulator(handles.diagram)
-    root = simulator.get_mutable_context()
-    handles.set_initial_state(root)
-    ResetIntegratorFromFlags(simulator, "runge_kutta2", FIXED_STEP)
-    simulator.Initialize()
-    simulator.AdvanceTo(duration)
-    logs = [lg.FindLog(root) for lg in handles.state_loggers]
-    states = np.stack([lg.data().T for lg in logs], axis=1)
-    dissipated = np.stack([lg.FindLog(root).data()[0] for lg in handles.dissipation_loggers], axis=1)
-    return logs[0].sample_times(), states, dissipated
+    return fixed_step_logs(build_formation_diagram(scenario, implementation=implementation), duration)
 
 
 @pytest.fixture(params=["case2", "random-team"])
