@@ -17,7 +17,6 @@ import argparse
 import json
 import os
 import platform
-import statistics
 import sys
 import time
 from pathlib import Path
@@ -36,28 +35,11 @@ def machine() -> str:
 
 def measure(scenario, fidelity: float, repeats: int, interpreted: bool) -> list[dict]:
     numba_peer.warm_up(scenario)
-    q_ref = reference.reference_q(scenario)
-    rows = []
-    for path in paths.all_paths(interpreted):
-        try:
-            setting, first = paths.calibrate(path, scenario, fidelity, q_ref)
-        except RuntimeError as error:  # e.g. no C compiler: no twin to time
-            print(f"skipped {path.name}: {error}", flush=True)
-            continue
-        rows.append({"path": path, "name": path.name, "kind": path.kind, "setting": setting,
-                     "describe": first.get("setting") or path.describe(setting), "deviation": first["deviation"],
-                     "evals": first["evals"], "meets": first["deviation"] <= fidelity, "walls": [], "calls": []})
-        print(f"calibrated {path.name}: {rows[-1]['describe']}, deviation {first['deviation']:.1e}", flush=True)
+    rows = paths.calibrated_entries(scenario, fidelity, reference.reference_q(scenario), interpreted)
     for _ in range(repeats):
         for row in rows:
-            out = row["path"].run(scenario, row["setting"])
-            row["walls"].append(out["wall"])
-            row["calls"].append(out["call"])
-    for row in rows:
-        row["wall"] = statistics.median(row["walls"])
-        row["call"] = statistics.median(row["calls"])
-        del row["path"]
-    return rows
+            paths.time_entry(row, scenario)
+    return [paths.reduce_entry(row) for row in rows]
 
 
 def markdown(rows, scenario, fidelity, repeats) -> str:

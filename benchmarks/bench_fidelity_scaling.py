@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import sys
 import tempfile
 import time
@@ -60,33 +59,18 @@ def measure(sizes, fidelity, repeats, interpreted_max) -> list[dict]:
         numba_peer.warm_up(scenario)
         q_ref = reference.reference_q(scenario)
         build = build_times(scenario) if paths.HAS_COMPILED else {}
-        entries = []
-        for path in paths.all_paths(interpreted=n <= interpreted_max):
-            try:
-                setting, first = paths.calibrate(path, scenario, fidelity, q_ref)
-            except RuntimeError as error:  # e.g. no C compiler: no twin to time
-                print(f"skipped {path.name}: {error}", flush=True)
-                continue
-            entries.append({"path": path, "name": path.name, "kind": path.kind, "setting": setting,
-                            "describe": first.get("setting") or path.describe(setting),
-                            "deviation": first["deviation"], "evals": first["evals"],
-                            "meets": first["deviation"] <= fidelity, "walls": [], "calls": []})
-            print(f"N={n} calibrated {path.name}: {entries[-1]['describe']}, deviation {first['deviation']:.1e}",
-                  flush=True)
+        entries = paths.calibrated_entries(scenario, fidelity, q_ref, interpreted=n <= interpreted_max,
+                                           label=f"N={n} ")
         rows.append({"n": n, "build": build, "paths": entries, "scenario": scenario})
     # Timed runs interleaved over every size and path (the per-arm ratio between sizes is side by side too).
     for _ in range(repeats):
         for row in rows:
             for e in row["paths"]:
-                out = e["path"].run(row["scenario"], e["setting"])
-                e["walls"].append(out["wall"])
-                e["calls"].append(out["call"])
+                paths.time_entry(e, row["scenario"])
     for row in rows:
         for e in row["paths"]:
-            e["wall"] = statistics.median(e["walls"])
-            e["call"] = statistics.median(e["calls"])
+            paths.reduce_entry(e)
             e["per_arm_second"] = e["wall"] / (row["n"] * DURATION)
-            del e["path"]
         del row["scenario"]
     return rows
 

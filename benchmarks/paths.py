@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import statistics
 import sys
 import time
 from collections.abc import Callable
@@ -154,3 +155,36 @@ def calibrate(path: Path, scenario, fidelity: float, q_ref) -> tuple:
         if len(runs) >= 2 and all(o["deviation"] <= fidelity for _, o in runs[-2:]):
             return runs[-2]
     return runs[-1]
+
+
+def calibrated_entries(scenario, fidelity: float, q_ref, interpreted: bool = True, label: str = "") -> list[dict]:
+    """One timing entry per path of ``all_paths``, at the setting ``calibrate`` picks; paths that cannot run
+    here (e.g. no C compiler for the twin) are skipped with a printed reason."""
+    entries = []
+    for path in all_paths(interpreted):
+        try:
+            setting, first = calibrate(path, scenario, fidelity, q_ref)
+        except RuntimeError as error:
+            print(f"{label}skipped {path.name}: {error}", flush=True)
+            continue
+        entries.append({"path": path, "name": path.name, "kind": path.kind, "setting": setting,
+                        "describe": first.get("setting") or path.describe(setting), "deviation": first["deviation"],
+                        "evals": first["evals"], "meets": first["deviation"] <= fidelity, "walls": [], "calls": []})
+        print(f"{label}calibrated {path.name}: {entries[-1]['describe']}, deviation {first['deviation']:.1e}",
+              flush=True)
+    return entries
+
+
+def time_entry(entry: dict, scenario) -> None:
+    """One more timed run of ``entry`` at its calibrated setting (wall and whole-call seconds)."""
+    out = entry["path"].run(scenario, entry["setting"])
+    entry["walls"].append(out["wall"])
+    entry["calls"].append(out["call"])
+
+
+def reduce_entry(entry: dict) -> dict:
+    """Medians of the timed runs; the path object is dropped so that the entry is JSON-ready."""
+    entry["wall"] = statistics.median(entry["walls"])
+    entry["call"] = statistics.median(entry["calls"])
+    del entry["path"]
+    return entry
