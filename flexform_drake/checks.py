@@ -31,6 +31,8 @@ Functions:
     duration(value, name="duration", *, text=False)                    (0, MAX_DURATION] s.
     accuracy(value, name="accuracy", *, text=False)                    [MIN_ACCURACY, 1), None passes through.
     max_step(value, name="max_step", *, text=False)                    >= MIN_STEP s (capped at MAX_DURATION).
+    flag(name, value) -> bool                                          True or False (numpy bools too; no 0/1).
+    integrator(name, value) -> str | None                              an error-controlled Drake scheme, None passes.
     choice(name, value, choices)                                       one of ``choices``, with "did you mean".
     unknown_key(name, key, allowed) -> ValueError                      the error for a misspelt mapping key.
     did_you_mean(word, options, cutoff=0.5) -> str                     ' (did you mean 'x'?)' or ''.
@@ -51,6 +53,12 @@ silently endless):
     MAX_SEED       = 2**32 - 1   random seeds (numpy's SeedSequence entropy words are 32 bits).
     MAX_MANIPULATORS = 1024      arms in one team (the rigidity test is an SVD of a 2N x |E| matrix;
                                  the benchmarks go to 256).
+
+Integration schemes (names of Drake's ``GetIntegrationSchemes``; ``tests/test_simulation.py`` checks
+both tables against Drake):
+    ERROR_CONTROLLED_SCHEMES     the schemes that estimate their error, so that a target accuracy means
+                                 something; ``integrator`` accepts these.
+    REFUSED_SCHEMES              the others, each with the reason it is refused.
 """
 
 from __future__ import annotations
@@ -77,11 +85,20 @@ MAX_RATE = 1e3  # rad / s
 MAX_COUNT = 10**6
 MAX_SEED = 2**32 - 1
 MAX_MANIPULATORS = 1024
+ERROR_CONTROLLED_SCHEMES = ("bogacki_shampine3", "implicit_euler", "radau1", "radau3", "runge_kutta3",
+                            "runge_kutta5", "velocity_implicit_euler")
+REFUSED_SCHEMES = {
+    "explicit_euler": "is fixed-step (no error estimate, so no accuracy control)",
+    "runge_kutta2": "is fixed-step (no error estimate, so no accuracy control)",
+    "semi_explicit_euler": "is fixed-step (no error estimate, so no accuracy control)",
+    "cenic": "needs a MultibodyPlant named 'plant' (a contact integrator)",
+}
 
 __all__ = [
     "MAX_ANGLE", "MAX_COUNT", "MAX_DURATION", "MAX_GAIN", "MAX_INERTIA", "MAX_LENGTH", "MAX_MANIPULATORS", "MAX_MASS",
-    "MAX_POSITION", "MAX_RATE", "MAX_SEED", "MAX_STIFFNESS", "MIN_ACCURACY", "MIN_STEP", "CheckTypeError", "accuracy",
-    "choice", "did_you_mean", "duration", "integer", "max_step", "non_negative", "non_negative_int", "number",
+    "MAX_POSITION", "MAX_RATE", "MAX_SEED", "MAX_STIFFNESS", "MIN_ACCURACY", "MIN_STEP", "CheckTypeError",
+    "ERROR_CONTROLLED_SCHEMES", "REFUSED_SCHEMES", "accuracy", "choice", "did_you_mean", "duration", "flag", "integer",
+    "integrator", "max_step", "non_negative", "non_negative_int", "number",
     "optional_positive", "positive", "positive_array", "positive_int", "seed", "show", "unknown_key", "vector",
 ]
 
@@ -325,8 +342,34 @@ def max_step(value, name: str = "max_step", *, text: bool = False) -> float | No
     return min(x, MAX_DURATION)
 
 
+def integrator(name: str, value) -> str | None:
+    """``value`` if it is one of ERROR_CONTROLLED_SCHEMES; None (the caller's default) passes through.
+
+    Raises:
+        ValueError: a refused scheme, with its reason (``integrator: 'explicit_euler' is fixed-step ...``),
+            or an unknown name (see ``choice``); CheckTypeError when ``value`` is not a string.
+    """
+    if value is None:
+        return None
+    if isinstance(value, str) and value in REFUSED_SCHEMES:
+        raise ValueError(f"{name}: {show(value)} {REFUSED_SCHEMES[value]}; use one of "
+                         f"{', '.join(ERROR_CONTROLLED_SCHEMES)}")
+    return choice(name, value, ERROR_CONTROLLED_SCHEMES)
+
+
 # ---------------------------------------------------------------------------------------------
-# Names: choices and mapping keys, with "did you mean".
+# Switches, names: choices and mapping keys, with "did you mean".
+
+
+def flag(name: str, value) -> bool:
+    """``value`` as a ``bool`` if it is True or False (a numpy bool too; never 0, 1 or a string).
+
+    Raises:
+        CheckTypeError: ``<name>: expected True or False, got <value>``.
+    """
+    if not isinstance(value, (bool, np.bool_)):
+        raise CheckTypeError(f"{name}: expected True or False, got {show(value)}")
+    return bool(value)
 
 
 def did_you_mean(word, options: Iterable, cutoff: float = 0.5) -> str:

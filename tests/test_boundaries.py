@@ -17,6 +17,7 @@ import textwrap
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from flexform_drake import checks
@@ -254,6 +255,15 @@ def test_checks_name_the_argument_and_bound_the_message():
         checks.positive("k", True)
     with pytest.raises(ValueError, match=r"^integrator: unknown choice 'radau' \(did you mean 'radau3'\?\)"):
         checks.choice("integrator", "radau", ("radau3", "runge_kutta3"))
+    with pytest.raises(TypeError, match=r"^monitor: expected True or False, got 1$"):
+        checks.flag("monitor", 1)
+    assert checks.flag("monitor", np.bool_(False)) is False
+    with pytest.raises(ValueError, match=r"^--integrator: 'explicit_euler' is fixed-step .*; use one of "):
+        checks.integrator("--integrator", "explicit_euler")
+    with pytest.raises(ValueError, match=r"^integrator: unknown choice 'rk5'"):
+        checks.integrator("integrator", "rk5")
+    assert checks.integrator("integrator", None) is None
+    assert checks.integrator("integrator", "radau3") == "radau3"
     bomb = [0.0]
     for _ in range(30):
         bomb = [bomb] * 10

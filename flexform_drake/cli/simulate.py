@@ -103,16 +103,6 @@ def _count(name: str, text, minimum: int) -> int:
     return checks.integer(name, str(text), low=minimum, high=checks.MAX_COUNT, text=True)
 
 
-def check_integrator(name: str | None) -> str | None:
-    """``name`` if it is a Drake scheme with error control (``simulation.check_integrator``), else exit 2."""
-    from flexform_drake.sim.simulation import check_integrator as check
-
-    try:
-        return check(name)
-    except ValueError as exc:
-        raise CommandError(str(exc)) from None
-
-
 def _animation_path(text: str | None) -> Path | None:
     """Checked before any work (``cli.output.check_output_file``): a writable place for a .html file."""
     if text is None:
@@ -257,7 +247,7 @@ def _assumptions_text(assumptions: list[dict]) -> str:
 def run(args) -> int:
     duration = _duration(args.duration)
     accuracy = _accuracy(args.accuracy)
-    integrator = check_integrator(args.integrator)
+    integrator = checks.integrator("--integrator", args.integrator)
     starts = _count("starts", args.starts, 0)
     seed = checks.seed("seed", str(args.seed), text=True)
     animation = _animation_path(args.animate)

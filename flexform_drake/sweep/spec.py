@@ -75,9 +75,7 @@ class SweepSpec:
         set_("duration", None if self.duration is None else checks.duration(self.duration, "--duration"))
         set_("threshold", checks.positive("--threshold", self.threshold))
         set_("accuracy", checks.accuracy(self.accuracy, "--accuracy"))
-        from flexform_drake.sim.simulation import check_integrator  # an error-controlled scheme
-
-        object.__setattr__(self, "integrator", check_integrator(self.integrator, "--integrator"))
+        set_("integrator", checks.integrator("--integrator", self.integrator))
         if self.total > MAX_TOTAL:
             raise ValueError(f"--samples: the sweep would have {self.total} samples ({self.samples} per grid point x "
                              f"{self.grid_points} grid points); at most {MAX_TOTAL}")
