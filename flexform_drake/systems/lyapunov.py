@@ -20,18 +20,19 @@ from pydrake.systems.scalar_conversion import TemplateSystem
 
 from flexform_drake.model import formation, kinematics
 from flexform_drake.model.dynamics import friction_torque, kinetic_energy
+from flexform_drake.model.state import StateLayout, positions, velocities
 
 
 def virtual_end_effectors(scenario, states) -> np.ndarray:
     """x̂^end of every manipulator from the stacked states (N, 4) -> (N, 2)."""
-    return np.array([kinematics.virtual_end_effector(m, s[:2]) for m, s in zip(scenario.manipulators, states)])
+    return np.array([kinematics.virtual_end_effector(m, positions(s)) for m, s in zip(scenario.manipulators, states)])
 
 
 def lyapunov_terms(scenario, states) -> tuple:
     """(V, kinetic energy, passive spring energy) of eq. (29) for states of shape (N, 4)."""
     x_hat = virtual_end_effectors(scenario, states)
     V = formation.potential(scenario.method, x_hat, scenario.graph.edges, scenario.target, scenario.k_s)
-    T = sum(kinetic_energy(m.params, s[:2], s[2:4]) for m, s in zip(scenario.manipulators, states))
+    T = sum(kinetic_energy(m.params, positions(s), velocities(s)) for m, s in zip(scenario.manipulators, states))
     P = sum(0.5 * m.params.stiffness[j] * s[j] ** 2
             for m, s in zip(scenario.manipulators, states) for j in m.passive_joints)
     return V, T, P
@@ -115,8 +116,8 @@ class LyapunovRates(tuple):
         return self
 
 
-def state_layout(handles) -> tuple:
-    """Per manipulator (index of its plant's q_1 in the diagram's continuous state, index of its controller's W).
+def state_layout(handles) -> StateLayout:
+    """Where each manipulator's plant state and controller's W sit in the diagram's continuous state.
 
     Found by writing each state's own index into a fresh context and reading the plants' ``state``
     and the controllers' ``dissipated_energy`` outputs back, so no layout is assumed.
@@ -128,7 +129,7 @@ def state_layout(handles) -> tuple:
         first = int(plant.GetOutputPort("state").Eval(plant.GetMyContextFromRoot(context))[0])
         w = int(controller.GetOutputPort("dissipated_energy").Eval(controller.GetMyContextFromRoot(context))[0])
         layout.append((first, w))
-    return tuple(layout)
+    return StateLayout(tuple(layout))
 
 
 def ideal_rate(scenario, states, frictions=None) -> tuple[float, float]:
@@ -137,12 +138,12 @@ def ideal_rate(scenario, states, frictions=None) -> tuple[float, float]:
     ``frictions``: the plants' JointFriction per manipulator (None entries: none). The gains and the
     active joints are the scenario's (the theorem's), not those of whatever controller is wired.
     """
-    damping = sum(float(scenario.k_d[i]) * sum(s[2 + j] ** 2 for j in m.active_joints)
+    damping = sum(float(scenario.k_d[i]) * sum(velocities(s)[j] ** 2 for j in m.active_joints)
                   for i, (m, s) in enumerate(zip(scenario.manipulators, states, strict=True)))
     power = 0.0
     for f, s in zip(frictions or [None] * len(states), states):
         if f is not None and not f.is_zero:
-            power += float(np.dot(s[2:4], friction_torque(f, s[2:4])))
+            power += float(np.dot(velocities(s), friction_torque(f, velocities(s))))
     return -(damping + power), damping + abs(power)
 
 
@@ -162,7 +163,7 @@ def rates_from_states(scenario, states, derivatives, frictions=None, gradient=No
     terms = dU * np.asarray(derivatives, dtype=float).reshape(-1)
     ideal, ideal_scale = ideal_rate(scenario, states, frictions)
     stiffness = np.array([m.params.stiffness for m in scenario.manipulators])
-    spring_power = float(np.sum(np.abs(states[:, 2:] * stiffness * states[:, :2])))
+    spring_power = float(np.sum(np.abs(velocities(states) * stiffness * positions(states))))
     scale = float(np.sum(np.abs(terms))) + spring_power + ideal_scale
     return LyapunovRates(U, float(np.sum(terms)), ideal, scale)
 
@@ -199,8 +200,7 @@ def lyapunov_rates(handles, root_context) -> LyapunovRates:
     layout, gradient = cache
     x = root_context.get_continuous_state_vector().CopyToVector()
     xdot = handles.diagram.EvalTimeDerivatives(root_context).CopyToVector()
-    states = np.array([x[i:i + 4] for i, _ in layout])
-    derivatives = np.array([xdot[i:i + 4] for i, _ in layout])
+    states, derivatives = layout.states(x), layout.states(xdot)
     frictions = [getattr(p, "friction", None) for p in handles.plants]
     return rates_from_states(handles.scenario, states, derivatives, frictions, gradient)
 
