@@ -5,6 +5,7 @@ import pytest
 
 from flexform_drake.model.graph import FormationGraph
 from flexform_drake.scenario.paper import PAPER_INCIDENCE, PAPER_X_STAR
+from flexform_drake.scenario.teams import strip_edges, strip_positions
 
 PAPER_B = np.array([[1, 0, 0, -1, 1],
                     [-1, 1, 0, 0, 0],
@@ -57,18 +58,68 @@ def test_incident_edges_carry_the_sign_of_B():
         assert len(g.incident_edges(i)) == np.count_nonzero(PAPER_B[i])
 
 
-def test_paper_square_with_diagonal_is_infinitesimally_rigid():
-    assert FormationGraph.from_incidence(PAPER_B).is_infinitesimally_rigid(SQUARE)
+SOLVERS = ("dense", "sparse")
 
 
-def test_square_without_diagonal_is_not_infinitesimally_rigid():
-    assert not FormationGraph(4, CYCLE).is_infinitesimally_rigid(SQUARE)
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_paper_square_with_diagonal_is_infinitesimally_rigid(solver):
+    assert FormationGraph.from_incidence(PAPER_B).is_infinitesimally_rigid(SQUARE, solver=solver)
 
 
-def test_collinear_triangle_is_not_infinitesimally_rigid():
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_square_without_diagonal_is_not_infinitesimally_rigid(solver):
+    assert not FormationGraph(4, CYCLE).is_infinitesimally_rigid(SQUARE, solver=solver)
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_collinear_triangle_is_not_infinitesimally_rigid(solver):
     g = FormationGraph(3, [(0, 1), (1, 2), (2, 0)])
-    assert g.is_infinitesimally_rigid([[0, 0], [1, 0], [0, 1]])
-    assert not g.is_infinitesimally_rigid([[0, 0], [1, 0], [2, 0]])
+    assert g.is_infinitesimally_rigid([[0, 0], [1, 0], [0, 1]], solver=solver)
+    assert not g.is_infinitesimally_rigid([[0, 0], [1, 0], [2, 0]], solver=solver)
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_coincident_points_are_not_infinitesimally_rigid(solver):
+    assert not FormationGraph(3, [(0, 1), (1, 2), (2, 0)]).is_infinitesimally_rigid(np.ones((3, 2)), solver=solver)
+
+
+@pytest.mark.filterwarnings("ignore:graph. no edge touches node 0")  # random graphs may skip node 0
+def test_sparse_rigidity_test_agrees_with_the_dense_svd_on_random_frameworks(rng):
+    verdicts = []
+    for trial in range(120):
+        n = int(rng.integers(4, 40))
+        pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+        m = min(len(pairs), int(rng.integers(2 * n - 3, 2 * n + 6)))
+        g = FormationGraph(n, [pairs[k] for k in rng.choice(len(pairs), size=m, replace=False)])
+        x = rng.normal(size=(n, 2))
+        if trial % 3 == 0:
+            x[: n // 2, 1] = 0.0  # half of the points on one line: rank drops for some graphs
+        if trial % 4 == 0:
+            x = np.round(x)  # coincident points and exact collinearities
+        dense = g.is_infinitesimally_rigid(x, solver="dense")
+        assert g.is_infinitesimally_rigid(x, solver="sparse") == dense, (n, m, trial)
+        verdicts.append(dense)
+    assert any(verdicts) and not all(verdicts)  # both answers were exercised
+
+
+def test_a_1024_arm_strip_is_rigid_and_loses_rigidity_with_a_redundant_edge():
+    n = 1024
+    x = strip_positions(n)
+    assert FormationGraph(n, strip_edges(n)).is_infinitesimally_rigid(x)
+    # (0, 3) is redundant in the rigid first quadrilateral: dropping a brace elsewhere leaves a flex.
+    edges = [e for e in strip_edges(n) if e != (n // 2, n // 2 + 2)] + [(0, 3)]
+    assert not FormationGraph(n, edges).is_infinitesimally_rigid(x)
+
+
+def test_sparse_rigidity_matrix_equals_the_dense_one(rng):
+    g = FormationGraph.from_incidence(PAPER_B)
+    x = rng.normal(size=(4, 2))
+    np.testing.assert_array_equal(g.sparse_rigidity_matrix(x).toarray(), g.rigidity_matrix(x))
+
+
+def test_unknown_rigidity_solver_is_refused():
+    with pytest.raises(ValueError, match="solver"):
+        FormationGraph(4, CYCLE).is_infinitesimally_rigid(SQUARE, solver="qr")
 
 
 def test_rigidity_matrix_is_the_jacobian_of_squared_distances(rng):

@@ -14,8 +14,14 @@ import warnings
 from collections.abc import Sequence
 
 import numpy as np
+from scipy import sparse
+from scipy.sparse import linalg as sparse_linalg
 
 from flexform_drake import checks
+
+# Up to this many columns (2N) rigidity is decided by a dense SVD; above it, by the sparse test.
+DENSE_RIGIDITY_COLUMNS = 200
+RIGIDITY_SOLVERS = ("auto", "dense", "sparse")
 
 
 def _num_nodes(num_nodes) -> int:
@@ -152,21 +158,85 @@ class FormationGraph:
 
     def rigidity_matrix(self, x) -> np.ndarray:
         """R(x) = ∂f_G^distance/∂x, |E| x 2N, for positions x of shape (N, 2)."""
-        x = np.asarray(x, dtype=float).reshape(self.num_nodes, 2)
-        R = np.zeros((self.num_edges, 2 * self.num_nodes))
-        for k, (i, j) in enumerate(self.edges):
-            z = x[i] - x[j]
-            R[k, 2 * i:2 * i + 2] = 2.0 * z
-            R[k, 2 * j:2 * j + 2] = -2.0 * z
-        return R
+        return self.sparse_rigidity_matrix(x).toarray()
 
-    def is_infinitesimally_rigid(self, x, tol: float = 1e-9) -> bool:
-        """rank R(x*) = 2N - 3 (Section 2.2); ``tol`` is relative to the largest singular value."""
-        R = self.rigidity_matrix(x)
-        s = np.linalg.svd(R, compute_uv=False)
-        rank = int(np.sum(s > tol * max(s[0], 1.0)))
-        return rank == 2 * self.num_nodes - 3
+    def sparse_rigidity_matrix(self, x) -> sparse.csr_matrix:
+        """R(x) as a sparse matrix: row k holds 2 z_k at node tail's columns and -2 z_k at head's."""
+        x = np.asarray(x, dtype=float).reshape(self.num_nodes, 2)
+        edges = np.array(self.edges, dtype=int)
+        z = 2.0 * (x[edges[:, 0]] - x[edges[:, 1]])
+        rows = np.repeat(np.arange(self.num_edges), 4)
+        cols = np.stack([2 * edges[:, 0], 2 * edges[:, 0] + 1, 2 * edges[:, 1], 2 * edges[:, 1] + 1], axis=1)
+        values = np.concatenate([z, -z], axis=1)
+        return sparse.csr_matrix((values.reshape(-1), (rows, cols.reshape(-1))),
+                                 shape=(self.num_edges, 2 * self.num_nodes))
+
+    def is_infinitesimally_rigid(self, x, tol: float = 1e-9, *, solver: str = "auto") -> bool:
+        """rank R(x*) = 2N - 3 (Section 2.2): R's singular values but the three of the rigid motions
+        exceed ``tol`` times the largest (at least 1).
+
+        ``solver``: "dense" (an SVD), "sparse" (``sparse_rank_deficient``: work and memory linear in
+        the graph's size) or "auto" (dense up to DENSE_RIGIDITY_COLUMNS columns 2N).
+        """
+        solver = checks.choice("solver", solver, RIGIDITY_SOLVERS)
+        if self.num_edges < 2 * self.num_nodes - 3:
+            return False  # rank R <= |E|
+        if solver == "dense" or (solver == "auto" and 2 * self.num_nodes <= DENSE_RIGIDITY_COLUMNS):
+            s = np.linalg.svd(self.rigidity_matrix(x), compute_uv=False)
+            rank = int(np.sum(s > tol * max(s[0], 1.0)))
+            return rank == 2 * self.num_nodes - 3
+        return not sparse_rank_deficient(self.sparse_rigidity_matrix(x), np.asarray(x, dtype=float), tol)
 
     def __repr__(self) -> str:
         # Evaluates back to an equal graph, and says which numbering its pairs use.
         return f"FormationGraph.from_one_based({self.num_nodes}, {list(self.one_based_edges)})"
+
+
+def _rigid_motions(x: np.ndarray) -> np.ndarray | None:
+    """Orthonormal columns (2N, 3) spanning the planar rigid motions at positions x (N, 2): the two
+    translations and the rotation about the centroid; None if all points coincide."""
+    n = len(x)
+    c = x - x.mean(axis=0)
+    rotation = np.stack([-c[:, 1], c[:, 0]], axis=1).reshape(-1)
+    norm = float(np.linalg.norm(rotation))
+    if norm <= 1e-12 * max(1.0, float(np.max(np.abs(x)))):
+        return None
+    tx, ty = np.tile([1.0, 0.0], n), np.tile([0.0, 1.0], n)
+    return np.stack([tx / np.sqrt(n), ty / np.sqrt(n), rotation / norm], axis=1)
+
+
+def sparse_rank_deficient(R: sparse.spmatrix, x: np.ndarray, tol: float) -> bool:
+    """Whether R (|E| x 2N, a rigidity matrix at positions x) has a singular value <= t = tol·max(σ_max, 1)
+    besides the three of the rigid motions.
+
+    R is read through the augmented system K = [[t I, R], [Rᵀ, 0]] (sparse, quasi-definite after
+    a small shift): a singular value s of R gives the eigenvalues (t ± sqrt(t² + 4 s²)) / 2, a null
+    vector v the eigenvalue 0 (eigenvector [0; v]), a left null vector the eigenvalue t. The rigid
+    motions T are null vectors that every framework has; they are projected out. Then s <= t
+    exactly when K has another eigenvalue in (-0.62 t, t/2), and that eigenvalue is the one
+    nearest the shift 0.05 t: shift-invert Lanczos with a sparse LU of K - 0.05 t I finds it to
+    about 1e-16 σ_max, since the singular values are not squared (as they are in RᵀR).
+    """
+    motions = _rigid_motions(x.reshape(-1, 2))
+    if motions is None:
+        return True  # every point in one place: R = 0
+    m, n = R.shape
+    normal = (R.T @ R).tocsc()
+    sigma_max = float(np.sqrt(sparse_linalg.eigsh(normal, k=1, which="LA", tol=1e-3, return_eigenvectors=False)[0]))
+    t = tol * max(sigma_max, 1.0)
+    K = sparse.bmat([[t * sparse.identity(m), R], [R.T, None]], format="csc")
+    shift = 0.05 * t
+    solve = sparse_linalg.splu((K - shift * sparse.identity(m + n, format="csc")).tocsc()).solve
+    known = np.vstack([np.zeros((m, 3)), motions])  # the rigid motions [0; T], orthonormal
+
+    def project(v):
+        return v - known @ (known.T @ v)
+
+    inverse = sparse_linalg.LinearOperator((m + n, m + n), matvec=lambda v: project(solve(project(v))),
+                                           dtype=float)
+    mu = float(sparse_linalg.eigsh(inverse, k=1, which="LM", return_eigenvectors=False)[0])
+    nearest = shift + 1.0 / mu
+    if nearest >= 0.5 * t:
+        return False  # the left null space (t) or the + branch of a singular value: nothing small
+    s = np.sqrt(max(nearest * nearest - t * nearest, 0.0))  # invert λ² - t λ = s²
+    return bool(s <= t)
