@@ -101,13 +101,13 @@ def test_a_full_disk_during_the_write_leaves_the_old_file_intact(work, capsys, m
     byte-identical and no temporary file is left beside it."""
     old = work / "case2.dot"
     old.write_text("digraph old {}\n")
-    import flexform_drake.viz.graphviz as graphviz
+    from flexform_drake.cli import diagram
 
     def full_disk(text, path, fmt=None):
         Path(path).write_text(text[: len(text) // 2])
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
 
-    monkeypatch.setattr(graphviz, "write_graphviz", full_disk)
+    monkeypatch.setattr(diagram, "write_graphviz", full_disk)
     before = _listing(work)
     _refused(capsys, ["diagram", "case2", "--out", "case2.dot"], "No space left on device")
     assert _listing(work) == before

@@ -90,7 +90,7 @@ def test_zero_starts_is_a_one_line_error(capsys):
     assert code == 2
     assert out == ""
     assert err.strip().count("\n") == 0
-    assert err.startswith("flexform reachable: error: starts:")
+    assert err.startswith("flexform reachable: error: --starts: must be at least 1, got 0")
 
 
 def test_missing_scenario_is_a_one_line_error(capsys):
@@ -110,7 +110,7 @@ def test_unknown_scenario_is_a_one_line_error(capsys):
 
 def test_bad_workers_is_a_one_line_error(capsys):
     code, _, err = _run(capsys, "case3", "--workers", "0")
-    assert code == 2 and err.startswith("flexform reachable: error: workers:")
+    assert code == 2 and err.startswith("flexform reachable: error: --workers: must be at least 1, got 0")
 
 
 def test_help_exits_0(capsys):

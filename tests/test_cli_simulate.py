@@ -271,7 +271,7 @@ def _negative_damping(local):
 
 def test_monitor_failure_exits_1_and_names_the_check(monkeypatch, capsys):
     real = simulation.simulate
-    monkeypatch.setattr(simulation, "simulate",
+    monkeypatch.setattr(cli_simulate, "simulate",
                         lambda scenario, **kw: real(scenario, controller_factory=_negative_damping, **kw))
     rc = main(["simulate", "case2", "--duration", "20", "--no-figures"])
     captured = capsys.readouterr()

@@ -8,6 +8,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
+from flexform_drake.cli import diagram as cli_diagram  # noqa: E402
 from flexform_drake.cli import main  # noqa: E402
 from flexform_drake.model import kinematics  # noqa: E402
 from flexform_drake.scenario.paper import paper_case  # noqa: E402
@@ -91,7 +92,7 @@ def test_cli_draw_simulate_draws_the_final_configuration(tmp_path, monkeypatch):
         seen["result"] = result
         return real(scenario, path, result, **kwargs)
 
-    monkeypatch.setattr(drawing, "save_formation_drawing", spy)
+    monkeypatch.setattr(cli_diagram, "save_formation_drawing", spy)
     out = tmp_path / "c2.png"
     assert main(["draw", "case2", "--simulate", "--duration", "1.5", "--out", str(out)]) == 0
     assert seen["result"].times[-1] == pytest.approx(1.5)

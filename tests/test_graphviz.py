@@ -205,10 +205,9 @@ def test_cli_writes_dot_to_stdout(capsys):
     assert capsys.readouterr().out == graphviz.diagram_graphviz(paper_case(3), max_depth=None)
 
 
-def test_cli_rejects_a_negative_depth(capsys):
-    with pytest.raises(SystemExit) as info:
-        main(["diagram", "case2", "--full", "--max-depth", "-3", "--out", "x.dot"])
-    assert info.value.code == 2 and "--max-depth" in capsys.readouterr().err
+def test_cli_rejects_a_negative_depth(capsys, tmp_path):
+    assert main(["diagram", "case2", "--full", "--max-depth", "-3", "--out", str(tmp_path / "x.dot")]) == 2
+    assert capsys.readouterr().err.strip() == "flexform diagram: error: --max-depth: must be at least 0, got -3"
 
 
 def test_cli_max_depth_needs_full(capsys, tmp_path):

@@ -17,6 +17,10 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+from importlib.metadata import PackageNotFoundError, version
+
+from flexform_drake import __version__
+from flexform_drake.cli.output import os_error_message
 
 # Sub-command modules of this package; each defines ``register(subparsers)``.
 SUBCOMMANDS = ("simulate", "reachable", "diagram", "sweep")
@@ -56,10 +60,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _version_text() -> str:
     """'flexform-drake 0.1.0 (drake 1.51.1, Python 3.11.7)', read from the installed metadata (no Drake import)."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    from flexform_drake import __version__
-
     try:
         drake = version("drake")
     except PackageNotFoundError:
@@ -85,8 +85,6 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.close()
         return 0
     except (OSError, TimeoutError) as exc:  # a full disk, a read-only file system, a refused connection, ...
-        from flexform_drake.cli.output import os_error_message
-
         text = os_error_message(exc) if isinstance(exc, OSError) else _one_line(exc)
         print(f"flexform {args.command}: error: {text}", file=sys.stderr)
         return 2

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from flexform_drake.checks import did_you_mean, show
+from flexform_drake.scenario.files import load_scenario
 from flexform_drake.scenario.paper import paper_case, paper_cases
 from flexform_drake.scenario.scenario import Scenario
 
@@ -23,8 +24,6 @@ def resolve_scenario(spec: str, method: str | None = None) -> Scenario:
         return paper_case(spec, method or "distance")
     path = Path(spec)
     if path.suffix.lower() in (".yaml", ".yml") or path.exists():
-        from flexform_drake.scenario.files import load_scenario
-
         scenario = load_scenario(path)
         if method is not None and method != scenario.method.value:
             scenario = scenario.replace(method=method, name=f"{scenario.name}-{method}")

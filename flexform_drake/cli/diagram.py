@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
 
 from flexform_drake import checks
@@ -10,6 +9,16 @@ from flexform_drake.cli import CommandError
 from flexform_drake.cli.common import add_scenario_argument, resolve_scenario
 from flexform_drake.cli.output import atomic_path, check_output_file
 from flexform_drake.sim.diagram import IMPLEMENTATIONS
+from flexform_drake.sim.simulation import simulate
+from flexform_drake.viz.drawing import save_formation_drawing
+from flexform_drake.viz.graphviz import (
+    DEFAULT_MAX_DEPTH,
+    GraphvizNotFoundError,
+    diagram_graphviz,
+    format_of,
+    formation_graphviz,
+    write_graphviz,
+)
 
 
 def register(subparsers) -> None:
@@ -26,7 +35,7 @@ def register(subparsers) -> None:
                    help="output format (default: from the --out suffix: .dot/.gv, .svg, .png, .pdf; dot without one)")
     p.add_argument("--full", action="store_true",
                    help="Drake's full view (every system, loggers included, every port) instead of the formation view")
-    p.add_argument("--max-depth", type=_depth, default=None, metavar="N",
+    p.add_argument("--max-depth", default=None, metavar="N",
                    help="with --full: levels of nested diagrams to expand: 0 = one block, 1 (default) = "
                         "manipulators, controllers, Lyapunov function and loggers as blocks, 'all' = everything")
     p.add_argument("--implementation", choices=IMPLEMENTATIONS, default="symbolic",
@@ -46,30 +55,19 @@ def register(subparsers) -> None:
     d.set_defaults(func=run_draw)
 
 
-def _depth(text: str) -> int | str:
-    if text.strip().lower() in ("all", "none", "-1"):
-        return "all"
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer or 'all', got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer or 'all', got {text!r}")
-    return value
+def _max_depth(text: str | None) -> int | None:
+    """--max-depth: a non-negative integer, or None for 'all' (and for DEFAULT_MAX_DEPTH when not given)."""
+    if text is None:
+        return DEFAULT_MAX_DEPTH
+    if text.strip().lower() == "all":
+        return None
+    return checks.non_negative_int("--max-depth", text, text=True)
 
 
 def run_diagram(args) -> int:
-    from flexform_drake.viz.graphviz import (
-        DEFAULT_MAX_DEPTH,
-        GraphvizNotFoundError,
-        diagram_graphviz,
-        format_of,
-        formation_graphviz,
-        write_graphviz,
-    )
-
     if args.max_depth is not None and not args.full:
         raise CommandError("--max-depth: only with --full (the formation view has one level)")
+    depth = _max_depth(args.max_depth)
     fmt = args.format
     if fmt is None and args.out != "-":
         try:
@@ -83,9 +81,7 @@ def run_diagram(args) -> int:
         check_output_file(args.out, what="--out")  # before any work (cli.output)
     scenario = resolve_scenario(args.scenario, args.method)
     if args.full:
-        depth = DEFAULT_MAX_DEPTH if args.max_depth is None else args.max_depth
-        text = diagram_graphviz(scenario, max_depth=None if depth == "all" else depth,
-                                implementation=args.implementation)
+        text = diagram_graphviz(scenario, max_depth=depth, implementation=args.implementation)
     else:
         text = formation_graphviz(scenario, implementation=args.implementation)
     if args.out == "-":
@@ -105,8 +101,6 @@ def run_diagram(args) -> int:
 
 
 def run_draw(args) -> int:
-    from flexform_drake.viz.drawing import save_formation_drawing
-
     check_output_file(args.out, what="--out", suffixes=(".png", ".svg", ".pdf"))  # before any work
     if args.duration is not None and not args.simulate:
         raise CommandError("--duration needs --simulate")
@@ -114,8 +108,6 @@ def run_draw(args) -> int:
     scenario = resolve_scenario(args.scenario, args.method)
     result = None
     if args.simulate:
-        from flexform_drake.sim.simulation import simulate
-
         result = simulate(scenario, duration=duration)
     with atomic_path(args.out) as tmp:  # renamed onto --out only once complete
         save_formation_drawing(scenario, tmp, result, show_reachable=args.reachable)

@@ -6,6 +6,7 @@ field's name with dashes (``camera_noise`` -> ``--camera-noise``), with its meta
 
 from __future__ import annotations
 
+from flexform_drake import checks
 from flexform_drake.scenario.disturbances import SPECS, Disturbances
 
 FLAGS = tuple((spec.flag, name, int if spec.integer else float, spec.metavar)  # (flag, field, type, metavar)
@@ -32,8 +33,6 @@ def disturbances_from_args(args, base: Disturbances | None = None) -> Disturbanc
     Raises:
         ValueError: one line naming the flag, e.g. ``--torque-limit: must be positive, got -1``.
     """
-    from flexform_drake import checks
-
     given = {}
     for flag, field, kind, _ in FLAGS:
         text = getattr(args, f"disturbance_{field}", None)

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import stat
 import tempfile
 from collections.abc import Iterable, Iterator
@@ -189,8 +190,6 @@ def staged_directory(directory: str | os.PathLike) -> Iterator[Path]:
     temporary directory removed; when the block fails, the temporary directory and its files are removed
     and ``directory`` is left as it was. Use it for a set of files written by one call (``save_figures``).
     """
-    import shutil
-
     directory = Path(directory)
     base = directory if directory.is_dir() else _nearest_existing(directory)
     staging = Path(tempfile.mkdtemp(prefix=".flexform-staging-", dir=base))

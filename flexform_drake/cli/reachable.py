@@ -16,7 +16,7 @@ from flexform_drake.cli import CommandError
 from flexform_drake.cli.common import print_json, resolve_scenario
 from flexform_drake.cli.output import check_output_dir, save_figure
 from flexform_drake.scenario.paper import paper_case, paper_cases
-from flexform_drake.viz import reachable_figure
+from flexform_drake.viz import certified_figure, reachable_figure
 
 FIGURE_2_NAME = "fig2_reachable.png"
 FIGURE_2_CERTIFIED_NAME = "fig2_certified.png"  # with --all --certify
@@ -36,10 +36,10 @@ def register(subparsers) -> None:
                         help="run Cases 1-4 and write the four-panel Fig. 2 to DIR/" + FIGURE_2_NAME
                              + " (DIR defaults to the current directory; with --certify DIR/"
                              + FIGURE_2_CERTIFIED_NAME + ", the certified boxes drawn over the samples)")
-    parser.add_argument("--starts", type=int, default=reachable.DEFAULT_STARTS, metavar="N",
+    parser.add_argument("--starts", default=reachable.DEFAULT_STARTS, metavar="N",
                         help=f"random starts per scenario (default {reachable.DEFAULT_STARTS})")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the random starts (default 0)")
-    parser.add_argument("--workers", type=int, default=1, metavar="W",
+    parser.add_argument("--seed", default=0, metavar="N", help="seed of the random starts (default 0)")
+    parser.add_argument("--workers", default=1, metavar="W",
                         help="processes to spread the starts over (default 1; the result does not depend on it)")
     parser.add_argument("--solver", choices=("auto",) + program.SOLVERS, default="auto",
                         help="nonlinear solver (default auto: SNOPT, else IPOPT, else NLopt)")
@@ -48,7 +48,7 @@ def register(subparsers) -> None:
     parser.add_argument("--certify", action="store_true",
                         help="also prove what S_W is (interval branch-and-bound with Krawczyk tests in arb balls): "
                              "certified empty, exactly M solutions, a smooth curve, or unresolved within the budget")
-    parser.add_argument("--budget-seconds", type=float, default=certify.DEFAULT_BUDGET_SECONDS, metavar="S",
+    parser.add_argument("--budget-seconds", default=certify.DEFAULT_BUDGET_SECONDS, metavar="S",
                         help="CPU-time budget of --certify per scenario "
                              f"(default {certify.DEFAULT_BUDGET_SECONDS:g} s)")
     parser.add_argument("--json", action="store_true", help="print one JSON object (no progress bar)")
@@ -88,7 +88,7 @@ def _solve(scenario, args, progress: bool):
 
 
 def _save(fig, path: Path) -> str:
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazily, after run() chose the Agg backend (see run)
 
     try:
         save_figure(fig, path, dpi=120)  # a temporary name, renamed once complete (cli.output)
@@ -129,16 +129,18 @@ def _describe(result: reachable.ReachableResult) -> list[str]:
 
 def run(args) -> int:
     if args.all and args.scenario is not None:
-        raise CommandError("scenario: give either a scenario or --all, not both")
+        raise CommandError("--all: give either a scenario or --all, not both")
     if not args.all and args.scenario is None:
         raise CommandError(f"scenario: missing (a paper case {', '.join(paper_cases())} or a YAML file), or --all")
-    checks.positive_int("starts", args.starts)
-    checks.seed("seed", args.seed)
-    checks.positive_int("workers", args.workers, high=1024)
+    args.starts = checks.positive_int("--starts", args.starts, text=True)
+    args.seed = checks.seed("--seed", args.seed, text=True)
+    args.workers = checks.positive_int("--workers", args.workers, high=1024, text=True)
+    args.budget_seconds = checks.positive("--budget-seconds", args.budget_seconds, high=certify.MAX_BUDGET_SECONDS,
+                                          unit="s", text=True)
     if args.out is not None or args.all:  # before any work: --out must be a writable directory
         check_output_dir(args.out or ".", what="--out")
     progress = not (args.quiet or args.json)
-    import matplotlib
+    import matplotlib  # here, not at the top: matplotlib takes a while to load, and --help needs none of it
 
     matplotlib.use("Agg")
     t0 = time.perf_counter()
@@ -146,8 +148,6 @@ def run(args) -> int:
         results = [_solve(paper_case(name, args.method or "distance"), args, progress) for name in paper_cases()]
         certificates = [_certify(r.scenario, args) for r in results]
         if args.certify:
-            from flexform_drake.viz import certified_figure
-
             figure = _save(certified_figure.figure_2_certified(results, certificates),
                            Path(args.out or ".") / FIGURE_2_CERTIFIED_NAME)
         else:

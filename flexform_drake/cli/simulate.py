@@ -8,21 +8,31 @@ monitor failed, or the S_W check found no reachable desired shape (refused unles
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
+import numpy as np
+
 from flexform_drake import checks
+from flexform_drake.analysis.equations import check_assumptions
+from flexform_drake.analysis.reachable import DEFAULT_FIND_STARTS
 from flexform_drake.cli import CommandError
 from flexform_drake.cli.common import add_scenario_argument, print_json, resolve_scenario
+from flexform_drake.cli.disturbance_flags import add_disturbance_arguments, disturbances_from_args
+from flexform_drake.cli.output import atomic_path, check_output_dir, check_output_file, staged_directory
 from flexform_drake.cli.sw_check import check_reachable, use_reference_shape
 from flexform_drake.sim.diagram import IMPLEMENTATIONS
+from flexform_drake.sim.simulation import CONVERGED_FORMATION_ERROR, CONVERGED_VELOCITY, simulate, simulator_config
+from flexform_drake.viz.animation import save_animation
+
+# viz.figures is imported where figures are made: it loads matplotlib (about a second), which --help,
+# --no-figures and the S_W refusals never need.
 
 # Below this joint speed (rad/s) a run that ends away from the formation has stalled there.
 STALLED_VELOCITY = 1e-3
 
 
 def register(subparsers) -> None:
-    from flexform_drake.analysis.reachable import DEFAULT_FIND_STARTS
-
     p = subparsers.add_parser(
         "simulate", help="simulate a scenario, print a summary and write the paper's figures (Figs. 5-7, U)",
         description="Builds the scenario's formation diagram (one plant and one distributed controller per "
@@ -65,60 +75,27 @@ def register(subparsers) -> None:
                    help=f"random starts of the S_W check and of --reference-shape (default {DEFAULT_FIND_STARTS}; "
                         "0 skips the check)")
     p.add_argument("--seed", metavar="N", default="0", help="seed of those starts (default 0)")
-    # --- Disturbances (flexform_drake.scenario.disturbances): --viscous-friction, --camera-noise, ... ---
-    from flexform_drake.cli.disturbance_flags import add_disturbance_arguments
-
-    add_disturbance_arguments(p)
-    # --- end of disturbances ---
+    add_disturbance_arguments(p)  # --viscous-friction, --camera-noise, ... (scenario.disturbances)
     p.set_defaults(func=run)
 
 
 # ---------------------------------------------------------------------------------------------
-# Input checks (one line each; argparse's own errors print the usage too, so numbers are parsed here).
-
-
-def _number(name: str, text) -> float | None:
-    if text is None:
-        return None
-    try:
-        return float(text)
-    except (TypeError, ValueError):
-        raise CommandError(f"{name}: expected a number, got {text!r}") from None
-
-
-def _duration(text) -> float | None:
-    """(0, checks.MAX_DURATION] s, or None (the scenario's)."""
-    from flexform_drake import checks
-
-    return None if text is None else checks.duration(text, text=True)
-
-
-def _accuracy(text) -> float | None:
-    from flexform_drake import checks
-
-    return checks.accuracy(text, text=True)
-
-
-def _count(name: str, text, minimum: int) -> int:
-    return checks.integer(name, str(text), low=minimum, high=checks.MAX_COUNT, text=True)
+# Output locations, checked before any work (cli.output).
 
 
 def _animation_path(text: str | None) -> Path | None:
-    """Checked before any work (``cli.output.check_output_file``): a writable place for a .html file."""
+    """A writable place for a .html file, or None (no --animate)."""
     if text is None:
         return None
-    from flexform_drake.cli.output import check_output_file
-
     return check_output_file(text, what="--animate", suffixes=(".html", ".htm"))
 
 
 def _out_dir(args, scenario) -> Path | None:
     if args.no_figures:
         if args.out is not None:
-            raise CommandError("out: give either --out or --no-figures, not both")
+            raise CommandError("--out: give either --out or --no-figures, not both")
         return None
-    from flexform_drake.cli.output import check_output_dir
-    from flexform_drake.viz.figures import safe_file_stem
+    from flexform_drake.viz.figures import safe_file_stem  # matplotlib: see the note at the imports
 
     out = args.out if args.out is not None else Path("out") / safe_file_stem(scenario.name)
     return check_output_dir(out, what="--out")  # before any work: a writable directory, or one that can be made
@@ -133,8 +110,6 @@ def verdict(summary: dict) -> str:
 
     A monitor that only reported a violation (disturbances) does not fail the run, but is named.
     """
-    from flexform_drake.sim.simulation import CONVERGED_FORMATION_ERROR, CONVERGED_VELOCITY
-
     monitor = summary["monitor"]
     if summary["converged"]:
         note = "; the Lyapunov monitor reported: " + monitor["message"] \
@@ -169,8 +144,6 @@ def verdict(summary: dict) -> str:
 
 def final_assumptions(result) -> list[dict]:
     """A1-A3 of Assumption 3.1 at the run's final active angles (``analysis.equations.check_assumptions``)."""
-    from flexform_drake.analysis.equations import check_assumptions
-
     final = result.states[-1]
     q_active = [final[i, j] for i, m in enumerate(result.scenario.manipulators) for j in m.active_joints]
     return [c.to_dict() for c in check_assumptions(result.scenario, q_active)]
@@ -245,23 +218,17 @@ def _assumptions_text(assumptions: list[dict]) -> str:
 
 
 def run(args) -> int:
-    duration = _duration(args.duration)
-    accuracy = _accuracy(args.accuracy)
+    duration = None if args.duration is None else checks.duration(args.duration, "--duration", text=True)
+    accuracy = checks.accuracy(args.accuracy, "--accuracy", text=True)
     integrator = checks.integrator("--integrator", args.integrator)
-    starts = _count("starts", args.starts, 0)
-    seed = checks.seed("seed", str(args.seed), text=True)
+    starts = checks.non_negative_int("--starts", args.starts, text=True)
+    seed = checks.seed("--seed", args.seed, text=True)
     animation = _animation_path(args.animate)
     scenario = resolve_scenario(args.scenario, args.method)
-    # --- Disturbances: the flags override the scenario's disturbances field by field. ---
-    from flexform_drake.cli.disturbance_flags import disturbances_from_args
-
-    disturbances = disturbances_from_args(args, scenario.disturbances)
+    disturbances = disturbances_from_args(args, scenario.disturbances)  # the flags override field by field
     if disturbances is not scenario.disturbances:
         scenario = scenario.replace(disturbances=disturbances)
-    # --- end of disturbances ---
     out_dir = _out_dir(args, scenario)
-    from flexform_drake.sim.simulation import simulate, simulator_config
-
     config = simulator_config(scenario, integrator=integrator, accuracy=accuracy)
     chatty = not (args.json or args.quiet)
     if chatty:  # at once: the S_W check, the simulation and the figures take a while
@@ -285,32 +252,24 @@ def run(args) -> int:
     summary["implementation"] = args.implementation
     summary["reachable"] = reach
     if reference is not None:
-        import numpy as np
-
         reference["final_distance"] = float(np.max(np.abs(result.x_hat[-1] - np.asarray(reference["x_hat"]))))
     summary["reference_shape"] = reference
     summary["final_assumptions"] = final_assumptions(result)
-    import contextlib
-
-    from flexform_drake.cli.output import atomic_path, staged_directory
-
     figures = []
     summary["animation"] = None
     # Nothing partial (cli.output): the figures are staged beside out_dir and appear together, after the
     # animation has been written to a temporary name and renamed; a failure leaves neither behind.
     with staged_directory(out_dir) if out_dir is not None else contextlib.nullcontext() as stage:
         if stage is not None:
-            from flexform_drake.viz.figures import save_figures
+            from flexform_drake.viz.figures import save_figures  # matplotlib: see the note at the imports
 
             figures = [str(out_dir / p.name) for p in save_figures(result, stage)]
         if animation is not None:
-            from flexform_drake.viz.animation import save_animation
-
             try:
                 with atomic_path(animation) as tmp:
                     save_animation(result, tmp)
             except RuntimeError as exc:  # e.g. Meshcat could not open a port
-                raise CommandError(f"animate: could not record the animation: "
+                raise CommandError(f"--animate: could not record the animation: "
                                    f"{str(exc).strip().splitlines()[0]}", 1) from None
             summary["animation"] = str(animation)
     summary["figures"] = figures

@@ -11,7 +11,8 @@ import signal
 import sys
 from pathlib import Path
 
-from flexform_drake import executors, sweep
+from flexform_drake import checks, executors, sweep
+from flexform_drake.analysis import stability
 from flexform_drake.cli import CommandError, disturbance_flags
 from flexform_drake.cli import output as output_checks
 from flexform_drake.cli.common import add_scenario_argument, print_json, resolve_scenario
@@ -31,29 +32,30 @@ def register(subparsers) -> None:
                     "stability picture at the scenario's final equilibrium instead.")
     add_scenario_argument(parser)
     parser.add_argument("--vary", action="append", default=[], metavar="FIELD=RANGE", help=RANGE_HELP)
-    parser.add_argument("--samples", type=int, default=sweep.DEFAULT_SAMPLES, metavar="N",
+    parser.add_argument("--samples", default=sweep.DEFAULT_SAMPLES, metavar="N",
                         help=f"samples (per grid point) (default {sweep.DEFAULT_SAMPLES})")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the sweep (default 0)")
+    parser.add_argument("--seed", default=0, metavar="N", help="seed of the sweep (default 0)")
     parser.add_argument("--out", metavar="PATH", default=None,
                         help="result table, .parquet or .csv (default sweep_<scenario>.parquet)")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace the results at --out (a table and store of another spec); they are replaced "
                              "only once the cluster is reached, and never under a sweep that is still running")
     where = parser.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=int, default=None, metavar="W",
+    where.add_argument("--workers", default=None, metavar="W",
                        help="LocalCluster worker processes, one thread each (default: the number of CPUs)")
     where.add_argument("--scheduler", metavar="tcp://HOST:PORT", default=None,
                        help="use an existing Dask scheduler instead of a LocalCluster")
-    parser.add_argument("--connect-timeout", type=float, default=executors.DEFAULT_CONNECT_TIMEOUT, metavar="S",
+    parser.add_argument("--connect-timeout", default=executors.DEFAULT_CONNECT_TIMEOUT, metavar="S",
                         help="give up on --scheduler after S seconds (default "
                              f"{executors.DEFAULT_CONNECT_TIMEOUT:g})")
-    parser.add_argument("--duration", type=float, default=None, metavar="S",
+    parser.add_argument("--duration", default=None, metavar="S",
                         help="simulated time per sample (default: the scenario's)")
-    parser.add_argument("--threshold", type=float, default=sweep.DEFAULT_THRESHOLD, metavar="E",
+    parser.add_argument("--threshold", default=sweep.DEFAULT_THRESHOLD, metavar="E",
                         help="converged / settled when max |e_k| and max |q̇| are below E "
                              f"(default {sweep.DEFAULT_THRESHOLD:g})")
-    parser.add_argument("--integrator", default=None, help="integrator scheme (default: simulate's default)")
-    parser.add_argument("--accuracy", type=float, default=None, help="integrator accuracy (default: its default)")
+    parser.add_argument("--integrator", metavar="NAME", default=None,
+                        help="integrator scheme (default: simulate's default)")
+    parser.add_argument("--accuracy", metavar="A", default=None, help="integrator accuracy (default: its default)")
     parser.add_argument("--plot", action="store_true",
                         help="write the figures that apply next to --out: <stem>_noise.png (final error vs "
                              "camera_noise, log-log) and <stem>_roa.png (converged fraction vs initial error)")
@@ -69,6 +71,20 @@ def register(subparsers) -> None:
     parser.set_defaults(func=run)
 
 
+def _convert_numbers(args) -> None:
+    """The numeric flags, converted from text in place (one line naming the flag; before any work)."""
+    args.samples = checks.positive_int("--samples", args.samples, text=True)
+    args.seed = checks.seed("--seed", args.seed, text=True)
+    args.duration = None if args.duration is None else checks.duration(args.duration, "--duration", text=True)
+    args.threshold = checks.positive("--threshold", args.threshold, text=True)
+    args.accuracy = checks.accuracy(args.accuracy, "--accuracy", text=True)
+    args.integrator = checks.integrator("--integrator", args.integrator)
+    if args.workers is not None:
+        args.workers = checks.positive_int("--workers", args.workers, high=executors.MAX_WORKERS, text=True)
+    args.connect_timeout = checks.positive("--connect-timeout", args.connect_timeout,
+                                           high=executors.MAX_CONNECT_TIMEOUT, unit="s", text=True)
+
+
 def _scenario(args):
     scenario = resolve_scenario(args.scenario, args.method)
     disturbances = disturbance_flags.disturbances_from_args(args, scenario.disturbances)
@@ -78,8 +94,6 @@ def _scenario(args):
 
 
 def _linearize(scenario, args) -> int:
-    from flexform_drake.analysis import stability
-
     report = stability.analyse(scenario, duration=args.duration)
     if args.json:
         print_json(report.to_dict())
@@ -103,9 +117,7 @@ def _figures(output: Path, suffixes: list[str]) -> list[str]:
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from flexform_drake.analysis import stability
+    import matplotlib.pyplot as plt  # after choosing the Agg backend: pyplot fixes it on import
 
     table = sweep.read_table(output)
     plots = {"noise": sweep.plot_noise_scaling, "roa": stability.plot_region_of_attraction}
@@ -137,6 +149,7 @@ def _spec(args, scenario):
 
 
 def run(args) -> int:
+    _convert_numbers(args)
     scenario = _scenario(args)
     if args.linearize:
         if args.vary:
@@ -175,8 +188,6 @@ def run(args) -> int:
     out["figures"] = figures
     local = None
     if args.roa:  # the local picture at the base scenario's final equilibrium (its own duration)
-        from flexform_drake.analysis import stability
-
         try:
             local = stability.analyse(scenario)
             out["linearization"] = local.to_dict()
