@@ -97,7 +97,7 @@ def twin_bare(scenario, accuracy, cache_dir=None):
     """The compiled twin alone in a Simulator: the default integrator at ``accuracy``, no monitor, no loggers."""
     from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 
-    from flexform_drake.sim import simulation
+    from flexform_drake.sim import config as sim_config
     from flexform_drake.sim.compile import compile_formation
     from flexform_drake.sim.diagram import build_formation_diagram
 
@@ -108,8 +108,8 @@ def twin_bare(scenario, accuracy, cache_dir=None):
     simulator = Simulator(twin.diagram)
     root = simulator.get_mutable_context()
     twin.set_initial_state(root)
-    integrator = simulation.DEFAULT_INTEGRATOR
-    ResetIntegratorFromFlags(simulator, integrator, simulation.DEFAULT_MAX_STEP)
+    integrator = sim_config.DEFAULT_INTEGRATOR
+    ResetIntegratorFromFlags(simulator, integrator, sim_config.DEFAULT_MAX_STEP)
     simulator.get_mutable_integrator().set_target_accuracy(accuracy)
     simulator.Initialize()
     t0 = time.perf_counter()

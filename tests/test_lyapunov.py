@@ -1,11 +1,11 @@
 """The Lyapunov function U of eq. (29), the energy balance of eq. (31), and a monitor that can fail."""
 
-import dataclasses
 
 import numpy as np
 import pytest
+from broken_controllers import factory
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
-from pydrake.systems.framework import EventStatus, LeafSystem
+from pydrake.systems.framework import EventStatus
 
 from flexform_drake.model import kinematics
 from flexform_drake.scenario.disturbances import Disturbances
@@ -13,7 +13,6 @@ from flexform_drake.scenario.paper import paper_case
 from flexform_drake.sim.diagram import build_formation_diagram
 from flexform_drake.sim.simulation import simulate
 from flexform_drake.systems import monitor as monitor_module
-from flexform_drake.systems.controller import control_torque, dissipation_rate, local_gradient, neighbour_port_name
 from flexform_drake.systems.lyapunov import (
     LyapunovFunction,
     LyapunovRates,
@@ -197,62 +196,10 @@ def test_lyapunov_rate_is_the_time_derivative_of_U(case2, rng):
     assert handles.lyapunov_rates(context)[1] == pytest.approx(central, rel=1e-7)
 
 
-# --- The monitor must be able to fail: deliberately wrong controllers with FormationController's ports.
-
-class _TestController(LeafSystem):
-    """Same ports as FormationController; ``variant`` selects a (possibly wrong) control law.
-
-    Variants: "correct"; "no_spring_compensation"; "negative_damping" (k_D < 0 on every joint);
-    "spring_short_1pct" (K^a q^a compensated 1 % short); "flipped_kd_joint" (the sign of k_D on the
-    first active joint only); "flipped_edge" (the sign of the first incident edge's term of ê_i).
-    The small variants are wired on one controller only (``_factory(variant, only=i)``).
-    """
-
-    def __init__(self, local, variant):
-        LeafSystem.__init__(self)
-        self.local, self.variant = local, variant
-        self._state = self.DeclareVectorInputPort("state", 4)
-        self._neighbours = {j: self.DeclareVectorInputPort(neighbour_port_name(j), 4) for j, _ in local.neighbours}
-        self.DeclareVectorOutputPort("actuation", local.manipulator.num_active, self._calc_actuation)
-        self.DeclareStateOutputPort("dissipated_energy", self.DeclareContinuousState(1))
-
-    def DoCalcTimeDerivatives(self, context, derivatives):
-        derivatives.get_mutable_vector().SetAtIndex(0, dissipation_rate(self.local, self._state.Eval(context)))
-
-    def _calc_actuation(self, context, output):
-        state = self._state.Eval(context)
-        measurements = {j: port.Eval(context) for j, port in self._neighbours.items()}
-        local = self.local
-        m = local.manipulator
-        active = list(m.active_joints)
-        gains = np.concatenate([[local.k_d], local.k_s])
-        if self.variant == "negative_damping":
-            gains[0] = -local.k_d
-        u = control_torque(local, state, measurements, gains)
-        if self.variant == "no_spring_compensation":
-            u = u - m.params.stiffness[active] * state[active]
-        elif self.variant == "spring_short_1pct":
-            u = u - 0.01 * m.params.stiffness[active] * state[active]
-        elif self.variant == "flipped_kd_joint":
-            u[0] += 2 * local.k_d * state[2 + active[0]]
-        elif self.variant == "flipped_edge":
-            one = dataclasses.replace(local, edges=local.edges[:1], targets=local.targets[:1], k_s=local.k_s[:1])
-            x_hat = {j: kinematics.virtual_end_effector_from_measurement(model, measurements[j])
-                     for j, model in local.neighbours}
-            e_one = local_gradient(one, kinematics.virtual_end_effector(m, state[:2]), x_hat, one.k_s)
-            J = kinematics.virtual_jacobian(m, state[:2])
-            u = u + 2 * np.array([J[0, c] * e_one[0] + J[1, c] * e_one[1] for c in range(len(active))])
-        output.SetFromVector(u)
-
-
-def _factory(variant, only=None):
-    return lambda local: _TestController(local, variant if only in (None, local.index) else "correct")
-
-
 @pytest.mark.parametrize("variant", ["no_spring_compensation", "negative_damping"])
 def test_monitor_stops_a_wrong_controller_in_a_hand_built_simulator(case2, variant):
     """Drake's Simulator reports a failed monitor by raising from AdvanceTo (kEventHandlerFailed)."""
-    handles = build_formation_diagram(case2, implementation="python", controller_factory=_factory(variant))
+    handles = build_formation_diagram(case2, implementation="python", controller_factory=factory(variant))
     simulator = Simulator(handles.diagram)
     root = simulator.get_mutable_context()
     handles.set_initial_state(root)
@@ -271,7 +218,7 @@ def test_monitor_stops_a_wrong_controller_in_a_hand_built_simulator(case2, varia
                                            ("no_spring_compensation", None), ("negative_damping", None)])
 def test_simulate_stops_a_wrong_controller_within_the_first_second(case2, variant, only):
     """Default settings (the scenario's 100 s, the default integrator, accuracy and check period)."""
-    result = simulate(case2, controller_factory=_factory(variant, only))
+    result = simulate(case2, controller_factory=factory(variant, only))
     verdict = result.monitor
     assert verdict.status == "stopped" and verdict.check == "identity", verdict
     assert 0 < verdict.time < 1.0 and result.times[-1] == pytest.approx(verdict.time)
@@ -282,14 +229,14 @@ def test_simulate_stops_a_wrong_controller_within_the_first_second(case2, varian
 
 def test_monitor_passes_the_correct_law_in_the_same_harness(case2):
     """Control experiment: the test controller with the right law is not stopped."""
-    result = simulate(case2, duration=2.0, implementation="python", controller_factory=_factory("correct"))
+    result = simulate(case2, duration=2.0, implementation="python", controller_factory=factory("correct"))
     assert result.monitor.status == "ok", result.monitor
     assert result.times[-1] == pytest.approx(2.0)
     assert result.U[-1] < 0.9 * result.U[0]
 
 
 def test_monitor_reports_a_wrong_controller_when_not_enforcing(case2):
-    result = simulate(case2, duration=1.0, monitor_enforce=False, controller_factory=_factory("spring_short_1pct", 2))
+    result = simulate(case2, duration=1.0, monitor_enforce=False, controller_factory=factory("spring_short_1pct", 2))
     assert result.monitor.status == "reported" and result.monitor.check == "identity"
     assert result.times[-1] == pytest.approx(1.0)
     assert "reported, not enforced" in result.monitor.message

@@ -1,5 +1,6 @@
 """Closed-loop simulations of the paper's cases (Section 4): the formation is reached, U never rises."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -7,8 +8,10 @@ import pytest
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
 from scipy.optimize import least_squares
 
+from flexform_drake import checks
 from flexform_drake.model import formation, kinematics
 from flexform_drake.scenario.paper import PAPER_X_STAR, paper_case
+from flexform_drake.sim import config as sim_config
 from flexform_drake.sim import simulation
 from flexform_drake.sim.simulation import simulate
 from flexform_drake.systems.monitor import DRIFT_FACTOR, EPS, ROUNDING_ULPS
@@ -202,13 +205,13 @@ def test_simulate_refuses_a_non_scenario():
 
 
 def test_every_drake_scheme_is_either_usable_or_refused_with_its_reason():
-    """The table of simulation.py against Drake: error-controlled schemes run with error control."""
+    """The table of checks.py against Drake: error-controlled schemes run with error control."""
     from pydrake.systems.analysis import GetIntegrationSchemes
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantVectorSource, Integrator
 
     schemes = set(GetIntegrationSchemes())
-    assert schemes == set(simulation.ERROR_CONTROLLED_SCHEMES) | set(simulation.REFUSED_SCHEMES)
+    assert schemes == set(checks.ERROR_CONTROLLED_SCHEMES) | set(checks.REFUSED_SCHEMES)
     for scheme in sorted(schemes - {"cenic"}):
         builder = DiagramBuilder()
         integrator = builder.AddSystem(Integrator(1))
@@ -217,7 +220,7 @@ def test_every_drake_scheme_is_either_usable_or_refused_with_its_reason():
         simulator = Simulator(builder.Build())
         ApplySimulatorConfig(SimulatorConfig(integration_scheme=scheme, accuracy=1e-3), simulator)
         fixed = simulator.get_integrator().get_fixed_step_mode()
-        assert fixed == (scheme in simulation.REFUSED_SCHEMES), scheme
+        assert fixed == (scheme in checks.REFUSED_SCHEMES), scheme
 
 
 def test_config_is_applied_and_the_keywords_map_onto_it():
@@ -229,11 +232,47 @@ def test_config_is_applied_and_the_keywords_map_onto_it():
     np.testing.assert_array_equal(by_config.states, by_keywords.states)
     np.testing.assert_array_equal(by_config.times, by_keywords.times)
     assert np.max(np.diff(by_config.times)) <= 0.25 + 1e-12
-    override = simulate(sc, duration=1.0, config=config, accuracy=1e-3)  # a keyword overrides the field
-    assert override.accuracy == 1e-3 and override.integrator == "runge_kutta3"
-    default = simulation.simulator_config(sc)
-    assert default.integration_scheme == simulation.DEFAULT_INTEGRATOR
-    assert default.max_step_size == simulation.DEFAULT_MAX_STEP and default.use_error_control
+    default = sim_config.simulator_config(sc)
+    assert default.integration_scheme == sim_config.DEFAULT_INTEGRATOR
+    assert default.max_step_size == sim_config.DEFAULT_MAX_STEP and default.use_error_control
+
+
+def test_a_config_that_leaves_accuracy_unset_keeps_the_scenarios_accuracy():
+    sc = dataclasses.replace(paper_case(2), accuracy=1e-9)
+    merged = sim_config.simulator_config(sc, config=SimulatorConfig(integration_scheme="radau3", max_step_size=0.05))
+    assert merged.accuracy == 1e-9 and merged.max_step_size == 0.05 and merged.integration_scheme == "radau3"
+
+
+def test_a_config_names_its_scheme_even_drakes_default():
+    merged = sim_config.simulator_config(paper_case(2), config=SimulatorConfig(integration_scheme="runge_kutta3"))
+    assert merged.integration_scheme == "runge_kutta3"
+    assert merged.accuracy == sim_config.default_accuracy("runge_kutta3")
+
+
+def test_a_config_that_sets_accuracy_wins_over_the_scenarios():
+    sc = dataclasses.replace(paper_case(2), accuracy=1e-9)
+    assert sim_config.simulator_config(sc, config=SimulatorConfig(accuracy=1e-6)).accuracy == 1e-6
+
+
+def test_an_explicit_argument_fills_a_field_the_config_leaves_unset():
+    merged = sim_config.simulator_config(paper_case(2), accuracy=1e-8, config=SimulatorConfig(max_step_size=0.05))
+    assert merged.accuracy == 1e-8 and merged.max_step_size == 0.05
+
+
+@pytest.mark.parametrize("argument, field, value, config_value", [
+    ("accuracy", "accuracy", 1e-3, 1e-5),
+    ("integrator", "integration_scheme", "runge_kutta5", "radau3"),
+    ("max_step", "max_step_size", 0.05, 0.25),
+])
+def test_an_argument_that_conflicts_with_a_config_field_names_both(argument, field, value, config_value):
+    config = SimulatorConfig(**{field: config_value})
+    with pytest.raises(ValueError, match=rf"^{argument}: .* conflicts with config\.{field} = "):
+        simulate(paper_case(2), duration=1.0, config=config, **{argument: value})
+
+
+def test_an_argument_equal_to_the_config_field_is_no_conflict():
+    config = SimulatorConfig(accuracy=1e-5)
+    assert sim_config.simulator_config(paper_case(2), accuracy=1e-5, config=config).accuracy == 1e-5
 
 
 def test_progress_bar_over_simulated_time_on_stderr(monkeypatch, capsys):

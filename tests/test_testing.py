@@ -13,8 +13,9 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from flexform_drake.model import kinematics
+from flexform_drake.sim.config import DEFAULT_MAX_STEP
 from flexform_drake.sim.diagram import add_formation, build_formation_diagram
-from flexform_drake.sim.simulation import DEFAULT_MAX_STEP, simulate
+from flexform_drake.sim.simulation import simulate
 from flexform_drake.testing import (
     assert_formation_reached,
     assert_lyapunov_nonincreasing,

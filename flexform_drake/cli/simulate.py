@@ -21,8 +21,10 @@ from flexform_drake.cli.common import add_scenario_argument, print_json, resolve
 from flexform_drake.cli.disturbance_flags import add_disturbance_arguments, disturbances_from_args
 from flexform_drake.cli.output import atomic_path, check_output_dir, check_output_file, staged_directory
 from flexform_drake.cli.sw_check import check_reachable, use_reference_shape
+from flexform_drake.sim.config import simulator_config
 from flexform_drake.sim.diagram import IMPLEMENTATIONS
-from flexform_drake.sim.simulation import CONVERGED_FORMATION_ERROR, CONVERGED_VELOCITY, simulate, simulator_config
+from flexform_drake.sim.result import CONVERGED_FORMATION_ERROR, CONVERGED_VELOCITY
+from flexform_drake.sim.simulation import simulate
 from flexform_drake.viz.animation import save_animation
 
 # viz.figures is imported where figures are made: it loads matplotlib (about a second), which --help,
