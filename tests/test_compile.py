@@ -16,6 +16,9 @@ import numpy as np
 import pytest
 from fixed_step import fixed_step_logs
 from pydrake.systems.framework import LeafSystem
+from twin_checks import assert_derivatives_equal as _assert_derivatives_equal
+from twin_checks import random_state as _random_state
+from twin_checks import twin_of as _twin
 
 from flexform_drake.scenario.paper import paper_case
 from flexform_drake.scenario.teams import triangulated_strip
@@ -36,31 +39,6 @@ def cache(tmp_path_factory, monkeypatch):
     directory = tmp_path_factory.getbasetemp() / "twin-cache"
     monkeypatch.setenv(toolchain.CACHE_ENV, str(directory))
     return directory
-
-
-def _twin(handles):
-    twin = compile_formation(handles)
-    assert twin is not None, "the twin should compile here"
-    return twin
-
-
-def _random_state(num_states, rng):
-    return rng.uniform(-np.pi, np.pi, num_states) * rng.uniform(0.2, 1.0, num_states)
-
-
-def _assert_derivatives_equal(handles, rng, samples=4):
-    twin = _twin(handles)
-    context = handles.diagram.CreateDefaultContext()
-    twin_context = twin.diagram.CreateDefaultContext()
-    for _ in range(samples):
-        x = _random_state(context.num_continuous_states(), rng)
-        context.SetContinuousState(x)
-        twin.system.GetMyMutableContextFromRoot(twin_context).SetContinuousState(x)
-        expected = handles.diagram.EvalTimeDerivatives(context).CopyToVector()
-        actual = twin.diagram.EvalTimeDerivatives(twin_context).CopyToVector()
-        scale = max(1.0, float(np.max(np.abs(expected))))
-        np.testing.assert_allclose(actual, expected, rtol=0, atol=1e-12 * scale)
-    return twin
 
 
 SCENARIOS = {

@@ -61,6 +61,13 @@ def _system_derivatives(system, context, x, u_active):
     return system.EvalTimeDerivatives(context).CopyToVector()
 
 
+def _plant_pair(implementation, manipulator):
+    """(MultibodyPlant, its context, the library's plant, its context) of ``manipulator``."""
+    plant, _, _ = _mbp_arm(manipulator)
+    system = implementation(manipulator)
+    return plant, plant.CreateDefaultContext(), system, system.CreateDefaultContext()
+
+
 def _both(manipulator, u_active):
     u = np.zeros(2)
     u[list(manipulator.active_joints)] = u_active
@@ -131,10 +138,7 @@ def test_plant_acceleration_equals_mbp(kind, implementation, random_manipulator,
 
 def test_paper_arm_acceleration_equals_mbp(kind, implementation, rng):
     m = Manipulator(kind=kind, base=[3.0, 2.0], beta=0.0, params=LinkParameters())
-    plant, _, _ = _mbp_arm(m)
-    mbp_context = plant.CreateDefaultContext()
-    system = implementation(m)
-    context = system.CreateDefaultContext()
+    plant, mbp_context, system, context = _plant_pair(implementation, m)
     for _ in range(SAMPLES):
         x = _random_state(rng)
         u = rng.uniform(-5.0, 5.0, m.num_active)
@@ -191,8 +195,9 @@ def test_set_initial_state_defaults_to_q0_v0(implementation):
 @pytest.mark.parametrize("kind, size", [(Kind.FULLY_ACTUATED, 2), (Kind.AP, 1), (Kind.PA, 1)])
 def test_ports_have_the_documented_names_and_sizes(kind, size, implementation):
     system = implementation(Manipulator(kind=kind, base=[0, 0]))
-    assert system.num_input_ports() == 1
-    assert system.GetInputPort("actuation").size() == size
+    inputs = {system.get_input_port(k).get_name(): system.get_input_port(k).size()
+              for k in range(system.num_input_ports())}
+    assert inputs == {"actuation": size, "external_torque": 2}
     outputs = {system.get_output_port(k).get_name(): system.get_output_port(k).size()
                for k in range(system.num_output_ports())}
     assert outputs == {"state": 4, "end_effector_position": 2, "mid_joint_position": 2, "camera_measurement": 4}
@@ -229,3 +234,35 @@ def test_plant_converts_to_autodiff_and_symbolic(kind):
     system = FlexibleJointManipulator(Manipulator(kind=kind, base=[0, 0]))
     assert system.ToAutoDiffXd().GetInputPort("actuation").size() == len(kind.active_joints)
     assert system.ToSymbolic().num_output_ports() == 4
+
+
+def _mbp_acceleration_with_force(plant, context, q, v, u_both, tau_ext):
+    plant.get_applied_generalized_force_input_port().FixValue(context, tau_ext)
+    return _mbp_acceleration(plant, context, q, v, u_both)
+
+
+def test_external_torque_equals_mbp_applied_generalized_force(kind, implementation, random_manipulator, rng):
+    """M q̈ + C q̇ + K q = u + τ_ext: the external torque acts on both joints, passive ones included,
+    as MultibodyPlant's applied generalized force does."""
+    m = random_manipulator(kind)
+    plant, mbp_context, system, context = _plant_pair(implementation, m)
+    for _ in range(SAMPLES):
+        x = _random_state(rng)
+        u = rng.uniform(-5, 5, m.num_active)
+        tau = rng.uniform(-3, 3, 2)
+        system.GetInputPort("external_torque").FixValue(context, tau)
+        got = _system_derivatives(system, context, x, u)[2:]
+        want = _mbp_acceleration_with_force(plant, mbp_context, x[:2], x[2:], _both(m, u), tau)
+        np.testing.assert_allclose(got, want, rtol=0, atol=TOL * max(1.0, np.max(np.abs(want))))
+        unforced = _mbp_acceleration_with_force(plant, mbp_context, x[:2], x[2:], _both(m, u), np.zeros(2))
+        assert np.max(np.abs(unforced - got)) > 1e-6  # the torque is not ignored
+
+
+def test_unconnected_external_torque_reads_zero(kind, implementation, rng):
+    m = Manipulator(kind=kind, base=[0, 0])
+    system = implementation(m)
+    x, u = _random_state(rng), rng.uniform(-5, 5, m.num_active)
+    free = _system_derivatives(system, system.CreateDefaultContext(), x, u)
+    context = system.CreateDefaultContext()
+    system.GetInputPort("external_torque").FixValue(context, np.zeros(2))
+    np.testing.assert_array_equal(_system_derivatives(system, context, x, u), free)

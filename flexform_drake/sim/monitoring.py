@@ -20,6 +20,7 @@ from pydrake.systems.framework import EventStatus
 from flexform_drake import checks
 from flexform_drake.model.dynamics import friction_torque
 from flexform_drake.model.state import velocities
+from flexform_drake.sim.loop import outside_loop_inputs
 from flexform_drake.systems.lyapunov import lyapunov_value, reference_energy, state_layout
 from flexform_drake.systems.monitor import LyapunovMonitor
 
@@ -42,7 +43,9 @@ class MonitorOptions:
         enforce: stop the run on a failed identity or integrated check (True) or only report it
             (False); None: decided by what the diagram wires: stop for the paper's loop and for
             friction alone, report when noise, sampling, delay, saturation or a model mismatch are
-            wired (eq. (31) need not hold there). Divergence always stops the run.
+            wired, or a plant input is fed from outside the paper's loop (``sim.loop``: a push on
+            ``external_torque``, a system inserted before a plant's ``actuation``); eq. (31) need
+            not hold there. Divergence always stops the run.
     """
 
     enabled: bool = True
@@ -84,7 +87,7 @@ def _friction_power(handles, layout):
 
 def _default_enforce(handles) -> bool:
     d = handles.disturbances  # what the factory actually wired (None: the paper's loop)
-    return d is None or d.only_dissipative
+    return (d is None or d.only_dissipative) and not outside_loop_inputs(handles)
 
 
 def attach_monitor(simulator: Simulator, handles, options: MonitorOptions | None = None, *,
@@ -131,7 +134,8 @@ def attach_monitor(simulator: Simulator, handles, options: MonitorOptions | None
         period=horizon / MONITOR_CHECKS if options.period is None else options.period,
         enforce=_default_enforce(handles) if options.enforce is None else options.enforce,
         friction_power=_friction_power(handles, layout), rise_tolerance=rise_tolerance,
-        reference_energy=reference_energy(handles.scenario), progress=progress)
+        reference_energy=reference_energy(handles.scenario), progress=progress,
+        outside_loop=outside_loop_inputs(handles))
     monitor.attach(simulator)
     return monitor
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from pydrake.symbolic import Expression, MakeVectorVariable
+from pydrake.symbolic import Expression, MakeVectorVariable, Variable, Variables
 from pydrake.systems.framework import Diagram, InputPortIndex, OutputPortIndex, PortDataType
 from pydrake.systems.primitives import (
     ConstantVectorSource,
@@ -29,6 +29,7 @@ from pydrake.systems.primitives import (
 from flexform_drake.sim import codegen
 from flexform_drake.sim.twin import Layout
 from flexform_drake.systems.lyapunov import state_layout
+from flexform_drake.systems.optional_input import is_zero_when_unconnected, optional_inputs
 from flexform_drake.systems.symbolic import LeafExpressions, leaf_expressions
 
 
@@ -91,6 +92,8 @@ def _convert(system):
     if symbolic is None:
         return None
     context = symbolic.CreateDefaultContext()
+    time = Variable("t")
+    context.SetTime(time)  # a leaf whose equations read the time (a Sine) is kept, not compiled
     x = MakeVectorVariable(context.num_continuous_states(), "x")
     if len(x):
         context.SetContinuousState(x)
@@ -101,6 +104,12 @@ def _convert(system):
         inputs.append(u)
     outputs = [symbolic.get_output_port(k).Eval(context) for k in range(symbolic.num_output_ports())]
     dynamics = symbolic.EvalTimeDerivatives(context).CopyToVector() if len(x) else np.zeros(0, dtype=object)
+    used = Variables()
+    for e in (*outputs, dynamics):
+        for value in np.atleast_1d(e):
+            used.insert(as_expression(value).GetVariables())
+    if used.include(time):
+        return None
     expressions = LeafExpressions(np.asarray(x, dtype=object),
                                   np.concatenate(inputs) if inputs else np.zeros(0, dtype=object),
                                   np.asarray(dynamics, dtype=object), np.concatenate(outputs))
@@ -136,8 +145,11 @@ class Reader:
         self._conversions = {}
         self._walk(root)
 
+    def _routing(self, system) -> bool:
+        return isinstance(system, self.ROUTING) or is_zero_when_unconnected(system)
+
     def _readable(self, system) -> bool:
-        if id(system) in self._ignore or isinstance(system, (VectorLogSink, *self.ROUTING)):
+        if id(system) in self._ignore or isinstance(system, VectorLogSink) or self._routing(system):
             return True
         if isinstance(system, SymbolicVectorSystem):
             return leaf_expressions(self.parent[id(system)], system) is not None
@@ -173,7 +185,7 @@ class Reader:
                 leaf = Leaf(system, system.GetSystemPathname(), expressions, -1)
                 self.leaves[id(system)] = leaf
                 self.order.append(leaf)
-            elif isinstance(system, self.ROUTING):
+            elif self._routing(system):
                 continue
             elif self._converted(system) is not None:
                 leaf = Leaf(system, system.GetSystemPathname(), self._converted(system), -1,
@@ -209,7 +221,7 @@ class Reader:
         if isinstance(system, Demultiplexer):
             start = sum(system.get_output_port(k).size() for k in range(port))
             return self.input_atoms(system, 0)[start:start + system.get_output_port(port).size()]
-        if isinstance(system, PassThrough):
+        if isinstance(system, PassThrough) or is_zero_when_unconnected(system):
             return self.input_atoms(system, 0)
         if isinstance(system, ConstantVectorSource):
             context = system.CreateDefaultContext()
@@ -228,6 +240,9 @@ class Reader:
             return self.output_atoms(*source)
         k = self._exported[id(diagram)].get((id(system), port))
         if k is None or diagram is self.root:
+            size = system.get_input_port(port).size()
+            if system.get_input_port(port).get_name() in optional_inputs(system):
+                return [("c", 0.0)] * size  # an optional input with no source reads zero
             raise NotCompilable(f"input port {system.get_input_port(port).get_name()!r} of "
                                 f"{system.GetSystemPathname()} is not connected inside the diagram")
         return self.input_atoms(diagram, k)

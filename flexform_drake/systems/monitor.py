@@ -83,6 +83,8 @@ class LyapunovMonitor:
         identity: check eq. (31) pointwise (False: only the integrated and divergence checks).
         rise_tolerance: a fixed tolerance (J) for the integrated check instead of the measured one.
         reference_energy: E_ref of the divergence bound (J). progress: callable(t) after every step.
+        outside_loop: the plant inputs fed from outside the paper's loop ('<plant>.<port>',
+            ``sim.loop.outside_loop_inputs``); a stop then names them and ``monitor_enforce=False``.
 
     Attributes after a run: ``checks``, ``U_initial``, ``U_last``, ``max_rise`` (J) and its
     ``max_rise_time``, ``max_drift``
@@ -100,6 +102,7 @@ class LyapunovMonitor:
     rise_tolerance: float | None = None
     reference_energy: float = 0.0
     progress: Callable | None = None
+    outside_loop: tuple = ()
     checks: int = 0
     U_initial: float | None = None
     U_last: float | None = None
@@ -212,6 +215,9 @@ class LyapunovMonitor:
         return None
 
     def _stop(self, status, check, message, t, violation):
+        if status == "stopped" and self.outside_loop:
+            message += (f"; wired from outside the paper's loop: {', '.join(self.outside_loop)}, so eq. (31) need "
+                        "not hold (monitor_enforce=False reports instead of stopping)")
         self.stopped = MonitorVerdict(status, check, message, float(t), float(violation))
         return EventStatus.Failed(None, message)
 

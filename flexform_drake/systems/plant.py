@@ -13,6 +13,10 @@ from pydrake.systems.scalar_conversion import TemplateSystem
 from flexform_drake.model import kinematics
 from flexform_drake.model.dynamics import JointFriction, acceleration
 from flexform_drake.model.parameters import Manipulator
+from flexform_drake.systems.optional_input import value_or_zero
+
+# The plants' optional input: a torque on both joints from outside the paper's loop (N m).
+EXTERNAL_TORQUE = "external_torque"
 
 
 def full_torque(manipulator: Manipulator, active_torque) -> list:
@@ -21,6 +25,12 @@ def full_torque(manipulator: Manipulator, active_torque) -> list:
     for slot, joint in enumerate(manipulator.active_joints):
         u[joint] = active_torque[slot]
     return u
+
+
+def applied_torque(manipulator: Manipulator, active_torque, external_torque) -> list:
+    """u + τ_ext on both joints: the controller's torque (zero at the passive joint, eq. (1)) plus
+    an external torque, which acts on every joint, passive ones included."""
+    return [u + tau for u, tau in zip(full_torque(manipulator, active_torque), external_torque, strict=True)]
 
 
 def default_state(manipulator: Manipulator, T=float) -> list:
@@ -32,13 +42,14 @@ def default_state(manipulator: Manipulator, T=float) -> list:
 def FlexibleJointManipulator_(T):
 
     class Impl(LeafSystem_[T]):
-        """A planar two-link arm with torsional springs at both joints, M q̈ + C q̇ + K q = u.
+        """A planar two-link arm with torsional springs at both joints, M q̈ + C q̇ + K q = u + τ_ext.
 
         .. pydrake_system::
 
             name: FlexibleJointManipulator
             input_ports:
             - actuation
+            - external_torque
             output_ports:
             - state
             - end_effector_position
@@ -48,6 +59,9 @@ def FlexibleJointManipulator_(T):
         Ports:
             actuation (input, size = number of active joints, N m): torques of the active
                 joints only, in joint order; a passive joint cannot receive torque.
+            external_torque (input, 2, N m): τ_ext on [joint 1, joint 2], passive joints
+                included: a disturbance from outside the paper's loop (a push). Optional: zero
+                while unconnected. With it eq. (31) need not hold (it injects energy).
             state (output, 4): [q1, q2 (rad), q̇1, q̇2 (rad/s)].
             end_effector_position (output, 2, m): x_i^end, world frame.
             mid_joint_position (output, 2, m): x_i^mid, world frame.
@@ -72,6 +86,8 @@ def FlexibleJointManipulator_(T):
             # The default state is the scenario's [q(0), q̇(0)]: a fresh context is ready to simulate.
             self._state_index = self.DeclareContinuousState(BasicVector_[T](default_state(manipulator, T)))
             self._actuation_port = self.DeclareVectorInputPort("actuation", manipulator.num_active)
+            self._external_port = self.DeclareVectorInputPort(EXTERNAL_TORQUE, 2)
+            self.optional_inputs = (EXTERNAL_TORQUE,)
             self.DeclareStateOutputPort("state", self._state_index)
             state_only = {self.all_state_ticket()}
             self.DeclareVectorOutputPort("end_effector_position", 2, self._calc_end_effector,
@@ -100,8 +116,9 @@ def FlexibleJointManipulator_(T):
         def DoCalcTimeDerivatives(self, context, derivatives):
             x = context.get_continuous_state_vector().CopyToVector()
             q, v = x[:2], x[2:]
-            u = full_torque(self.manipulator, self._actuation_port.Eval(context))
-            vdot = acceleration(self.manipulator.params, q, v, u, self.friction)  # eq. (5)
+            u = applied_torque(self.manipulator, self._actuation_port.Eval(context),
+                               value_or_zero(self._external_port, context))
+            vdot = acceleration(self.manipulator.params, q, v, u, self.friction)  # eq. (5) with u + τ_ext
             derivatives.get_mutable_vector().SetFromVector(np.concatenate([v, vdot]))
 
         def _calc_end_effector(self, context, output):

@@ -40,7 +40,8 @@ from flexform_drake.model.dynamics import JointFriction, acceleration
 from flexform_drake.model.formation import Method
 from flexform_drake.model.parameters import Kind, LinkParameters, Manipulator
 from flexform_drake.systems.controller import LocalFormation, control_torque, dissipation_rate, neighbour_port_name
-from flexform_drake.systems.plant import default_state, full_torque
+from flexform_drake.systems.optional_input import ZeroWhenUnconnected
+from flexform_drake.systems.plant import EXTERNAL_TORQUE, applied_torque, default_state
 
 # Distinct expression sets kept alive for reuse (a team has a handful of arm and controller shapes).
 CACHE_SIZE = 256
@@ -112,12 +113,14 @@ def _quiet_numpy(build):
 @functools.lru_cache(maxsize=CACHE_SIZE)
 @_quiet_numpy
 def plant_expressions(shape: ArmShape, friction: JointFriction | None):
-    """(x, u, [q̇, q̈] of eq. (5), [x, camera measurement relative to the base]) for one arm shape."""
+    """(x, [u, τ_ext], [q̇, q̈] of eq. (5), [x, camera measurement relative to the base]) for one arm
+    shape; u: the active joints' torques, τ_ext: the external torque on both joints."""
     x = MakeVectorVariable(4, "x")
-    u = MakeVectorVariable(len(shape.kind.active_joints), "u")
+    na = len(shape.kind.active_joints)
+    u = MakeVectorVariable(na + 2, "u")
     q, v = x[:2], x[2:]
     arm = _PlacedArm.at(shape, np.zeros(2))
-    vdot = acceleration(shape.params, q, v, full_torque(arm, u), friction)
+    vdot = acceleration(shape.params, q, v, applied_torque(arm, u[:na], u[na:]), friction)
     return x, u, np.concatenate([v, vdot]), np.concatenate([x, kinematics.camera_measurement(arm, q)])
 
 
@@ -166,11 +169,13 @@ def controller_shape(local: LocalFormation) -> tuple:
 class SymbolicManipulator(Diagram):
     """The flexible-joint arm of ``plant.FlexibleJointManipulator``, evaluated in C++.
 
-    Same ports as the reference plant: input ``actuation`` (active joints, N m); outputs
+    Same ports as the reference plant: inputs ``actuation`` (active joints, N m) and
+    ``external_torque`` (2, N m, both joints; optional: zero while unconnected); outputs
     ``state`` (4), ``end_effector_position`` (2, m), ``mid_joint_position`` (2, m),
-    ``camera_measurement`` (4, m). Inside: a SymbolicVectorSystem ``dynamics`` whose output is
-    [state, x_end, x_mid], and demultiplexers that split it. ``friction``: optional
-    JointFriction, as in the reference plant.
+    ``camera_measurement`` (4, m). Inside: a Multiplexer ``inputs`` of [actuation, external
+    torque] (the latter through ``ZeroWhenUnconnected`` ``external``), a SymbolicVectorSystem
+    ``dynamics`` whose output is [state, x_end, x_mid], and demultiplexers that split it.
+    ``friction``: optional JointFriction, as in the reference plant.
     """
 
     @_quiet_numpy
@@ -184,11 +189,16 @@ class SymbolicManipulator(Diagram):
         self.leaf_expressions = {"dynamics": LeafExpressions(x, u, dynamics, output)}
         dynamics = builder.AddNamedSystem("dynamics", SymbolicVectorSystem(
             state=x, input=u, dynamics=dynamics, output=output))
+        inputs = builder.AddNamedSystem("inputs", Multiplexer([manipulator.num_active, 2]))
+        external = builder.AddNamedSystem("external", ZeroWhenUnconnected(2))
         split = builder.AddNamedSystem("split", Demultiplexer([4, 4]))
         camera = builder.AddNamedSystem("camera", Demultiplexer([2, 2]))
+        builder.Connect(external.get_output_port(), inputs.get_input_port(1))
+        builder.Connect(inputs.get_output_port(0), dynamics.get_input_port())
         builder.Connect(dynamics.get_output_port(), split.get_input_port())
         builder.Connect(split.get_output_port(1), camera.get_input_port())
-        builder.ExportInput(dynamics.get_input_port(), "actuation")
+        builder.ExportInput(inputs.get_input_port(0), "actuation")
+        builder.ExportInput(external.get_input_port(), EXTERNAL_TORQUE)
         builder.ExportOutput(split.get_output_port(0), "state")
         builder.ExportOutput(camera.get_output_port(0), "end_effector_position")
         builder.ExportOutput(camera.get_output_port(1), "mid_joint_position")
@@ -199,6 +209,7 @@ class SymbolicManipulator(Diagram):
         dynamics.DeclareContinuousState(BasicVector(default_state(manipulator)))
         builder.BuildInto(self)
         self._dynamics = dynamics
+        self.optional_inputs = (EXTERNAL_TORQUE,)
 
     def set_initial_state(self, context, q=None, v=None):
         """Writes (q, q̇) into this system's ``context``; defaults to q(0), q̇(0)."""
