@@ -12,7 +12,7 @@ from pydrake.systems.primitives import Adder, ConstantVectorSource, Sine
 from twin_checks import assert_derivatives_equal
 
 from flexform_drake.sim.diagram import add_formation, build_formation_diagram
-from flexform_drake.sim.loop import outside_loop_inputs
+from flexform_drake.sim.loop import external_torques_wired, outside_loop_inputs
 from flexform_drake.sim.simulation import simulate
 
 PUSH = np.array([0.0, 0.4])  # N m on the joints of manipulator 3 (Case 2: AP, elbow passive)
@@ -92,6 +92,16 @@ def test_outside_loop_inputs_name_the_push_and_the_inserted_sum(case2):
     assert outside_loop_inputs(_push_through_adder(case2)) == ("manipulator_3.actuation (from sum_3)",)
     limited = build_formation_diagram(case2, disturbances={"torque_limit": 1.0})
     assert outside_loop_inputs(limited) == ()  # a torque limit is part of the loop's wiring
+    assert external_torques_wired(_push_through_adder(case2)) == ()
+
+
+def test_a_system_inserted_before_a_plant_keeps_the_monitor_enforcing(case2):
+    """A push through an Adder breaks eq. (31): the monitor stops (the inserted system might be the
+    controller under test) and the message names the inserted input and monitor_enforce=False."""
+    result = simulate(case2, duration=2.0, build=_push_through_adder)
+    assert result.monitor.status == "stopped"
+    assert "manipulator_3.actuation (from sum_3)" in result.monitor.message
+    assert "monitor_enforce=False" in result.monitor.message
 
 
 def test_a_push_is_reported_by_default_and_a_forced_stop_names_monitor_enforce(case2):

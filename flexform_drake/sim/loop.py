@@ -3,7 +3,9 @@
 The paper's loop (Theorem 3.1) drives each plant by its own controller (through a torque limit,
 if one is wired) and by nothing else. A user's diagram may add to it: a torque on a plant's
 ``external_torque`` input, or a system inserted between controller_i and manipulator_i (a push
-added by an Adder). Then eq. (31) need not hold, and the monitor only reports by default.
+added by an Adder, a filter). Then eq. (31) need not hold. A wired external torque is a
+disturbance: the monitor only reports by default. An inserted system may be part of the
+controller under test, so the monitor still stops by default; its stop message names both.
 """
 
 from __future__ import annotations
@@ -32,3 +34,8 @@ def outside_loop_inputs(handles) -> tuple[str, ...]:
         if source is not None and id(source[0]) not in loop:
             found.append(f"{plant.get_name()}.actuation (from {source[0].get_name()})")
     return tuple(found)
+
+
+def external_torques_wired(handles) -> tuple[str, ...]:
+    """The entries of ``outside_loop_inputs`` that are a plant's connected ``external_torque``."""
+    return tuple(name for name in outside_loop_inputs(handles) if name.endswith(f".{EXTERNAL_TORQUE}"))

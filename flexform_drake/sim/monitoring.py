@@ -20,7 +20,7 @@ from pydrake.systems.framework import EventStatus
 from flexform_drake import checks
 from flexform_drake.model.dynamics import friction_torque
 from flexform_drake.model.state import velocities
-from flexform_drake.sim.loop import outside_loop_inputs
+from flexform_drake.sim.loop import external_torques_wired, outside_loop_inputs
 from flexform_drake.systems.lyapunov import lyapunov_value, reference_energy, state_layout
 from flexform_drake.systems.monitor import LyapunovMonitor
 
@@ -43,9 +43,8 @@ class MonitorOptions:
         enforce: stop the run on a failed identity or integrated check (True) or only report it
             (False); None: decided by what the diagram wires: stop for the paper's loop and for
             friction alone, report when noise, sampling, delay, saturation or a model mismatch are
-            wired, or a plant input is fed from outside the paper's loop (``sim.loop``: a push on
-            ``external_torque``, a system inserted before a plant's ``actuation``); eq. (31) need
-            not hold there. Divergence always stops the run.
+            wired, or a torque on a plant's ``external_torque`` (``sim.loop``); eq. (31) need not
+            hold there. Divergence always stops the run.
     """
 
     enabled: bool = True
@@ -87,7 +86,7 @@ def _friction_power(handles, layout):
 
 def _default_enforce(handles) -> bool:
     d = handles.disturbances  # what the factory actually wired (None: the paper's loop)
-    return (d is None or d.only_dissipative) and not outside_loop_inputs(handles)
+    return (d is None or d.only_dissipative) and not external_torques_wired(handles)
 
 
 def attach_monitor(simulator: Simulator, handles, options: MonitorOptions | None = None, *,

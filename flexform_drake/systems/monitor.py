@@ -216,8 +216,9 @@ class LyapunovMonitor:
 
     def _stop(self, status, check, message, t, violation):
         if status == "stopped" and self.outside_loop:
-            message += (f"; wired from outside the paper's loop: {', '.join(self.outside_loop)}, so eq. (31) need "
-                        "not hold (monitor_enforce=False reports instead of stopping)")
+            message += (f"; inputs from outside the paper's loop are wired ({', '.join(self.outside_loop)}), under "
+                        "which eq. (31) need not hold: if they caused this, monitor_enforce=False reports "
+                        "instead of stopping")
         self.stopped = MonitorVerdict(status, check, message, float(t), float(violation))
         return EventStatus.Failed(None, message)
 
