@@ -18,6 +18,7 @@ import numpy as np
 
 from flexform_drake.executors import limit_threads
 from flexform_drake.model import formation, kinematics
+from flexform_drake.model.state import positions, velocities
 from flexform_drake.scenario.scenario import Scenario
 from flexform_drake.sweep.spec import SampleTask, sample_scenario
 
@@ -38,7 +39,7 @@ def max_formation_errors(scenario: Scenario, states: np.ndarray) -> np.ndarray:
     ms, edges, target = scenario.manipulators, scenario.graph.edges, scenario.target
     out = np.empty(len(states))
     for t, row in enumerate(states):
-        x = np.array([kinematics.end_effector_position(m, s[:2]) for m, s in zip(ms, row)])
+        x = np.array([kinematics.end_effector_position(m, positions(s)) for m, s in zip(ms, row)])
         out[t] = np.max(np.abs(formation.formation_error(scenario.method, x, edges, target)))
     return out
 
@@ -85,7 +86,7 @@ def outcome(result, threshold: float) -> dict:
     t = times[picks]
     U0 = float(lyapunov_value(sc, states[0]))
     U1 = float(lyapunov_value(sc, states[-1])) if finite else float("nan")
-    final_velocity = float(np.max(np.abs(states[-1, :, 2:]))) if finite else float("nan")
+    final_velocity = float(np.max(np.abs(velocities(states[-1])))) if finite else float("nan")
     diverged, verdict = _verdict(result.monitor)
     diverged = diverged or (not finite) or float(times[-1]) < 0.999999 * sc.duration
     final_error = float(errors[-1])
