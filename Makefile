@@ -18,8 +18,8 @@ demo: $(STAMP)  ## paper Case 2: simulate, print the summary, write figures unde
 lint: $(STAMP)
 	$(BIN)/ruff check flexform_drake tests benchmarks
 
-test: $(STAMP) lint  ## the whole suite (slow tests included)
-	$(BIN)/python -m pytest -q
+test: $(STAMP) lint  ## the whole suite (slow tests included), on every core
+	$(BIN)/python -m pytest -q -n auto
 
 bench: $(STAMP)  ## every benchmark, figures printed as tables
 	$(BIN)/python benchmarks/run_all.py

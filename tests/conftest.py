@@ -4,6 +4,7 @@ import atexit
 import os
 import shutil
 import tempfile
+import time
 
 os.environ.setdefault("MPLBACKEND", "Agg")  # before anything imports matplotlib
 # The compiled twins of this session (and of the notebooks' kernels, which inherit the environment)
@@ -23,6 +24,14 @@ from flexform_drake.scenario.paper import paper_case  # noqa: E402
 pytest_plugins = ["pytester"]
 
 KINDS = (Kind.FULLY_ACTUATED, Kind.AP, Kind.PA)
+_SESSION_START = time.perf_counter()
+
+
+def pytest_terminal_summary(terminalreporter):
+    """The suite's wall time and worker count, as the last line before pytest's own summary."""
+    workers = getattr(terminalreporter.config.option, "numprocesses", None) or 1
+    terminalreporter.write_line(f"flexform-drake suite: {time.perf_counter() - _SESSION_START:.0f} s wall on "
+                                f"{workers} worker(s), {time.strftime('%Y-%m-%d')}, {os.cpu_count()} CPU(s)")
 
 
 @pytest.fixture
