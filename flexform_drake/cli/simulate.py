@@ -20,6 +20,7 @@ from flexform_drake.cli import CommandError
 from flexform_drake.cli.common import add_scenario_argument, print_json, resolve_scenario
 from flexform_drake.cli.disturbance_flags import add_disturbance_arguments, disturbances_from_args
 from flexform_drake.cli.output import atomic_path, check_output_dir, check_output_file, staged_directory
+from flexform_drake.cli.output_flags import add_output_arguments, output_options, write_trajectory
 from flexform_drake.cli.sw_check import check_reachable, use_reference_shape
 from flexform_drake.sim.config import simulator_config
 from flexform_drake.sim.diagram import IMPLEMENTATIONS
@@ -78,6 +79,7 @@ def register(subparsers) -> None:
                         "0 skips the check)")
     p.add_argument("--seed", metavar="N", default="0", help="seed of those starts (default 0)")
     add_disturbance_arguments(p)  # --viscous-friction, --camera-noise, ... (scenario.disturbances)
+    add_output_arguments(p)  # --trajectory, --figure-format, --t-max, --no-titles
     p.set_defaults(func=run)
 
 
@@ -202,8 +204,9 @@ def format_summary(result, summary: dict, with_header: bool = True) -> str:
               ""]
     for path in summary["figures"]:
         lines.append(f"wrote {path}")
-    if summary["animation"]:
-        lines.append(f"wrote {summary['animation']}")
+    for key in ("animation", "trajectory"):
+        if summary.get(key):
+            lines.append(f"wrote {summary[key]}")
     lines.append(summary["verdict"])
     return "\n".join(lines)
 
@@ -226,6 +229,7 @@ def run(args) -> int:
     starts = checks.non_negative_int("--starts", args.starts, text=True)
     seed = checks.seed("--seed", args.seed, text=True)
     animation = _animation_path(args.animate)
+    outputs = output_options(args)
     scenario = resolve_scenario(args.scenario, args.method)
     disturbances = disturbances_from_args(args, scenario.disturbances)  # the flags override field by field
     if disturbances is not scenario.disturbances:
@@ -265,7 +269,7 @@ def run(args) -> int:
         if stage is not None:
             from flexform_drake.viz.figures import save_figures  # matplotlib: see the note at the imports
 
-            figures = [str(out_dir / p.name) for p in save_figures(result, stage)]
+            figures = [str(out_dir / p.name) for p in save_figures(result, stage, **outputs.figure_kwargs)]
         if animation is not None:
             try:
                 with atomic_path(animation) as tmp:
@@ -275,6 +279,7 @@ def run(args) -> int:
                                    f"{str(exc).strip().splitlines()[0]}", 1) from None
             summary["animation"] = str(animation)
     summary["figures"] = figures
+    summary["trajectory"] = write_trajectory(result, outputs)
     summary["verdict"] = verdict(summary)
     if args.json:
         print_json(summary)

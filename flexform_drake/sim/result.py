@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from pathlib import Path
 
 import numpy as np
 
 from flexform_drake.model import formation, kinematics
 from flexform_drake.scenario.scenario import Scenario
+from flexform_drake.sim import trajectory
 from flexform_drake.systems.lyapunov import MonitorVerdict, lyapunov_value, virtual_end_effectors
 
 # Convergence thresholds reported in the summary (the paper's "desired shape reached").
@@ -111,6 +113,25 @@ class SimulationResult:
     def distance_errors(self) -> np.ndarray:
         """(T, |E|) ||x_i^end - x_j^end|| - d_k, the inner-distance errors of Fig. 6 (m)."""
         return self._distance_errors(self.x_end)
+
+    def save(self, path) -> Path:
+        """Writes the run's time series to ``path``: .csv, .npz or .parquet, by suffix.
+
+        Columns t, q, q̇, x_end and W per arm, U, e per edge (``sim.trajectory`` lists them with
+        units); .npz and .parquet also keep the scenario and the run's scalars, so that
+        ``SimulationResult.load(path)`` gives this result back. Parquet needs pyarrow (the ``sweep``
+        extra); without it the call raises a one-line ModuleNotFoundError naming it.
+        """
+        return trajectory.write_result(self, path)
+
+    @staticmethod
+    def load(path) -> "SimulationResult":
+        """The result saved by ``save`` at ``path`` (.npz or .parquet), ready for the figure functions."""
+        return trajectory.read_result(path)
+
+    def to_dataframe(self):
+        """The table ``save`` writes, as a pandas DataFrame (needs pandas, the ``sweep`` extra)."""
+        return trajectory.to_dataframe(self)
 
     def summary(self) -> dict:
         """Plain-data summary (JSON-serialisable)."""

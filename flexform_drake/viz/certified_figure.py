@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+from flexform_drake.viz import style
 from flexform_drake.viz.reachable_figure import plot_projection
 
 MIN_DRAWN = 0.02  # m: rectangles narrower than this are drawn as markers too (they would be invisible)
@@ -36,11 +37,10 @@ def plot_certified(result, certificate, ax=None):
         result: a ReachableResult (the samples). certificate: a ``certify.Certificate`` of the same scenario.
         ax: matplotlib Axes (default: a new figure's).
     """
-    import matplotlib.pyplot as plt
     from matplotlib.patches import Rectangle
 
     if ax is None:
-        _, ax = plt.subplots(figsize=(4.5, 4.2))
+        _, ax = style.subplots()
     plot_projection(result, ax, title=f"{result.scenario.name}: {result.classification.text}\n"
                                       f"{_short_status(certificate)}")
     boxes = list(certificate.solutions) + list(certificate.slice_points)

@@ -2,8 +2,14 @@
 
 Every function takes a ``SimulationResult`` and returns a ``matplotlib.figure.Figure`` built
 without pyplot, so it works under any backend (Agg on a headless machine) and leaves no global
-figure state behind; ``save_figures`` writes all of them as PNG. Labels use the paper's 1-based
-numbering: manipulator i, joint q_{i,j}, edge e_{i,j}.
+figure state behind; ``save_figures`` writes all of them as PNG, PDF or SVG. Labels use the paper's
+1-based numbering: manipulator i, joint q_{i,j}, edge e_{i,j}. Every figure is readable at its own
+size: no label is clipped by the figure's edge and no two labels overlap (tests/test_figures_layout.py).
+
+The time-series figures end at ``t_max``: by default the settling window (``settling_window``): the
+first time after which every formation error |e_k| of eq. (24) stays below the convergence threshold
+CONVERGED_FORMATION_ERROR, times SETTLE_MARGIN, at most the run's end; the whole run when it never
+settles. ``titles=False`` drops every title (for a paper's own captions).
 
 Figures:
     plot_trajectories     Fig. 5: end-effector paths, × at x^end(0), ○ at x^end(t_f), bases,
@@ -18,6 +24,7 @@ Figures:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 from pathlib import Path
@@ -27,8 +34,11 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from flexform_drake.model.formation import Method
+from flexform_drake.sim.result import CONVERGED_FORMATION_ERROR
+from flexform_drake.sweep.outcome import settling_time
 from flexform_drake.systems.lyapunov import lyapunov_terms
 from flexform_drake.viz.geometry import arm_points, desired_shape, manipulator_label
+from flexform_drake.viz.style import FIGURE_FORMATS
 
 # File-name suffix -> figure function; ``save_figures`` writes them in this order.
 FIGURES = ("trajectories", "distance_errors", "joints", "lyapunov")
@@ -38,6 +48,9 @@ DPI = 150
 # MIN_SAMPLES and at most MAX_SAMPLES.
 SAMPLE_SPACING = 0.05
 MIN_SAMPLES, MAX_SAMPLES = 1000, 20001
+# The settling window is this many times the settling time (room to see the errors stay small).
+SETTLE_MARGIN = 1.25
+
 
 def _colour(i: int) -> str:
     return f"C{i % 10}"
@@ -50,6 +63,19 @@ def _edge_label(i: int, j: int) -> str:
 def _title(result, what: str, sep: str = ": ") -> str:
     sc = result.scenario
     return f"{sc.name} ({sc.method.value}-based){sep}{what}"
+
+
+def _titles(fig, suptitle: str, axes_titles=(), show: bool = True) -> None:
+    """The figure's title and its panels' (``axes_titles``: (Axes, text) pairs), unless ``show`` is False."""
+    if not show:
+        return
+    fig.suptitle(suptitle)
+    for ax, text in axes_titles:
+        ax.set_title(text)
+
+
+def _end(result, t_max) -> float:
+    return float(result.times[-1]) if t_max is None else float(t_max)
 
 
 def _manipulator_label(result, i: int) -> str:
@@ -65,8 +91,8 @@ def _monitor_text(result) -> str:
     return verdict.status if verdict.status == "ok" else f"{verdict.status}: {message}"
 
 
-def plot_trajectories(result) -> Figure:
-    """Fig. 5: end-effector trajectories in the X-Y plane (m)."""
+def plot_trajectories(result, *, titles: bool = True) -> Figure:
+    """Fig. 5: end-effector trajectories in the X-Y plane (m), over the whole run."""
     sc = result.scenario
     x_end = result.x_end
     fig = Figure(figsize=(7.5, 6.5), layout="constrained")
@@ -102,7 +128,8 @@ def plot_trajectories(result) -> Figure:
     ax.set_xlabel("X (m)")
     ax.set_ylabel("Y (m)")
     ax.grid(True, alpha=0.3)
-    fig.suptitle(_title(result, f"end-effector trajectories from t = 0 (×) to {result.times[-1]:g} s (○)", "\n"))
+    _titles(fig, _title(result, f"end-effector trajectories from t = 0 (×) to {result.times[-1]:g} s (○)", "\n"),
+            show=titles)
     return fig
 
 
@@ -112,7 +139,7 @@ def _positive(values: np.ndarray) -> np.ndarray:
     return np.where(a > 0, a, np.nan)
 
 
-def _error_panels(fig, axes, times, errors, edges, ylabel: str, colours) -> None:
+def _error_panels(fig, axes, times, errors, edges, ylabel: str, colours, t_end: float) -> None:
     lin, log = axes
     for k, (i, j) in enumerate(edges):
         lin.plot(times, errors[:, k], color=colours[k], lw=1.4, label=_edge_label(i, j))
@@ -123,11 +150,11 @@ def _error_panels(fig, axes, times, errors, edges, ylabel: str, colours) -> None
     log.set_xlabel("time (s)")
     for ax in axes:
         ax.grid(True, alpha=0.3)
-        ax.set_xlim(times[0], times[-1])
+        ax.set_xlim(times[0], t_end)
     lin.legend(ncols=min(len(edges), 5), fontsize=8, loc="upper right")
 
 
-def plot_distance_errors(result) -> Figure:
+def plot_distance_errors(result, *, t_max: float | None = None, titles: bool = True) -> Figure:
     """Fig. 6: inner-distance errors ||x_i^end - x_j^end|| - d_k per edge (m) over time.
 
     Two rows: the errors, and their magnitudes on a log scale (convergence rate). For the
@@ -141,17 +168,18 @@ def plot_distance_errors(result) -> Figure:
     fig = Figure(figsize=(7.5 * cols if displacement else 8, 6.5), layout="constrained")
     axes = fig.subplots(2, cols, sharex=True, squeeze=False)
     t = result.times
-    _error_panels(fig, axes[:, 0], t, result.distance_errors(), edges, r"$\|x_i-x_j\|-d_k$", colours)
-    axes[0, 0].set_title("inner-distance errors")
+    end = _end(result, t_max)
+    _error_panels(fig, axes[:, 0], t, result.distance_errors(), edges, r"$\|x_i-x_j\|-d_k$", colours, end)
+    panels = [(axes[0, 0], "inner-distance errors")]
     if displacement:
         e = result.formation_errors().reshape(len(t), len(edges), 2)
-        _error_panels(fig, axes[:, 1], t, np.linalg.norm(e, axis=2), edges, r"$\|z_k-z_k^*\|$", colours)
-        axes[0, 1].set_title("displacement errors")
-    fig.suptitle(_title(result, "formation errors of the actual end-effectors"))
+        _error_panels(fig, axes[:, 1], t, np.linalg.norm(e, axis=2), edges, r"$\|z_k-z_k^*\|$", colours, end)
+        panels.append((axes[0, 1], "displacement errors"))
+    _titles(fig, _title(result, "formation errors of the actual end-effectors"), panels, titles)
     return fig
 
 
-def plot_joints(result) -> Figure:
+def plot_joints(result, *, t_max: float | None = None, titles: bool = True) -> Figure:
     """Fig. 7: joint angles q_{i,j} (rad) and velocities q̇_{i,j} (rad/s), one row per manipulator."""
     sc = result.scenario
     n = sc.num_manipulators
@@ -173,10 +201,9 @@ def plot_joints(result) -> Figure:
             ax.legend(fontsize=8, loc="upper right")
     for ax in axes[-1]:
         ax.set_xlabel("time (s)")
-        ax.set_xlim(t[0], t[-1])
-    axes[0, 0].set_title("joint angles")
-    axes[0, 1].set_title("joint angular velocities")
-    fig.suptitle(_title(result, "joint angles and velocities"))
+        ax.set_xlim(t[0], _end(result, t_max))
+    _titles(fig, _title(result, "joint angles and velocities"),
+            [(axes[0, 0], "joint angles"), (axes[0, 1], "joint angular velocities")], titles)
     return fig
 
 
@@ -185,7 +212,7 @@ def lyapunov_components(result) -> np.ndarray:
     return np.array([[float(v) for v in lyapunov_terms(result.scenario, row)] for row in result.states])
 
 
-def plot_lyapunov(result) -> Figure:
+def plot_lyapunov(result, *, t_max: float | None = None, titles: bool = True) -> Figure:
     """U(t) of eq. (29) on a log scale (J), with its formation, kinetic and passive-spring terms.
 
     A second panel shows the energy balance of eq. (31): U(t) + Σ_i W_i(t) stays U(0), where W_i
@@ -208,7 +235,7 @@ def plot_lyapunov(result) -> Figure:
     note = (f"$U(0)$ = {result.U[0]:.4g} J, $U(t_f)$ = {result.U[-1]:.3g} J, "
             f"largest rise {result.max_U_rise:.2g} J, monitor: {_monitor_text(result)[:60]}")
     ax.text(0.01, 0.01, note, transform=ax.transAxes, fontsize=8, va="bottom")
-    fig.suptitle(_title(result, "Lyapunov function U of eq. (29)"))
+    _titles(fig, _title(result, "Lyapunov function U of eq. (29)"), show=titles)
     drift = np.abs(result.energy_balance - result.U[0]) / abs(result.U[0]) if result.U[0] else np.zeros_like(t)
     drift_ax.semilogy(t, _positive(drift), color="C4", lw=1.2)
     drift_ax.set_ylabel("$|U+\\sum W_i-U(0)|/U(0)$", fontsize=9)
@@ -216,7 +243,7 @@ def plot_lyapunov(result) -> Figure:
     drift_ax.text(0.99, 0.05, f"energy balance, eq. (31); integrator {result.integrator}, "
                   f"accuracy {result.accuracy:g}", transform=drift_ax.transAxes, fontsize=8, va="bottom", ha="right")
     for a in (ax, drift_ax):
-        a.set_xlim(t[0], t[-1])
+        a.set_xlim(t[0], _end(result, t_max))
         a.grid(True, which="both", alpha=0.3)
     return fig
 
@@ -235,13 +262,47 @@ def figure_stem(result) -> str:
     return safe_file_stem(result.scenario.name)
 
 
-def auto_samples(result) -> int:
-    """Uniform samples for ``result``'s time-series figures: one per SAMPLE_SPACING seconds, clipped."""
-    span = float(result.times[-1] - result.times[0])
+def auto_samples(result, t_max: float | None = None) -> int:
+    """Uniform samples for ``result``'s time-series figures up to ``t_max``: one per SAMPLE_SPACING seconds, clipped."""
+    span = _end(result, t_max) - float(result.times[0])
     return int(np.clip(math.ceil(span / SAMPLE_SPACING) + 1, MIN_SAMPLES, MAX_SAMPLES))
 
 
-def make_figures(result, *, samples: int | str | None = "auto") -> dict[str, Figure]:
+def settling_window(result) -> float:
+    """The default end of the time axes (s): SETTLE_MARGIN x the settling time, at most the run's end.
+
+    The settling time is the first logged time after which every |e_k| of eq. (24) stays below
+    CONVERGED_FORMATION_ERROR (``sweep.outcome.settling_time``).
+
+    The whole run when it has not settled, or settled at its first sample.
+    """
+    end = float(result.times[-1])
+    errors = np.max(np.abs(result.formation_errors()), axis=1)
+    settled = settling_time(result.times, errors, CONVERGED_FORMATION_ERROR)  # the sweep's rule
+    if not settled > result.times[0]:  # NaN: not settled; or settled from the start
+        return end
+    return min(end, SETTLE_MARGIN * settled)
+
+
+def window(result, t_max: float):
+    """``result``'s logged samples up to the first one at or after ``t_max`` (the figures clip the axes there)."""
+    k = min(int(np.searchsorted(result.times, t_max, side="left")) + 1, len(result.times))
+    return dataclasses.replace(result, times=result.times[:k], states=result.states[:k],
+                               dissipated=result.dissipated[:k])
+
+
+def _t_max(result, t_max) -> float:
+    if isinstance(t_max, str) and t_max == "auto":
+        return settling_window(result)
+    if t_max is None:
+        return float(result.times[-1])
+    if not (isinstance(t_max, (int, float, np.floating)) and not isinstance(t_max, bool) and t_max > 0):
+        raise ValueError(f"t_max: expected a positive time (s), 'auto' or None, got {t_max!r}")
+    return min(float(t_max), float(result.times[-1]))
+
+
+def make_figures(result, *, samples: int | str | None = "auto", t_max: float | str | None = "auto",
+                 titles: bool = True) -> dict[str, Figure]:
     """Every figure of FIGURES, by name.
 
     Args:
@@ -249,32 +310,44 @@ def make_figures(result, *, samples: int | str | None = "auto") -> dict[str, Fig
         samples: the trajectory, error and joint figures are drawn from ``result.resample(samples)``
             (uniform times, dense output or a spline through the steps), since the integrator's
             steps grow to seconds once the arms settle; "auto": ``auto_samples(result)``; None
-            draws the logged steps. The Lyapunov
-            figure always uses the logged steps: U is checked there, and an interpolant of the
-            states need not keep U monotone between steps.
+            draws the logged steps. The Lyapunov figure always uses the logged steps: U is checked
+            there, and an interpolant of the states need not keep U monotone between steps.
+        t_max: end of the time axes (s, at most the run's end); "auto": ``settling_window(result)``;
+            None: the run's end. The trajectory figure always shows the whole run.
+        titles: draw the figures' and panels' titles.
     """
+    end = _t_max(result, t_max)
+    logged = window(result, end)
     if samples == "auto":
-        samples = auto_samples(result)
-    smooth = result.resample(samples) if samples is not None and len(result.times) > 1 else result
-    return {name: _PLOTTERS[name](result if name == "lyapunov" else smooth) for name in FIGURES}
+        samples = auto_samples(result, end)
+    resampled = samples is not None and len(result.times) > 1
+    whole = result.resample(samples) if resampled else result
+    timed = result.resample(times=np.linspace(result.times[0], end, samples)) if resampled else logged
+    out = {"trajectories": plot_trajectories(whole, titles=titles)}
+    for name in FIGURES[1:]:
+        out[name] = _PLOTTERS[name](logged if name == "lyapunov" else timed, t_max=end, titles=titles)
+    return out
 
 
-def save_figures(result, out_dir, *, dpi: int = DPI, samples: int | str | None = "auto") -> list[Path]:
-    """Writes ``<scenario>_<figure>.png`` for every figure in FIGURES into ``out_dir`` (created).
+def save_figures(result, out_dir, *, dpi: int = DPI, samples: int | str | None = "auto", format: str = "png",
+                 t_max: float | str | None = "auto", titles: bool = True) -> list[Path]:
+    """Writes ``<scenario>_<figure>.<format>`` for every figure in FIGURES into ``out_dir`` (created).
 
-    ``samples``: see ``make_figures``.
+    ``format``: one of FIGURE_FORMATS; ``samples``, ``t_max``, ``titles``: see ``make_figures``.
 
     Returns:
         The paths written, in FIGURES order.
     """
+    if format not in FIGURE_FORMATS:
+        raise ValueError(f"format: expected one of {', '.join(FIGURE_FORMATS)}, got {format!r}")
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise ValueError(f"out: {str(out)!r} exists and is not a directory")
     out.mkdir(parents=True, exist_ok=True)
     stem = figure_stem(result)
     paths = []
-    for name, fig in make_figures(result, samples=samples).items():
-        path = out / f"{stem}_{name}.png"
-        fig.savefig(path, dpi=dpi)
+    for name, fig in make_figures(result, samples=samples, t_max=t_max, titles=titles).items():
+        path = out / f"{stem}_{name}.{format}"
+        fig.savefig(path, dpi=dpi, format=format)
         paths.append(path)
     return paths

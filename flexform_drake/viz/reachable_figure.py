@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+from flexform_drake.viz import style
 from flexform_drake.viz.geometry import reachable_outline
 
 
@@ -24,10 +25,9 @@ def plot_projection(result, ax=None, title: str | None = None):
     Returns:
         The Axes.
     """
-    import matplotlib.pyplot as plt
 
     if ax is None:
-        _, ax = plt.subplots(figsize=(4.5, 4.2))
+        _, ax = style.subplots()
     m1 = result.scenario.manipulators[0]
     for k, curve in enumerate(reachable_outline(m1)):
         ax.plot(curve[:, 0], curve[:, 1], color="0.6", linestyle="--", linewidth=0.8,
