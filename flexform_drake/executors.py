@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import contextlib
+import logging
+import multiprocessing
 import os
 import threading
 from collections.abc import Iterator
@@ -116,9 +118,6 @@ def _connect_client(scheduler: str, timeout: float):
     the connection and never answers (not a Dask scheduler) would hang it for ever. So the Client
     is made in a daemon thread and given up on after the deadline (the thread is left to the OS).
     """
-    import logging
-    import threading
-
     from distributed import Client
 
     quiet = logging.getLogger("distributed")
@@ -155,8 +154,6 @@ def dask_client(workers: int | None = None, scheduler: str | None = None, *,
                 connect_timeout: float = DEFAULT_CONNECT_TIMEOUT):
     """A Dask ``Client``: to ``scheduler`` or to a new LocalCluster of ``workers`` single-threaded
     worker processes (default: the number of CPUs). Closed (with its cluster) on exit."""
-    import logging
-
     try:
         import dask
         from distributed import Client, LocalCluster
@@ -209,7 +206,6 @@ def open_executor(workers: int | None = None, scheduler: str | None = None, *, k
         with SerialExecutor() as executor:
             yield executor
     elif kind == "process":
-        import multiprocessing
 
         with cf.ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1,
                                     mp_context=multiprocessing.get_context("spawn"),

@@ -20,7 +20,9 @@ from flexform_drake.executors import limit_threads
 from flexform_drake.model import formation, kinematics
 from flexform_drake.model.state import positions, velocities
 from flexform_drake.scenario.scenario import Scenario
+from flexform_drake.sim.simulation import simulate
 from flexform_drake.sweep.spec import SampleTask, sample_scenario
+from flexform_drake.systems.lyapunov import lyapunov_value
 
 TAIL_FRACTION = 0.25  # tail_formation_error: time average of max |e_k| over this last share of the run
 MAX_ERROR_SAMPLES = 4000  # formation errors are evaluated on at most this many logged samples
@@ -76,7 +78,6 @@ def _verdict(monitor) -> tuple[bool, str]:
 
 def outcome(result, threshold: float) -> dict:
     """The outcome columns of a row (the keys of OUTCOME_DEFAULTS) from a SimulationResult."""
-    from flexform_drake.systems.lyapunov import lyapunov_value
 
     sc, times, states = result.scenario, result.times, result.states
     finite = bool(np.all(np.isfinite(states)))
@@ -113,7 +114,6 @@ def outcome(result, threshold: float) -> dict:
 def simulate_guarded(scenario: Scenario, **kwargs):
     """``simulation.simulate`` with the Lyapunov monitor reporting only: every check is recorded in
     the verdict, and only its divergence bound stops the run (``outcome`` reads the verdict)."""
-    from flexform_drake.sim.simulation import simulate
 
     return simulate(scenario, monitor=True, monitor_enforce=False, **kwargs)
 
