@@ -250,7 +250,7 @@ def test_divergence_is_a_verdict_not_a_hang(case2):
     assert verdict.message.startswith(f"diverged at t = {verdict.time:.6g} s: U = ")
     assert 0.5 < verdict.time < 2.0 and result.times[-1] == pytest.approx(verdict.time)
     assert verdict.max_violation > monitor_module.DIVERGENCE_FACTOR * result.U[0]
-    assert result.wall_seconds < 20
+    assert result.steps < 10_000  # stopped near 1.7 s, not crawling on towards 30 s
 
 
 # --- The monitor's logic on given rates.
