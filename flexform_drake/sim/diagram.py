@@ -3,17 +3,19 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, Saturation, VectorLogSink
 
 from flexform_drake.model import kinematics
+from flexform_drake.model.state import StateLayout
 from flexform_drake.scenario.disturbances import Disturbances, as_disturbances
 from flexform_drake.scenario.scenario import Scenario
 from flexform_drake.systems.camera import Camera, camera_name, saturation_name
 from flexform_drake.systems.controller import FormationController, LocalFormation, neighbour_port_name
-from flexform_drake.systems.lyapunov import LyapunovFunction, state_port_name
+from flexform_drake.systems.lyapunov import LyapunovFunction, SymbolicGradient, state_layout, state_port_name
 from flexform_drake.systems.plant import FlexibleJointManipulator
 
 
@@ -60,20 +62,50 @@ class FormationDiagram:
         self.diagram.set_name(self.scenario.name if name is None else name)
         return self
 
+    @functools.cached_property
+    def state_layout(self) -> StateLayout:
+        """Where each arm's (q1, q2, v1, v2) and W_i sit in the continuous state of ``diagram``."""
+        if self.diagram is None:
+            raise ValueError("handles: the formation's diagram is not built (handles.build(builder))")
+        return state_layout(self)
+
+    @functools.cached_property
+    def lyapunov_gradient(self) -> SymbolicGradient:
+        """U of eq. (29) and ∂U/∂x over the arms' states, built once (see ``SymbolicGradient``)."""
+        return SymbolicGradient(self.scenario)
+
     def set_initial_state(self, root_context) -> None:
         """Writes every manipulator's q(0), q̇(0) into ``root_context`` and seeds/fills the cameras.
 
+        ``root_context``: a context of ``diagram``, or (with ``diagram`` None: the formation was
+        added into a caller's builder, which built it) of the root diagram holding the formation.
+        The whole continuous state is written at once (one invalidation of the diagram's caches).
         The plants' part, and the cameras' hold and delay line (filled with the initial
         measurement), equal their default state: what a fresh context already holds. The noise
         is not a default: pydrake's RandomSource takes no default seed, so a camera's noise is
         seeded here (``SetRandomContext`` with the camera's own seed).
         """
-        for plant in self.plants:
-            plant.set_initial_state(plant.GetMyMutableContextFromRoot(root_context))
-        for camera, m in zip(self.cameras, self.scenario.manipulators):
+        layout = self.state_layout if self.diagram is not None else state_layout(self, root_context)
+        root_context.SetContinuousState(self.initial_state(root_context.get_continuous_state_vector().CopyToVector(),
+                                                           layout))
+        for camera in self.cameras:
             if camera is not None:
-                camera.set_initial_state(camera.GetMyMutableContextFromRoot(root_context),
-                                         kinematics.camera_measurement(m, m.q0))
+                self.set_subsystem_initial_state(camera, camera.GetMyMutableContextFromRoot(root_context))
+
+    def initial_state(self, x: np.ndarray, layout: StateLayout) -> np.ndarray:
+        """``x`` (a continuous state laid out as ``layout``) with every arm's q(0), q̇(0) written in."""
+        x = np.array(x, dtype=float)
+        x[layout.state_indices] = self.scenario.initial_state.reshape(len(layout), -1)
+        return x
+
+    def set_subsystem_initial_state(self, system, context) -> None:
+        """Writes the scenario's initial state into ``context``, a context of ``system`` (one of this
+        formation's systems, or a copy of one): a camera's noise seeded, its hold and delay line
+        filled with the initial measurement; other systems start from their default state."""
+        for j, camera in enumerate(self.cameras):
+            if camera is system:
+                m = self.scenario.manipulators[j]
+                camera.set_initial_state(context, kinematics.camera_measurement(m, m.q0))
 
     def lyapunov_rates(self, root_context):
         """(U, U̇, U̇_ideal) of eqs. (29), (31) at ``root_context``; see ``systems.lyapunov.lyapunov_rates``."""

@@ -15,7 +15,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from pydrake.symbolic import Expression, MakeVectorVariable, Variable, Variables
+from pydrake.symbolic import Expression, ExpressionKind, MakeVectorVariable, Variable, Variables
 from pydrake.systems.framework import Diagram, InputPortIndex, OutputPortIndex, PortDataType
 from pydrake.systems.primitives import (
     ConstantVectorSource,
@@ -26,9 +26,9 @@ from pydrake.systems.primitives import (
     VectorLogSink,
 )
 
+from flexform_drake.model.state import ARM_STATE_SIZE, StateLayout
 from flexform_drake.sim import codegen
 from flexform_drake.sim.twin import Layout
-from flexform_drake.systems.lyapunov import state_layout
 from flexform_drake.systems.optional_input import is_zero_when_unconnected, optional_inputs
 from flexform_drake.systems.symbolic import LeafExpressions, leaf_expressions
 
@@ -288,22 +288,67 @@ def kept_systems(reader: Reader) -> list[Kept]:
     return kept
 
 
+def _leaf_offsets(diagram: Diagram, offsets: dict, first: int = 0) -> int:
+    """Records in ``offsets`` where each leaf's continuous state starts in ``diagram``'s, and returns
+    the index after the last: Drake lays a diagram's continuous state out as its subsystems' own,
+    one after the other in the order they were added, recursively."""
+    for system in diagram.GetSystems():
+        if isinstance(system, Diagram):
+            first = _leaf_offsets(system, offsets, first)
+        else:
+            offsets[id(system)] = first
+            first += system.num_continuous_states()
+    return first
+
+
+def _state_index(reader: Reader, system, port_name: str) -> list[int]:
+    """The continuous-state indices that output ``port_name`` of ``system`` passes through: each
+    element must be a leaf's output that is one of that leaf's own state variables."""
+    indices = []
+    for atom in reader.output_atoms(system, system.GetOutputPort(port_name).get_index()):
+        index = None
+        if atom[0] == "y":
+            leaf, y = atom[1], atom[1].expressions.output[atom[2]]
+            if isinstance(y, Expression) and y.get_kind() == ExpressionKind.Var:
+                y = next(iter(y.GetVariables()))
+            if isinstance(y, Variable):
+                own = [j for j, v in enumerate(leaf.expressions.state) if v.get_id() == y.get_id()]
+                index = leaf.first_state + own[0] if own else None
+        if index is None:
+            raise NotCompilable(f"{system.GetSystemPathname()}: output {port_name!r} is not a slice of the state")
+        indices.append(index)
+    return indices
+
+
 def layout_of(handles, reader: Reader) -> Layout:
-    """Each leaf's first state index and each manipulator's slice, from the diagram's own context."""
-    diagram = handles.diagram
-    context = diagram.CreateDefaultContext()
-    n = context.num_continuous_states()
-    context.SetContinuousState(np.arange(n, dtype=float))
+    """Each leaf's first state index, each manipulator's ``ArmSlot`` and the default state, read
+    from the diagram's structure and the leaves' own default contexts (no context of the whole
+    diagram is made)."""
+    offsets = {}
+    n = _leaf_offsets(handles.diagram, offsets)
+    default = np.zeros(n)
     total = 0
     for leaf in reader.order:
-        indices = leaf.system.GetMyContextFromRoot(context).get_continuous_state_vector().CopyToVector()
-        if len(indices) != len(leaf.expressions.state) or np.any(np.diff(indices) != 1):
-            raise NotCompilable(f"{leaf.path}: state layout is not one contiguous slice")
-        leaf.first_state = int(indices[0]) if len(indices) else 0
-        total += len(indices)
+        system = leaf.system
+        if system.num_continuous_states() != len(leaf.expressions.state):
+            raise NotCompilable(f"{leaf.path}: state size differs from its expressions'")
+        leaf.first_state = offsets[id(system)]
+        size = len(leaf.expressions.state)
+        if size:
+            context = system.CreateDefaultContext()
+            if context.get_continuous_state().num_z() != size:
+                raise NotCompilable(f"{leaf.path}: holds second-order (q, v) continuous state")
+            default[leaf.first_state:leaf.first_state + size] = context.get_continuous_state_vector().CopyToVector()
+        total += size
     if total != n:
         raise NotCompilable(f"{n - total} continuous states belong to systems other than symbolic leaves")
-    return Layout(n, state_layout(handles))
+    slots = []
+    for plant, controller in zip(handles.plants, handles.controllers, strict=True):
+        state = _state_index(reader, plant, "state")
+        if state != list(range(state[0], state[0] + ARM_STATE_SIZE)):
+            raise NotCompilable(f"{plant.GetSystemPathname()}: its state is not one contiguous slice")
+        slots.append((state[0], _state_index(reader, controller, "dissipated_energy")[0]))
+    return Layout(n, StateLayout(tuple(slots)), tuple(default))
 
 
 def check_expressions(leaf: Leaf) -> None:

@@ -22,11 +22,13 @@ class Layout:
     """Where things sit in the diagram's continuous state.
 
     ``state_slices``: per manipulator (first index of the plant's 4 states [q, q̇], index of the
-    controller's W_i); ``num_states``: size of the continuous state.
+    controller's W_i); ``num_states``: size of the continuous state; ``default_state``: every
+    leaf's default continuous state, in place (empty: zeros).
     """
 
     num_states: int
     state_slices: tuple
+    default_state: tuple = ()
 
 
 @dataclasses.dataclass
@@ -276,25 +278,27 @@ class CompiledFormation:
     def state_slices(self) -> tuple:
         return self.system.layout.state_slices
 
-    def _initial_context(self):
-        context = self.source.diagram.CreateDefaultContext()
-        self.source.set_initial_state(context)
-        return context
+    @property
+    def state_layout(self):
+        """Where each arm's (q1, q2, v1, v2) and W_i sit in the twin's state (the diagram's layout)."""
+        return self.system.layout.state_slices
 
     def initial_state(self) -> np.ndarray:
-        """x(0) as the interpreted diagram's ``set_initial_state`` writes it (same layout)."""
-        return self._initial_context().get_continuous_state_vector().CopyToVector()
+        """x(0) as the interpreted diagram's ``set_initial_state`` writes it (same layout), from the
+        leaves' default states (no context of the interpreted diagram is made)."""
+        layout = self.system.layout
+        default = np.array(layout.default_state) if layout.default_state else np.zeros(layout.num_states)
+        return self.source.initial_state(default, layout.state_slices)
 
     def set_initial_state(self, root_context) -> None:
         """Writes every manipulator's q(0), q̇(0) (and W_i = 0) into ``root_context`` of ``diagram``,
         and into each kept system's copy the state the interpreted diagram starts with (camera
         holds and delay lines filled, noise seeded)."""
-        source = self._initial_context()
-        self.system.GetMyMutableContextFromRoot(root_context).SetContinuousState(
-            source.get_continuous_state_vector().CopyToVector())
+        self.system.GetMyMutableContextFromRoot(root_context).SetContinuousState(self.initial_state())
         for kept in self.system.wiring.kept:
-            kept.clone.GetMyMutableContextFromRoot(root_context).SetStateAndParametersFrom(
-                kept.original.GetMyContextFromRoot(source))
+            context = kept.original.CreateDefaultContext()
+            self.source.set_subsystem_initial_state(kept.original, context)
+            kept.clone.GetMyMutableContextFromRoot(root_context).SetStateAndParametersFrom(context)
 
     def lyapunov_rates(self, root_context) -> LyapunovRates:
         """(U, U̇, U̇_ideal) at the state of ``root_context``: U of eq. (29), U̇ = ∂U/∂x · ẋ with the

@@ -116,13 +116,15 @@ class LyapunovRates(tuple):
         return self
 
 
-def state_layout(handles) -> StateLayout:
+def state_layout(handles, context=None) -> StateLayout:
     """Where each manipulator's plant state and controller's W sit in the diagram's continuous state.
 
-    Found by writing each state's own index into a fresh context and reading the plants' ``state``
-    and the controllers' ``dissipated_energy`` outputs back, so no layout is assumed.
+    Found by writing each state's own index into a context and reading the plants' ``state``
+    and the controllers' ``dissipated_energy`` outputs back, so no layout is assumed. The
+    context is a copy of ``context`` (a root context holding the formation) if given, else a
+    fresh context of ``handles.diagram``.
     """
-    context = handles.diagram.CreateDefaultContext()
+    context = handles.diagram.CreateDefaultContext() if context is None else context.Clone()
     context.SetContinuousState(np.arange(context.num_continuous_states(), dtype=float))
     layout = []
     for plant, controller in zip(handles.plants, handles.controllers, strict=True):
@@ -194,10 +196,7 @@ def lyapunov_rates(handles, root_context) -> LyapunovRates:
     ẋ is ``handles.diagram.EvalTimeDerivatives``: whatever the wired controllers, cameras and
     saturations do enters U̇, while U̇_ideal is what eq. (31) says for the scenario's gains.
     """
-    cache = handles.__dict__.get("_lyapunov_cache")
-    if cache is None:  # the diagram's layout and U's gradient, once per diagram
-        cache = handles.__dict__["_lyapunov_cache"] = (state_layout(handles), SymbolicGradient(handles.scenario))
-    layout, gradient = cache
+    layout, gradient = handles.state_layout, handles.lyapunov_gradient  # built once per diagram
     x = root_context.get_continuous_state_vector().CopyToVector()
     xdot = handles.diagram.EvalTimeDerivatives(root_context).CopyToVector()
     states, derivatives = layout.states(x), layout.states(xdot)
