@@ -174,8 +174,7 @@ class SymbolicGradient:
     """states (N, 4) -> (U, ∂U/∂x): the library's U (``lyapunov_value``) built once over symbolic
     variables and differentiated symbolically (``pydrake.symbolic.Jacobian``), evaluated in C++.
 
-    The same U as the AutoDiff path (to rounding: 1e-13 J at 64 arms), 7-10x faster per
-    evaluation (Case 2: 50 µs against 490 µs; 64 arms: 1.4 ms against 9.1 ms; built in 1 ms / 0.2 s).
+    The same U as the AutoDiff path to rounding (tests/test_lyapunov.py), and cheaper per evaluation.
     """
 
     def __init__(self, scenario):

@@ -5,21 +5,17 @@ Three checks, at most every ``period`` simulated seconds (the finiteness of the 
 - **identity** (eq. (31)): U̇ = ∂U/∂x · ẋ, from the diagram's own derivatives, must equal
   U̇_ideal = -Σ_i k_D ||q̇_i^a||^2 - friction power. Both sides are evaluated at the same state, so
   the integrator plays no part: they agree to rounding, |U̇ - U̇_ideal| <= IDENTITY_RTOL x scale,
-  where scale is the size of the terms summed and cancelled (``lyapunov.LyapunovRates``). Measured
-  at random states of the paper's cases and of random teams: at most 2 ulps of the scale (4e-16);
-  along runs at most 14 ulps (3.1e-15, friction); IDENTITY_RTOL = 1e-12 leaves a margin of ~300 for
-  larger teams and longer sums, and is still
-  8-10 orders below the violations it must catch (a 1 % wrong spring compensation changes U̇ by
-  ~1e-2 of the spring power).
+  where scale is the size of the terms summed and cancelled (``lyapunov.LyapunovRates``).
+  IDENTITY_RTOL sits far above rounding and far below the violations the check must catch
+  (docs/simulate.md has the measured margins).
 - **integrated**: U must not rise above its running minimum by more than the integration error,
   measured as it happens: the energy balance B = U + Σ_i W_i equals U(0) exactly by eq. (31) (the
   controllers integrate W_i), so |B - U(0)| is the integrator's error in U + ΣW. A rise of the
   computed U over its running minimum is at most the error at both ends: tolerance =
   DRIFT_FACTOR (2) x the largest |B - U(0)| so far + ROUNDING_ULPS ulps of U(0). Under friction
   the friction's work W_f (not integrated by the controllers) is added to B, integrated by the
-  trapezoid rule over the integrator's steps: the measured error then includes that quadrature
-  error (Case 2 with B = 0.02 at the defaults: 1.3e-3 J, against ~1e-7 J without friction), so the
-  integrated check is looser there, while the identity check is as tight as ever.
+  trapezoid rule over the integrator's steps, so the measured error includes that quadrature error
+  and the integrated check is looser there, while the identity check is as tight as ever.
 - **divergence**: a non-finite state or U, or U above DIVERGENCE_FACTOR x max(U(0), E_ref)
   (E_ref = Σ ½ (K_1 + K_2) (1 rad)^2, so that a team starting at rest is guarded too; since
   ½ q̇^T M q̇ <= U this also bounds every joint speed), or a joint speed above MAX_SPEED, stops the
