@@ -4,6 +4,7 @@
 import numpy as np
 import pytest
 from broken_controllers import factory
+from pydrake.autodiffutils import InitializeAutoDiff
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import EventStatus
 
@@ -17,6 +18,7 @@ from flexform_drake.systems.lyapunov import (
     LyapunovFunction,
     LyapunovRates,
     MonitorVerdict,
+    SymbolicGradient,
     lyapunov_terms,
     lyapunov_value,
     rates_from_states,
@@ -316,3 +318,13 @@ def test_verdict_is_typed_and_serialisable():
         MonitorVerdict("fine")
     with pytest.raises(ValueError, match="^check:"):
         MonitorVerdict("stopped", "vibes")
+
+
+@pytest.mark.parametrize("case", [2, 3])
+def test_symbolic_gradient_equals_autodiff_of_U(case, rng):
+    sc = paper_case(case)
+    states = _random_states(sc, rng)
+    U_ad = lyapunov_value(sc, InitializeAutoDiff(states.reshape(-1)).reshape(-1, 4))
+    U, dU = SymbolicGradient(sc)(states)
+    assert U == pytest.approx(U_ad.value(), rel=1e-13)
+    np.testing.assert_allclose(dU, np.asarray(U_ad.derivatives()).reshape(-1), rtol=1e-11, atol=1e-12)
