@@ -177,3 +177,32 @@ class Manipulator:
 
     def replace(self, **changes) -> "Manipulator":
         return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def from_urdf(cls, path, kind: "Kind | str", *, stiffness=None, **placement) -> "Manipulator":
+        """The arm of the URDF file ``path``, read through Drake's Parser (``model.arm_file``).
+
+        m, l, I, L come from the file; Drake's URDF parser reads no joint springs, so ``stiffness``
+        = (K1, K2) in N m/rad is needed unless the file is refused for another reason first.
+        ``placement``: ``base``, ``beta`` (default: the file's pose of joint 1), ``q0``, ``v0``.
+        """
+        return cls._from_model_file(path, kind, "URDF", stiffness, placement)
+
+    @classmethod
+    def from_sdformat(cls, path, kind: "Kind | str", *, stiffness=None, **placement) -> "Manipulator":
+        """The arm of the SDFormat file ``path``, read through Drake's Parser (``model.arm_file``):
+        m, l, I, L and K (``<spring_stiffness>``, a RevoluteSpring) from the file; ``placement``
+        as in ``from_urdf``. ``flexform_drake.models.PAPER_ARM`` is the paper's arm (Section 4)."""
+        return cls._from_model_file(path, kind, "SDFormat", stiffness, placement)
+
+    @classmethod
+    def _from_model_file(cls, path, kind, format: str, stiffness, placement: dict) -> "Manipulator":
+        from flexform_drake.model.arm_file import read_arm  # parses with pydrake.multibody: only when asked
+
+        unknown = set(placement) - {"base", "beta", "q0", "v0"}
+        if unknown:
+            raise ValueError(f"placement: unknown field(s) {sorted(unknown)} (expected base, beta, q0, v0)")
+        arm = read_arm(path, stiffness=stiffness, format=format)
+        placement.setdefault("base", arm.base)
+        placement.setdefault("beta", arm.beta)
+        return cls(kind=kind, params=arm.params, **placement)
