@@ -36,7 +36,7 @@ def test_collect_result_of_a_hand_driven_run_matches_simulate():
     simulator.AdvanceTo(2.0)
     by_hand = ff.collect_result(simulator, handles, monitor)
     assert by_hand.monitor.status == "ok" and by_hand.monitor.message.startswith("eq. (31) held")
-    assert by_hand.accuracy == 1e-8
+    assert by_hand.accuracy == 1e-8 and by_hand.integrator == "unknown"
     ours = ff.simulate(sc, duration=2.0, accuracy=1e-8, integrator="runge_kutta3", compiled=False)
     np.testing.assert_allclose(by_hand.states[-1], ours.states[-1], atol=1e-6)
 

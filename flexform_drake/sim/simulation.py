@@ -86,7 +86,8 @@ def collect_result(simulator: Simulator, handles, monitor: LyapunovMonitor | Non
         monitor: the monitor from ``attach_monitor``, or None (verdict "not monitored"). Unless it
             stopped the run, it checks the final state once more, whatever its period.
         config: the SimulatorConfig applied, for the result's integrator and accuracy fields
-            (default: read from the simulator's integrator).
+            (default: the integrator's target accuracy, and integrator "unknown": Drake's Python
+            bindings do not name the scheme of a configured integrator).
         wall_seconds: wall time of the advance (s). dense: the integrator's dense output, if any.
     """
     root = simulator.get_context()
@@ -97,7 +98,7 @@ def collect_result(simulator: Simulator, handles, monitor: LyapunovMonitor | Non
             monitor.check(root)
         verdict = monitor.verdict()
     integ = simulator.get_integrator()
-    scheme = config.integration_scheme if config is not None else type(integ).__name__
+    scheme = config.integration_scheme if config is not None else "unknown"
     accuracy = float(config.accuracy) if config is not None else float(integ.get_target_accuracy())
     logs = [lg.FindLog(root) for lg in handles.state_loggers]
     states = np.stack([lg.data().T for lg in logs], axis=1)
