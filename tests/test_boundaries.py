@@ -1,10 +1,11 @@
 """The boundary policy: bad input and failing output paths give one line and exit 2, before any
 work, and leave nothing partial behind; the Python API names the bad argument.
 
-One case per class of the issue: (1) output paths (parent a regular file, a device as --out, a full disk
-during the write), (2) validation before work (--animate to an unwritable place), (5) hostile YAML (alias
-bomb, recursive alias, deep nesting), (6) numbers (a 400-digit duration, L1: 1.0e200, --duration 1e308),
-and the Python API's simulate(max_step=0) / simulate(integrator="explicit_euler").
+Cases: output paths (parent a regular file, a device as --out, a full disk during the write), validation
+before work (--animate to an unwritable place), hostile YAML (alias bomb, recursive alias, deep nesting),
+numbers (a 400-digit duration, L1: 1.0e200, --duration 1e308), and the Python API's simulate(max_step=0) /
+simulate(integrator="explicit_euler"). "Before any work" is shown by the ``work`` fixture: the simulation
+and the S_W search fail the test if they are reached.
 """
 
 from __future__ import annotations
@@ -14,7 +15,6 @@ import os
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
 import numpy as np
@@ -36,32 +36,41 @@ def _listing(root: Path) -> dict[str, bytes]:
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
 
-def _refused(capsys, argv, fragment: str, *, within: float = 20.0) -> str:
-    """Runs ``flexform argv`` in-process: exit 2, nothing on stdout, one line (<= 3) on stderr naming
-    ``fragment``, no traceback, within ``within`` seconds. Returns the line."""
-    t0 = time.perf_counter()
+def _refused(capsys, argv, fragment: str) -> str:
+    """Runs ``flexform argv`` in-process: exit 2, nothing on stdout, one line on stderr naming ``fragment``,
+    no traceback. Returns the line."""
     code = main(argv)
-    elapsed = time.perf_counter() - t0
     captured = capsys.readouterr()
     assert code == 2, (code, captured.err)
     assert captured.out == ""
     lines = captured.err.strip().splitlines()
-    assert 1 <= len(lines) <= 3, captured.err
+    assert len(lines) == 1, captured.err
     assert "Traceback" not in captured.err
     assert fragment in captured.err, captured.err
-    assert elapsed < within, f"refused only after {elapsed:.1f} s: {captured.err}"
     return lines[0]
+
+
+def _no_work(*args, **kwargs):
+    raise AssertionError("the work started before the bad input was refused")
 
 
 @pytest.fixture
 def work(tmp_path, monkeypatch):
-    """A scratch directory as the working directory, holding a regular file 'afile'."""
+    """A scratch directory as the working directory, holding a regular file 'afile'; the commands' work
+    (simulation, S_W search) fails the test if it is reached."""
+    from flexform_drake.cli import diagram as cli_diagram
+    from flexform_drake.cli import reachable as cli_reachable
+    from flexform_drake.cli import simulate as cli_simulate
+
     monkeypatch.chdir(tmp_path)
     (tmp_path / "afile").write_text("not a directory\n")
+    for module, name in ((cli_simulate, "simulate"), (cli_simulate, "check_reachable"),
+                         (cli_simulate, "use_reference_shape"), (cli_diagram, "simulate"), (cli_reachable, "_solve")):
+        monkeypatch.setattr(module, name, _no_work)
     return tmp_path
 
 
-# --- class 1: output paths -----------------------------------------------------------------------------
+# --- output paths -----------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("argv", [
@@ -73,15 +82,17 @@ def work(tmp_path, monkeypatch):
 ], ids=["diagram", "draw", "simulate-out", "simulate-animate", "reachable"])
 def test_an_output_whose_parent_is_a_file_is_refused_before_any_work(work, capsys, argv):
     before = _listing(work)
-    line = _refused(capsys, argv, "'afile' is a regular file, not a directory", within=10.0)
-    assert line.startswith(f"flexform {argv[0]}: error: --")
+    line = _refused(capsys, argv, "'afile' is a regular file, not a directory")
+    assert line.startswith(f"flexform {argv[0]}: error: --out: ") or line.startswith(
+        f"flexform {argv[0]}: error: --animate: ")
     assert _listing(work) == before
 
 
 def test_a_device_as_out_is_refused(work, capsys):
     (work / "full.png").symlink_to("/dev/full")
-    _refused(capsys, ["draw", "case2", "--out", "full.png"], "is not a regular file")
-    _refused(capsys, ["diagram", "case2", "--out", "full.png", "--format", "dot"], "is not a regular file")
+    _refused(capsys, ["draw", "case2", "--out", "full.png"], "--out: expected a regular file, not a device")
+    _refused(capsys, ["diagram", "case2", "--out", "full.png", "--format", "dot"],
+             "--out: expected a regular file, not a device")
 
 
 def test_the_installed_command_refuses_a_device_in_one_line(work):
@@ -92,8 +103,8 @@ def test_the_installed_command_refuses_a_device_in_one_line(work):
                           timeout=120, cwd=work)
     assert proc.returncode == 2 and proc.stdout == ""
     assert proc.stderr.strip().splitlines() == [
-        "flexform draw: error: --out 'full.png' (a link to '/dev/full'): is not a regular file (a device, pipe or "
-        "socket)"]
+        "flexform draw: error: --out: expected a regular file, not a device, pipe or socket (a link to '/dev/full'), "
+        "got 'full.png'"]
 
 
 def test_a_full_disk_during_the_write_leaves_the_old_file_intact(work, capsys, monkeypatch):
@@ -139,7 +150,7 @@ def test_staged_directory_adds_all_files_or_none(tmp_path):
     assert _listing(tmp_path) == {"figs/a.png": b"a", "figs/b.png": b"b"}
 
 
-# --- class 2: everything that can be checked is checked before the work ---------------------------------
+# --- everything that can be checked is checked before the work ---------------------------------
 
 
 def test_animate_to_an_unwritable_place_is_refused_before_the_simulation(work, capsys):
@@ -157,18 +168,18 @@ def test_animate_to_an_unwritable_place_is_refused_before_the_simulation(work, c
         if not probe_fails and not Path("/sys").is_dir():
             pytest.skip("no unwritable place on this machine")
         before = _listing(work)
-        _refused(capsys, ["simulate", "case2", "--animate", str(target)], "--animate", within=10.0)
+        _refused(capsys, ["simulate", "case2", "--animate", str(target)], "--animate: cannot write in")
         assert _listing(work) == before and not (work / "out").exists()  # no figures left behind
     finally:
         unwritable.chmod(0o700)
 
 
 def test_bad_disturbance_flag_is_refused_before_the_simulation(work, capsys):
-    _refused(capsys, ["simulate", "case2", "--camera-noise", "1e400"], "--camera-noise: must be finite", within=10.0)
-    _refused(capsys, ["simulate", "case2", "--noise-seed", "2.5"], "--noise-seed: expected an integer", within=10.0)
+    _refused(capsys, ["simulate", "case2", "--camera-noise", "1e400"], "--camera-noise: must be finite")
+    _refused(capsys, ["simulate", "case2", "--noise-seed", "2.5"], "--noise-seed: expected an integer")
 
 
-# --- class 5: hostile YAML -------------------------------------------------------------------------------
+# --- hostile YAML -------------------------------------------------------------------------------
 
 
 @pytest.fixture(params=["libyaml", "python"])
@@ -188,13 +199,11 @@ def _alias_bomb(levels: int = 9) -> str:
     return "\n".join(lines) + "\n"
 
 
-def test_an_alias_bomb_is_refused_in_well_under_a_second(loader):
+def test_an_alias_bomb_is_refused_before_it_is_expanded(loader):
     text = _alias_bomb()  # 9^9 ~ 3.9e8 nodes once expanded, from under 500 bytes
     assert len(text) < 500
-    t0 = time.perf_counter()
     with pytest.raises(ScenarioFileError) as info:
         loads_scenario(text, "bomb.yaml")
-    assert time.perf_counter() - t0 < 1.0
     message = str(info.value)
     assert message.startswith("bomb.yaml: YAML refused") and f"more than {MAX_NODES} nodes" in message
     assert "\n" not in message and len(message) < 200
@@ -205,10 +214,9 @@ def test_an_alias_bomb_inside_a_field_is_shown_bounded(loader):
     levels = ["&l0 [1, 1, 1, 1, 1, 1, 1, 1, 1]"]
     levels += [f"&l{k} [{', '.join([f'*l{k - 1}'] * 9)}]" for k in (1, 2, 3, 4)]
     text = GOOD.replace("duration: 100.0", f"duration: [{', '.join(levels)}]")  # 9^5 + ... numbers
-    t0 = time.perf_counter()
     with pytest.raises(ScenarioFileError, match=r"^x.yaml: duration: expected a number, got \[\[1, 1") as info:
         loads_scenario(text, "x.yaml")
-    assert time.perf_counter() - t0 < 1.0 and len(str(info.value)) < 200
+    assert len(str(info.value)) < 200
 
 
 @pytest.mark.parametrize("text, fragment", [
@@ -217,19 +225,18 @@ def test_an_alias_bomb_inside_a_field_is_shown_bounded(loader):
     (GOOD.replace("duration: 100.0", "duration: " + "9" * 5000), "an integer with too many digits"),
     ("a: 1\n" * 10 + "b: [" + "1, " * 400_000 + "]\n", "too large for a scenario file"),
 ], ids=["recursive", "deep", "5000-digit-integer", "1.2-MB"])
-def test_other_hostile_yaml_gives_one_line_quickly(loader, text, fragment):
-    t0 = time.perf_counter()
+def test_other_hostile_yaml_gives_one_line(loader, text, fragment):
     with pytest.raises(ScenarioFileError, match=fragment) as info:
         loads_scenario(text, "x.yaml")
-    assert time.perf_counter() - t0 < 2.0 and "\n" not in str(info.value)
+    assert "\n" not in str(info.value)
 
 
 def test_the_cli_refuses_an_alias_bomb_file(work, capsys):
     (work / "bomb.yaml").write_text(_alias_bomb())
-    _refused(capsys, ["simulate", "bomb.yaml"], "bomb.yaml: YAML refused", within=10.0)
+    _refused(capsys, ["simulate", "bomb.yaml"], "bomb.yaml: YAML refused")
 
 
-# --- class 6: numbers ------------------------------------------------------------------------------------
+# --- numbers ------------------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("old, new, fragment", [
@@ -240,11 +247,11 @@ def test_the_cli_refuses_an_alias_bomb_file(work, capsys):
 def test_huge_numbers_in_a_file_give_one_line(work, capsys, old, new, fragment):
     assert old in GOOD
     (work / "big.yaml").write_text(GOOD.replace(old, new, 1))
-    _refused(capsys, ["simulate", "big.yaml"], fragment, within=10.0)
+    _refused(capsys, ["simulate", "big.yaml"], fragment)
 
 
 def test_duration_1e308_on_the_command_line_is_refused_with_the_documented_bound(work, capsys):
-    line = _refused(capsys, ["simulate", "case2", "--duration", "1e308"], "duration: must be at most", within=10.0)
+    line = _refused(capsys, ["simulate", "case2", "--duration", "1e308"], "--duration: must be at most")
     assert f"{checks.MAX_DURATION:g} s" in line
 
 

@@ -505,11 +505,12 @@ def _assert_refused(code, err, message):
 
 
 @pytest.mark.parametrize("where, message", [
-    ("file/a.csv", "file' is a regular file, not a directory"),
-    ("dir.csv", "is a directory, expected a file"),
-    ("a.txt", "--out: expected a .parquet or .csv file"),
-    ("full.csv", "(a link to '/dev/full'): is not a regular file"),
-    ("b.csv", "b.csv.sweep.sqlite': is a directory, expected a file"),
+    ("file/a.csv", "--out: 'FILE' is a regular file, not a directory, got 'TMP/file/a.csv'"),
+    ("dir.csv", "--out: expected a file, not a directory, got 'TMP/dir.csv'"),
+    ("a.txt", "--out: expected a .parquet or .csv file, got 'TMP/a.txt'"),
+    ("full.csv", "--out: expected a regular file, not a device, pipe or socket (a link to '/dev/full'), "
+                 "got 'TMP/full.csv'"),
+    ("b.csv", "--out: expected a file, not a directory, got 'TMP/b.csv.sweep.sqlite'"),
 ])
 def test_bad_output_locations_are_refused_up_front(where, message, tmp_path, capsys, no_cluster):
     (tmp_path / "file").write_text("a file\n")
@@ -517,7 +518,11 @@ def test_bad_output_locations_are_refused_up_front(where, message, tmp_path, cap
     (tmp_path / "full.csv").symlink_to("/dev/full")
     (tmp_path / "b.csv.sweep.sqlite").mkdir()
     before = sorted(tmp_path.iterdir())
-    _assert_refused(main(["sweep"] + A_SPEC + ["--out", str(tmp_path / where)]), capsys.readouterr().err, message)
+    code = main(["sweep"] + A_SPEC + ["--out", str(tmp_path / where)])
+    reason, _, shown = message.replace("FILE", str(tmp_path / "file")).partition(", got 'TMP/")
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1, err
+    assert err.startswith(f"flexform sweep: error: {reason}, got '") and err.endswith(f"{shown}\n"), err
     assert sorted(tmp_path.iterdir()) == before
 
 

@@ -4,7 +4,7 @@ Exit codes: 0 ok, 1 the job ran but its check failed (e.g. the formation was not
 2 bad input (one line on stderr naming what is wrong).
 
 Boundary policy (every sub-command): all arguments are validated before any simulation or cluster work,
-output locations included (``cli.output.check_output_file`` / ``check_output_dir``: the parent is a
+output locations included (``checks.output_file`` / ``checks.output_dir``: the parent is a
 writable directory, the target is not a directory or a device); results are written to a temporary name
 beside the target and renamed on success (``cli.output.atomic_path``, ``staged_directory``), so a failed
 command leaves nothing partial. At the top level (``main``) a ValueError (every check in

@@ -7,7 +7,7 @@ import sys
 from flexform_drake import checks
 from flexform_drake.cli import CommandError
 from flexform_drake.cli.common import add_scenario_argument, resolve_scenario
-from flexform_drake.cli.output import atomic_path, check_output_file
+from flexform_drake.cli.output import atomic_path
 from flexform_drake.sim.diagram import IMPLEMENTATIONS
 from flexform_drake.sim.simulation import simulate
 from flexform_drake.viz.drawing import save_formation_drawing
@@ -78,7 +78,7 @@ def run_diagram(args) -> int:
     if args.out == "-" and fmt != "dot":
         raise CommandError("--out - writes dot text only; give a file for svg/png/pdf")
     if args.out != "-":
-        check_output_file(args.out, what="--out")  # before any work (cli.output)
+        checks.output_file("--out", args.out)  # before any work (cli.output)
     scenario = resolve_scenario(args.scenario, args.method)
     if args.full:
         text = diagram_graphviz(scenario, max_depth=depth, implementation=args.implementation)
@@ -101,7 +101,7 @@ def run_diagram(args) -> int:
 
 
 def run_draw(args) -> int:
-    check_output_file(args.out, what="--out", suffixes=(".png", ".svg", ".pdf"))  # before any work
+    checks.output_file("--out", args.out, suffixes=(".png", ".svg", ".pdf"))  # before any work
     if args.duration is not None and not args.simulate:
         raise CommandError("--duration needs --simulate")
     duration = None if args.duration is None else checks.duration(args.duration, "--duration", text=True)

@@ -11,7 +11,7 @@ import dataclasses
 from pathlib import Path
 
 from flexform_drake import checks
-from flexform_drake.cli.output import atomic_path, check_output_file
+from flexform_drake.cli.output import atomic_path
 from flexform_drake.sim import trajectory
 from flexform_drake.viz.style import FIGURE_FORMATS
 
@@ -51,7 +51,7 @@ def output_options(args) -> OutputOptions:
     """The checked output flags of ``args`` (ValueError or OutputError: one line naming the flag)."""
     path = None
     if args.trajectory is not None:
-        path = check_output_file(args.trajectory, what="--trajectory", suffixes=trajectory.SUFFIXES)
+        path = checks.output_file("--trajectory", args.trajectory, suffixes=trajectory.SUFFIXES)
         try:
             trajectory.check_writable_format(path)
         except ModuleNotFoundError as exc:

@@ -14,7 +14,7 @@ from flexform_drake import checks
 from flexform_drake.analysis import certify, equations, program, reachable
 from flexform_drake.cli import CommandError
 from flexform_drake.cli.common import print_json, resolve_scenario
-from flexform_drake.cli.output import check_output_dir, save_figure
+from flexform_drake.cli.output import save_figure
 from flexform_drake.scenario.paper import paper_case, paper_cases
 from flexform_drake.viz import certified_figure, reachable_figure
 
@@ -138,7 +138,7 @@ def run(args) -> int:
     args.budget_seconds = checks.positive("--budget-seconds", args.budget_seconds, high=certify.MAX_BUDGET_SECONDS,
                                           unit="s", text=True)
     if args.out is not None or args.all:  # before any work: --out must be a writable directory
-        check_output_dir(args.out or ".", what="--out")
+        checks.output_dir("--out", args.out or ".")
     progress = not (args.quiet or args.json)
     import matplotlib  # here, not at the top: matplotlib takes a while to load, and --help needs none of it
 

@@ -19,7 +19,7 @@ from flexform_drake.analysis.reachable import DEFAULT_FIND_STARTS
 from flexform_drake.cli import CommandError
 from flexform_drake.cli.common import add_scenario_argument, print_json, resolve_scenario
 from flexform_drake.cli.disturbance_flags import add_disturbance_arguments, disturbances_from_args
-from flexform_drake.cli.output import atomic_path, check_output_dir, check_output_file, staged_directory
+from flexform_drake.cli.output import atomic_path, staged_directory
 from flexform_drake.cli.output_flags import add_output_arguments, output_options, write_trajectory
 from flexform_drake.cli.sw_check import check_reachable, use_reference_shape
 from flexform_drake.sim.config import simulator_config
@@ -91,7 +91,7 @@ def _animation_path(text: str | None) -> Path | None:
     """A writable place for a .html file, or None (no --animate)."""
     if text is None:
         return None
-    return check_output_file(text, what="--animate", suffixes=(".html", ".htm"))
+    return checks.output_file("--animate", text, suffixes=(".html", ".htm"))
 
 
 def _out_dir(args, scenario) -> Path | None:
@@ -102,7 +102,7 @@ def _out_dir(args, scenario) -> Path | None:
     from flexform_drake.viz.figures import safe_file_stem  # matplotlib: see the note at the imports
 
     out = args.out if args.out is not None else Path("out") / safe_file_stem(scenario.name)
-    return check_output_dir(out, what="--out")  # before any work: a writable directory, or one that can be made
+    return checks.output_dir("--out", out)  # before any work: a writable directory, or one that can be made
 
 
 # ---------------------------------------------------------------------------------------------

@@ -14,8 +14,8 @@ from pathlib import Path
 from flexform_drake import checks, executors, sweep
 from flexform_drake.analysis import stability
 from flexform_drake.cli import CommandError, disturbance_flags
-from flexform_drake.cli import output as output_checks
 from flexform_drake.cli.common import add_scenario_argument, print_json, resolve_scenario
+from flexform_drake.cli.output import save_figure
 from flexform_drake.sweep import store
 
 RANGE_HELP = ("FIELD=RANGE with RANGE lo:hi (uniform), lo:hi:log (log-uniform), a,b,c (list) or lo:hi:n[:log] "
@@ -124,7 +124,7 @@ def _figures(output: Path, suffixes: list[str]) -> list[str]:
     written = []
     for suffix in suffixes:
         ax = plots[suffix](table)
-        path = output_checks.save_figure(ax.figure, _figure_path(output, suffix), dpi=120, bbox_inches="tight")
+        path = save_figure(ax.figure, _figure_path(output, suffix), dpi=120, bbox_inches="tight")
         plt.close(ax.figure)
         written.append(str(path))
     return written
@@ -140,12 +140,12 @@ def _spec(args, scenario):
     fields = {v.field for v in spec.vary}
     if args.roa and "q0_perturbation" not in fields:
         raise CommandError("--roa: needs --vary q0_perturbation=... (a sweep over initial conditions)")
-    output = output_checks.check_output_file(args.out or f"sweep_{scenario.name}.parquet", what="--out",
-                                             suffixes=store.SUFFIXES)
-    output_checks.check_output_file(store.database_path(output), what="--out (its store)")
+    output = checks.output_file("--out", args.out or f"sweep_{scenario.name}.parquet", suffixes=store.SUFFIXES)
     for suffix in _figure_suffixes(args, fields):
-        output_checks.check_output_file(_figure_path(output, suffix), what="--roa" if suffix == "roa" else "--plot")
-    return spec, output  # run_sweep checks the rest (workers, scheduler, timeout, sample scenarios) before any work
+        checks.output_file("--roa" if suffix == "roa" else "--plot", _figure_path(output, suffix))
+    # run_sweep checks the rest (workers, scheduler, timeout, the store beside --out, sample scenarios)
+    # before any work.
+    return spec, output
 
 
 def run(args) -> int:

@@ -34,6 +34,7 @@ import os
 import sqlite3
 from pathlib import Path
 
+from flexform_drake import checks
 from flexform_drake.sweep.outcome import OUTCOME_DEFAULTS
 from flexform_drake.sweep.spec import SPEC_VERSION, SweepSpec
 
@@ -48,27 +49,6 @@ def database_path(output: str | Path) -> Path:
     """The store of the sweep whose table is ``output``: ``<output>.sweep.sqlite``."""
     output = Path(output)
     return output.with_name(output.name + ".sweep.sqlite")
-
-
-def check_output(output: str | Path) -> Path:
-    """``output`` as a Path if a sweep can write its table and store there (nothing is created);
-    else a one-line ValueError naming the path and the reason."""
-    output = Path(output)
-    if output.suffix.lower() not in SUFFIXES:
-        raise ValueError(f"--out: expected a .parquet or .csv path, got {str(output)!r}")
-    if output.is_dir():
-        raise ValueError(f"--out: {output} is a directory, expected a .parquet or .csv file")
-    parent = output.parent
-    while not parent.exists() and parent != parent.parent:  # missing directories are created (and removed again
-        parent = parent.parent                                # if the sweep never begins)
-    if not parent.is_dir():
-        raise ValueError(f"--out {str(output)!r}: {str(parent)!r} is not a directory")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise ValueError(f"--out {str(output)!r}: directory {str(parent)!r} is not writable")
-    for path in (output, database_path(output)):
-        if path.exists() and not path.is_file():
-            raise ValueError(f"--out: {path} exists and is not a regular file")
-    return output
 
 
 def _spec_differences(a: dict, b: dict, prefix: str = "") -> list[str]:
@@ -123,7 +103,8 @@ class ResultStore:
     """
 
     def __init__(self, output: str | Path, spec: SweepSpec, *, overwrite: bool = False):
-        self.output = check_output(output)
+        self.output = checks.output_file("--out", output, suffixes=SUFFIXES)  # nothing is created yet
+        checks.output_file("--out", database_path(self.output))
         self.format = "csv" if self.output.suffix.lower() == ".csv" else "parquet"
         self.database = database_path(self.output)
         self.spec = spec

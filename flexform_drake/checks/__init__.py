@@ -1,4 +1,5 @@
-"""Argument checks: the one home of "a finite positive number", "a positive integer", "one of these".
+"""Argument checks: the one home of "a finite positive number", "a positive integer", "one of these",
+"a place where a file can be written" (``checks.paths``).
 
 Used by the model, scenario, sim, sweep and CLI layers alike (plain Python: no Drake, no argparse),
 so that a notebook user and a command-line user get the same one-line message for the same mistake::
@@ -37,6 +38,8 @@ Functions:
     unknown_key(name, key, allowed) -> ValueError                      the error for a misspelt mapping key.
     did_you_mean(word, options, cutoff=0.5) -> str                     ' (did you mean 'x'?)' or ''.
     show(value, limit=60) -> str                                       a bounded repr, safe for any value.
+    output_file(name, path, *, overwrite=True, suffixes=None) -> Path  a writable file location (``checks.paths``).
+    output_dir(name, path) -> Path                                     a writable directory, or one that can be made.
 
 Documented upper bounds (module constants; physical magnitudes far beyond any formation of desk-
 or factory-sized arms, chosen so that no arithmetic on them overflows a float and no run is
@@ -71,6 +74,8 @@ from collections.abc import Iterable
 
 import numpy as np
 
+from flexform_drake.checks.paths import OutputError, output_dir, output_file
+
 MAX_DURATION = 1e4  # s
 MIN_ACCURACY = 1e-12
 MIN_STEP = 1e-9  # s
@@ -96,10 +101,11 @@ REFUSED_SCHEMES = {
 
 __all__ = [
     "MAX_ANGLE", "MAX_COUNT", "MAX_DURATION", "MAX_GAIN", "MAX_INERTIA", "MAX_LENGTH", "MAX_MANIPULATORS", "MAX_MASS",
-    "MAX_POSITION", "MAX_RATE", "MAX_SEED", "MAX_STIFFNESS", "MIN_ACCURACY", "MIN_STEP", "CheckTypeError",
-    "ERROR_CONTROLLED_SCHEMES", "REFUSED_SCHEMES", "accuracy", "choice", "did_you_mean", "duration", "flag", "integer",
-    "integrator", "max_step", "non_negative", "non_negative_int", "number",
-    "optional_positive", "positive", "positive_array", "positive_int", "seed", "show", "unknown_key", "vector",
+    "MAX_POSITION", "MAX_RATE", "OutputError", "output_dir", "output_file", "MAX_SEED", "MAX_STIFFNESS",
+    "MIN_ACCURACY", "MIN_STEP", "CheckTypeError", "ERROR_CONTROLLED_SCHEMES", "REFUSED_SCHEMES", "accuracy", "choice",
+    "did_you_mean", "duration", "flag", "integer", "integrator", "max_step", "non_negative", "non_negative_int",
+    "number", "optional_positive", "positive", "positive_array", "positive_int", "seed", "show", "unknown_key",
+    "vector"
 ]
 
 
