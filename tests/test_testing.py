@@ -1,6 +1,7 @@
 """flexform_drake.testing (assertions + pytest plugin), Drake-native default state, add_formation."""
 
 import inspect
+import re
 import shutil
 import types
 from importlib.metadata import entry_points
@@ -305,3 +306,108 @@ def test_fresh_context_with_a_sampled_delayed_camera_reproduces_simulate(case2):
     for camera, m in zip(handles.cameras, sc.manipulators):
         seen = camera.GetOutputPort("measurement").Eval(camera.GetMyContextFromRoot(fresh))
         np.testing.assert_array_equal(seen, kinematics.camera_measurement(m, m.q0))
+
+
+# --- What a failing user test prints: the arm that broke eq. (31), in a few lines.
+
+USER_TEST = '''
+from my_controllers import MyController
+
+from flexform_drake.testing import assert_lyapunov_nonincreasing
+
+
+def pump_arm_2(local):
+    return MyController(local, damping=-1.0 if local.index == 1 else 1.0)
+
+
+def test_my_team_dissipates(formation_run):
+    result = formation_run("my_team.yaml", duration=10.0, implementation="python", controller_factory=pump_arm_2)
+    assert_lyapunov_nonincreasing(result)
+'''
+
+
+def _failure_report(stdout: str) -> list[str]:
+    """pytest's report without the sections that show what the test printed or warned (not the failure)."""
+    lines, skip = [], False
+    for line in stdout.splitlines():
+        if line.startswith("-") and " Captured " in line or line.startswith("=") and "warnings summary" in line:
+            skip = True
+            continue
+        if skip and (line.startswith("=") or line.startswith("_")):
+            skip = False
+        if not skip:
+            lines.append(line)
+    return lines
+
+
+def test_a_failing_user_test_prints_at_most_15_lines_and_names_the_arm(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    for name in ("my_team.yaml", "my_controllers.py"):
+        shutil.copy(EXAMPLES / name, tmp_path / name)
+    (tmp_path / "test_user.py").write_text(USER_TEST)
+    root = str(Path(__file__).resolve().parents[1])
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([root, os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "test_user.py"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    report = _failure_report(proc.stdout)
+    assert len(report) <= 15, "\n".join(report)
+    assert "assertions.py" not in proc.stdout  # the helpers' frames are hidden
+    (error,) = [line for line in report if line.startswith("E ")]
+    assert "Manipulator 2 (AP) broke eq. (31) first: its loop added" in error
+    assert "The run was stopped early at t = " in error
+
+
+def test_the_arm_note_names_the_broken_arm_with_when_and_how_much(case2):
+    from broken_controllers import factory
+
+    run = simulate(case2, duration=3.0, implementation="python", controller_factory=factory("flipped_kd_joint", only=0),
+                   monitor_enforce=False)
+    with pytest.raises(AssertionError) as caught:
+        assert_lyapunov_nonincreasing(run)
+    message = str(caught.value)
+    found = re.search(r"Manipulator (\d) \(FA\) broke eq\. \(31\) first: its loop added ([0-9.e+-]+) J .* "
+                      r"beyond tolerance from t = ([0-9.e+-]+) s", message)
+    assert found, message
+    assert found.group(1) == "1" and float(found.group(2)) > 0 and 0 < float(found.group(3)) <= 3.0
+    assert "stopped early" not in message  # reported only: the run went on
+
+
+def test_no_arm_is_named_for_the_papers_loop(case2):
+    from flexform_drake.testing.power_balance import worst_arm
+
+    run = simulate(case2, duration=3.0)
+    assert worst_arm(run, 0, len(run.times) - 1, 1e-9 * run.U[0]) is None
+
+
+def test_every_helper_says_the_run_was_stopped_early(short_case2_run):
+    import dataclasses
+
+    from flexform_drake.systems.lyapunov import MonitorVerdict
+
+    stopped = dataclasses.replace(short_case2_run, monitor=MonitorVerdict("stopped", "identity", "eq. (31) violated",
+                                                                          1.5, 2.0))
+    for helper in (assert_formation_reached, assert_passive_joints_at_rest, assert_lyapunov_nonincreasing):
+        with pytest.raises(AssertionError, match=r"stopped"):
+            helper(stopped)
+    for helper in (assert_formation_reached, assert_passive_joints_at_rest):
+        with pytest.raises(AssertionError, match=r"The run was stopped early at t = 1\.5 s \(monitor: stopped\)"):
+            helper(stopped)
+
+
+def test_every_helper_hides_its_frame():
+    import flexform_drake.testing.assertions as helpers
+
+    for name in ("assert_formation_reached", "assert_lyapunov_nonincreasing", "assert_passive_joints_at_rest",
+                 "monitor_verdict"):
+        assert "__tracebackhide__" in getattr(helpers, name).__code__.co_varnames, name
+
+
+def test_default_tol_is_the_results_convergence_threshold():
+    from flexform_drake.sim.result import CONVERGED_FORMATION_ERROR
+    from flexform_drake.testing import DEFAULT_TOL
+
+    assert DEFAULT_TOL is CONVERGED_FORMATION_ERROR

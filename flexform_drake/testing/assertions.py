@@ -1,10 +1,11 @@
 """Assertions on a SimulationResult for pytest: U never rises, the formation is reached, passive joints rest.
 
-Each raises ``AssertionError`` with a message that says what went wrong, when and by how much
-(pytest shows it as the test's failure). They read only ``result.scenario``, ``result.times``,
-``result.states`` (T, N, 4) and ``result.U`` (eq. (29) at every sample), plus the run's monitor
-verdict where there is one, so they work on any run: ``simulate()``, a resampled result, or a
-result assembled from a diagram of your own.
+Each raises ``AssertionError`` with a message that says what went wrong, when and by how much,
+and whether the run was stopped early (pytest shows it as the test's failure; the helpers' own
+frames are hidden from the traceback with ``__tracebackhide__``). They read only
+``result.scenario``, ``result.times``, ``result.states`` (T, N, 4) and ``result.U`` (eq. (29) at
+every sample), plus the run's monitor verdict where there is one, so they work on any run:
+``simulate()``, a resampled result, or a result assembled from a diagram of your own.
 """
 
 from __future__ import annotations
@@ -12,17 +13,19 @@ from __future__ import annotations
 import numpy as np
 
 from flexform_drake.model import formation, kinematics
+from flexform_drake.model.state import positions, velocities
+from flexform_drake.sim.result import CONVERGED_FORMATION_ERROR
+from flexform_drake.testing.power_balance import worst_arm
 
-# The paper's "desired shape reached" threshold, as in SimulationResult.summary().
-DEFAULT_TOL = 1e-6
-# Allowed rise of U relative to U(0). With simulate()'s defaults the logged U of Cases 2, 3,
-# displacement Case 2 and tests/examples/my_team.yaml never rises at all (largest rise 0 J); 1e-9
-# leaves room for rounding and other integrators while a 2 s push of 0.5 N m on one arm of Case 2
-# (a rise of 2.5e-3 U(0), notebook 5) is caught; a tolerance of 1 % of U(0) would let it through.
+# The paper's "desired shape reached" threshold, the one SimulationResult.summary() uses.
+DEFAULT_TOL = CONVERGED_FORMATION_ERROR
+# Allowed rise of U relative to U(0): room for rounding and for integrators other than the default,
+# far below the rise a push or a wrong controller causes (docs/testing.md).
 DEFAULT_RTOL = 1e-9
 
 
 def _check_result(result) -> None:
+    __tracebackhide__ = True
     for name in ("scenario", "times", "states"):
         if not hasattr(result, name):
             raise TypeError(f"result: expected a SimulationResult (with scenario, times, states), "
@@ -39,6 +42,7 @@ def monitor_verdict(result) -> tuple[str, str, float | None]:
     MonitorVerdict (with ``status``, ``message``, ``time``), the older plain string ("ok",
     "reported: ...", or the failure message), or missing (no monitor: "ok").
     """
+    __tracebackhide__ = True
     verdict = getattr(result, "monitor", None)
     if verdict is None:
         return "ok", "", None
@@ -51,6 +55,23 @@ def monitor_verdict(result) -> tuple[str, str, float | None]:
             return "reported", verdict.partition(": ")[2] or verdict, None
         return ("diverged" if "not finite" in verdict else "stopped"), verdict, None
     raise TypeError(f"result.monitor: expected a MonitorVerdict or a string, got {type(verdict).__name__}")
+
+
+def _stopped_note(result) -> str:
+    """'. The run was stopped early at t = ... s: <why>' when the monitor ended it, else ''."""
+    status, message, when = monitor_verdict(result)
+    if status not in ("stopped", "diverged"):
+        return ""
+    at = f" at t = {when:.6g} s" if when is not None else f" at t = {float(result.times[-1]):.6g} s"
+    return f". The run was stopped early{at} (monitor: {status}): {message}"
+
+
+def _arm_note(result, start: int, stop: int, tolerance: float) -> str:
+    """'. Manipulator i (KIND) broke eq. (31) first: ...' for the arm that added energy over [start, stop]."""
+    if not hasattr(result.scenario, "manipulators"):
+        return ""
+    arm = worst_arm(result, start, stop, tolerance)
+    return "" if arm is None else ". M" + arm.describe(result.scenario).removeprefix("m")
 
 
 def _U(result) -> np.ndarray:
@@ -78,11 +99,11 @@ def assert_lyapunov_nonincreasing(result, *, rtol: float | None = None, atol: fl
     Along the closed loop U̇ = -k_D |q̇^a|² <= 0 (eq. (31)), so any rise beyond integration error
     means the controller (or a disturbance) injects energy. Give it the integrator's own samples
     (``simulate()``'s result), not ``result.resample(...)``: a cubic spline between steps can
-    overshoot (Case 2 resampled at 1000 points "rises" by 1.4e-5 J at t = 12 s).
+    overshoot.
 
     Args:
         result: a SimulationResult.
-        rtol: allowed rise relative to U(0); default DEFAULT_RTOL (1e-9, see there).
+        rtol: allowed rise relative to U(0); default DEFAULT_RTOL.
         atol: allowed absolute rise (J).
 
     The logged series decides. A run that the monitor stopped (or that diverged) fails too: it
@@ -91,8 +112,10 @@ def assert_lyapunov_nonincreasing(result, *, rtol: float | None = None, atol: fl
 
     Raises:
         AssertionError: naming the largest rise (J), when it happened, from which minimum, how each
-            term of U changed, and the monitor's verdict when the monitor stopped the run.
+            term of U changed, the first arm whose loop broke eq. (31) (``testing.power_balance``),
+            and the monitor's verdict when the monitor stopped the run.
     """
+    __tracebackhide__ = True
     _check_result(result)
     status, message, when = monitor_verdict(result)
     U, t = _U(result), np.asarray(result.times, dtype=float)
@@ -112,16 +135,17 @@ def assert_lyapunov_nonincreasing(result, *, rtol: float | None = None, atol: fl
                 f"between t = {t[m]:.6g} s (U = {U[m]:.6e} J) and t = {t[k]:.6g} s (U = {U[k]:.6e} J); "
                 f"first beyond tolerance at t = {t[first]:.6g} s; U(0) = {U[0]:.6e} J. "
                 f"Change of each term of eq. (29): {_terms_change(result, m, k)}")
-        if status in ("stopped", "diverged"):
-            text += f". The monitor stopped the run: {message}"
-        elif len(t) > 2 and np.allclose(np.diff(t), t[1] - t[0], rtol=1e-9, atol=0.0):
+        text += _arm_note(result, m, k, tolerance) + _stopped_note(result)
+        evenly = len(t) > 2 and np.allclose(np.diff(t), t[1] - t[0], rtol=1e-9, atol=0.0)
+        if status not in ("stopped", "diverged") and evenly:
             text += (". The samples are evenly spaced: a resampled result? A spline between integrator steps "
                      "can overshoot; assert on simulate()'s own samples")
         raise AssertionError(text)
     if status in ("stopped", "diverged"):
         at = f" at t = {when:.6g} s" if when is not None else ""
         raise AssertionError(f"{name}: the Lyapunov monitor {status} the run{at}: {message} "
-                             f"(logged U rose by at most {rise[k]:.3e} J)")
+                             f"(logged U rose by at most {rise[k]:.3e} J)"
+                             f"{_arm_note(result, 0, len(t) - 1, tolerance)}")
 
 
 def _edge_label(scenario, k: int) -> str:
@@ -142,32 +166,32 @@ def assert_formation_reached(result, tol: float = DEFAULT_TOL, *, virtual: bool 
         velocity_tol: if given, also require every |q̇| below it (rad/s): the team came to rest.
 
     Raises:
-        AssertionError: naming the worst edge (1-based, as in the paper), its error and the time.
+        AssertionError: naming the worst edge (1-based, as in the paper), its error and the time,
+            and when the monitor stopped the run early.
     """
+    __tracebackhide__ = True
     _check_result(result)
     sc, final, t_end = result.scenario, np.asarray(result.states[-1]), float(result.times[-1])
     if virtual:
-        x = np.array([kinematics.virtual_end_effector(m, s[:2]) for m, s in zip(sc.manipulators, final)])
+        x = np.array([kinematics.virtual_end_effector(m, q) for m, q in zip(sc.manipulators, positions(final))])
     else:
-        x = np.array([kinematics.end_effector_position(m, s[:2]) for m, s in zip(sc.manipulators, final)])
+        x = np.array([kinematics.end_effector_position(m, q) for m, q in zip(sc.manipulators, positions(final))])
     e = np.abs(np.asarray(formation.formation_error(sc.method, x, sc.graph.edges, sc.target), dtype=float))
     per_edge = e.reshape(sc.graph.num_edges, -1).max(axis=1)
     k = int(np.argmax(per_edge))
     which = "virtual" if virtual else "actual"
     if not per_edge[k] < tol:
-        status, message, _ = monitor_verdict(result)
         text = (f"{sc.name}: formation not reached at t = {t_end:.6g} s: max |e| = {per_edge[k]:.3e} "
                 f"(tolerance {tol:.1e}) on {_edge_label(sc, k)}, {which} end-effectors, eq. (24); "
                 f"{int(np.sum(per_edge >= tol))} of {sc.graph.num_edges} edges above tolerance")
-        if status in ("stopped", "diverged"):
-            text += f". The run ended early: {message}"
-        raise AssertionError(text)
+        raise AssertionError(text + _stopped_note(result))
     if velocity_tol is not None:
-        v = np.abs(final[:, 2:])
+        v = np.abs(velocities(final))
         i, j = np.unravel_index(int(np.argmax(v)), v.shape)
         if not v[i, j] < velocity_tol:
             raise AssertionError(f"{sc.name}: formation reached but not at rest at t = {t_end:.6g} s: "
-                                 f"|q̇_{i + 1},{j + 1}| = {v[i, j]:.3e} rad/s (tolerance {velocity_tol:.1e})")
+                                 f"|q̇_{i + 1},{j + 1}| = {v[i, j]:.3e} rad/s (tolerance {velocity_tol:.1e})"
+                                 + _stopped_note(result))
 
 
 def assert_passive_joints_at_rest(result, tol: float = DEFAULT_TOL) -> None:
@@ -176,17 +200,19 @@ def assert_passive_joints_at_rest(result, tol: float = DEFAULT_TOL) -> None:
     At the equilibrium of Theorem 1 the passive springs are relaxed (q^u = 0) and nothing moves.
 
     Raises:
-        AssertionError: naming each passive joint q_i,j (1-based) that is off, with its angle and rate.
+        AssertionError: naming each passive joint q_i,j (1-based) that is off, with its angle and rate,
+            and when the monitor stopped the run early.
     """
+    __tracebackhide__ = True
     _check_result(result)
     sc, final, t_end = result.scenario, np.asarray(result.states[-1]), float(result.times[-1])
     off = []
     for i, m in enumerate(sc.manipulators):
         for j in m.passive_joints:
-            q, v = float(final[i, j]), float(final[i, 2 + j])
+            q, v = float(positions(final[i])[j]), float(velocities(final[i])[j])
             if not (abs(q) < tol and abs(v) < tol):
                 off.append(f"q_{i + 1},{j + 1} of manipulator_{i + 1} ({m.kind.value.upper()}): q = {q:.3e} rad, "
                            f"q̇ = {v:.3e} rad/s")
     if off:
         raise AssertionError(f"{sc.name}: passive joints not at rest at t = {t_end:.6g} s "
-                             f"(tolerance {tol:.1e}): " + "; ".join(off))
+                             f"(tolerance {tol:.1e}): " + "; ".join(off) + _stopped_note(result))
