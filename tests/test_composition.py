@@ -7,13 +7,16 @@ enters through the twin's external input. Each twin's derivatives equal its diag
 
 import numpy as np
 import pytest
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import Adder, ConstantVectorSource, Sine
 from twin_checks import assert_derivatives_equal
 
+from flexform_drake.sim.compile import compile_formation
 from flexform_drake.sim.diagram import add_formation, build_formation_diagram
 from flexform_drake.sim.loop import external_torques_wired, outside_loop_inputs
+from flexform_drake.sim.relay import SinkRelay
 from flexform_drake.sim.simulation import simulate
+from flexform_drake.systems.lyapunov import lyapunov_value
 
 PUSH = np.array([0.0, 0.4])  # N m on the joints of manipulator 3 (Case 2: AP, elbow passive)
 ARM = 2
@@ -112,3 +115,111 @@ def test_a_push_is_reported_by_default_and_a_forced_stop_names_monitor_enforce(c
     assert stopped.monitor.status == "stopped"
     assert "manipulator_3.external_torque" in stopped.monitor.message
     assert "monitor_enforce=False" in stopped.monitor.message
+
+
+class ULogger(LeafSystem):
+    """A plain Python sink (no scalar conversion): records t, U and manipulator 1's state every step."""
+
+    def __init__(self):
+        LeafSystem.__init__(self)
+        self.U = self.DeclareVectorInputPort("U", 1)
+        self.state = self.DeclareVectorInputPort("state", 4)
+        self.samples = []
+        self.DeclarePerStepPublishEvent(self._record)
+
+    def _record(self, context):
+        self.samples.append((context.get_time(), self.U.Eval(context)[0], self.state.Eval(context).copy()))
+
+
+def _with_sink(scenario, sink):
+    builder = DiagramBuilder()
+    handles = add_formation(builder, scenario)
+    builder.AddNamedSystem("u_logger", sink)
+    builder.Connect(handles.lyapunov.GetOutputPort("U"), sink.GetInputPort("U"))
+    builder.Connect(handles.plants[0].GetOutputPort("state"), sink.GetInputPort("state"))
+    return handles.build(builder)
+
+
+def test_a_python_sink_keeps_the_twin_and_receives_every_step(case2, capsys):
+    sink = ULogger()
+    handles = _with_sink(case2, sink)
+    twin = compile_formation(handles)
+    assert twin is not None
+    kept = {k.clone.get_name(): k.clone for k in twin.system.wiring.kept}
+    assert sorted(kept) == ["u_logger"]  # the sink; the U it reads is the twin's own output
+    assert isinstance(kept["u_logger"], SinkRelay) and kept["u_logger"].sink is sink
+    result = simulate(case2, duration=3.0, build=lambda sc: handles)
+    assert "running the interpreted diagram" not in capsys.readouterr().err
+    times = np.array([t for t, _, _ in sink.samples])
+    assert times[0] == 0.0 and times[-1] == pytest.approx(3.0) and np.all(np.diff(times) > 0)
+    # Every sample is the twin's state and U at that time: the logged trajectory at the same times.
+    index = np.searchsorted(result.times, times)
+    np.testing.assert_array_equal(result.times[index], times)
+    np.testing.assert_array_equal(np.array([s for _, _, s in sink.samples]), result.states[index, 0])
+    U = [lyapunov_value(case2, result.states[k]) for k in index]
+    np.testing.assert_allclose([u for _, u, _ in sink.samples], U, rtol=1e-13)
+
+
+def test_a_python_sink_gets_the_same_samples_as_on_the_interpreted_diagram(case2):
+    on_twin, on_diagram = ULogger(), ULogger()
+    simulate(case2, duration=1.0, monitor=False, build=lambda sc: _with_sink(sc, on_twin))
+    simulate(case2, duration=1.0, monitor=False, compiled=False, build=lambda sc: _with_sink(sc, on_diagram))
+    assert len(on_twin.samples) == len(on_diagram.samples)
+    for (t, u, s), (t_ref, u_ref, s_ref) in zip(on_twin.samples, on_diagram.samples, strict=True):
+        assert t == pytest.approx(t_ref, abs=1e-9)
+        assert u == pytest.approx(u_ref, rel=1e-8)
+        np.testing.assert_allclose(s, s_ref, atol=1e-8)
+
+
+class Feedback(LeafSystem):
+    """A plain Python system in the loop: it reads manipulator 3's state and pushes it."""
+
+    def __init__(self):
+        LeafSystem.__init__(self)
+        self.DeclareVectorInputPort("state", 4)
+        self.DeclareVectorOutputPort("torque", 2, lambda context, out: out.SetFromVector(np.zeros(2)))
+
+
+def test_a_python_system_in_the_loop_still_turns_the_twin_off_with_the_reason(case2, capsys):
+    builder = DiagramBuilder()
+    handles = add_formation(builder, case2)
+    feedback = builder.AddNamedSystem("feedback", Feedback())
+    builder.Connect(handles.plants[ARM].GetOutputPort("state"), feedback.get_input_port())
+    builder.Connect(feedback.get_output_port(), handles.plants[ARM].GetInputPort("external_torque"))
+    handles.build(builder)
+    assert compile_formation(handles) is None
+    assert "feedback (Feedback) cannot be copied into the twin" in capsys.readouterr().err
+
+
+class PeriodicProbe(LeafSystem):
+    """A plain Python sink with a periodic publish event (0.05 s): records its times."""
+
+    def __init__(self):
+        LeafSystem.__init__(self)
+        self.DeclareVectorInputPort("U", 1)
+        self.times = []
+        self.DeclarePeriodicPublishEvent(0.05, 0.0, lambda context: self.times.append(context.get_time()))
+
+
+def test_a_periodic_python_sink_fires_at_its_own_times_beside_the_twin(case2):
+    probe = PeriodicProbe()
+
+    def build(scenario):
+        builder = DiagramBuilder()
+        handles = add_formation(builder, scenario)
+        builder.AddNamedSystem("probe", probe)
+        builder.Connect(handles.lyapunov.GetOutputPort("U"), probe.get_input_port())
+        return handles.build(builder)
+
+    simulate(case2, duration=1.0, monitor=False, build=build)
+    np.testing.assert_allclose(probe.times, 0.05 * np.arange(21), atol=1e-12)
+
+
+def test_a_sink_reading_V_gets_a_copy_of_the_lyapunov_function(case2):
+    probe = PeriodicProbe()
+    builder = DiagramBuilder()
+    handles = add_formation(builder, case2)
+    builder.AddNamedSystem("probe", probe)
+    builder.Connect(handles.lyapunov.GetOutputPort("V"), probe.get_input_port())
+    twin = compile_formation(handles.build(builder))
+    assert sorted(k.clone.get_name() for k in twin.system.wiring.kept) == ["lyapunov", "probe"]

@@ -25,7 +25,8 @@ from the interpreted diagram's initial context.
 
 Fallback: with no compiler, a failed compilation, or a diagram holding a system the twin can
 neither read nor keep (continuous state without symbolic support, e.g. a user's own plain
-LeafSystem controller; no scalar conversion to clone it), ``compile_formation`` prints one line
+LeafSystem controller; no scalar conversion to clone it while it feeds the loop: a sink that only
+reads the loop runs beside the twin, ``relay.py``), ``compile_formation`` prints one line
 saying why and returns None; the caller runs the diagram.
 """
 

@@ -28,6 +28,7 @@ from pydrake.systems.primitives import (
 
 from flexform_drake.model.state import ARM_STATE_SIZE, StateLayout
 from flexform_drake.sim import codegen
+from flexform_drake.sim.relay import SinkRelay
 from flexform_drake.sim.twin import Layout
 from flexform_drake.systems.optional_input import is_zero_when_unconnected, optional_inputs
 from flexform_drake.systems.symbolic import LeafExpressions, leaf_expressions
@@ -196,6 +197,14 @@ class Reader:
             else:
                 raise NotCompilable(f"{_describe(system)} is not a symbolic system")
 
+    def is_ignored(self, system) -> bool:
+        """Whether ``system`` is one the twin was told to leave out (the Lyapunov function)."""
+        return id(system) in self._ignore
+
+    def feeds_anything(self, system) -> bool:
+        """Whether an output of ``system`` (of the root diagram) is connected to any input."""
+        return any(source is system for source, _ in self._connections[id(self.root)].values())
+
     def is_kept(self, system) -> bool:
         return any(system is k for k in self.kept)
 
@@ -253,7 +262,7 @@ class Kept:
     """A system of the root diagram the twin keeps as it is: a copy of it (``clone``) and its wiring.
 
     ``inputs``: per input port, ("twin", atoms) fed by the compiled part, ("kept", k, port) fed by
-    kept system k's output port, or None if unconnected.
+    kept system k's output port, ("U",) fed by the twin's U output, or None if unconnected.
     """
 
     original: object
@@ -263,6 +272,7 @@ class Kept:
 
 def kept_systems(reader: Reader) -> list[Kept]:
     """Copies of the kept systems (Drake's ``Clone``: scalar conversion) and where their inputs come from."""
+    _keep_what_kept_systems_read(reader)
     kept = []
     for system in reader.kept:
         name = _describe(system)
@@ -273,7 +283,7 @@ def kept_systems(reader: Reader) -> list[Kept]:
         except (RuntimeError, TypeError, ValueError):
             clone = None
         if clone is None:
-            raise NotCompilable(f"{name} cannot be copied into the twin (it does not support scalar conversion)")
+            clone = _relay(reader, system, name)
         clone.set_name(system.get_name())
         kept.append(Kept(system, clone, []))
     for k in kept:
@@ -281,6 +291,8 @@ def kept_systems(reader: Reader) -> list[Kept]:
             source = reader.source_of(k.original, port)
             if source is None:
                 k.inputs.append(None)
+            elif _reads_twin_U(reader, source):
+                k.inputs.append(("U",))
             elif reader.is_kept(source[0]):
                 k.inputs.append(("kept", next(i for i, o in enumerate(kept) if o.original is source[0]), source[1]))
             else:
@@ -318,6 +330,40 @@ def _state_index(reader: Reader, system, port_name: str) -> list[int]:
             raise NotCompilable(f"{system.GetSystemPathname()}: output {port_name!r} is not a slice of the state")
         indices.append(index)
     return indices
+
+
+def _reads_twin_U(reader: Reader, source) -> bool:
+    """Whether ``source`` (system, output port) is the left-out Lyapunov function's U, which the
+    twin computes itself (its ``U`` output, eq. (29) in C)."""
+    system, port = source
+    return reader.is_ignored(system) and system.get_output_port(port).get_name() == "U"
+
+
+def _keep_what_kept_systems_read(reader: Reader) -> None:
+    """A system the twin leaves out (the Lyapunov function) is kept (copied) when a kept system
+    reads an output of it that the twin does not provide (U it does: ``_reads_twin_U``)."""
+    k = 0
+    while k < len(reader.kept):
+        system = reader.kept[k]
+        for port in range(system.num_input_ports()):
+            source = reader.source_of(system, port)
+            if (source is not None and reader.is_ignored(source[0]) and not _reads_twin_U(reader, source)
+                    and not reader.is_kept(source[0])):
+                reader.kept.append(source[0])
+        k += 1
+
+
+def _relay(reader: Reader, system, name: str) -> SinkRelay:
+    """A SinkRelay for ``system``, which cannot be copied: it must only read the loop."""
+    if reader.feeds_anything(system):
+        raise NotCompilable(f"{name} cannot be copied into the twin (it does not support scalar conversion) and "
+                            "its outputs feed other systems: only systems in the loop need symbolic support, and "
+                            "this one is in it")
+    try:
+        return SinkRelay(system)
+    except ValueError as error:
+        raise NotCompilable(f"{name} cannot be copied into the twin (no scalar conversion) nor run beside it: "
+                            f"{error}") from None
 
 
 def layout_of(handles, reader: Reader) -> Layout:

@@ -14,6 +14,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem, ValueProducer
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
+from flexform_drake.sim.relay import SinkRelay
 from flexform_drake.systems.lyapunov import LyapunovRates
 
 
@@ -298,7 +299,10 @@ class CompiledFormation:
         for kept in self.system.wiring.kept:
             context = kept.original.CreateDefaultContext()
             self.source.set_subsystem_initial_state(kept.original, context)
-            kept.clone.GetMyMutableContextFromRoot(root_context).SetStateAndParametersFrom(context)
+            if isinstance(kept.clone, SinkRelay):  # the user's own sink, driven beside the twin
+                kept.clone.start_from(context)
+            else:
+                kept.clone.GetMyMutableContextFromRoot(root_context).SetStateAndParametersFrom(context)
 
     def lyapunov_rates(self, root_context) -> LyapunovRates:
         """(U, U̇, U̇_ideal) at the state of ``root_context``: U of eq. (29), U̇ = ∂U/∂x · ẋ with the
@@ -323,6 +327,8 @@ def twin_diagram(handles, library: CompiledLibrary, layout: Layout, wiring: Wiri
                 continue
             if source[0] == "kept":
                 builder.Connect(clones[source[1]].get_output_port(source[2]), clone.get_input_port(index))
+            elif source[0] == "U":  # the Lyapunov function's U: the twin's own
+                builder.Connect(system.GetOutputPort("U"), clone.get_input_port(index))
             else:
                 builder.Connect(system.GetOutputPort(wiring.outputs[port][0]), clone.get_input_port(index))
                 port += 1
