@@ -3,7 +3,6 @@
 import json
 
 import numpy as np
-import pandas as pd
 import pytest
 
 from flexform_drake.analysis import stability
@@ -117,37 +116,3 @@ def test_linearize_command_prints_json(capsys):
     out = json.loads(capsys.readouterr().out)
     assert out["locally_asymptotically_stable"] and out["sw_dimension"] == 0
     assert len(out["mechanical_eigenvalues"]) == 16 and out["num_dissipation_states"] == 4
-
-
-# --- Region of attraction ------------------------------------------------------------------------------
-
-
-def _table():
-    """40 samples at four distances (10 each), converging 9, 10, 3 and 1 times; one failed row."""
-    x = np.repeat([0.5, 1.5, 2.5, 3.5], 10)
-    converged = np.zeros(40, bool)
-    converged[:9] = True
-    converged[10:20] = True
-    converged[20:23] = True
-    converged[30] = True
-    error = [""] * 40
-    error[39] = "RuntimeError: boom"  # failed samples are left out
-    return pd.DataFrame({"initial_formation_error": x, "q0_perturbation": x / 4, "converged": converged,
-                         "error": error})
-
-
-def test_region_of_attraction_counts_per_bin():
-    roa = stability.region_of_attraction(_table(), bins=4)
-    np.testing.assert_allclose(roa["centre"], [0.875, 1.625, 2.375, 3.125])
-    assert roa["samples"].tolist() == [10, 10, 10, 9]
-    assert roa["converged"].tolist() == [9, 10, 3, 1]
-    np.testing.assert_allclose(roa["fraction"], [0.9, 1.0, 0.3, 1 / 9])
-
-
-def test_region_of_attraction_plot():
-    ax = stability.plot_region_of_attraction(_table(), x="q0_perturbation", bins=4)
-    assert ax.get_xlabel().startswith("perturbation radius")
-    step = ax.get_lines()[0]
-    np.testing.assert_allclose(step.get_ydata()[:4], [0.9, 1.0, 0.3, 1 / 9])
-    with pytest.raises(ValueError, match="^x: the table has no column 'nope'"):
-        stability.region_of_attraction(_table(), x="nope")

@@ -22,9 +22,7 @@ implementations convert to AutoDiffXd: the Python systems are TemplateSystems, t
 SymbolicVectorSystems), cross-checks A against central finite differences of the closed-loop
 derivatives, and classifies the eigenvalues as above.
 
-The global picture: ``region_of_attraction`` / ``plot_region_of_attraction`` turn a sweep over
-``q0_perturbation`` into the fraction of runs that converge to S_W against the distance from the
-desired shape (the initial formation error max |e_k(0)|, or the perturbation radius).
+The global picture, from a sweep over ``q0_perturbation``, is ``analysis.attraction``.
 """
 
 from __future__ import annotations
@@ -284,66 +282,3 @@ def analyse(scenario: Scenario, *, states=None, duration: float | None = None, i
                            derivative_residual=residual, fd_difference=fd_difference,
                            dissipation_block=dissipation_block, mechanical_eigenvalues=values, zero_tol=zero_tol,
                            zero_modes=zero_modes, sw_dimension=int(dimension), sw_regular=bool(regular))
-
-
-# ---------------------------------------------------------------------------------------------
-# Region of attraction from a sweep over initial conditions.
-
-
-def region_of_attraction(table, x: str = "initial_formation_error", bins: int = 8):
-    """Fraction of converged samples per bin of ``x`` (a pandas DataFrame).
-
-    ``table``: a sweep table with ``x`` and ``converged`` columns (failed rows are left out).
-    Columns of the result: lo, hi, centre, samples, converged, fraction.
-    """
-    import pandas as pd
-
-    if x not in table.columns:
-        raise ValueError(f"x: the table has no column {x!r}")
-    ok = table["error"].astype(str) == "" if "error" in table.columns else np.ones(len(table), bool)
-    df = table[ok & np.isfinite(table[x])]
-    if df.empty:
-        raise ValueError("table: no finished samples to bin")
-    edges = np.linspace(df[x].min(), df[x].max(), bins + 1)
-    if edges[0] == edges[-1]:
-        edges = np.array([edges[0] - 0.5, edges[0] + 0.5])
-    which = np.clip(np.digitize(df[x], edges[1:-1]), 0, len(edges) - 2)
-    rows = []
-    for b in range(len(edges) - 1):
-        sel = df[which == b]
-        rows.append({"lo": edges[b], "hi": edges[b + 1], "centre": 0.5 * (edges[b] + edges[b + 1]),
-                     "samples": len(sel), "converged": int(sel["converged"].sum()),
-                     "fraction": float(sel["converged"].mean()) if len(sel) else float("nan")})
-    return pd.DataFrame(rows)
-
-
-def plot_region_of_attraction(table, x: str = "initial_formation_error", bins: int = 8, ax=None):
-    """The fraction converging to S_W against the distance from the desired shape, with every sample
-    shown at 1 (converged) or 0 (not), slightly jittered. Returns the matplotlib Axes."""
-    import matplotlib.pyplot as plt
-
-    roa = region_of_attraction(table, x, bins)
-    if ax is None:
-        _, ax = plt.subplots(figsize=(6.0, 4.0))
-    ok = table["error"].astype(str) == "" if "error" in table.columns else np.ones(len(table), bool)
-    df = table[ok & np.isfinite(table[x])]
-    jitter = np.random.default_rng(0).uniform(-0.03, 0.03, len(df))
-    ax.scatter(df[x], df["converged"].astype(float) + jitter, s=12, alpha=0.4, color="C0",
-               label="samples (1 = converged)")
-    have = roa["samples"] > 0
-    ax.step(np.r_[roa["lo"][have], roa["hi"][have].iloc[-1]],
-            np.r_[roa["fraction"][have], roa["fraction"][have].iloc[-1]], where="post", color="k",
-            label="fraction converged")
-    for centre, fraction, n_conv, n in zip(roa["centre"][have], roa["fraction"][have], roa["converged"][have],
-                                           roa["samples"][have]):
-        ax.annotate(f"{int(n_conv)}/{int(n)}", (centre, fraction), textcoords="offset points", xytext=(0, 5),
-                    ha="center", fontsize=7)
-    ax.set_ylim(-0.1, 1.15)
-    ax.set_xlabel({"initial_formation_error": "initial formation error max |e_k(0)|",
-                   "q0_perturbation": "perturbation radius ||Δq(0)|| (rad)"}.get(x, x))
-    ax.set_ylabel("converged to S_W")
-    within = f" within {df['simulated_time'].max():g} s" if "simulated_time" in df.columns else ""
-    ax.set_title(f"region of attraction (sampled): converged{within}")
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="center left", fontsize=8)
-    return ax

@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 from flexform_drake import checks, executors, sweep
-from flexform_drake.analysis import stability
+from flexform_drake.analysis import attraction, stability
 from flexform_drake.cli import CommandError, disturbance_flags
 from flexform_drake.cli.common import add_scenario_argument, print_json, resolve_scenario
 from flexform_drake.cli.output import save_figure
@@ -120,7 +120,7 @@ def _figures(output: Path, suffixes: list[str]) -> list[str]:
     import matplotlib.pyplot as plt  # after choosing the Agg backend: pyplot fixes it on import
 
     table = sweep.read_table(output)
-    plots = {"noise": sweep.plot_noise_scaling, "roa": stability.plot_region_of_attraction}
+    plots = {"noise": sweep.plot_noise_scaling, "roa": attraction.plot_region_of_attraction}
     written = []
     for suffix in suffixes:
         ax = plots[suffix](table)
