@@ -64,7 +64,7 @@ def build_row(n: int) -> dict:
         compiler_cpu = _children_cpu() - cpu
         second = twin_module.compile_formation(build_formation_diagram(strip(n)), cache_dir=cache)
     sources, _, _ = twin_module.generate_sources(handles)
-    return {"N": n, "diagram_s": diagram, "generate_s": first.timings["generate"],
+    return {"N": n, "diagram_s": diagram, "read_s": first.timings["read"],
             "compile_s": first.timings["compile"], "compiler_cpu_s": compiler_cpu,
             "uncached_s": first.timings["total"], "cached_s": second.timings["total"], "cache_hit": second.cached,
             "lines": sum(len(s.splitlines()) for s in sources.values()),
@@ -169,7 +169,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     builds = [build_row(n) for n in args.sizes]
     print("## Build (generate + compile), uncached and cached\n")
-    print(table(builds, ["N", "diagram_s", "generate_s", "compile_s", "compiler_cpu_s", "uncached_s", "cached_s",
+    print(table(builds, ["N", "diagram_s", "read_s", "compile_s", "compiler_cpu_s", "uncached_s", "cached_s",
                          "cache_hit", "lines", "kernels"]))
     run = run_rows(args.repeats)
     print("\n## Case 2, RK5 accuracy 1e-6, 100 s (medians of interleaved runs, wall s)\n")

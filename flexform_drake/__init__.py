@@ -68,6 +68,9 @@ _EXPORTS = {
     "make_figures": "flexform_drake.viz.figures",
     "save_animation": "flexform_drake.viz.animation",
     "formation_graphviz": "flexform_drake.viz.graphviz",
+    "FlexformWarning": "flexform_drake.warning_categories",
+    "TwinFallbackWarning": "flexform_drake.warning_categories",
+    "TwinCacheWarning": "flexform_drake.warning_categories",
 }
 
 __all__ = ["__version__", *_EXPORTS]

@@ -29,6 +29,7 @@ from flexform_drake.sim.diagram import build_formation_diagram
 from flexform_drake.sim.simulation import simulate
 from flexform_drake.systems.controller import control_torque, dissipation_rate, neighbour_port_name
 from flexform_drake.systems.lyapunov import lyapunov_rates, lyapunov_value
+from flexform_drake.warning_categories import TwinFallbackWarning
 
 FRICTION = {"viscous_friction": 0.05, "coulomb_friction": 0.03}
 
@@ -167,22 +168,22 @@ def test_a_second_build_does_not_invoke_the_compiler(case2, monkeypatch, tmp_pat
     assert second.library.path == first.library.path
 
 
-def test_without_a_compiler_simulate_runs_the_diagram(case2, monkeypatch, tmp_path, capsys):
+def test_without_a_compiler_simulate_runs_the_diagram(case2, monkeypatch, tmp_path):
     monkeypatch.setenv(toolchain.CACHE_ENV, str(tmp_path))  # empty: nothing cached
     monkeypatch.setenv("CC", "/nonexistent/cc")
-    assert compile_formation(build_formation_diagram(case2)) is None
-    notice = capsys.readouterr().err.strip().splitlines()
-    assert len(notice) == 1 and "no C compiler found" in notice[0]
-    result = simulate(case2, duration=0.2)
-    assert "interpreted" in capsys.readouterr().err
+    with pytest.warns(TwinFallbackWarning) as notices:
+        assert compile_formation(build_formation_diagram(case2)) is None
+    assert len(notices) == 1 and "no C compiler found" in str(notices[0].message)
+    with pytest.warns(TwinFallbackWarning, match="interpreted"):
+        result = simulate(case2, duration=0.2)
     assert result.monitor.status == "ok" and result.states.shape[1] == 4
 
 
-def test_a_failing_compiler_falls_back(case2, monkeypatch, tmp_path, capsys):
+def test_a_failing_compiler_falls_back(case2, monkeypatch, tmp_path):
     monkeypatch.setenv(toolchain.CACHE_ENV, str(tmp_path))
     monkeypatch.setattr(toolchain, "CFLAGS", (*toolchain.CFLAGS, "-fno-such-flag-anywhere"))
-    assert compile_formation(build_formation_diagram(case2)) is None
-    assert "failed" in capsys.readouterr().err
+    with pytest.warns(TwinFallbackWarning, match="failed"):
+        assert compile_formation(build_formation_diagram(case2)) is None
 
 
 class _UserController(LeafSystem):
@@ -204,11 +205,12 @@ class _UserController(LeafSystem):
         output.SetFromVector(control_torque(self.local, self._state.Eval(context), measurements))
 
 
-def test_a_user_controller_without_symbolic_support_falls_back_with_the_reason(case2, capsys):
+def test_a_user_controller_without_symbolic_support_falls_back_with_the_reason(case2):
     factory = lambda local: _UserController(local) if local.index == 1 else None  # noqa: E731
-    assert compile_formation(build_formation_diagram(case2, controller_factory=factory)) is None
-    notice = capsys.readouterr().err.strip().splitlines()
-    assert len(notice) == 1 and "controller_2 (_UserController)" in notice[0] and "continuous state" in notice[0]
+    with pytest.warns(TwinFallbackWarning) as notices:
+        assert compile_formation(build_formation_diagram(case2, controller_factory=factory)) is None
+    notice = str(notices[0].message)
+    assert len(notices) == 1 and "controller_2 (_UserController)" in notice and "continuous state" in notice
 
 
 @pytest.mark.parametrize("friction", [False, True], ids=["ideal", "friction"])
@@ -255,12 +257,3 @@ def test_cameras_are_kept_and_saturations_compiled(case2, name, rng):
     t_twin, x_twin, _ = fixed_step_logs(twin, 1.0)
     np.testing.assert_array_equal(t_twin, t_diagram)
     np.testing.assert_allclose(x_twin, x_diagram, rtol=0, atol=1e-9)
-
-
-def test_an_unusable_cache_directory_falls_back(case2, monkeypatch, tmp_path, capsys):
-    taken = tmp_path / "a-file"
-    taken.write_text("not a directory")
-    monkeypatch.setenv(toolchain.CACHE_ENV, str(taken))
-    assert compile_formation(build_formation_diagram(case2)) is None
-    notice = capsys.readouterr().err.strip().splitlines()
-    assert len(notice) == 1 and str(taken) in notice[0], notice

@@ -7,39 +7,42 @@ the twin is how it is simulated fast. ``compile_formation`` reads a built Format
   Multiplexer / Demultiplexer / PassThrough / ConstantVectorSource, down to the leaves;
 - the **equations** from the SymbolicVectorSystem leaves' own expressions (``LeafExpressions``
   kept beside each leaf in ``systems/symbolic.py``), never re-derived;
-- the **state layout** from the Diagram's own context (each leaf's slice of the continuous state).
+- the **state layout** from the Diagram's structure (each leaf's slice of the continuous state).
 
 ``reading.py`` reads the Diagram. The C is written by ``codegen.py`` (expressions to kernels:
 each distinct subexpression once, leaves with the same expressions share one kernel) and
 ``csources.py`` (one function ``flexform_rhs(x, xdot)`` over that layout from a table of kernel
 calls); here ``flexform_energy`` adds U of eq. (29), its exact rate U̇ = ∂U/∂x · f(x) and the
 ideal rate of eq. (31). ``toolchain.py`` compiles it with the system C compiler and caches the
-library by the hash of its source; ``twin.py`` wraps it in a Diagram with the same state layout,
+library under a key of what the source is a function of (``fingerprint.py``), so a cached twin
+is found without writing its source; ``twin.py`` wraps it in a Diagram with the same state layout,
 loggers and ``U`` output that ``simulate()`` reads.
 
 Other leaves whose equations Drake's symbolic scalar conversion gives (torque saturations, the
 reference Python plants and controllers) are compiled from those expressions. Systems directly
 in the root diagram that are neither (cameras with noise, sampling or delay) are *kept*: copied
-(Drake's ``Clone``) into the twin's Diagram and wired to it as they were, their state copied
-from the interpreted diagram's initial context.
+(Drake's ``Clone``) into the twin's Diagram and wired to it as they were, starting from the
+state the interpreted diagram gives them (``FormationDiagram.set_subsystem_initial_state``).
 
 Fallback: with no compiler, a failed compilation, or a diagram holding a system the twin can
 neither read nor keep (continuous state without symbolic support, e.g. a user's own plain
 LeafSystem controller; no scalar conversion to clone it while it feeds the loop: a sink that only
-reads the loop runs beside the twin, ``relay.py``), ``compile_formation`` prints one line
-saying why and returns None; the caller runs the diagram.
+reads the loop runs beside the twin, ``relay.py``), ``compile_formation`` warns
+(``TwinFallbackWarning``, one line saying why) and returns None; the caller runs the diagram.
 """
 
 from __future__ import annotations
 
-import sys
+import dataclasses
 import time
+import warnings
 
 import numpy as np
 from pydrake.symbolic import Expression, MakeVectorVariable
 
 from flexform_drake.model.dynamics import friction_torque
-from flexform_drake.sim import codegen, csources, toolchain
+from flexform_drake.sim import codegen, csources, fingerprint, toolchain
+from flexform_drake.sim.diagram import FormationDiagram
 from flexform_drake.sim.reading import (
     Kept,
     NotCompilable,
@@ -52,13 +55,9 @@ from flexform_drake.sim.reading import (
 from flexform_drake.sim.twin import CompiledFormation, CompiledLibrary, Layout, Wiring, twin_diagram
 from flexform_drake.systems.controller import LocalFormation, dissipation_rate
 from flexform_drake.systems.lyapunov import lyapunov_value
+from flexform_drake.warning_categories import TwinFallbackWarning
 
 __all__ = ["NotCompilable", "compile_formation", "generate_sources"]
-
-# What the twin reads of a FormationDiagram.
-HANDLES = ("diagram", "scenario", "plants", "controllers", "lyapunov", "state_loggers", "disturbances",
-           "set_initial_state")
-
 
 # --- C sources --------------------------------------------------------------------------------------
 
@@ -153,16 +152,29 @@ def _wiring(reader: Reader, kept: list[Kept], index: dict) -> Wiring:
     return wiring
 
 
-def generate_sources(handles) -> tuple[dict[str, str], Layout, Wiring]:
-    """The C sources of the twin of ``handles`` (a FormationDiagram), its state layout and its wiring
-    to the systems it keeps as they are.
+@dataclasses.dataclass
+class _Reading:
+    """What the twin takes from a FormationDiagram before any C is written."""
 
-    Raises:
-        NotCompilable: the diagram holds systems the twin cannot read or keep (the message names one).
-    """
-    missing = [name for name in HANDLES if not hasattr(handles, name)]
-    if missing:
-        raise NotCompilable(f"{type(handles).__name__} has no {', '.join(missing)} (not a FormationDiagram)")
+    handles: FormationDiagram
+    reader: Reader
+    layout: Layout
+    wiring: Wiring
+    key: str
+
+    def sources(self) -> dict[str, str]:
+        """The C sources (file name -> text)."""
+        codegen.raise_recursion_limit()
+        try:
+            rhs, _ = csources.rhs_source(self.reader.order, self.layout.num_states, self.wiring.external_size)
+            return {"rhs.c": rhs, "energy.c": _energy_source(self.handles, self.layout)}
+        except codegen.UnsupportedExpression as error:
+            raise NotCompilable(str(error)) from None
+
+
+def _read(handles) -> _Reading:
+    if not isinstance(handles, FormationDiagram):
+        raise NotCompilable(f"expected a FormationDiagram (from build_formation_diagram), got {type(handles).__name__}")
     if handles.diagram is None:
         raise NotCompilable("the FormationDiagram has no built diagram (it was added into a caller's builder)")
     reader = Reader(handles.diagram, ignore=[handles.lyapunov])
@@ -173,15 +185,23 @@ def generate_sources(handles) -> tuple[dict[str, str], Layout, Wiring]:
         leaf.inputs = [a for k in range(leaf.system.num_input_ports()) for a in reader.input_atoms(leaf.system, k)]
     if not reader.order:
         raise NotCompilable("the diagram holds no symbolic systems")
-    codegen.raise_recursion_limit()
-    try:
-        external = sum(e[3] for e in reader.external)
-        rhs, index = csources.rhs_source(reader.order, layout.num_states, external)
-        energy = _energy_source(handles, layout)
-        wiring = _wiring(reader, kept, index)
-    except codegen.UnsupportedExpression as error:
-        raise NotCompilable(str(error)) from None
-    return {"rhs.c": rhs, "energy.c": energy}, layout, wiring
+    external = sum(e[3] for e in reader.external)
+    wiring = _wiring(reader, kept, csources.signal_index(reader.order, external))
+    frictions = [getattr(plant, "friction", None) for plant in handles.plants]
+    key = fingerprint.twin_key(reader.order, layout.num_states, external,
+                               fingerprint.energy_key(handles.scenario, frictions, layout))
+    return _Reading(handles, reader, layout, wiring, key)
+
+
+def generate_sources(handles) -> tuple[dict[str, str], Layout, Wiring]:
+    """The C sources of the twin of ``handles`` (a FormationDiagram), its state layout and its wiring
+    to the systems it keeps as they are.
+
+    Raises:
+        NotCompilable: the diagram holds systems the twin cannot read or keep (the message names one).
+    """
+    reading = _read(handles)
+    return reading.sources(), reading.layout, reading.wiring
 
 
 def compile_formation(handles, *, cache_dir=None, quiet: bool = False) -> CompiledFormation | None:
@@ -190,19 +210,24 @@ def compile_formation(handles, *, cache_dir=None, quiet: bool = False) -> Compil
     Args:
         handles: what ``build_formation_diagram`` returned (with a built diagram).
         cache_dir: where compiled libraries are cached (default: $FLEXFORM_CACHE_DIR, else the
-            user cache directory). A library whose source was compiled before is reused.
-        quiet: do not print the one-line notice when falling back.
+            user cache directory). A twin compiled before (same structure and parameters) is
+            loaded without writing its C sources; one that does not load is rebuilt.
+        quiet: no warning when falling back.
 
     Returns:
-        CompiledFormation, or None (after one line on stderr saying why) when the diagram holds
-        systems the twin cannot read or no C compiler works: run ``handles.diagram`` instead.
+        CompiledFormation, or None (after a ``TwinFallbackWarning`` saying why) when the diagram
+        holds systems the twin cannot read or no C compiler works: run ``handles.diagram`` instead.
     """
     start = time.perf_counter()
     try:
-        sources, layout, wiring = generate_sources(handles)
-        generated = time.perf_counter()
-        path, compiled = toolchain.build_library(sources, cache_dir)
-        library = CompiledLibrary(path, layout.num_states, wiring.external_size, wiring.signal_size)
+        reading = _read(handles)
+        layout, wiring = reading.layout, reading.wiring
+        read = time.perf_counter()
+
+        def load(path):
+            return CompiledLibrary(path, layout.num_states, wiring.external_size, wiring.signal_size)
+
+        library, _, compiled = toolchain.cached_library(reading.key, reading.sources, load, cache_dir)
         done = time.perf_counter()
         try:
             diagram, system, state_loggers, dissipation_loggers = twin_diagram(
@@ -212,8 +237,9 @@ def compile_formation(handles, *, cache_dir=None, quiet: bool = False) -> Compil
             raise NotCompilable(f"the twin's diagram could not be built: {first}") from None
     except (NotCompilable, toolchain.CompilerUnavailable, OSError) as error:
         if not quiet:
-            print(f"flexform: running the interpreted diagram (no compiled twin: {error})", file=sys.stderr)
+            warnings.warn(f"running the interpreted diagram (no compiled twin: {error})", TwinFallbackWarning,
+                          stacklevel=2)
         return None
     return CompiledFormation(diagram, system, handles, library, state_loggers, dissipation_loggers,
-                             cached=not compiled, timings={"generate": generated - start, "compile": done - generated,
+                             cached=not compiled, timings={"read": read - start, "compile": done - read,
                                                            "total": time.perf_counter() - start})

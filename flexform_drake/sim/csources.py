@@ -50,9 +50,7 @@ def _leaf_kernels(e) -> tuple[bool, tuple]:
     Without feedthrough (outputs from the state only) the outputs and the derivatives are two
     kernels, since the outputs are needed before the inputs are known; otherwise one kernel.
     """
-    inputs = {v.get_id() for v in e.input}
-    feedthrough = _memoized((e.input, e.output), lambda: any(inputs & _variables_of(y) for y in e.output))
-    if feedthrough:
+    if leaf_feedthrough(e):
         return True, (_memoized((e.state, e.input, e.output, e.dynamics),
                                 lambda: kernel("KERNEL", e.state, e.input, e.output, e.dynamics)),)
     return False, (_memoized((e.state, e.input, e.output), lambda: kernel("KERNEL", e.state, e.input, e.output)),
@@ -68,9 +66,24 @@ struct call { kernel_t kernel; int s, u, n_in, p, y, d; };
 """
 
 
-def leaf_feedthrough(expressions) -> bool:
-    """Whether any output of a leaf depends on its input (then its outputs wait for its inputs)."""
-    return _leaf_kernels(expressions)[0]
+def leaf_feedthrough(e) -> bool:
+    """Whether any output of a leaf (its LeafExpressions ``e``) depends on its input (then its
+    outputs wait for its inputs)."""
+    inputs = {v.get_id() for v in e.input}
+    return _memoized((e.input, e.output), lambda: any(inputs & _variables_of(y) for y in e.output))
+
+
+def signal_index(leaves, num_external: int = 0) -> dict:
+    """Where the signals sit in sig = [leaf outputs, e, constants] (the ``index`` of ``rhs_source``):
+    ``index[id(leaf)]`` where the leaf's outputs start, ``index["e"]`` where e starts, and
+    ``index["size"]`` elements in all (one constant per ("c", value) input element)."""
+    index, first = {}, 0
+    for leaf in leaves:
+        index[id(leaf)] = first
+        first += len(leaf.expressions.output)
+    constants = sum(atom[0] == "c" for leaf in leaves for atom in leaf.inputs)
+    index.update(e=first, size=first + num_external + constants)
+    return index
 
 
 def rhs_source(leaves, num_states: int, num_external: int = 0) -> tuple[str, dict]:
@@ -95,13 +108,12 @@ def rhs_source(leaves, num_states: int, num_external: int = 0) -> tuple[str, dic
     """
     texts: dict[str, str] = {}  # kernel source -> function name
     info = {}
-    y_offset, num_outputs = {}, 0
+    y_offset = signal_index(leaves, num_external)
+    num_outputs = y_offset["e"]
     for leaf in leaves:
         feedthrough, kernels = _leaf_kernels(leaf.expressions)
         names = [texts.setdefault(text, f"k{len(texts)}") for text, _ in kernels]
         info[id(leaf)] = (feedthrough, names, kernels[0][1])
-        y_offset[id(leaf)] = num_outputs
-        num_outputs += len(leaf.expressions.output)
     first_constant = num_outputs + num_external
     constants, table, u_offset = [], [], {}
     for leaf in leaves:
@@ -151,9 +163,7 @@ def rhs_source(leaves, num_states: int, num_external: int = 0) -> tuple[str, dic
               "              c->d < 0 ? 0 : dx + c->d);\n  }\n"
               f"  if (sig_out) memcpy(sig_out, sig, {size} * sizeof(double));\n}}\n"
               "void flexform_rhs(const double *restrict x, double *restrict xdot) { flexform_eval(x, 0, xdot, 0); }\n")
-    index = dict(y_offset)
-    index.update(e=num_outputs, size=size)
-    return source, index
+    return source, y_offset
 
 
 def _dependency_order(leaves) -> list:

@@ -1,8 +1,14 @@
-"""The C toolchain of the compiled twin: compile C sources once, cache the library by their hash.
+"""The C toolchain of the compiled twin: compile C sources once, cache the library by a key.
 
 The cache directory is ``$FLEXFORM_CACHE_DIR`` if set, else the user cache directory
-(platformdirs, e.g. ~/.cache/flexform-drake/twin); a library whose sources (and flags and
-compiler) were compiled before is reused without running the compiler.
+(platformdirs, e.g. ~/.cache/flexform-drake/twin); a library whose key (what its sources are a
+function of, ``sim/fingerprint.py``; or the sources' own hash) and flags and compiler were
+compiled before is reused without writing the sources or running the compiler.
+
+The cache heals itself: a cached library that does not load (not a shared library, truncated,
+a symbol missing) is removed and rebuilt once; a cache directory that cannot be written means
+compiling into a directory under the system's temporary directory (``TwinCacheWarning`` for
+both). Only a library that does not load right after it was compiled raises.
 """
 
 from __future__ import annotations
@@ -14,13 +20,23 @@ import platform
 import shutil
 import subprocess
 import tempfile
+import warnings
 
 import platformdirs
+
+from flexform_drake.warning_categories import TwinCacheWarning
 
 # -O1 compiles large sources about twice as fast as -O2 and runs them within a few percent
 # (benchmarks/bench_twin.py); -ffp-contract=off keeps a*b+c two roundings, as Drake evaluates it.
 CFLAGS = ("-O1", "-fPIC", "-fno-math-errno", "-ffp-contract=off", "-std=c99")
 CACHE_ENV = "FLEXFORM_CACHE_DIR"
+# What loading a library raises when the file is not a loadable library (OSError: bad ELF,
+# truncated, empty) or lacks a function the twin calls (AttributeError).
+LOAD_ERRORS = (OSError, AttributeError)
+# The dynamic loader remembers a library that loaded but lacked a symbol by the path it was opened
+# with, for the life of the process: once rebuilt, that library is opened under another spelling of
+# its path ("dir/./name"), so that it is read afresh.
+_OPEN_AS: dict[pathlib.Path, str] = {}
 
 
 class CompilerUnavailable(RuntimeError):
@@ -44,22 +60,103 @@ def cache_directory(cache_dir=None) -> pathlib.Path:
     return pathlib.Path(cache_dir)
 
 
+def _compiler_identity(compiler: str) -> str:
+    stat = os.stat(compiler)
+    return f"{compiler}\0{stat.st_mtime_ns}\0{' '.join(CFLAGS)}\0{platform.machine()}\0"
+
+
 def library_key(sources: dict[str, str], compiler: str) -> str:
     """Hash of the sources, the flags and the compiler (path and modification time)."""
-    digest = hashlib.sha256()
-    stat = os.stat(compiler)
-    digest.update(f"{compiler}\0{stat.st_mtime_ns}\0{' '.join(CFLAGS)}\0{platform.machine()}\0".encode())
+    digest = hashlib.sha256(_compiler_identity(compiler).encode())
     for name in sorted(sources):
         digest.update(name.encode() + b"\0" + sources[name].encode() + b"\0")
     return digest.hexdigest()[:32]
 
 
-def build_library(sources: dict[str, str], cache_dir=None) -> tuple[pathlib.Path, bool]:
-    """Compiles the C ``sources`` (file name -> text) into one shared library, or finds it cached.
+def _library_name(key: str, compiler: str) -> str:
+    digest = hashlib.sha256(_compiler_identity(compiler).encode() + key.encode())
+    return f"flexform-twin-{digest.hexdigest()[:32]}.so"
 
-    The translation units compile in parallel (one compiler process each), then link. The
-    library is written under a temporary name and renamed, so concurrent builds never see a
-    partial file. Returns (path, compiled): ``compiled`` False on a cache hit.
+
+def temporary_cache_directory() -> pathlib.Path:
+    """Where libraries go when the cache directory cannot be written: one directory per user under
+    the system's temporary directory."""
+    user = os.getuid() if hasattr(os, "getuid") else os.getlogin()
+    return pathlib.Path(tempfile.gettempdir()) / f"flexform-drake-{user}" / "twin"
+
+
+def _first_line(error: BaseException) -> str:
+    return (str(error).strip().splitlines() or [type(error).__name__])[0]
+
+
+def _writable(directory: pathlib.Path) -> pathlib.Path:
+    """``directory`` if a library can be written there, else the temporary one (with a warning)."""
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        os.rmdir(tempfile.mkdtemp(prefix="probe-", dir=directory))
+        return directory
+    except OSError as error:
+        fallback = temporary_cache_directory()
+        warnings.warn(f"twin cache directory {directory} is not usable ({error.strerror or _first_line(error)}); "
+                      f"compiling into {fallback}", TwinCacheWarning, stacklevel=4)
+        try:
+            fallback.mkdir(parents=True, exist_ok=True)
+        except OSError as second:
+            raise CompilerUnavailable(f"neither the cache directory {directory} nor {fallback} is writable "
+                                      f"({second.strerror})") from None
+        return fallback
+
+
+def _load_cached(target: pathlib.Path, load):
+    """``load(target)``, or None after removing a library that does not load (with a warning)."""
+    try:
+        return load(_OPEN_AS.get(target, target))
+    except LOAD_ERRORS as error:
+        _OPEN_AS[target] = os.path.join(str(target.parent), ".", target.name)
+        warnings.warn(f"the cached twin library {target} does not load ({_first_line(error)}); "
+                      "removing and rebuilding it", TwinCacheWarning, stacklevel=4)
+        try:
+            target.unlink()
+        except OSError:
+            pass  # a read-only cache: the rebuild goes to a writable directory
+        return None
+
+
+def cached_library(key: str, make_sources, load, cache_dir=None):
+    """The library of ``key``, loaded: from the cache, or compiled from ``make_sources()`` (file name
+    -> C text, called only when the library must be compiled).
+
+    ``load(path)`` loads a library file (a path-like; raising one of LOAD_ERRORS if it cannot). A cached library
+    that does not load is removed and rebuilt once. Returns (loaded, path, compiled): ``compiled``
+    False on a cache hit.
+
+    Raises:
+        CompilerUnavailable: no compiler, compiling failed, no writable directory, or the library
+            just compiled does not load.
+    """
+    compiler = find_compiler()
+    name = _library_name(key, compiler)
+    directory = cache_directory(cache_dir)
+    target = directory / name
+    if target.exists():
+        loaded = _load_cached(target, load)
+        if loaded is not None:
+            return loaded, target, False
+    writable = _writable(directory)
+    if writable != directory and (writable / name).exists():  # compiled there before
+        loaded = _load_cached(writable / name, load)
+        if loaded is not None:
+            return loaded, writable / name, False
+    target = _compile(make_sources(), compiler, writable / name)
+    try:
+        return load(_OPEN_AS.get(target, target)), target, True
+    except LOAD_ERRORS as error:
+        raise CompilerUnavailable(f"the library just compiled, {target}, does not load: {_first_line(error)}") from None
+
+
+def build_library(sources: dict[str, str], cache_dir=None) -> tuple[pathlib.Path, bool]:
+    """Compiles the C ``sources`` (file name -> text) into one shared library, or finds it cached
+    (by the sources' hash). Returns (path, compiled): ``compiled`` False on a cache hit.
 
     Raises:
         CompilerUnavailable: no compiler, or compiling failed (with the compiler's first error line).
@@ -69,11 +166,17 @@ def build_library(sources: dict[str, str], cache_dir=None) -> tuple[pathlib.Path
     target = directory / f"flexform-twin-{library_key(sources, compiler)}.so"
     if target.exists():
         return target, False
-    try:
-        directory.mkdir(parents=True, exist_ok=True)
-        work = pathlib.Path(tempfile.mkdtemp(prefix="build-", dir=directory))
-    except OSError as error:
-        raise CompilerUnavailable(f"cache directory {directory} is not writable ({error.strerror})") from None
+    return _compile(sources, compiler, _writable(directory) / target.name), True
+
+
+def _compile(sources: dict[str, str], compiler: str, target: pathlib.Path) -> pathlib.Path:
+    """Compiles ``sources`` into ``target`` (in a writable directory) and returns it.
+
+    The translation units compile in parallel (one compiler process each), then link. The
+    library is written under a temporary name and renamed, so concurrent builds never see a
+    partial file.
+    """
+    work = pathlib.Path(tempfile.mkdtemp(prefix="build-", dir=target.parent))
     try:
         jobs = []
         for name, text in sources.items():
@@ -94,4 +197,4 @@ def build_library(sources: dict[str, str], cache_dir=None) -> tuple[pathlib.Path
         raise CompilerUnavailable(f"could not run {compiler}: {error.strerror}") from None
     finally:
         shutil.rmtree(work, ignore_errors=True)
-    return target, True
+    return target

@@ -54,12 +54,15 @@ class LeafExpressions:
     (``leaf_expressions``; the compiled twin in ``sim/compile.py`` reads them).
 
     ``state``, ``input``: Variables; ``dynamics`` (one per state), ``output``: Expressions.
+    ``recipe``: the parameters the expressions are built from (plain, exactly printable values), so
+    that equal recipes mean equal expressions (the compiled twin's cache key); None if unknown.
     """
 
     state: np.ndarray
     input: np.ndarray
     dynamics: np.ndarray
     output: np.ndarray
+    recipe: tuple | None = None
 
 
 def leaf_expressions(wrapper, leaf) -> LeafExpressions | None:
@@ -186,7 +189,8 @@ class SymbolicManipulator(Diagram):
         x, u, dynamics, relative = plant_expressions(ArmShape.of(manipulator), friction)
         output = np.concatenate([relative[:4], relative[4:] + np.tile(manipulator.base, 2)])
         builder = DiagramBuilder()
-        self.leaf_expressions = {"dynamics": LeafExpressions(x, u, dynamics, output)}
+        recipe = ("plant", ArmShape.of(manipulator), friction, tuple(float(v) for v in manipulator.base))
+        self.leaf_expressions = {"dynamics": LeafExpressions(x, u, dynamics, output, recipe)}
         dynamics = builder.AddNamedSystem("dynamics", SymbolicVectorSystem(
             state=x, input=u, dynamics=dynamics, output=output))
         inputs = builder.AddNamedSystem("inputs", Multiplexer([manipulator.num_active, 2]))
@@ -236,12 +240,14 @@ class SymbolicController(Diagram):
         self.local = local
         arms = [local.manipulator] + [m for _, m in local.neighbours]
         constant_bases = None if shared else tuple(tuple(float(v) for v in m.base) for m in arms)
-        y, c, w, torque, rate, which = controller_expressions(*controller_shape(local), constant_bases)
+        shape = controller_shape(local)
+        y, c, w, torque, rate, which = controller_expressions(*shape, constant_bases)
         neighbours = [j for j, _ in local.neighbours]
         builder = DiagramBuilder()
         sizes = [4] * (1 + len(neighbours)) + ([len(c)] if which else [])
         mux = builder.AddNamedSystem("inputs", Multiplexer(sizes))
-        e = LeafExpressions(w, np.concatenate([y, c]), np.array([rate]), np.concatenate([torque, w]))
+        e = LeafExpressions(w, np.concatenate([y, c]), np.array([rate]), np.concatenate([torque, w]),
+                            ("controller", shape, constant_bases))
         self.leaf_expressions = {"law": e}
         law = builder.AddNamedSystem("law", SymbolicVectorSystem(
             state=e.state, input=e.input, dynamics=e.dynamics, output=e.output))
