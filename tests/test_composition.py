@@ -5,6 +5,8 @@ constant it is compiled into the twin; driven by a system the twin keeps as it i
 enters through the twin's external input. Each twin's derivatives equal its diagram's.
 """
 
+import warnings
+
 import numpy as np
 import pytest
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
@@ -17,6 +19,7 @@ from flexform_drake.sim.loop import external_torques_wired, outside_loop_inputs
 from flexform_drake.sim.relay import SinkRelay
 from flexform_drake.sim.simulation import simulate
 from flexform_drake.systems.lyapunov import lyapunov_value
+from flexform_drake.warning_categories import TwinFallbackWarning
 
 PUSH = np.array([0.0, 0.4])  # N m on the joints of manipulator 3 (Case 2: AP, elbow passive)
 ARM = 2
@@ -140,7 +143,7 @@ def _with_sink(scenario, sink):
     return handles.build(builder)
 
 
-def test_a_python_sink_keeps_the_twin_and_receives_every_step(case2, capsys):
+def test_a_python_sink_keeps_the_twin_and_receives_every_step(case2):
     sink = ULogger()
     handles = _with_sink(case2, sink)
     twin = compile_formation(handles)
@@ -148,8 +151,9 @@ def test_a_python_sink_keeps_the_twin_and_receives_every_step(case2, capsys):
     kept = {k.clone.get_name(): k.clone for k in twin.system.wiring.kept}
     assert sorted(kept) == ["u_logger"]  # the sink; the U it reads is the twin's own output
     assert isinstance(kept["u_logger"], SinkRelay) and kept["u_logger"].sink is sink
-    result = simulate(case2, duration=3.0, build=lambda sc: handles)
-    assert "running the interpreted diagram" not in capsys.readouterr().err
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", TwinFallbackWarning)  # the run keeps the twin
+        result = simulate(case2, duration=3.0, build=lambda sc: handles)
     times = np.array([t for t, _, _ in sink.samples])
     assert times[0] == 0.0 and times[-1] == pytest.approx(3.0) and np.all(np.diff(times) > 0)
     # Every sample is the twin's state and U at that time: the logged trajectory at the same times.
@@ -180,15 +184,15 @@ class Feedback(LeafSystem):
         self.DeclareVectorOutputPort("torque", 2, lambda context, out: out.SetFromVector(np.zeros(2)))
 
 
-def test_a_python_system_in_the_loop_still_turns_the_twin_off_with_the_reason(case2, capsys):
+def test_a_python_system_in_the_loop_still_turns_the_twin_off_with_the_reason(case2):
     builder = DiagramBuilder()
     handles = add_formation(builder, case2)
     feedback = builder.AddNamedSystem("feedback", Feedback())
     builder.Connect(handles.plants[ARM].GetOutputPort("state"), feedback.get_input_port())
     builder.Connect(feedback.get_output_port(), handles.plants[ARM].GetInputPort("external_torque"))
     handles.build(builder)
-    assert compile_formation(handles) is None
-    assert "feedback (Feedback) cannot be copied into the twin" in capsys.readouterr().err
+    with pytest.warns(TwinFallbackWarning, match=r"feedback \(Feedback\) cannot be copied into the twin"):
+        assert compile_formation(handles) is None
 
 
 class PeriodicProbe(LeafSystem):
