@@ -10,7 +10,8 @@ import warnings
 import numpy as np
 import pytest
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import Adder, ConstantVectorSource, Sine
+from pydrake.systems.primitives import ConstantVectorSource, Sine
+from rewired import push_through_adder
 from twin_checks import assert_derivatives_equal
 
 from flexform_drake.sim.compile import compile_formation
@@ -77,19 +78,8 @@ def test_a_push_on_the_passive_joint_moves_it(case2, compiled):
     assert gap > 1e-2
 
 
-def _push_through_adder(scenario, arm=ARM):
-    """controller -> sum -> plant, with a constant push as the sum's second input."""
-    builder = DiagramBuilder()
-    handles = add_formation(builder, scenario)
-    controller, plant = handles.controllers[arm], handles.plants[arm]
-    size = scenario.manipulators[arm].num_active
-    builder.Disconnect(controller.GetOutputPort("actuation"), plant.GetInputPort("actuation"))
-    adder = builder.AddNamedSystem(f"sum_{arm + 1}", Adder(2, size))
-    push = builder.AddNamedSystem("push", ConstantVectorSource(np.full(size, 0.3)))
-    builder.Connect(controller.GetOutputPort("actuation"), adder.get_input_port(0))
-    builder.Connect(push.get_output_port(), adder.get_input_port(1))
-    builder.Connect(adder.get_output_port(), plant.GetInputPort("actuation"))
-    return handles.build(builder)
+def _push_through_adder(scenario):
+    return push_through_adder(scenario, ARM)
 
 
 def test_outside_loop_inputs_name_the_push_and_the_inserted_sum(case2):

@@ -7,11 +7,15 @@ from pathlib import Path
 import numpy as np
 import pydot
 import pytest
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
+from rewired import push_through_adder
 
 from flexform_drake.cli import main
 from flexform_drake.scenario.files import load_scenario, paper_scenarios
 from flexform_drake.scenario.paper import paper_case
-from flexform_drake.sim.diagram import build_formation_diagram
+from flexform_drake.sim.compile import compile_formation
+from flexform_drake.sim.diagram import add_formation, build_formation_diagram
 from flexform_drake.viz import graphviz
 
 DIAGRAMS = Path(__file__).resolve().parent.parent / "diagrams"
@@ -266,3 +270,46 @@ def test_committed_svg_is_the_formation_view():
     texts = re.findall(r"<text[^>]*>([^<]*)</text>", svg)
     assert all(f"manipulator_{i}" in texts and f"controller_{i}" in texts for i in range(1, 5))
     assert not any(t.endswith("_logger") for t in texts)
+
+
+def _pushed_through_adder(scenario):
+    """Arm 1 pushed through an Adder, and a U logger on the side (a sink)."""
+    return push_through_adder(scenario, 0, extra=lambda builder, handles: LogVectorOutput(
+        handles.lyapunov.GetOutputPort("U"), builder).set_name("U_logger"))
+
+
+def test_a_push_inserted_into_the_loop_is_drawn_in_the_loop():
+    handles = _pushed_through_adder(paper_case(2))
+    text = graphviz.formation_graphviz(handles)  # the handles of the user's own diagram
+    assert {"push", "sum_1"} <= set(_formation_nodes(text))
+    edges = _formation_edges(text)
+    assert ("controller_1", "actuation", "sum_1", "u0") in edges
+    assert ("push", "y0", "sum_1", "u1") in edges
+    assert ("sum_1", "sum", "manipulator_1", "actuation") in edges
+    assert not any(e[0] == "controller_1" and e[2] == "manipulator_1" for e in edges)  # no wire that is not there
+    assert "added to the loop: sum_1, push" in text
+    assert "not drawn: lyapunov, 9 loggers" in text  # the U logger is a sink: named, not drawn
+
+
+def test_an_external_torque_is_drawn_into_its_plant():
+    builder = DiagramBuilder()
+    handles = add_formation(builder, paper_case(2))
+    push = builder.AddNamedSystem("push", ConstantVectorSource(np.array([0.0, 0.2])))
+    builder.Connect(push.get_output_port(), handles.plants[2].GetInputPort("external_torque"))
+    text = graphviz.formation_graphviz(handles.build(builder))
+    assert ("push", "y0", "manipulator_3", "external_torque") in _formation_edges(text)
+    assert re.search(r'"push" -> "manipulator_3" \[label="τ_ext"', text)
+
+
+def test_formation_graphviz_of_a_twin_draws_its_source_diagram(tmp_path, monkeypatch):
+    monkeypatch.setenv("FLEXFORM_CACHE_DIR", str(tmp_path))
+    handles = _pushed_through_adder(paper_case(2))
+    twin = compile_formation(handles)
+    assert twin is not None
+    assert graphviz.formation_graphviz(twin) == graphviz.formation_graphviz(handles)
+
+
+def test_formation_graphviz_refuses_other_things_in_one_line():
+    with pytest.raises(TypeError, match=r"source: expected a Scenario or a formation's handles \(FormationDiagram\), "
+                                        r"got 'case2'"):
+        graphviz.formation_graphviz("case2")

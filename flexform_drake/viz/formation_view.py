@@ -2,8 +2,11 @@
 
 ``formation_view(handles)`` takes the handles a factory returned (``FormationDiagram``: plants,
 controllers, cameras, saturations) and reads the wiring from the built diagram's own connection
-map, so what is drawn is what is connected. Every other system (loggers, the Lyapunov function,
-anything a user added) is named in the caption, not drawn.
+map, so what is drawn is what is connected. Every system from which a plant's input can be
+reached is drawn too: what a user inserted into the loop or feeds the plants with (a push and an
+Adder between controller_i and manipulator_i, a torque on ``external_torque``), placed beside its
+arm and named in the caption as added. Systems that only read the loop (loggers, the Lyapunov
+function, a user's sinks) are named in the caption, not drawn.
 
 Layout: each arm's plant sits where its base is (scaled so neighbouring bases are
 ``ARM_SPACING`` inches apart) and its controller just clear of it (``NODE_BOX``), further out from
@@ -27,7 +30,8 @@ SIDE_OFFSET = 1.6  # in, plant -> camera, plant/controller midpoint -> saturatio
 MAX_SPAN = 13.0  # in; wider base layouts are scaled down, and crowded ones go on a ring
 PORT_LABELS_UP_TO = 6  # camera links carry their input port's name for teams this small
 PAGE_INCHES = (16.0, 12.0)  # 1536 x 1152 px at 96 dpi
-_COLOURS = {"plant": "#dbe9f6", "controller": "#fde5cc", "camera": "#e3f1dc", "saturation": "#f3dede"}
+_COLOURS = {"plant": "#dbe9f6", "controller": "#fde5cc", "camera": "#e3f1dc", "saturation": "#f3dede",
+            "added": "#eeeeee"}
 
 
 def _layout(bases: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -59,6 +63,44 @@ def _node(name: str, kind: str, detail: str, xy) -> str:
     x, y = (float(v) for v in xy)  # neato reads pos in inches
     return (f'  "{name}" [label={label}, fillcolor="{_COLOURS[kind]}", pos="{x:.3f},{y:.3f}!", '
             f'tooltip="{html.escape(name)} ({kind})"];')
+
+
+def _type_name(system) -> str:
+    """The system's class without pydrake's template suffix (Adder_𝓣float𝓤 -> Adder)."""
+    return type(system).__name__.split("_𝓣")[0]
+
+
+def _edge_label(kinds, a, out_port, b, in_port) -> str:
+    if in_port == "state":
+        return "state"
+    if kinds[b] == "plant" and in_port == "external_torque":
+        return "τ_ext"
+    if (kinds[b] == "plant" and in_port == "actuation") or (kinds[a] == "controller" and out_port == "actuation"):
+        return "u"
+    if kinds[a] in ("saturation", "controller") or kinds[b] == "saturation":
+        return "u"
+    return out_port
+
+
+def _feeding_the_plants(diagram, plants, drawn) -> list:
+    """(system, arm index) for every system not in ``drawn`` from which a plant input can be
+    reached through the connections, each with the arm it first leads to, in a stable order."""
+    feeders = {}  # id(destination) -> [source system]
+    for (dst, _), (src, _) in diagram.connection_map().items():
+        feeders.setdefault(id(dst), []).append(src)
+    names = {p.get_name(): i for i, p in enumerate(plants)}
+    arm, queue, found = {}, [(p, i) for i, p in enumerate(plants)], []
+    while queue:
+        system, i = queue.pop(0)
+        for src in sorted(feeders.get(id(system), []), key=lambda s: s.get_name()):
+            name = src.get_name()
+            if name in names or name in arm:
+                continue
+            arm[name] = i
+            queue.append((src, i))
+            if name not in drawn:
+                found.append((src, i))
+    return found
 
 
 def formation_view(handles) -> str:
@@ -108,6 +150,12 @@ def formation_view(handles) -> str:
         lines.append(_node(saturation.get_name(), "saturation", "torque limit", xy))
         kinds[saturation.get_name()] = "saturation"
 
+    added = _feeding_the_plants(diagram, handles.plants, kinds)
+    for k, (system, i) in enumerate(added):
+        xy = (pos[i] + ctrl[i]) / 2 + SIDE_OFFSET * (1 + sum(1 for _, j in added[:k] if j == i)) * side[i]
+        lines.append(_node(system.get_name(), "added", f"added: {_type_name(system)}", xy))
+        kinds[system.get_name()] = "added"
+
     edges = []
     for (dst, in_index), (src, out_index) in diagram.connection_map().items():
         a, b = src.get_name(), dst.get_name()
@@ -122,7 +170,7 @@ def formation_view(handles) -> str:
         elif kinds[a] == "plant" and kinds[b] == "camera":
             style = 'color="#1f77b4"'
         else:
-            style = f'label="{html.escape(in_port if in_port == "state" else "u")}"'
+            style = f'label="{html.escape(_edge_label(kinds, a, out_port, b, in_port))}"'
         edges.append(f'  "{a}" -> "{b}" [{style}, tooltip="{tip}"];')
 
     hidden = [s.get_name() for s in diagram.GetSystems() if s.get_name() not in kinds]
@@ -133,6 +181,7 @@ def formation_view(handles) -> str:
         f"{diagram.get_name()}: formation view, {scenario.num_manipulators} manipulators, "
         f"{scenario.graph.num_edges} graph edges",
         "dashed: camera links (controller i reads neighbour j's x_j^end, x_j^mid)",
+        *([f"added to the loop: {', '.join(system.get_name() for system, _ in added)}"] if added else []),
         f"not drawn: {not_shown} (flexform diagram --full)"])
     header = [f'digraph "{diagram.get_name()}" {{',
               f'  graph [layout=neato, splines=true, overlap=true, size="{PAGE_INCHES[0]:g},{PAGE_INCHES[1]:g}", '

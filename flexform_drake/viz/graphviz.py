@@ -25,6 +25,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
+from flexform_drake import checks
 from flexform_drake.scenario.scenario import Scenario
 from flexform_drake.sim.diagram import build_formation_diagram
 from flexform_drake.viz.formation_view import formation_view
@@ -87,9 +88,23 @@ def diagram_graphviz(scenario: Scenario, max_depth: int | None = DEFAULT_MAX_DEP
     return canonical_graphviz(diagram.GetGraphvizString(max_depth=max_depth))
 
 
-def formation_graphviz(scenario: Scenario, implementation: str = "symbolic") -> str:
-    """The formation view (see the module docstring) of ``scenario``'s assembled diagram, as dot text."""
-    return formation_view(build_formation_diagram(scenario, implementation=implementation))
+def formation_graphviz(source, implementation: str = "symbolic") -> str:
+    """The formation view (see the module docstring) as dot text.
+
+    Args:
+        source: a Scenario (its diagram is assembled with ``build_formation_diagram``), or the
+            handles of a diagram already built: a FormationDiagram from ``add_formation`` (after
+            ``handles.build``) or ``build_formation_diagram``, with whatever the caller added and
+            rewired, or its compiled twin (drawn as the diagram it was compiled from).
+        implementation: "symbolic" or "python", for a Scenario only.
+    """
+    if isinstance(source, Scenario):
+        return formation_view(build_formation_diagram(source, implementation=implementation))
+    handles = getattr(source, "source", source)  # a compiled twin draws the diagram it came from
+    if not all(hasattr(handles, name) for name in ("diagram", "scenario", "plants", "controllers")):
+        raise checks.CheckTypeError(f"source: expected a Scenario or a formation's handles (FormationDiagram), "
+                                    f"got {checks.show(source)}")
+    return formation_view(handles)
 
 
 def dot_program() -> str | None:
