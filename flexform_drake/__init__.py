@@ -51,6 +51,7 @@ _EXPORTS = {
     "LinkParameters": "flexform_drake.model.parameters",
     "Manipulator": "flexform_drake.model.parameters",
     "Method": "flexform_drake.model.formation",
+    "inverse_kinematics": "flexform_drake.model.kinematics",
     "FormationGraph": "flexform_drake.model.graph",
     "add_formation": "flexform_drake.sim.diagram",
     "build_formation_diagram": "flexform_drake.sim.diagram",

@@ -9,7 +9,8 @@ A file holds the sections listed in ``SECTIONS`` (one reader and one writer each
         base: [0.0, 0.0]             # x_i^base (m)
         beta: 0.0                    # beta_i (rad), optional
         params: {m1: 0.8}            # overrides of the paper's LinkParameters, optional
-        q0: [-pi/2, pi/3]            # q_i(0) (rad); numbers may be arithmetic in pi
+        q0: [-pi/2, pi/3]            # q_i(0) (rad); numbers may be arithmetic in pi; or auto:
+                                     # x_i^end(0) at x*_i (kinematics.start_pose)
         v0: [0.0, 0.0]               # q̇_i(0) (rad/s), optional
     graph:
       edges: [[1, 2], [2, 3]]        # (tail, head), 1-based like the paper; or
@@ -40,6 +41,7 @@ import numpy as np
 import yaml
 
 from flexform_drake import checks
+from flexform_drake.model import kinematics
 from flexform_drake.model.formation import Method
 from flexform_drake.model.graph import FormationGraph
 from flexform_drake.model.parameters import Kind, LinkParameters, Manipulator
@@ -57,6 +59,8 @@ __all__ = ["PAPER_METHODS", "SECTIONS", "ScenarioFileError", "dumps_scenario", "
 PARAMETER_NAMES = tuple(f.name for f in dataclasses.fields(LinkParameters))
 MANIPULATOR_KEYS = ("kind", "base", "beta", "params", "q0", "v0")
 MANIPULATOR_REQUIRED = ("kind", "base", "q0")
+AUTO = "auto"  # q0: auto
+_AUTO_Q0 = "_auto_q0"  # the manipulators whose q0 is auto, while the sections are read
 _DEFAULTS = LinkParameters()
 
 
@@ -83,7 +87,7 @@ def _read_manipulator(r: Reader, path: str, value) -> Manipulator:
     overrides = r.mapping(f"{path}.params", {} if m.get("params") is None else m["params"], PARAMETER_NAMES)
     overrides = {k: r.number(f"{path}.params.{k}", v) for k, v in overrides.items()}
     params = r.checked(f"{path}.params", lambda: LinkParameters(**overrides))
-    q0 = r.numbers(f"{path}.q0", m["q0"], 2, "joint angles [q1, q2]")
+    q0 = [0.0, 0.0] if m["q0"] == AUTO else r.numbers(f"{path}.q0", m["q0"], 2, "joint angles [q1, q2]")
     v0 = r.numbers(f"{path}.v0", m.get("v0", [0.0, 0.0]), 2, "joint velocities [v1, v2]")
     return r.checked(path, lambda: Manipulator(kind=kind, base=base, beta=beta, params=params, q0=q0, v0=v0))
 
@@ -93,6 +97,23 @@ def _read_manipulators(r: Reader, value, fields: dict) -> None:
     if len(items) < 2:
         raise r.error("manipulators", f"a formation needs at least two manipulators, got {len(items) or 'none'}")
     fields["manipulators"] = tuple(_read_manipulator(r, f"manipulators[{k + 1}]", m) for k, m in enumerate(items))
+    fields[_AUTO_Q0] = tuple(k for k, m in enumerate(items) if isinstance(m, dict) and m.get("q0") == AUTO)
+
+
+def _start_poses(r: Reader, scenario: Scenario, auto: tuple[int, ...]) -> Scenario:
+    """``scenario`` with the arms of ``auto`` started at x_i^end(0) = x*_i (``kinematics.start_pose``)."""
+    if not auto:
+        return scenario
+    arms = list(scenario.manipulators)
+    for k in auto:
+        point = scenario.x_star[k]
+        try:
+            q0 = kinematics.start_pose(arms[k], point)
+        except ValueError as exc:
+            raise r.error(f"manipulators[{k + 1}].q0", f"auto: manipulator {k + 1} cannot reach its desired position "
+                                                       f"x*_{k + 1}: {str(exc).removeprefix('point: ')}") from None
+        arms[k] = arms[k].replace(q0=q0)
+    return scenario.replace(manipulators=tuple(arms))
 
 
 def _read_graph(r: Reader, value, fields: dict) -> None:
@@ -235,7 +256,8 @@ def scenario_from_dict(data, source: str = "<scenario>", default_name: str = "sc
     for key, section in SECTIONS.items():
         if key in data:
             section.read(r, data[key], fields)
-    return r.checked("", lambda: Scenario(**fields), _SCENARIO_PATHS)
+    auto = fields.pop(_AUTO_Q0, ())
+    return _start_poses(r, r.checked("", lambda: Scenario(**fields), _SCENARIO_PATHS), auto)
 
 
 def loads_scenario(text: str, source: str = "<text>", default_name: str = "scenario") -> Scenario:
