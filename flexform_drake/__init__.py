@@ -69,6 +69,7 @@ _EXPORTS = {
     "make_figures": "flexform_drake.viz.figures",
     "save_animation": "flexform_drake.viz.animation",
     "formation_graphviz": "flexform_drake.viz.graphviz",
+    "add_formation_geometry": "flexform_drake.viz.scene_geometry",
     "FlexformWarning": "flexform_drake.warning_categories",
     "TwinFallbackWarning": "flexform_drake.warning_categories",
     "TwinCacheWarning": "flexform_drake.warning_categories",

@@ -357,8 +357,8 @@ def _relay(reader: Reader, system, name: str) -> SinkRelay:
     """A SinkRelay for ``system``, which cannot be copied: it must only read the loop."""
     if reader.feeds_anything(system):
         raise NotCompilable(f"{name} cannot be copied into the twin (it does not support scalar conversion) and "
-                            "its outputs feed other systems: only systems in the loop need symbolic support, and "
-                            "this one is in it")
+                            "its outputs feed other systems: only a sink (nothing connected to its outputs) runs "
+                            "beside the twin uncopied")
     try:
         return SinkRelay(system)
     except ValueError as error:
