@@ -90,13 +90,13 @@ def markdown(rows, fidelity, repeats) -> str:
                          f"{e['wall'] / default['wall']:.2f} |")
     if rows and rows[0]["build"]:
         lines += ["", "Twin build (diagram build + C generation + compile; cached: the same source again):", "",
-                  "| N | diagram (s) | twin uncached (s) | of which generate / compile (s) | total uncached (s) | "
+                  "| N | diagram (s) | twin uncached (s) | of which read / compile (s) | total uncached (s) | "
                   "twin cached (s) | total cached (s) |", "|---:|---:|---:|---:|---:|---:|---:|"]
         for row in rows:
             b = row["build"]
             t = b.get("timings", {})
             lines.append(f"| {row['n']} | {b['uncached']['diagram']:.3f} | {b['uncached']['twin']:.3f} | "
-                         f"{t.get('generate', float('nan')):.3f} / {t.get('compile', float('nan')):.3f} | "
+                         f"{t.get('read', float('nan')):.3f} / {t.get('compile', float('nan')):.3f} | "
                          f"{b['uncached']['total']:.3f} | {b['cached']['twin']:.3f} | {b['cached']['total']:.3f} |")
     return "\n".join(lines) + "\n"
 

@@ -7,7 +7,8 @@ from pydrake.systems.framework import LeafSystem
 
 from flexform_drake.model import kinematics
 from flexform_drake.model.state import positions, velocities
-from flexform_drake.systems.controller import control_torque, dissipation_rate, local_gradient, neighbour_port_name
+from flexform_drake.names import neighbour_port_name
+from flexform_drake.systems.controller import control_torque, dissipation_rate, local_gradient
 
 __test__ = False  # not a test module: pytest must not collect TestController
 

@@ -20,6 +20,7 @@ from twin_checks import assert_derivatives_equal as _assert_derivatives_equal
 from twin_checks import random_state as _random_state
 from twin_checks import twin_of as _twin
 
+from flexform_drake.names import neighbour_port_name
 from flexform_drake.scenario.paper import paper_case
 from flexform_drake.scenario.teams import triangulated_strip
 from flexform_drake.sim import compile as twin_module
@@ -27,7 +28,7 @@ from flexform_drake.sim import toolchain
 from flexform_drake.sim.compile import compile_formation
 from flexform_drake.sim.diagram import build_formation_diagram
 from flexform_drake.sim.simulation import simulate
-from flexform_drake.systems.controller import control_torque, dissipation_rate, neighbour_port_name
+from flexform_drake.systems.controller import control_torque, dissipation_rate
 from flexform_drake.systems.lyapunov import lyapunov_rates, lyapunov_value
 from flexform_drake.warning_categories import TwinFallbackWarning
 

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from flexform_drake.model import formation, kinematics
+from flexform_drake.names import neighbour_port_name
 from flexform_drake.sim.diagram import build_formation_diagram
-from flexform_drake.systems.controller import FormationController, LocalFormation, control_torque, neighbour_port_name
+from flexform_drake.systems.controller import FormationController, LocalFormation, control_torque
 from flexform_drake.systems.lyapunov import virtual_end_effectors
 from flexform_drake.systems.symbolic import SymbolicController
 

@@ -52,6 +52,7 @@ from flexform_drake.sim.reading import (
     kept_systems,
     layout_of,
 )
+from flexform_drake.sim.signals import Constant, ExternalInput, FromTwin, LeafOutput
 from flexform_drake.sim.twin import CompiledFormation, CompiledLibrary, Layout, Wiring, twin_diagram
 from flexform_drake.systems.controller import LocalFormation, dissipation_rate
 from flexform_drake.systems.lyapunov import lyapunov_value
@@ -121,8 +122,8 @@ def _write_energy_source(handles, layout: Layout) -> str:
 def _wiring(reader: Reader, kept: list[Kept], index: dict) -> Wiring:
     """The twin's ports towards the kept systems, with the inputs each output depends on."""
     block = {}
-    for p, (_, _, first, size) in enumerate(reader.external):
-        block.update({k: p for k in range(first, first + size)})
+    for p, e in enumerate(reader.external):
+        block.update({k: p for k in range(e.first, e.first + e.size)})
     depends = {}
 
     def leaf_depends(leaf) -> set:
@@ -132,22 +133,27 @@ def _wiring(reader: Reader, kept: list[Kept], index: dict) -> Wiring:
                 depends[id(leaf)] = set().union(*(atom_depends(a) for a in leaf.inputs))
         return depends[id(leaf)]
 
-    def atom_depends(atom) -> set:
-        return leaf_depends(atom[1]) if atom[0] == "y" else {block[atom[1]]} if atom[0] == "e" else set()
+    def atom_depends(signal) -> set:
+        if isinstance(signal, LeafOutput):
+            return leaf_depends(signal.leaf)
+        return {block[signal.index]} if isinstance(signal, ExternalInput) else set()
 
-    def row(atom):
-        return index[id(atom[1])] + atom[2] if atom[0] == "y" else index["e"] + atom[1] if atom[0] == "e" else None
+    def row(signal):
+        if isinstance(signal, LeafOutput):
+            return index[id(signal.leaf)] + signal.index
+        return index["e"] + signal.index if isinstance(signal, ExternalInput) else None
 
     wiring = Wiring(kept=kept, signal_size=index["size"])
-    for system, port, _, size in reader.external:
-        wiring.inputs.append((f"from_{system.get_name()}_{system.get_output_port(port).get_name()}", size))
-        wiring.input_sources.append((next(i for i, k in enumerate(kept) if k.original is system), port))
+    for e in reader.external:
+        wiring.inputs.append((f"from_{e.system.get_name()}_{e.system.get_output_port(e.port).get_name()}", e.size))
+        wiring.input_sources.append((next(i for i, k in enumerate(kept) if k.original is e.system), e.port))
     for k in kept:
         for port, source in enumerate(k.inputs):
-            if source is not None and source[0] == "twin":
-                atoms = source[1]
+            if isinstance(source, FromTwin):
+                atoms = source.signals
                 wiring.outputs.append((f"to_{k.original.get_name()}_{k.original.get_input_port(port).get_name()}",
-                                       [row(a) for a in atoms], [a[1] if a[0] == "c" else 0.0 for a in atoms],
+                                       [row(a) for a in atoms],
+                                       [a.value if isinstance(a, Constant) else 0.0 for a in atoms],
                                        sorted(set().union(*(atom_depends(a) for a in atoms)))))
     return wiring
 
@@ -185,7 +191,7 @@ def _read(handles) -> _Reading:
         leaf.inputs = [a for k in range(leaf.system.num_input_ports()) for a in reader.input_atoms(leaf.system, k)]
     if not reader.order:
         raise NotCompilable("the diagram holds no symbolic systems")
-    external = sum(e[3] for e in reader.external)
+    external = sum(e.size for e in reader.external)
     wiring = _wiring(reader, kept, csources.signal_index(reader.order, external))
     frictions = [getattr(plant, "friction", None) for plant in handles.plants]
     key = fingerprint.twin_key(reader.order, layout.num_states, external,
@@ -204,7 +210,7 @@ def generate_sources(handles) -> tuple[dict[str, str], Layout, Wiring]:
     return reading.sources(), reading.layout, reading.wiring
 
 
-def compile_formation(handles, *, cache_dir=None, quiet: bool = False) -> CompiledFormation | None:
+def compile_formation(handles: FormationDiagram, *, cache_dir=None, quiet: bool = False) -> CompiledFormation | None:
     """The compiled twin of ``handles`` (a built FormationDiagram), or None if it cannot be made.
 
     Args:

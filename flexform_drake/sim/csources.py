@@ -19,6 +19,7 @@ from flexform_drake.sim.codegen import (
     split_offset,
     template_kernel,
 )
+from flexform_drake.sim.signals import Constant, ExternalInput, LeafOutput
 
 # Kernel sources of expression sets seen before (the symbolic systems share expression objects
 # between leaves of one shape): id-key -> (expressions kept alive, feedthrough, kernels).
@@ -76,12 +77,12 @@ def leaf_feedthrough(e) -> bool:
 def signal_index(leaves, num_external: int = 0) -> dict:
     """Where the signals sit in sig = [leaf outputs, e, constants] (the ``index`` of ``rhs_source``):
     ``index[id(leaf)]`` where the leaf's outputs start, ``index["e"]`` where e starts, and
-    ``index["size"]`` elements in all (one constant per ("c", value) input element)."""
+    ``index["size"]`` elements in all (one per ``Constant`` input element)."""
     index, first = {}, 0
     for leaf in leaves:
         index[id(leaf)] = first
         first += len(leaf.expressions.output)
-    constants = sum(atom[0] == "c" for leaf in leaves for atom in leaf.inputs)
+    constants = sum(isinstance(signal, Constant) for leaf in leaves for signal in leaf.inputs)
     index.update(e=first, size=first + num_external + constants)
     return index
 
@@ -90,8 +91,8 @@ def rhs_source(leaves, num_states: int, num_external: int = 0) -> tuple[str, dic
     """C for ``flexform_eval(x, e, xdot, sig)`` and ``flexform_rhs(x, xdot)`` over the diagram's state layout.
 
     ``leaves``: objects with ``expressions`` (LeafExpressions), ``first_state`` (index of the
-    leaf's state in x), ``inputs`` (per input element ("y", leaf, k): element k of that leaf's
-    output, ("e", k): element k of the external input ``e``, or ("c", value)) and ``path``.
+    leaf's state in x), ``inputs`` (per input element a ``signals.Signal``: a ``LeafOutput``, an
+    ``ExternalInput`` element of ``e``, or a ``Constant``) and ``path``.
     Outputs go to a signal buffer sig = [leaf outputs, e, constants], inputs are gathered from
     it by an index table; a table of calls runs the kernels: first the outputs of the leaves
     without direct feedthrough, then the leaves with feedthrough in dependency order, then the
@@ -118,14 +119,14 @@ def rhs_source(leaves, num_states: int, num_external: int = 0) -> tuple[str, dic
     constants, table, u_offset = [], [], {}
     for leaf in leaves:
         u_offset[id(leaf)] = len(table)
-        for atom in leaf.inputs:
-            if atom[0] == "y":
-                table.append(y_offset[id(atom[1])] + atom[2])
-            elif atom[0] == "e":
-                table.append(num_outputs + atom[1])
+        for signal in leaf.inputs:
+            if isinstance(signal, LeafOutput):
+                table.append(y_offset[id(signal.leaf)] + signal.index)
+            elif isinstance(signal, ExternalInput):
+                table.append(num_outputs + signal.index)
             else:
                 table.append(first_constant + len(constants))
-                constants.append(atom[1])
+                constants.append(signal.value)
     offsets, p_offset = [], {}
     for leaf in leaves:
         p_offset[id(leaf)] = len(offsets)
@@ -172,12 +173,13 @@ def _dependency_order(leaves) -> list:
     done, order = set(), []
     while pending:
         ready = [leaf for leaf in pending.values()
-                 if all(a[0] != "y" or id(a[1]) not in pending or id(a[1]) == id(leaf) for a in leaf.inputs)]
+                 if all(not isinstance(a, LeafOutput) or id(a.leaf) not in pending or id(a.leaf) == id(leaf)
+                        for a in leaf.inputs)]
         if not ready:
             names = ", ".join(sorted(leaf.path for leaf in pending.values()))
             raise UnsupportedExpression(f"algebraic loop between {names}")
         for leaf in ready:
-            if any(a[0] == "y" and id(a[1]) == id(leaf) for a in leaf.inputs):
+            if any(isinstance(a, LeafOutput) and id(a.leaf) == id(leaf) for a in leaf.inputs):
                 raise UnsupportedExpression(f"algebraic loop: {leaf.path} reads its own output")
             order.append(leaf)
             done.add(id(leaf))

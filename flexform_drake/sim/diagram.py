@@ -11,20 +11,23 @@ from pydrake.systems.primitives import LogVectorOutput, Saturation, VectorLogSin
 
 from flexform_drake.model import kinematics
 from flexform_drake.model.state import StateLayout
+from flexform_drake.names import (
+    LYAPUNOV,
+    camera_name,
+    controller_name,
+    dissipation_logger_name,
+    neighbour_port_name,
+    plant_name,
+    saturation_name,
+    state_logger_name,
+    state_port_name,
+)
 from flexform_drake.scenario.disturbances import Disturbances, as_disturbances
 from flexform_drake.scenario.scenario import Scenario
-from flexform_drake.systems.camera import Camera, camera_name, saturation_name
-from flexform_drake.systems.controller import FormationController, LocalFormation, neighbour_port_name
-from flexform_drake.systems.lyapunov import LyapunovFunction, SymbolicGradient, state_layout, state_port_name
+from flexform_drake.systems.camera import Camera
+from flexform_drake.systems.controller import FormationController, LocalFormation
+from flexform_drake.systems.lyapunov import LyapunovFunction, SymbolicGradient, state_layout
 from flexform_drake.systems.plant import FlexibleJointManipulator
-
-
-def plant_name(i: int) -> str:
-    return f"manipulator_{i + 1}"
-
-
-def controller_name(i: int) -> str:
-    return f"controller_{i + 1}"
 
 
 @dataclasses.dataclass
@@ -35,6 +38,8 @@ class FormationDiagram:
     The lists are Python lists, indexed 0..N-1; the systems carry the paper's 1-based names:
     ``plants[0]`` is ``manipulator_1``, ``controllers[2]`` is ``controller_3``. ``diagram`` is None
     until ``build`` (or ``build_formation_diagram``) has built it.
+
+    Satisfies ``sim.handles.FormationHandles`` (what ``simulate``'s steps read).
 
     Every plant's default state is its q(0), q̇(0) and every controller's W_i starts at 0, so a
     fresh context (``Simulator(handles.diagram)``, ``CreateDefaultContext``, ``SetDefaultContext``)
@@ -190,7 +195,7 @@ def add_formation(builder: DiagramBuilder, scenario: Scenario, *, implementation
         plant = make_plant(manipulator) if friction is None else make_plant(manipulator, friction=friction)
         plants.append(builder.AddNamedSystem(plant_name(i), plant))
         controllers.append(builder.AddNamedSystem(controller_name(i), make_controller(locals_[i])))
-    lyapunov = builder.AddNamedSystem("lyapunov", LyapunovFunction(scenario))
+    lyapunov = builder.AddNamedSystem(LYAPUNOV, LyapunovFunction(scenario))
     # What the neighbours of j read: j's plant directly, or j's camera.
     seen = [plant.GetOutputPort("camera_measurement") for plant in plants]
     for j in range(n):
@@ -218,10 +223,10 @@ def add_formation(builder: DiagramBuilder, scenario: Scenario, *, implementation
     if log:
         for i in range(n):
             logger = LogVectorOutput(plants[i].GetOutputPort("state"), builder)
-            logger.set_name(f"{plant_name(i)}_state_logger")
+            logger.set_name(state_logger_name(i))
             state_loggers.append(logger)
             logger = LogVectorOutput(controllers[i].GetOutputPort("dissipated_energy"), builder)
-            logger.set_name(f"{controller_name(i)}_dissipation_logger")
+            logger.set_name(dissipation_logger_name(i))
             dissipation_loggers.append(logger)
     return FormationDiagram(None, scenario, plants, controllers, lyapunov, state_loggers, dissipation_loggers,
                             disturbances=d, cameras=cameras if d is not None and d.has_camera else [],

@@ -20,6 +20,8 @@ from importlib.metadata import PackageNotFoundError, version
 import numpy as np
 import pydrake
 
+from flexform_drake.sim.signals import ExternalInput, LeafOutput
+
 # The subpackages whose code decides the C text (the equations and the generator).
 _CODE = ("model", "sim", "systems")
 _PRINTED: dict[int, tuple] = {}  # id(LeafExpressions) -> (expressions kept alive, their printed form)
@@ -59,12 +61,12 @@ def leaf_key(expressions) -> str:
     return _printed(expressions)
 
 
-def _atom(atom, position: dict) -> str:
-    if atom[0] == "y":
-        return f"y{position[id(atom[1])]}.{atom[2]}"
-    if atom[0] == "e":
-        return f"e{atom[1]}"
-    return f"c{float(atom[1])!r}"
+def _signal(signal, position: dict) -> str:
+    if isinstance(signal, LeafOutput):
+        return f"y{position[id(signal.leaf)]}.{signal.index}"
+    if isinstance(signal, ExternalInput):
+        return f"e{signal.index}"
+    return f"c{float(signal.value)!r}"
 
 
 def energy_key(scenario, frictions, layout) -> str:
@@ -79,12 +81,12 @@ def energy_key(scenario, frictions, layout) -> str:
 
 def twin_key(leaves, num_states: int, num_external: int, energy: str) -> str:
     """The cache key of the twin whose compiled leaves are ``leaves`` (in order, with their
-    ``first_state`` and ``inputs`` atoms), with ``energy`` from ``energy_key``."""
+    ``first_state`` and ``inputs`` signals), with ``energy`` from ``energy_key``."""
     position = {id(leaf): k for k, leaf in enumerate(leaves)}
     digest = hashlib.sha256()
     digest.update(f"{code_fingerprint()}\n{num_states}\n{num_external}\n".encode())
     for leaf in leaves:
-        atoms = ",".join(_atom(a, position) for a in leaf.inputs)
+        atoms = ",".join(_signal(a, position) for a in leaf.inputs)
         digest.update(f"{leaf_key(leaf.expressions)}|{leaf.first_state}|{atoms}\n".encode())
     digest.update(energy.encode())
     return digest.hexdigest()

@@ -21,7 +21,7 @@ from flexform_drake import checks
 from flexform_drake.model.dynamics import friction_torque
 from flexform_drake.model.state import velocities
 from flexform_drake.sim.loop import external_torques_wired, outside_loop_inputs
-from flexform_drake.systems.lyapunov import lyapunov_value, reference_energy, state_layout
+from flexform_drake.systems.lyapunov import lyapunov_value, reference_energy
 from flexform_drake.systems.monitor import LyapunovMonitor
 
 __all__ = ["MONITOR_CHECKS", "MonitorOptions", "attach_monitor", "layout_of"]
@@ -63,8 +63,8 @@ class MonitorOptions:
 
 
 def layout_of(handles):
-    """The diagram's ``StateLayout``: the compiled twin knows its own, a FormationDiagram is probed."""
-    return getattr(handles, "state_slices", None) or state_layout(handles)
+    """The diagram's ``StateLayout`` (``FormationHandles.state_layout``)."""
+    return handles.state_layout
 
 
 def _friction_power(handles, layout):

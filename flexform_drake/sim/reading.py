@@ -29,6 +29,7 @@ from pydrake.systems.primitives import (
 from flexform_drake.model.state import ARM_STATE_SIZE, StateLayout
 from flexform_drake.sim import codegen
 from flexform_drake.sim.relay import SinkRelay
+from flexform_drake.sim.signals import Constant, ExternalInput, ExternalPort, FromKept, FromTwin, FromTwinU, LeafOutput
 from flexform_drake.sim.twin import Layout
 from flexform_drake.systems.optional_input import is_zero_when_unconnected, optional_inputs
 from flexform_drake.systems.symbolic import LeafExpressions, leaf_expressions
@@ -122,8 +123,8 @@ def _convert(system):
 
 
 class Reader:
-    """Resolves every leaf input element to its source: ("y", leaf, k) an output element,
-    ("c", value) a constant, ("e", k) element k of the twin's external input (an output of a kept system).
+    """Resolves every leaf input element to its source, a ``signals.Signal``: a leaf's output
+    element, a constant, or an element of the twin's external input (an output of a kept system).
 
     Systems directly in the root diagram that hold anything but symbolic leaves and routing
     (cameras, saturations, ...) are *kept*: the twin copies them and wires them as they were.
@@ -137,7 +138,7 @@ class Reader:
         self.leaves = {}  # id(system) -> Leaf
         self.order = []
         self.kept = []  # systems of the root diagram copied into the twin as they are
-        self.external = []  # (kept system, output port index, first element, size): the twin's inputs
+        self.external = []  # ExternalPort per kept output the compiled part reads: the twin's inputs
         self._external = {}
         self._connections = {}  # id(diagram) -> {(id(system), input index): (system, output index)}
         self._exported = {}  # id(diagram) -> {(id(system), input index): diagram input index}
@@ -213,18 +214,18 @@ class Reader:
             key = (id(system), port)
             if key not in self._external:
                 size = system.get_output_port(port).size()
-                first = sum(e[3] for e in self.external)
-                self.external.append((system, port, first, size))
+                first = sum(e.size for e in self.external)
+                self.external.append(ExternalPort(system, port, first, size))
                 self._external[key] = first
             first = self._external[key]
-            return [("e", first + k) for k in range(system.get_output_port(port).size())]
+            return [ExternalInput(first + k) for k in range(system.get_output_port(port).size())]
         if isinstance(system, Diagram):
             inner, index = system.get_output_port_locator(OutputPortIndex(port))
             return self.output_atoms(inner, int(index))
         if id(system) in self.leaves:
             leaf = self.leaves[id(system)]
             first = leaf.out_offsets[port]
-            return [("y", leaf, first + k) for k in range(system.get_output_port(port).size())]
+            return [LeafOutput(leaf, first + k) for k in range(system.get_output_port(port).size())]
         if isinstance(system, Multiplexer):
             return [a for k in range(system.num_input_ports()) for a in self.input_atoms(system, k)]
         if isinstance(system, Demultiplexer):
@@ -235,7 +236,7 @@ class Reader:
         if isinstance(system, ConstantVectorSource):
             context = system.CreateDefaultContext()
             self._contexts.append(context)
-            return [("c", float(v)) for v in system.get_source_value(context).CopyToVector()]
+            return [Constant(float(v)) for v in system.get_source_value(context).CopyToVector()]
         raise NotCompilable(f"{_describe(system)} is not a symbolic system")
 
     def source_of(self, system, port: int):
@@ -251,7 +252,7 @@ class Reader:
         if k is None or diagram is self.root:
             size = system.get_input_port(port).size()
             if system.get_input_port(port).get_name() in optional_inputs(system):
-                return [("c", 0.0)] * size  # an optional input with no source reads zero
+                return [Constant(0.0)] * size  # an optional input with no source reads zero
             raise NotCompilable(f"input port {system.get_input_port(port).get_name()!r} of "
                                 f"{system.GetSystemPathname()} is not connected inside the diagram")
         return self.input_atoms(diagram, k)
@@ -261,8 +262,8 @@ class Reader:
 class Kept:
     """A system of the root diagram the twin keeps as it is: a copy of it (``clone``) and its wiring.
 
-    ``inputs``: per input port, ("twin", atoms) fed by the compiled part, ("kept", k, port) fed by
-    kept system k's output port, ("U",) fed by the twin's U output, or None if unconnected.
+    ``inputs``: per input port, a ``signals.KeptInput`` (``FromTwin``, ``FromKept``, ``FromTwinU``),
+    or None if unconnected.
     """
 
     original: object
@@ -292,11 +293,11 @@ def kept_systems(reader: Reader) -> list[Kept]:
             if source is None:
                 k.inputs.append(None)
             elif _reads_twin_U(reader, source):
-                k.inputs.append(("U",))
+                k.inputs.append(FromTwinU())
             elif reader.is_kept(source[0]):
-                k.inputs.append(("kept", next(i for i, o in enumerate(kept) if o.original is source[0]), source[1]))
+                k.inputs.append(FromKept(next(i for i, o in enumerate(kept) if o.original is source[0]), source[1]))
             else:
-                k.inputs.append(("twin", reader.output_atoms(*source)))
+                k.inputs.append(FromTwin(tuple(reader.output_atoms(*source))))
     return kept
 
 
@@ -317,10 +318,10 @@ def _state_index(reader: Reader, system, port_name: str) -> list[int]:
     """The continuous-state indices that output ``port_name`` of ``system`` passes through: each
     element must be a leaf's output that is one of that leaf's own state variables."""
     indices = []
-    for atom in reader.output_atoms(system, system.GetOutputPort(port_name).get_index()):
+    for signal in reader.output_atoms(system, system.GetOutputPort(port_name).get_index()):
         index = None
-        if atom[0] == "y":
-            leaf, y = atom[1], atom[1].expressions.output[atom[2]]
+        if isinstance(signal, LeafOutput):
+            leaf, y = signal.leaf, signal.leaf.expressions.output[signal.index]
             if isinstance(y, Expression) and y.get_kind() == ExpressionKind.Var:
                 y = next(iter(y.GetVariables()))
             if isinstance(y, Variable):

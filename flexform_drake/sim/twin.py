@@ -14,7 +14,9 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem, ValueProducer
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
+from flexform_drake import names
 from flexform_drake.sim.relay import SinkRelay
+from flexform_drake.sim.signals import FromKept, FromTwinU
 from flexform_drake.systems.lyapunov import LyapunovRates
 
 
@@ -123,8 +125,7 @@ class CompiledFormationSystem(LeafSystem):
         (depending on the state and on the inputs it needs only).
     """
 
-    def __init__(self, library: CompiledLibrary, layout: Layout, wiring: Wiring | None = None,
-                 names=("manipulator", "controller")):
+    def __init__(self, library: CompiledLibrary, layout: Layout, wiring: Wiring | None = None):
         LeafSystem.__init__(self)
         self.library = library
         self.layout = layout
@@ -133,9 +134,9 @@ class CompiledFormationSystem(LeafSystem):
         self.DeclareStateOutputPort("x", index)
         state_only = {self.xc_ticket()}
         for i, (first, w) in enumerate(layout.state_slices):
-            self.DeclareVectorOutputPort(f"{names[0]}_{i + 1}_state", 4, self._slice_calc(first, first + 4),
+            self.DeclareVectorOutputPort(names.state_port_name(i), 4, self._slice_calc(first, first + 4),
                                          prerequisites_of_calc=state_only)
-            self.DeclareVectorOutputPort(f"{names[1]}_{i + 1}_dissipated_energy", 1, self._slice_calc(w, w + 1),
+            self.DeclareVectorOutputPort(names.dissipation_port_name(i), 1, self._slice_calc(w, w + 1),
                                          prerequisites_of_calc=state_only)
         self.DeclareVectorOutputPort("U", 1, self._calc_U, prerequisites_of_calc=state_only)
         self._inputs = [self.DeclareVectorInputPort(name, size) for name, size in wiring.inputs]
@@ -240,7 +241,7 @@ class SliceLogger:
 
 @dataclasses.dataclass
 class CompiledFormation:
-    """The twin of a FormationDiagram, with the attributes ``simulate()`` uses.
+    """The twin of a FormationDiagram; satisfies ``sim.handles.FormationHandles`` as the diagram does.
 
     Attributes:
         diagram: a Diagram holding the twin ``system`` (CompiledFormationSystem, named
@@ -325,9 +326,9 @@ def twin_diagram(handles, library: CompiledLibrary, layout: Layout, wiring: Wiri
         for index, source in enumerate(kept.inputs):
             if source is None:
                 continue
-            if source[0] == "kept":
-                builder.Connect(clones[source[1]].get_output_port(source[2]), clone.get_input_port(index))
-            elif source[0] == "U":  # the Lyapunov function's U: the twin's own
+            if isinstance(source, FromKept):
+                builder.Connect(clones[source.kept].get_output_port(source.port), clone.get_input_port(index))
+            elif isinstance(source, FromTwinU):  # the Lyapunov function's U: the twin's own
                 builder.Connect(system.GetOutputPort("U"), clone.get_input_port(index))
             else:
                 builder.Connect(system.GetOutputPort(wiring.outputs[port][0]), clone.get_input_port(index))
@@ -339,8 +340,8 @@ def twin_diagram(handles, library: CompiledLibrary, layout: Layout, wiring: Wiri
         logger = LogVectorOutput(system.GetOutputPort("x"), builder)
         logger.set_name("state_logger")
         for i, (first, w) in enumerate(layout.state_slices):
-            state_loggers.append(SliceLogger(logger, slice(first, first + 4), f"manipulator_{i + 1}_state_logger"))
-            dissipation_loggers.append(SliceLogger(logger, slice(w, w + 1), f"controller_{i + 1}_dissipation_logger"))
+            state_loggers.append(SliceLogger(logger, slice(first, first + 4), names.state_logger_name(i)))
+            dissipation_loggers.append(SliceLogger(logger, slice(w, w + 1), names.dissipation_logger_name(i)))
     diagram = builder.Build()
     diagram.set_name(f"{handles.diagram.get_name()}_compiled")
     return diagram, system, state_loggers, dissipation_loggers

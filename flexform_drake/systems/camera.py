@@ -91,10 +91,3 @@ def _delay_line(period: float, steps: int, initial=None, size: int = 4) -> Linea
         line.configure_default_state(np.tile(np.asarray(initial, dtype=float), steps + 1))
     return line
 
-
-def camera_name(j: int) -> str:
-    return f"camera_{j + 1}"
-
-
-def saturation_name(i: int) -> str:
-    return f"saturation_{i + 1}"

@@ -16,6 +16,7 @@ from pydrake.systems.scalar_conversion import TemplateSystem
 from flexform_drake.model import kinematics
 from flexform_drake.model.formation import Method, edge_force
 from flexform_drake.model.parameters import Manipulator
+from flexform_drake.names import neighbour_port_name
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,11 +55,6 @@ class LocalFormation:
                    targets=np.array([target[k] for k, _, _ in edges]),
                    k_s=np.array([scenario.k_s[k] for k, _, _ in edges]),
                    k_d=float(scenario.k_d[index]))
-
-
-def neighbour_port_name(j: int) -> str:
-    """Name of the input port carrying neighbour j's camera measurement (1-based, as the paper)."""
-    return f"neighbour_{j + 1}"
 
 
 def local_gradient(local: LocalFormation, x_hat_self, x_hat_neighbours: dict, k_s) -> np.ndarray:

@@ -21,6 +21,7 @@ from pydrake.systems.scalar_conversion import TemplateSystem
 from flexform_drake.model import formation, kinematics
 from flexform_drake.model.dynamics import friction_torque, kinetic_energy
 from flexform_drake.model.state import StateLayout, positions, velocities
+from flexform_drake.names import state_port_name
 
 
 def virtual_end_effectors(scenario, states) -> np.ndarray:
@@ -47,10 +48,6 @@ def lyapunov_value(scenario, states):
 def reference_energy(scenario) -> float:
     """E_ref = Σ_i ½ (K_i1 + K_i2) (1 rad)^2 (J): the springs' energy at 1 rad, a scale for U when U(0) = 0."""
     return float(sum(0.5 * (m.params.K1 + m.params.K2) for m in scenario.manipulators))
-
-
-def state_port_name(i: int) -> str:
-    return f"manipulator_{i + 1}_state"
 
 
 @TemplateSystem.define("LyapunovFunction_")

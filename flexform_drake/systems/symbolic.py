@@ -39,7 +39,8 @@ from flexform_drake.model import kinematics
 from flexform_drake.model.dynamics import JointFriction, acceleration
 from flexform_drake.model.formation import Method
 from flexform_drake.model.parameters import Kind, LinkParameters, Manipulator
-from flexform_drake.systems.controller import LocalFormation, control_torque, dissipation_rate, neighbour_port_name
+from flexform_drake.names import neighbour_port_name
+from flexform_drake.systems.controller import LocalFormation, control_torque, dissipation_rate
 from flexform_drake.systems.optional_input import ZeroWhenUnconnected
 from flexform_drake.systems.plant import EXTERNAL_TORQUE, applied_torque, default_state
 

@@ -30,7 +30,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
 from flexform_drake import checks
-from flexform_drake.systems.lyapunov import state_port_name
+from flexform_drake.names import state_port_name
 from flexform_drake.viz.geometry import arm_points, desired_shape
 
 ROOT = "/formation"

@@ -8,7 +8,8 @@ energy into the arm, so U rises and the U-decrease test must fail.
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
-from flexform_drake.systems.controller import control_torque, dissipation_rate, neighbour_port_name
+from flexform_drake.names import neighbour_port_name
+from flexform_drake.systems.controller import control_torque, dissipation_rate
 
 
 class MyController(LeafSystem):

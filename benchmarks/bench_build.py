@@ -1,0 +1,170 @@
+"""The whole call, scenario -> SimulationResult: ``ff.simulate(triangulated_strip(N, num_underactuated=3),
+duration=10)`` at the library's defaults (compiled twin, monitor on), for N = 16 ... 1024.
+
+Per N: the warm call (same process, the twin's library cached, medians of runs interleaved over the sizes),
+its integration (``result.wall_seconds``: Initialize + AdvanceTo), the host around it (call - integration),
+and the parts of the host, timed one by one in the same process: building the diagram, the twin (reading the
+diagram, loading the cached library, the twin's Diagram), and the rest (Simulator, initial state, monitor,
+results). The first call runs in a fresh process with an empty cache directory (C generation and the
+compiler included; imports and the scenario not). Also: validating the scenario (the rigidity test) and the
+cost per arm per simulated second of the whole call. Writes build.md/.json under ``--out`` and the plot
+docs/img/build_scaling.png.
+
+Run:  .venv/bin/python benchmarks/bench_build.py [--sizes 16 64 256 1024] [--repeats 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_fidelity import machine  # noqa: E402
+
+import flexform_drake as ff  # noqa: E402
+from flexform_drake.scenario.teams import triangulated_strip  # noqa: E402
+from flexform_drake.sim.compile import compile_formation  # noqa: E402
+from flexform_drake.sim.diagram import build_formation_diagram  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+DURATION = 10.0
+FIRST_CALL = """
+import json, sys, time
+import flexform_drake as ff
+from flexform_drake.scenario.teams import triangulated_strip
+scenario = triangulated_strip({n}, num_underactuated=3)
+start = time.perf_counter()
+result = ff.simulate(scenario, duration={duration})
+print(json.dumps({{"call": time.perf_counter() - start, "wall": result.wall_seconds}}))
+"""
+
+
+def scenario_of(n: int):
+    return triangulated_strip(n, num_underactuated=3)
+
+
+def first_call(n: int) -> dict:
+    """The first call in a fresh process with an empty twin cache."""
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, FLEXFORM_CACHE_DIR=cache, PYTHONPATH=str(ROOT))
+        out = subprocess.run([sys.executable, "-c", FIRST_CALL.format(n=n, duration=DURATION)], env=env,
+                             capture_output=True, text=True, check=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def warm_call(scenario) -> dict:
+    start = time.perf_counter()
+    result = ff.simulate(scenario, duration=DURATION)
+    call = time.perf_counter() - start
+    return {"call": call, "wall": result.wall_seconds, "status": result.monitor.status}
+
+
+def parts(scenario) -> dict:
+    """The host's parts, one by one: diagram, twin (cached library), and validation of the scenario."""
+    start = time.perf_counter()
+    handles = build_formation_diagram(scenario)
+    built = time.perf_counter()
+    twin = compile_formation(handles)
+    done = time.perf_counter()
+    start_validate = time.perf_counter()
+    scenario.graph.is_infinitesimally_rigid(scenario.x_star)
+    validate = time.perf_counter() - start_validate
+    return {"diagram": built - start, "twin": done - built, "twin_cached": bool(twin is not None and twin.cached),
+            "rigidity": validate}
+
+
+def measure(sizes, repeats) -> list[dict]:
+    rows = []
+    for n in sizes:
+        start = time.perf_counter()
+        scenario = scenario_of(n)
+        made = time.perf_counter() - start
+        rows.append({"n": n, "scenario_s": made, "first": first_call(n), "scenario": scenario,
+                     "warm": [], "parts": []})
+        warm_call(scenario)  # the twin's library in the cache, the memos warm
+    for _ in range(repeats):  # interleaved over the sizes
+        for row in rows:
+            row["warm"].append(warm_call(row["scenario"]))
+            row["parts"].append(parts(row["scenario"]))
+    for row in rows:
+        del row["scenario"]
+        for key in ("call", "wall"):
+            row[key] = statistics.median(w[key] for w in row["warm"])
+        for key in ("diagram", "twin", "rigidity"):
+            row[key] = statistics.median(p[key] for p in row["parts"])
+        row["host"] = row["call"] - row["wall"]
+        row["rest"] = row["host"] - row["diagram"] - row["twin"]
+        row["per_arm_second"] = row["call"] / (row["n"] * DURATION)
+        row["call_over_wall"] = row["call"] / row["wall"]
+    return rows
+
+
+def markdown(rows, repeats) -> str:
+    lines = [f"Whole call `ff.simulate(triangulated_strip(N, num_underactuated=3), duration={DURATION:g})` at the "
+             f"defaults (compiled twin, monitor on); warm: medians of {repeats} runs interleaved over N, the twin's "
+             f"library cached; first: a fresh process, empty cache (C generation and compiler included). "
+             f"Machine: {machine()}, shared (noisy); {time.strftime('%Y-%m-%d %H:%M')} UTC.", "",
+             "| N | first call (s) | warm call (s) | integration (s) | call / integration | diagram (s) | "
+             "twin, cached (s) | rest (s) | µs per arm per simulated s (warm call) | scenario + validation (s) | "
+             "rigidity test (s) |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        lines.append(f"| {r['n']} | {r['first']['call']:.2f} | {r['call']:.3f} | {r['wall']:.3f} | "
+                     f"{r['call_over_wall']:.2f} | {r['diagram']:.3f} | {r['twin']:.3f} | {r['rest']:.3f} | "
+                     f"{1e6 * r['per_arm_second']:.1f} | {r['scenario_s']:.3f} | {r['rigidity']:.4f} |")
+    per_arm = [r["per_arm_second"] for r in rows]
+    lines += ["", f"Cost per arm per simulated second of the warm whole call: max / min over N = "
+                  f"{max(per_arm) / min(per_arm):.2f}."]
+    return "\n".join(lines) + "\n"
+
+
+def plot(rows, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    n = [r["n"] for r in rows]
+    curves = (("call", "whole call (warm)", "-o"), ("wall", "integration (Initialize + AdvanceTo)", "-s"),
+              ("diagram", "diagram build", ":^"), ("twin", "twin (cached library)", ":v"))
+    for key, label, style in curves:
+        ax.plot(n, [1e6 * r[key] / (r["n"] * DURATION) for r in rows], style, label=label)
+    ax.plot(n, [1e6 * r["first"]["call"] / (r["n"] * DURATION) for r in rows], "--x", label="first call (compiler)")
+    ax.set_xscale("log", base=2)
+    ax.set_yscale("log")
+    ax.set_xlabel("arms N (triangulated strip, 3 underactuated)")
+    ax.set_ylabel("wall µs per arm per simulated second")
+    ax.set_title(f"ff.simulate, {DURATION:g} s simulated, defaults")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--sizes", type=int, nargs="*", default=[16, 64, 256, 1024])
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
+    parser.add_argument("--plot", type=Path, default=ROOT / "docs" / "img" / "build_scaling.png")
+    args = parser.parse_args(argv)
+    rows = measure(args.sizes, args.repeats)
+    text = markdown(rows, args.repeats)
+    print(text)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "build.md").write_text(text)
+    (args.out / "build.json").write_text(json.dumps(rows, indent=1))
+    plot(rows, args.plot)
+
+
+if __name__ == "__main__":
+    main()
