@@ -30,7 +30,7 @@ from collections.abc import Iterator
 
 from flexform_drake import checks
 
-DEFAULT_CONNECT_TIMEOUT = 10.0  # s to reach a --scheduler before giving up
+DEFAULT_CONNECT_TIMEOUT = 10.0  # s to reach a scheduler before giving up
 HANDSHAKE_GRACE = 2.0  # s beyond the timeout for the scheduler's answer (see _connect_client)
 MAX_CONNECT_TIMEOUT = 3600.0  # s
 MAX_WORKERS = 1024  # processes of a LocalCluster or pool on this machine
@@ -45,8 +45,6 @@ LOCAL_CLUSTER_CONFIG = {"distributed.admin.system-monitor.interval": "2s",
                         "distributed.worker.memory.monitor-interval": "1s",
                         "distributed.worker.profile.enabled": False,
                         "distributed.scheduler.work-stealing": False}
-# Schemes a Dask scheduler address may have (distributed.comm.registry; "inproc" only in-process).
-SCHEDULER_SCHEMES = ("tcp", "tls", "ws", "wss", "ucx")
 
 
 class SerialExecutor(cf.Executor):
@@ -73,36 +71,6 @@ class SerialExecutor(cf.Executor):
     def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
         with self._lock:
             self._shutdown = True
-
-
-def check_workers(workers) -> int | None:
-    """``workers`` as a positive int (None: the default), else a one-line ValueError."""
-    return None if workers is None else checks.positive_int("--workers", workers, high=MAX_WORKERS)
-
-
-def check_connect_timeout(seconds) -> float:
-    """``seconds`` as a float in (0, MAX_CONNECT_TIMEOUT], else a one-line ValueError."""
-    return checks.number("--connect-timeout", seconds, low=0.0, low_open=True, high=MAX_CONNECT_TIMEOUT, unit="s")
-
-
-def check_scheduler_address(address) -> str | None:
-    """A Dask scheduler address ``SCHEME://HOST:PORT`` (or ``HOST:PORT``, meaning tcp), checked
-    without connecting; None stays None. Raises a one-line ValueError naming what is wrong."""
-    if address is None:
-        return None
-    if not isinstance(address, str) or not address.strip():
-        raise ValueError(f"--scheduler: expected tcp://HOST:PORT, got {address!r}")
-    address = address.strip()
-    scheme, sep, location = address.rpartition("://")
-    if not sep:
-        scheme, location = "tcp", address
-    if scheme not in SCHEDULER_SCHEMES:
-        raise ValueError(f"--scheduler: unsupported scheme {scheme!r} in {address!r} (expected one of "
-                         f"{', '.join(s + '://' for s in SCHEDULER_SCHEMES)}, e.g. tcp://HOST:PORT)")
-    host, colon, port = location.rpartition(":")
-    if not colon or not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise ValueError(f"--scheduler: expected {scheme}://HOST:PORT with a port in 1..65535, got {address!r}")
-    return address
 
 
 def limit_threads() -> None:
@@ -138,11 +106,11 @@ def _connect_client(scheduler: str, timeout: float):
     finally:
         quiet.setLevel(level)
     if thread.is_alive():
-        raise ConnectionError(f"--scheduler: {scheduler} accepted the connection but did not answer as a Dask "
+        raise ConnectionError(f"scheduler: {scheduler} accepted the connection but did not answer as a Dask "
                               f"scheduler within {timeout + HANDSHAKE_GRACE:g} s")
     exc = outcome.get("error")
     if isinstance(exc, (OSError, TimeoutError)):
-        raise ConnectionError(f"--scheduler: cannot reach {scheduler} within {timeout:g} s "
+        raise ConnectionError(f"scheduler: cannot reach {scheduler} within {timeout:g} s "
                               f"({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})") from None
     if exc is not None:
         raise exc
@@ -161,9 +129,9 @@ def dask_client(workers: int | None = None, scheduler: str | None = None, *,
         raise ValueError(f"Dask is not installed ({exc}); install the sweep extra: pip install "
                          "'flexform-drake[sweep]'") from None
 
-    workers = check_workers(workers)
-    scheduler = check_scheduler_address(scheduler)
-    connect_timeout = check_connect_timeout(connect_timeout)
+    workers = None if workers is None else checks.positive_int("workers", workers, high=MAX_WORKERS)
+    scheduler = checks.scheduler_address("scheduler", scheduler)
+    connect_timeout = checks.positive("connect_timeout", connect_timeout, high=MAX_CONNECT_TIMEOUT, unit="s")
     if scheduler is not None:
         client = _connect_client(scheduler, connect_timeout)
         try:
@@ -199,7 +167,7 @@ def open_executor(workers: int | None = None, scheduler: str | None = None, *, k
         connect_timeout: seconds to reach ``scheduler``.
     """
     checks.choice("kind", kind, KINDS)
-    workers = check_workers(workers)
+    workers = None if workers is None else checks.positive_int("workers", workers, high=MAX_WORKERS)
     if scheduler is not None and kind != "dask":
         raise ValueError(f"scheduler: only with kind 'dask', got kind {kind!r}")
     if kind == "serial" or (kind == "process" and workers == 1):

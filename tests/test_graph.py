@@ -154,45 +154,47 @@ def test_connectivity():
 def test_incidence_column_that_is_not_one_plus_one_minus_is_refused(column, why):
     B = PAPER_B.copy()
     B[:, 2] = column
-    with pytest.raises(ValueError, match=r"^graph: incidence column 3 must hold exactly one \+1 and one -1"):
+    with pytest.raises(ValueError, match=r"^B: incidence column 3 must hold exactly one \+1 and one -1"):
         FormationGraph.from_incidence(B)
 
 
 @pytest.mark.parametrize("B", [np.ones(4), np.zeros((1, 3)), np.zeros((4, 0)), [["a", "b"], ["c", "d"]]])
 def test_incidence_of_the_wrong_shape_or_type_is_refused(B):
-    with pytest.raises(ValueError, match=r"^graph: incidence matrix"):
+    with pytest.raises(ValueError, match=r"^B: the incidence matrix"):
         FormationGraph.from_incidence(B)
 
 
 def test_self_loop_is_refused():
-    with pytest.raises(ValueError, match=r"^graph: edge 2 is a self-loop on manipulator 3"):
+    with pytest.raises(ValueError, match=r"^edges: edge 2 is a self-loop on manipulator 3"):
         FormationGraph(3, [(0, 1), (2, 2)])
 
 
 @pytest.mark.parametrize("second", [(0, 1), (1, 0)], ids=["same direction", "reversed"])
 def test_duplicate_edge_is_refused_in_either_direction(second):
-    with pytest.raises(ValueError, match=r"^graph: edge 3 .* is a duplicate"):
+    with pytest.raises(ValueError, match=r"^edges: edge 3 .* is a duplicate"):
         FormationGraph(3, [(0, 1), (1, 2), second])
 
 
 @pytest.mark.parametrize("edge", [(0, 3), (-1, 1), (0, 10)])
 def test_node_index_out_of_range_is_refused(edge):
-    with pytest.raises(ValueError, match=r"^graph: edge 1 .* but there are 3"):
+    with pytest.raises(ValueError, match=r"^edges: edge 1 .* but there are 3"):
         FormationGraph(3, [edge])
 
 
 @pytest.mark.parametrize("edge", [(0,), (0, 1, 2), ("a", 1), (0.5, 1)])
 def test_malformed_edge_is_refused(edge):
-    with pytest.raises(ValueError, match=r"^graph: edge 1 must be a pair of node indices"):
+    with pytest.raises(ValueError, match=r"^edges: edge 1 must be a pair of node indices"):
         FormationGraph(3, [edge])
 
 
-@pytest.mark.parametrize("n", [1, 0, 2.0, True, "4"])
-def test_bad_number_of_nodes_is_refused(n):
-    with pytest.raises(ValueError, match=r"^graph: number of nodes"):
+@pytest.mark.parametrize("n, reason", [(1, "must be at least 2"), (0, "must be at least 2"),
+                                       (2.0, "expected an integer"), (True, "expected an integer"),
+                                       ("4", "expected an integer"), (2000, "must be at most 1024")])
+def test_bad_number_of_nodes_is_refused(n, reason):
+    with pytest.raises(ValueError, match=rf"^num_nodes: {reason}, got "):
         FormationGraph(n, [(0, 1)])
 
 
 def test_graph_without_edges_is_refused():
-    with pytest.raises(ValueError, match=r"^graph: needs at least one edge"):
+    with pytest.raises(ValueError, match=r"^edges: needs at least one edge"):
         FormationGraph(3, [])

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flexform_drake import sweep
+from flexform_drake import checks, sweep
 from flexform_drake.cli import main
 from flexform_drake.scenario.disturbances import Disturbances
 from flexform_drake.scenario.paper import paper_case
@@ -621,10 +621,10 @@ def test_executors_run_jobs_in_this_process_or_a_pool():
     for address, ok in (("tcp://10.0.0.1:8786", True), ("10.0.0.1:8786", True), ("tls://h:1", True),
                         ("http://h:1", False), ("tcp://h", False), ("tcp://h:0", False), ("tcp://:80", False)):
         if ok:
-            assert sweep.check_scheduler_address(address) == address
+            assert checks.scheduler_address("scheduler", address) == address
         else:
-            with pytest.raises(ValueError, match="^--scheduler: "):
-                sweep.check_scheduler_address(address)
+            with pytest.raises(ValueError, match="^scheduler: "):
+                checks.scheduler_address("scheduler", address)
     with pytest.raises(ValueError, match="kind: unknown choice 'threads'"):
         with sweep.open_executor(kind="threads"):
             pass
@@ -633,12 +633,12 @@ def test_executors_run_jobs_in_this_process_or_a_pool():
 @pytest.mark.parametrize("kwargs, message", [
     ({"scenario": "case2"}, "scenario: expected a Scenario, got str"),
     ({"vary": 3}, "vary: expected a list of 'FIELD=RANGE' texts or Variations, got 3"),
-    ({"samples": True}, "--samples: expected an integer, got True"),
-    ({"seed": -1}, "--seed: must be at least 0, got -1"),
-    ({"duration": 1e308}, "--duration: must be at most MAX_DURATION"),
-    ({"threshold": float("nan")}, "--threshold: must be finite, got nan"),
-    ({"accuracy": 2.0}, "--accuracy: must lie in (0, 1), got 2.0"),
-    ({"integrator": 3}, "--integrator: expected one of"),
+    ({"samples": True}, "samples: expected an integer, got True"),
+    ({"seed": -1}, "seed: must be at least 0, got -1"),
+    ({"duration": 1e308}, "duration: must be at most MAX_DURATION"),
+    ({"threshold": float("nan")}, "threshold: must be finite, got nan"),
+    ({"accuracy": 2.0}, "accuracy: must lie in (0, 1), got 2.0"),
+    ({"integrator": 3}, "integrator: expected one of"),
 ])
 def test_the_python_api_names_the_bad_argument(kwargs, message):
     args = {"scenario": paper_case(2), "vary": ["k_s=0.2:0.8"], **kwargs}
@@ -649,9 +649,9 @@ def test_the_python_api_names_the_bad_argument(kwargs, message):
 
 def test_run_sweep_checks_its_arguments_before_any_work(tmp_path, no_cluster):
     spec = sweep.SweepSpec(paper_case(2), ["k_s=0.2:0.8"], samples=2)
-    for kwargs, message in (({"workers": 0}, "--workers: must be at least 1, got 0"),
-                            ({"scheduler": "udp://h:1"}, "--scheduler: unsupported scheme 'udp'"),
-                            ({"connect_timeout": -1}, "--connect-timeout: must be positive"),
+    for kwargs, message in (({"workers": 0}, "workers: must be at least 1, got 0"),
+                            ({"scheduler": "udp://h:1"}, "scheduler: unsupported scheme 'udp'"),
+                            ({"connect_timeout": -1}, "connect_timeout: must be positive"),
                             ({"executor": object()}, "executor: expected a concurrent.futures.Executor")):
         with pytest.raises(ValueError, match="^" + message.replace("(", r"\(")):
             sweep.run_sweep(spec, tmp_path / "s.csv", progress=False, **kwargs)

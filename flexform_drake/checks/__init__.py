@@ -1,5 +1,6 @@
 """Argument checks: the one home of "a finite positive number", "a positive integer", "one of these",
-"a place where a file can be written" (``checks.paths``).
+"a place where a file can be written" (``checks.paths``), "a scheduler address" (``checks.network``),
+and of how the command line renames an argument to its flag (``checks.flags``).
 
 Used by the model, scenario, sim, sweep and CLI layers alike (plain Python: no Drake, no argparse),
 so that a notebook user and a command-line user get the same one-line message for the same mistake::
@@ -33,6 +34,7 @@ Functions:
     accuracy(value, name="accuracy", *, text=False)                    [MIN_ACCURACY, 1), None passes through.
     max_step(value, name="max_step", *, text=False)                    >= MIN_STEP s (capped at MAX_DURATION).
     flag(name, value) -> bool                                          True or False (numpy bools too; no 0/1).
+    instance(name, value, kind, what)                                  ``value`` if ``isinstance(value, kind)``.
     integrator(name, value) -> str | None                              an error-controlled Drake scheme, None passes.
     choice(name, value, choices)                                       one of ``choices``, with "did you mean".
     unknown_key(name, key, allowed) -> ValueError                      the error for a misspelt mapping key.
@@ -40,6 +42,8 @@ Functions:
     show(value, limit=60) -> str                                       a bounded repr, safe for any value.
     output_file(name, path, *, overwrite=True, suffixes=None) -> Path  a writable file location (``checks.paths``).
     output_dir(name, path) -> Path                                     a writable directory, or one that can be made.
+    scheduler_address(name, value) -> str | None                       SCHEME://HOST:PORT (``checks.network``).
+    flag_names(flags) -> context manager                               argument names -> flags (``checks.flags``).
 
 Documented upper bounds (module constants; physical magnitudes far beyond any formation of desk-
 or factory-sized arms, chosen so that no arithmetic on them overflows a float and no run is
@@ -74,6 +78,8 @@ from collections.abc import Iterable
 
 import numpy as np
 
+from flexform_drake.checks.flags import flag_names
+from flexform_drake.checks.network import SCHEDULER_SCHEMES, scheduler_address
 from flexform_drake.checks.paths import OutputError, output_dir, output_file
 
 MAX_DURATION = 1e4  # s
@@ -101,11 +107,11 @@ REFUSED_SCHEMES = {
 
 __all__ = [
     "MAX_ANGLE", "MAX_COUNT", "MAX_DURATION", "MAX_GAIN", "MAX_INERTIA", "MAX_LENGTH", "MAX_MANIPULATORS", "MAX_MASS",
-    "MAX_POSITION", "MAX_RATE", "OutputError", "output_dir", "output_file", "MAX_SEED", "MAX_STIFFNESS",
-    "MIN_ACCURACY", "MIN_STEP", "CheckTypeError", "ERROR_CONTROLLED_SCHEMES", "REFUSED_SCHEMES", "accuracy", "choice",
-    "did_you_mean", "duration", "flag", "integer", "integrator", "max_step", "non_negative", "non_negative_int",
-    "number", "optional_positive", "positive", "positive_array", "positive_int", "seed", "show", "unknown_key",
-    "vector"
+    "MAX_POSITION", "MAX_RATE", "MAX_SEED", "MAX_STIFFNESS", "MIN_ACCURACY", "MIN_STEP", "CheckTypeError",
+    "ERROR_CONTROLLED_SCHEMES", "REFUSED_SCHEMES", "accuracy", "choice", "did_you_mean", "duration", "flag", "integer",
+    "integrator", "max_step", "non_negative", "non_negative_int", "number",
+    "optional_positive", "positive", "positive_array", "positive_int", "seed", "show", "unknown_key", "vector",
+    "OutputError", "SCHEDULER_SCHEMES", "flag_names", "instance", "output_dir", "output_file", "scheduler_address",
 ]
 
 
@@ -383,6 +389,14 @@ def did_you_mean(word, options: Iterable, cutoff: float = 0.5) -> str:
     word = str(word)[:100]
     close = difflib.get_close_matches(word, [str(o) for o in options], n=1, cutoff=cutoff)
     return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def instance(name: str, value, kind: type | tuple[type, ...], what: str):
+    """``value`` if it is an instance of ``kind``, else ``CheckTypeError``: ``<name>: expected <what>, got <value>``
+    (e.g. ``result: expected a SimulationResult, got 'x'``)."""
+    if not isinstance(value, kind):
+        raise CheckTypeError(f"{name}: expected {what}, got {show(value)}")
+    return value
 
 
 def choice(name: str, value, choices: Iterable[str]) -> str:

@@ -38,16 +38,12 @@ def disturbances_from_args(args, base: Disturbances | None = None) -> Disturbanc
         text = getattr(args, f"disturbance_{field}", None)
         if text is None:
             continue
-        if isinstance(text, str):
+        if isinstance(text, str):  # the text as a number; Disturbances checks its bounds
             text = checks.integer(flag, text, text=True) if kind is int else checks.number(flag, text, text=True)
         given[field] = text
     if not given:
         return base
     data = (base or Disturbances()).to_dict(full=True)
     data.update(given)
-    flags = {field: flag for flag, field, _, _ in FLAGS}
-    try:
+    with checks.flag_names({field: flag for flag, field, _, _ in FLAGS}):
         return Disturbances(**data)
-    except ValueError as exc:
-        field, _, rest = str(exc).partition(": ")
-        raise ValueError(f"{flags.get(field, field)}: {rest}") from None

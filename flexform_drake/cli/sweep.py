@@ -71,18 +71,23 @@ def register(subparsers) -> None:
     parser.set_defaults(func=run)
 
 
+# The library's argument names and their flags: SweepSpec and run_sweep check each value once, under
+# its name; inside checks.flag_names the message names the flag.
+FLAGS = {"vary": "--vary", "samples": "--samples", "seed": "--seed", "duration": "--duration",
+         "threshold": "--threshold", "integrator": "--integrator", "accuracy": "--accuracy", "output": "--out",
+         "workers": "--workers", "scheduler": "--scheduler", "connect_timeout": "--connect-timeout"}
+INTEGER_FLAGS = ("samples", "seed", "workers")
+NUMBER_FLAGS = ("duration", "threshold", "accuracy", "connect_timeout")
+
+
 def _convert_numbers(args) -> None:
-    """The numeric flags, converted from text in place (one line naming the flag; before any work)."""
-    args.samples = checks.positive_int("--samples", args.samples, text=True)
-    args.seed = checks.seed("--seed", args.seed, text=True)
-    args.duration = None if args.duration is None else checks.duration(args.duration, "--duration", text=True)
-    args.threshold = checks.positive("--threshold", args.threshold, text=True)
-    args.accuracy = checks.accuracy(args.accuracy, "--accuracy", text=True)
-    args.integrator = checks.integrator("--integrator", args.integrator)
-    if args.workers is not None:
-        args.workers = checks.positive_int("--workers", args.workers, high=executors.MAX_WORKERS, text=True)
-    args.connect_timeout = checks.positive("--connect-timeout", args.connect_timeout,
-                                           high=executors.MAX_CONNECT_TIMEOUT, unit="s", text=True)
+    """The numeric flags, converted from text in place (``--samples: expected an integer, got 'x'``); their
+    bounds are checked by the library (SweepSpec, run_sweep), inside ``checks.flag_names(FLAGS)``."""
+    for name in INTEGER_FLAGS + NUMBER_FLAGS:
+        text = getattr(args, name)
+        if text is not None:
+            convert = checks.integer if name in INTEGER_FLAGS else checks.number
+            setattr(args, name, convert(FLAGS[name], text, text=True))
 
 
 def _scenario(args):
@@ -94,7 +99,8 @@ def _scenario(args):
 
 
 def _linearize(scenario, args) -> int:
-    report = stability.analyse(scenario, duration=args.duration)
+    with checks.flag_names(FLAGS):
+        report = stability.analyse(scenario, duration=args.duration)
     if args.json:
         print_json(report.to_dict())
     else:
@@ -134,9 +140,10 @@ def _spec(args, scenario):
     """The SweepSpec and output of the command line, the output locations checked (no cluster work)."""
     if not args.vary:
         raise CommandError("--vary: give at least one FIELD=RANGE (e.g. --vary q0_perturbation=0:0.5)")
-    spec = sweep.SweepSpec(scenario, args.vary, samples=args.samples, seed=args.seed, duration=args.duration,
-                           threshold=args.threshold, integrator=args.integrator, accuracy=args.accuracy,
-                           source=args.scenario)
+    with checks.flag_names(FLAGS):
+        spec = sweep.SweepSpec(scenario, args.vary, samples=args.samples, seed=args.seed, duration=args.duration,
+                               threshold=args.threshold, integrator=args.integrator, accuracy=args.accuracy,
+                               source=args.scenario)
     fields = {v.field for v in spec.vary}
     if args.roa and "q0_perturbation" not in fields:
         raise CommandError("--roa: needs --vary q0_perturbation=... (a sweep over initial conditions)")
@@ -165,8 +172,10 @@ def run(args) -> int:
     kept = f"finished rows are kept in {store.database_path(output).name}"
     previous = signal.signal(signal.SIGTERM, terminate)
     try:
-        report = sweep.run_sweep(spec, output, workers=args.workers, scheduler=args.scheduler, progress=progress,
-                                 overwrite=args.overwrite, connect_timeout=args.connect_timeout)
+        with checks.flag_names(FLAGS):
+            report = sweep.run_sweep(spec, output, workers=args.workers, scheduler=args.scheduler,
+                                     progress=progress, overwrite=args.overwrite,
+                                     connect_timeout=args.connect_timeout)
     except KeyboardInterrupt:
         print(f"flexform sweep: interrupted; {kept}; rerun the same command to resume", file=sys.stderr)
         return 130

@@ -21,15 +21,18 @@ class Method(enum.Enum):
     DISPLACEMENT = "displacement"
 
     @classmethod
+    def _missing_(cls, value) -> "Method":
+        """``Method("x")`` fails like ``Method.parse``: one line naming ``method``, with "did you mean"."""
+        hint = checks.did_you_mean(value, [m.value for m in cls])
+        raise ValueError(f"method: unknown method {checks.show(value)}{hint}; expected 'distance' or 'displacement'")
+
+    @classmethod
     def parse(cls, value: "Method | str") -> "Method":
         if isinstance(value, Method):
             return value
-        try:
-            return cls(str(value).strip().lower())
-        except ValueError:
-            hint = checks.did_you_mean(value, [m.value for m in cls])
-            raise ValueError(f"method: unknown method {checks.show(value)}{hint}; expected 'distance' or "
-                             "'displacement'") from None
+        if isinstance(value, str) and value.strip().lower() in {m.value for m in cls}:
+            return cls(value.strip().lower())
+        return cls._missing_(value)
 
     @property
     def p(self) -> int:

@@ -25,12 +25,7 @@ RIGIDITY_SOLVERS = ("auto", "dense", "sparse")
 
 
 def _num_nodes(num_nodes) -> int:
-    if isinstance(num_nodes, bool) or not isinstance(num_nodes, (int, np.integer)) or num_nodes < 2:
-        raise ValueError(f"graph: number of nodes must be an integer >= 2, got {checks.show(num_nodes)}")
-    if num_nodes > checks.MAX_MANIPULATORS:
-        raise ValueError(f"graph: number of nodes must be at most MAX_MANIPULATORS = {checks.MAX_MANIPULATORS}, "
-                         f"got {checks.show(num_nodes)}")
-    return int(num_nodes)
+    return checks.integer("num_nodes", num_nodes, low=2, high=checks.MAX_MANIPULATORS)
 
 
 class FormationGraph:
@@ -56,23 +51,23 @@ class FormationGraph:
                 if any(float(v) != int(v) for v in edge):
                     raise ValueError
             except (TypeError, ValueError):
-                raise ValueError(f"graph: edge {k + 1} must be a pair of node indices, "
+                raise ValueError(f"edges: edge {k + 1} must be a pair of node indices, "
                                  f"got {checks.show(edge)}") from None
             for v in (i, j):
                 if not 0 <= v < self.num_nodes:
-                    raise ValueError(f"graph: edge {k + 1} ({i}, {j}) names node {v}, but there are {self.num_nodes} "
+                    raise ValueError(f"edges: edge {k + 1} ({i}, {j}) names node {v}, but there are {self.num_nodes} "
                                      f"nodes, 0-based 0..{self.num_nodes - 1} (FormationGraph takes 0-based indices; "
                                      "for the paper's 1-based pairs use FormationGraph.from_one_based)")
             if i == j:
-                raise ValueError(f"graph: edge {k + 1} is a self-loop on manipulator {i + 1} (0-based node {i})")
+                raise ValueError(f"edges: edge {k + 1} is a self-loop on manipulator {i + 1} (0-based node {i})")
             key = frozenset((i, j))
             if key in seen:
-                raise ValueError(f"graph: edge {k + 1} ({i + 1}, {j + 1}) is a duplicate "
+                raise ValueError(f"edges: edge {k + 1} ({i + 1}, {j + 1}) is a duplicate "
                                  f"(manipulators numbered from 1; 0-based nodes {i}, {j})")
             seen.add(key)
             checked.append((i, j))
         if not checked:
-            raise ValueError("graph: needs at least one edge")
+            raise ValueError("edges: needs at least one edge, got none")
         used = {v for edge in checked for v in edge}
         if 0 not in used and self.num_nodes - 1 in used:
             warnings.warn(f"graph: no edge touches node 0 (manipulator 1) but node {self.num_nodes - 1} is used: "
@@ -94,11 +89,11 @@ class FormationGraph:
                 if len(pair) != 2 or any(float(v) != int(v) for v in edge):
                     raise ValueError
             except (TypeError, ValueError):
-                raise ValueError(f"graph: edge {k + 1} must be a pair of manipulator numbers, "
+                raise ValueError(f"edges: edge {k + 1} must be a pair of manipulator numbers, "
                                  f"got {checks.show(edge)}") from None
             for v in pair:
                 if not 1 <= v <= num_nodes:
-                    raise ValueError(f"graph: edge {k + 1} {pair} names manipulator {v}, but manipulators are "
+                    raise ValueError(f"edges: edge {k + 1} {pair} names manipulator {v}, but manipulators are "
                                      f"numbered 1..{num_nodes} (from_one_based takes the paper's 1-based numbers)")
             shifted.append((pair[0] - 1, pair[1] - 1))
         return cls(num_nodes, shifted)
@@ -114,15 +109,15 @@ class FormationGraph:
         try:
             B = np.asarray(B, dtype=float)
         except (TypeError, ValueError):
-            raise ValueError("graph: incidence matrix must be numeric") from None
+            raise ValueError(f"B: the incidence matrix must be numeric, got {checks.show(B)}") from None
         if B.ndim != 2 or B.shape[0] < 2 or B.shape[1] < 1:
-            raise ValueError(f"graph: incidence matrix must be N x |E| with N >= 2, got shape {B.shape}")
+            raise ValueError(f"B: the incidence matrix must be N x |E| with N >= 2, got shape {B.shape}")
         edges = []
         for k in range(B.shape[1]):
             col = B[:, k]
             tails, heads = np.flatnonzero(col == 1.0), np.flatnonzero(col == -1.0)
             if len(tails) != 1 or len(heads) != 1 or np.count_nonzero(col) != 2:
-                raise ValueError(f"graph: incidence column {k + 1} must hold exactly one +1 and one -1, "
+                raise ValueError(f"B: incidence column {k + 1} must hold exactly one +1 and one -1, "
                                  f"got {col.tolist()}")
             edges.append((int(tails[0]), int(heads[0])))
         return cls(B.shape[0], edges)

@@ -27,6 +27,11 @@ class Kind(enum.Enum):
     PA = "pa"  # passive base joint, active elbow
 
     @classmethod
+    def _missing_(cls, value) -> "Kind":
+        """``Kind("x")`` reads like ``Kind.parse``: the aliases, else one line naming ``kind``."""
+        return cls.parse(value)
+
+    @classmethod
     def parse(cls, value: "Kind | str") -> "Kind":
         """Accepts a Kind or one of 'fa', 'ap', 'pa' (also 'fully-actuated')."""
         if isinstance(value, Kind):

@@ -128,7 +128,7 @@ def _read_graph(r: Reader, value, fields: dict) -> None:
         if len({len(row) for row in B}) != 1:
             raise r.error("graph.incidence", f"rows have different lengths {[len(row) for row in B]}")
         fields["graph"] = r.checked("graph.incidence", lambda: FormationGraph.from_incidence(B),
-                                    {"graph": "graph.incidence"})
+                                    {"B": "graph.incidence", "edges": "graph.incidence"})
         return
     edges = []
     for k, edge in enumerate(r.sequence("graph.edges", g["edges"], "[tail, head] pairs")):
@@ -141,7 +141,7 @@ def _read_graph(r: Reader, value, fields: dict) -> None:
             if not 1 <= v <= n:
                 raise r.error(path, f"manipulator {v} does not exist (numbers run from 1 to {n}), got {_show(edge)}")
         edges.append((tail - 1, head - 1))
-    fields["graph"] = r.checked("graph.edges", lambda: FormationGraph(n, edges), {"graph": "graph.edges"})
+    fields["graph"] = r.checked("graph.edges", lambda: FormationGraph(n, edges), {"edges": "graph.edges"})
 
 
 def _read_shape(r: Reader, value, fields: dict) -> None:

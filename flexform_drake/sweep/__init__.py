@@ -17,7 +17,6 @@ from flexform_drake.executors import (
     DEFAULT_CONNECT_TIMEOUT,
     LOCAL_CLUSTER_CONFIG,
     SerialExecutor,
-    check_scheduler_address,
     dask_client,
     open_executor,
 )
@@ -46,7 +45,7 @@ from flexform_drake.sweep.store import ResultStore, database_path, read_table, s
 __all__ = [
     "DEFAULT_CONNECT_TIMEOUT", "DEFAULT_SAMPLES", "DEFAULT_THRESHOLD", "FIELDS",
     "LOCAL_CLUSTER_CONFIG", "OUTCOME_DEFAULTS", "FieldInfo", "ResultStore", "SampleTask", "SerialExecutor",
-    "SweepReport", "SweepSpec", "Variation", "check_scheduler_address", "dask_client", "database_path",
+    "SweepReport", "SweepSpec", "Variation", "dask_client", "database_path",
     "log_log_slope", "max_formation_errors", "noise_scaling", "open_executor",
     "outcome", "parse_variation", "perturb_q0", "plot_noise_scaling", "read_table", "run_sample", "run_sweep",
     "sample_scenario", "settling_time", "simulate_guarded", "stored_rows", "tail_average",

@@ -105,7 +105,7 @@ class Variation:
 
 
 def _fail(spec: str, message: str) -> ValueError:
-    return ValueError(f"--vary {spec}: {message}")
+    return ValueError(f"vary {spec}: {message}")
 
 
 def _parse_number(spec: str, text: str, info: FieldInfo):
@@ -123,7 +123,7 @@ _MALFORMED = "malformed range {!r} (expected lo:hi, lo:hi:log, lo:hi:n or lo:hi:
 def parse_variation(spec: str) -> Variation:
     """``FIELD=RANGE`` -> Variation; raises a one-line ValueError naming the problem."""
     if not isinstance(spec, str):
-        raise ValueError(f"--vary: expected 'FIELD=RANGE' text or a Variation, got {type(spec).__name__}")
+        raise ValueError(f"vary: expected 'FIELD=RANGE' text or a Variation, got {type(spec).__name__}")
     field, sep, text = spec.partition("=")
     field = field.strip()
     if not sep or not field:

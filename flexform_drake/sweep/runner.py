@@ -19,7 +19,7 @@ import uuid
 from collections.abc import Callable
 from pathlib import Path
 
-from flexform_drake import executors
+from flexform_drake import checks, executors
 from flexform_drake.sweep.outcome import run_sample
 from flexform_drake.sweep.spec import SweepSpec
 from flexform_drake.sweep.store import ResultStore
@@ -74,9 +74,9 @@ def run_sweep(spec: SweepSpec, output: str | Path, *, workers: int | None = None
     """
     if not isinstance(spec, SweepSpec):
         raise ValueError(f"spec: expected a SweepSpec, got {type(spec).__name__}")
-    workers = executors.check_workers(workers)
-    scheduler = executors.check_scheduler_address(scheduler)
-    connect_timeout = executors.check_connect_timeout(connect_timeout)
+    workers = None if workers is None else checks.positive_int("workers", workers, high=executors.MAX_WORKERS)
+    scheduler = checks.scheduler_address("scheduler", scheduler)
+    connect_timeout = checks.positive("connect_timeout", connect_timeout, high=executors.MAX_CONNECT_TIMEOUT, unit="s")
     if executor is not None and not isinstance(executor, cf.Executor):
         raise ValueError(f"executor: expected a concurrent.futures.Executor, got {type(executor).__name__}")
     spec.validate()

@@ -67,17 +67,17 @@ class SweepSpec:
         fields = [v.field for v in vary]
         repeated = sorted({f for f in fields if fields.count(f) > 1})
         if repeated:
-            raise ValueError(f"--vary: field(s) given more than once: {', '.join(repeated)}")
+            raise ValueError(f"vary: field(s) given more than once: {', '.join(repeated)}")
         set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
         set_("vary", vary)
-        set_("samples", checks.positive_int("--samples", self.samples))
-        set_("seed", checks.seed("--seed", self.seed))
-        set_("duration", None if self.duration is None else checks.duration(self.duration, "--duration"))
-        set_("threshold", checks.positive("--threshold", self.threshold))
-        set_("accuracy", checks.accuracy(self.accuracy, "--accuracy"))
-        set_("integrator", checks.integrator("--integrator", self.integrator))
+        set_("samples", checks.positive_int("samples", self.samples))
+        set_("seed", checks.seed("seed", self.seed))
+        set_("duration", None if self.duration is None else checks.duration(self.duration))
+        set_("threshold", checks.positive("threshold", self.threshold))
+        set_("accuracy", checks.accuracy(self.accuracy))
+        set_("integrator", checks.integrator("integrator", self.integrator))
         if self.total > MAX_TOTAL:
-            raise ValueError(f"--samples: the sweep would have {self.total} samples ({self.samples} per grid point x "
+            raise ValueError(f"samples: the sweep would have {self.total} samples ({self.samples} per grid point x "
                              f"{self.grid_points} grid points); at most {MAX_TOTAL}")
 
     @property
@@ -155,7 +155,7 @@ class SweepSpec:
                 sample_scenario(self.scenario, values, seed=0)
             except ValueError as exc:
                 shown = ", ".join(f"{f}={format_value(x)}" for f, x in values.items())
-                raise ValueError(f"--vary: the sample with {shown} is invalid: {exc}") from None
+                raise ValueError(f"vary: the sample with {shown} is invalid: {exc}") from None
 
 
 @dataclasses.dataclass(frozen=True)

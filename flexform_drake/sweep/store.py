@@ -103,8 +103,8 @@ class ResultStore:
     """
 
     def __init__(self, output: str | Path, spec: SweepSpec, *, overwrite: bool = False):
-        self.output = checks.output_file("--out", output, suffixes=SUFFIXES)  # nothing is created yet
-        checks.output_file("--out", database_path(self.output))
+        self.output = checks.output_file("output", output, suffixes=SUFFIXES)  # nothing is created yet
+        checks.output_file("output", database_path(self.output))
         self.format = "csv" if self.output.suffix.lower() == ".csv" else "parquet"
         self.database = database_path(self.output)
         self.spec = spec
@@ -114,7 +114,7 @@ class ResultStore:
         self.malformed: list[tuple[int, str]] = []
         self._created = not self.database.exists()
         if self.output.exists() and self._created and not overwrite:
-            raise ValueError(f"--out: {self.output} exists but has no {self.database.name} (not a flexform sweep, "
+            raise ValueError(f"output: {self.output} exists but has no {self.database.name} (not a flexform sweep, "
                              "or its store was deleted); choose another --out or use --overwrite")
         self._fd = None
         self._db = None
@@ -132,7 +132,7 @@ class ResultStore:
     def _lock(self) -> None:
         import fcntl
 
-        busy = ValueError(f"--out: another sweep is writing {self.output} (its store {self.database.name} is locked)")
+        busy = ValueError(f"output: another sweep is writing {self.output} (its store {self.database.name} is locked)")
         with contextlib.suppress(FileNotFoundError):
             st = self.database.stat()
             if (st.st_dev, st.st_ino) in _LOCKED:
@@ -144,7 +144,7 @@ class ResultStore:
                 self._made_dirs.append(directory)
             fd = os.open(self.database, os.O_RDWR | os.O_CREAT, 0o644)
         except OSError as exc:
-            raise ValueError(f"--out: cannot open {self.database}: {exc.strerror or exc}") from None
+            raise ValueError(f"output: cannot open {self.database}: {exc.strerror or exc}") from None
         st = os.fstat(fd)
         if (st.st_dev, st.st_ino) in _LOCKED:
             os.close(fd)
@@ -166,7 +166,7 @@ class ResultStore:
             self._db.execute("PRAGMA synchronous=FULL")
             tables = {name for (name,) in self._db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
         except sqlite3.DatabaseError as exc:
-            raise ValueError(f"--out: {self.database} is not a flexform sweep store ({exc}); choose another --out "
+            raise ValueError(f"output: {self.database} is not a flexform sweep store ({exc}); choose another --out "
                              "or delete it") from None
         if not tables:
             self._created = True  # e.g. left by a sweep killed before it began: nothing to keep
@@ -181,13 +181,13 @@ class ResultStore:
         if not isinstance(stored, dict):
             if self.overwrite:
                 return
-            raise ValueError(f"--out: {self.database} is not a flexform sweep store (no spec in its meta table); "
+            raise ValueError(f"output: {self.database} is not a flexform sweep store (no spec in its meta table); "
                              "choose another --out or use --overwrite")
         diffs = _spec_differences(stored, self.spec_dict)
         if diffs:
             if self.overwrite:
                 return  # replaced in begin_run
-            raise ValueError(f"--out: {self.output} holds a different sweep (spec differs in: {', '.join(diffs)}); "
+            raise ValueError(f"output: {self.output} holds a different sweep (spec differs in: {', '.join(diffs)}); "
                              "rerun with the original settings to resume, or choose another --out, or --overwrite")
         columns = _row_columns(self.spec)
         for key, text in self._db.execute("SELECT sample_id, row FROM samples ORDER BY sample_id"):
@@ -281,7 +281,7 @@ class ResultStore:
         except OSError as exc:
             with contextlib.suppress(OSError):
                 tmp.unlink()
-            raise OSError(f"--out: cannot write {self.output}: {exc.strerror or exc}; the rows are kept in "
+            raise OSError(f"output: cannot write {self.output}: {exc.strerror or exc}; the rows are kept in "
                           f"{self.database.name} (rerun the same command to export them)") from None
         return self.output
 

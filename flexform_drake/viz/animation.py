@@ -21,6 +21,7 @@ from pydrake.geometry import Meshcat, MeshcatAnimation, MeshcatParams
 
 from flexform_drake import checks
 from flexform_drake.model import kinematics
+from flexform_drake.sim.result import SimulationResult
 from flexform_drake.viz.visualizer import ROOT, FormationVisualizer, arm_colour, to_world
 
 DEFAULT_PLAYBACK_SECONDS = 20.0  # longest default playback (s)
@@ -104,7 +105,8 @@ def save_animation(result, path_html: str | Path, *, playback_speed: float | Non
     Returns:
         The path written.
     """
-    path = Path(path_html)
+    checks.instance("result", result, SimulationResult, "a SimulationResult")
+    path = checks.output_file("path_html", path_html)
     own = meshcat is None
     if own:
         params = MeshcatParams()

@@ -33,8 +33,9 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
+from flexform_drake import checks
 from flexform_drake.model.formation import Method
-from flexform_drake.sim.result import CONVERGED_FORMATION_ERROR
+from flexform_drake.sim.result import CONVERGED_FORMATION_ERROR, SimulationResult
 from flexform_drake.sweep.outcome import settling_time
 from flexform_drake.systems.lyapunov import lyapunov_terms
 from flexform_drake.viz.geometry import arm_points, desired_shape, manipulator_label
@@ -316,6 +317,8 @@ def make_figures(result, *, samples: int | str | None = "auto", t_max: float | s
             None: the run's end. The trajectory figure always shows the whole run.
         titles: draw the figures' and panels' titles.
     """
+    checks.instance("result", result, SimulationResult, "a SimulationResult")
+    titles = checks.flag("titles", titles)
     end = _t_max(result, t_max)
     logged = window(result, end)
     if samples == "auto":
