@@ -3,20 +3,20 @@
 Installed with the package, so any test file in an environment that has flexform-drake can use:
 
 Fixtures:
-    paper_case: the factory ``paper_case(case, method="distance", **overrides) -> Scenario``
-        (cases 1-4 of the paper's Section 4).
-    scenario_file: ``scenario_file(path) -> Scenario``, a scenario YAML file; a relative path is
-        taken from the directory of the test file first, then from the working directory.
-    formation_run: ``formation_run(scenario, **simulate_kwargs) -> SimulationResult``, where
-        ``scenario`` is a Scenario, a paper case name ("case2") or a scenario file path (as
-        above). Runs are cached for the whole session: two tests asking for the same run (equal
-        scenarios, same arguments) simulate it once. ``simulate_kwargs`` go to
-        ``flexform_drake.simulate`` (duration, integrator, controller_factory, build, ...).
-    formation_result: the run named by the test's ``formation_scenario`` marker.
 
-Marker:
-    ``@pytest.mark.formation_scenario(scenario, **simulate_kwargs)``: the run that the
-    ``formation_result`` fixture gives the test.
+- ``paper_case``: the factory ``paper_case(case, method="distance", **overrides) -> Scenario``
+  (cases 1-4 of the paper's Section 4).
+- ``scenario_file``: ``scenario_file(path) -> Scenario``, a scenario YAML file; a relative path is
+  taken from the directory of the test file first, then from the working directory.
+- ``formation_run``: ``formation_run(scenario, **simulate_kwargs) -> SimulationResult``, where
+  ``scenario`` is a Scenario, a paper case name ("case2") or a scenario file path (as above). Runs
+  are cached for the whole session: two tests asking for the same run (equal scenarios, same
+  arguments) simulate it once. ``simulate_kwargs`` go to ``flexform_drake.simulate`` (duration,
+  integrator, controller_factory, build, ...).
+- ``formation_result``: the run named by the test's ``formation_scenario`` marker.
+
+Marker: ``@pytest.mark.formation_scenario(scenario, **simulate_kwargs)``, the run that the
+``formation_result`` fixture gives the test.
 
 Nothing heavy is imported until a fixture is used, so the plugin costs no start-up time in
 sessions that do not use it.
