@@ -69,7 +69,7 @@ def test_ci_runs_the_packaging_check_on_the_built_wheel():
 def test_scenarios_doc_lists_every_notebook():
     text = (ROOT / "docs" / "scenarios.md").read_text()
     notebooks = sorted(p.name for p in (ROOT / "notebooks").glob("*.ipynb"))
-    assert len(notebooks) == 5
+    assert len(notebooks) >= 5
     for name in notebooks:
         assert f"`{name}`" in text, name
 
