@@ -8,7 +8,7 @@ Importing this module does not load matplotlib.
 
 from __future__ import annotations
 
-SINGLE_PANEL = (5.5, 5.0)  # inches
+SINGLE_PANEL = (6.4, 5.6)  # inches
 # The file formats the figures are written in (matplotlib's savefig formats).
 FIGURE_FORMATS = ("png", "pdf", "svg")
 
