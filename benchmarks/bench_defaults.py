@@ -9,7 +9,9 @@ and 1e-6 U(0). The q̇ limit matters: an explicit scheme whose step sits at its 
 the bound removes it.
 Drake's RK5 deviation is not monotone in the accuracy, so a candidate counts as robust (``margin``) only when
 the same integrator and max step also pass at ~2x and ~4x looser accuracy. Wall = Σ AdvanceTo over the six cases
-(median over ``--repeats`` interleaved passes: the machine is shared).
+(median over ``--repeats`` passes: the machine is shared). The discrete twin (``checks.DISCRETE_SCHEME``)
+and the continuous twin (RK5) at their cheapest settings with margin are then timed side by side (``compare``):
+the faster one at equal fidelity is simulate()'s default path.
 
 Run:  .venv/bin/python benchmarks/bench_defaults.py [--interpreted] [--repeats 1] [--out benchmarks/results]
 """
@@ -27,6 +29,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import reference  # noqa: E402
 
+from flexform_drake import checks  # noqa: E402
 from flexform_drake.scenario.paper import paper_case  # noqa: E402
 from flexform_drake.sim.simulation import simulate  # noqa: E402
 
@@ -35,7 +38,9 @@ ENERGY_LIMIT = 1e-6  # relative to U(0)
 VELOCITY_LIMIT = 1e-6  # rad/s: the final q̇ too (an explicit scheme at its stability bound chatters near rest)
 CASES = [(n, m) for m in ("distance", "displacement") for n in (1, 2, 3)]
 RK5_ACCURACIES = (4e-5, 2e-5, 1e-5, 4e-6, 2e-6, 1e-6, 5e-7, 2e-7, 1e-7)
-CANDIDATES = ([("runge_kutta5", a, h) for h in (2.0, 0.15, 0.12, 0.1) for a in RK5_ACCURACIES]
+DISCRETE_ACCURACIES = (8e-6, 4e-6, 2e-6, 1e-6, 5e-7, 2.5e-7, 1.25e-7)
+CANDIDATES = ([(checks.DISCRETE_SCHEME, a, 0.1) for a in DISCRETE_ACCURACIES]
+              + [("runge_kutta5", a, h) for h in (2.0, 0.15, 0.12, 0.1) for a in RK5_ACCURACIES]
               + [("runge_kutta3", a, 2.0) for a in (4e-6, 2e-6, 1e-6, 5e-7, 2.5e-7, 1e-7)]
               + [("radau3", a, 2.0) for a in (4e-5, 2e-5, 1e-5, 4e-6, 2e-6, 1e-6)])
 # radau1 (measured once, compiled twin): at 2e-6 and 1e-6 it misses both limits by far (1e-4 rad, 3e-3 U(0)) with
@@ -104,13 +109,40 @@ def markdown(rows, label) -> str:
                      f"| {r['worst_deviation']:.1e} | {r['worst_velocity']:.1e} | {r['worst_energy']:.1e} | "
                      f"{'yes' if r['passes'] else 'no'} | "
                      f"{'yes' if r['margin'] else 'no'} |")
-    best = [r for r in rows if r["margin"]]
-    if best:
-        b = min(best, key=lambda r: r["evals"])
-        lines += ["", f"Cheapest with margin (fewest evaluations; wall times are noisy): **{b['integrator']} at "
-                  f"accuracy {b['accuracy']:.1e}, max step {b['max_step']:g} s** ({b['wall']:.3f} s for the six "
-                  f"runs, {b['evals']} evaluations)."]
+    for b in cheapest(rows).values():
+        lines += ["", f"Cheapest with margin for {b['integrator']} (fewest evaluations): accuracy {b['accuracy']:.1e}, "
+                  f"max step {b['max_step']:g} s ({b['evals']} evaluations for the six runs)."]
     return "\n".join(lines) + "\n"
+
+
+def cheapest(rows) -> dict:
+    """Per integrator, the candidate with margin that takes the fewest evaluations."""
+    best = {}
+    for r in rows:
+        if r["margin"] and (r["integrator"] not in best or r["evals"] < best[r["integrator"]]["evals"]):
+            best[r["integrator"]] = r
+    return best
+
+
+def compare(rows, repeats, extra) -> str:
+    """The discrete twin against the continuous twin (RK5), each at its cheapest setting with margin: Σ wall of
+    the six runs, interleaved passes, medians. This is what picks simulate()'s default path."""
+    best = cheapest(rows)
+    picks = [best[k] for k in (checks.DISCRETE_SCHEME, "runge_kutta5") if k in best]
+    if len(picks) < 2:
+        return ""
+    walls = {r["integrator"]: [] for r in picks}
+    for _ in range(repeats):
+        for r in picks:
+            runs = [run_case(c, m, r["integrator"], r["accuracy"], r["max_step"], extra) for c, m in CASES]
+            walls[r["integrator"]].append(sum(run["wall"] for run in runs))
+    med = {k: statistics.median(v) for k, v in walls.items()}
+    d, c = med[checks.DISCRETE_SCHEME], med["runge_kutta5"]
+    return (f"\nThe two paths at equal fidelity, Σ wall of the six runs, medians of {repeats} interleaved passes: "
+            f"discrete twin ({checks.DISCRETE_SCHEME} {best[checks.DISCRETE_SCHEME]['accuracy']:.1e}) {d:.3f} s, "
+            f"continuous twin (runge_kutta5 {best['runge_kutta5']['accuracy']:.1e}, max step "
+            f"{best['runge_kutta5']['max_step']:g} s) {c:.3f} s: the {'discrete' if d < c else 'continuous'} twin "
+            f"is {max(d, c) / min(d, c):.2f}x faster.\n")
 
 
 def main(argv=None):
@@ -126,7 +158,7 @@ def main(argv=None):
     extra = sim_kwargs(args.interpreted)
     label = "interpreted diagram" if extra.get("compiled") is False or not extra else "compiled twin"
     rows = measure(candidates, args.repeats, extra)
-    text = markdown(rows, label)
+    text = markdown(rows, label) + compare(rows, max(args.repeats, 3), extra)
     print(text)
     args.out.mkdir(parents=True, exist_ok=True)
     stem = "defaults_interpreted" if label.startswith("interpreted") else "defaults"

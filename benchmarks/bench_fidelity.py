@@ -2,8 +2,9 @@
 from the tight reference and timed at the loosest setting of its ladder that is within ``--fidelity`` (1e-7 rad).
 
 Paths (benchmarks/paths.py): numpy RHS + solve_ivp (RK45, DOP853), numba RHS + solve_ivp (RK45, DOP853), a numba
-Dormand-Prince loop; flexform-drake's default simulate() (monitor on), simulate() at the fidelity, the compiled twin
-in a bare Simulator, the interpreted diagram. After calibration every path runs ``--repeats`` times, interleaved
+Dormand-Prince loop; flexform-drake's default simulate() (the discrete twin, monitor on; also monitor off),
+simulate() at the fidelity, the continuous twin through simulate() and in a bare Simulator, the interpreted diagram.
+After calibration every path runs ``--repeats`` times, interleaved
 (path 1, path 2, ..., path 1, ...) so all see the same machine load; the table gives medians. "wall" is the
 integration (solve_ivp / the loop / Simulator.AdvanceTo); "call" the whole call (diagram build, compile or cache
 load, logging, result).
@@ -42,6 +43,27 @@ def measure(scenario, fidelity: float, repeats: int, interpreted: bool) -> list[
     return [paths.reduce_entry(row) for row in rows]
 
 
+def targets(rows, fidelity) -> list[str]:
+    """The Case 2 targets, for simulate() at its defaults and at the loosest accuracy within the fidelity:
+    its integration >= 2x faster than numba RHS + solve_ivp and within 3x of the numba Dormand-Prince loop."""
+    numba_ivp = [r for r in rows if r["name"].startswith("numba RHS") and r["meets"]]
+    loop = next((r for r in rows if r["name"] == "numba Dormand-Prince loop" and r["meets"]), None)
+    lines = []
+    for name in ("flexform-drake default simulate()", "flexform-drake simulate() at the fidelity"):
+        ours = next((r for r in rows if r["name"] == name), None)
+        if ours is None or not numba_ivp or loop is None:
+            continue
+        best = min(numba_ivp, key=lambda r: r["wall"])
+        faster, behind = best["wall"] / ours["wall"], ours["wall"] / loop["wall"]
+        met = ours["meets"]
+        lines.append(f"- {name} ({ours['describe']}): **{faster:.2f}x** faster than {best['name']} (target >= 2: "
+                     f"{'met' if faster >= 2 and met else 'not met'}), **{behind:.2f}x** the numba Dormand-Prince "
+                     f"loop's wall (target <= 3: {'met' if behind <= 3 and met else 'not met'})"
+                     f"{'' if met else '; it misses the fidelity'}; whole calls {best['call'] / ours['call']:.2f}x "
+                     f"faster than that solve_ivp.")
+    return [f"Targets at fidelity {fidelity:.0e} rad (integration wall times):", ""] + lines if lines else []
+
+
 def markdown(rows, scenario, fidelity, repeats) -> str:
     default = next(r for r in rows if r["name"].startswith("flexform-drake default"))
     lines = [f"Paper {scenario.name}, {scenario.duration:g} s, fidelity {fidelity:.0e} rad (final q against the tight "
@@ -54,14 +76,7 @@ def markdown(rows, scenario, fidelity, repeats) -> str:
         flag = "" if r["meets"] else " (misses the fidelity)"
         lines.append(f"| {r['name']} | {r['describe']}{flag} | {r['wall']:.4f} | {r['call']:.4f} | {r['evals']} | "
                      f"{r['deviation']:.1e} | {r['wall'] / default['wall']:.2f} | {r['call'] / default['call']:.2f} |")
-    numba_ivp = [r for r in rows if r["name"].startswith("numba RHS") and r["meets"]]
-    if numba_ivp:
-        best = min(numba_ivp, key=lambda r: r["wall"])
-        ratio = best["wall"] / default["wall"]
-        lines += ["", f"Target: default path >= 2x faster than numba RHS + solve_ivp at fidelity {fidelity:.0e}: "
-                  f"**{ratio:.2f}x** against {best['name']} ({'met' if ratio >= 2 and default['meets'] else 'not met'}"
-                  f"{'' if default['meets'] else ': the default misses the fidelity'}); whole calls "
-                  f"{best['call'] / default['call']:.2f}x."]
+    lines += [""] + targets(rows, fidelity)
     return "\n".join(lines) + "\n"
 
 

@@ -125,14 +125,15 @@ def eval_row(n: int) -> dict:
     twin = twin_module.compile_formation(handles)
     x = twin.initial_state()
     lib = twin.library
-    xa, ya = x.ctypes.data, lib._xdot_address
+    xdot = np.zeros_like(x)
+    xa, ya = x.ctypes.data, xdot.ctypes.data
     context = twin.system.CreateDefaultContext()
     context.SetContinuousState(x)
     derivatives = twin.system.AllocateTimeDerivatives()
     d_context = handles.diagram.CreateDefaultContext()
     handles.set_initial_state(d_context)
     d_derivatives = handles.diagram.AllocateTimeDerivatives()
-    row = {"N": n, "c_us": 1e6 * _per_call(lambda: lib._rhs(xa, ya)),
+    row = {"N": n, "c_us": 1e6 * _per_call(lambda: lib.rhs_function(xa, ya)),
            "twin_leaf_us": 1e6 * _per_call(lambda: twin.system.CalcTimeDerivatives(context, derivatives)),
            "interpreted_us": 1e6 * _per_call(lambda: handles.diagram.CalcTimeDerivatives(d_context, d_derivatives),
                                              number=max(20, 2000 // n))}
@@ -146,7 +147,7 @@ def eval_row(n: int) -> dict:
                 path, _ = toolchain.build_library(sources, cache)
                 row[f"compiler_cpu{flag}_s"] = _children_cpu() - cpu
                 other = CompiledLibrary(path, lib.num_states, lib.external_size, lib.signal_size)
-                row[f"c{flag}_us"] = 1e6 * _per_call(lambda: other._rhs(xa, ya))  # noqa: B023
+                row[f"c{flag}_us"] = 1e6 * _per_call(lambda: other.rhs_function(xa, ya))  # noqa: B023
         finally:
             toolchain.CFLAGS = saved
     return row

@@ -5,8 +5,9 @@ at equal fidelity.
 
 Peers (written from the paper's equations, no library code): numpy RHS + solve_ivp, numba RHS + solve_ivp (RK45
 and DOP853, atol = 1e-3 rtol), the numba Dormand-Prince loop. Library: ``simulate()`` on its default path (monitor
-on: the compiled twin when it exists; also with the monitor off, to show its cost), the twin alone in a bare
-Simulator (no monitor, no loggers), and the interpreted diagram (``simulate(compiled=False)``, monitor on). Each
+on: the discrete twin when it exists; also with the monitor off, to show its cost), the continuous twin
+(``integrator="runge_kutta5"``) through simulate() and alone in a bare Simulator (no monitor, no loggers), and the
+interpreted diagram (``simulate(compiled=False)``, monitor on). Each
 run returns {"wall": integration seconds, "call": seconds of the whole call (build, compile, run, results),
 "evals", "q"}.
 """
@@ -33,6 +34,7 @@ from flexform_drake.sim.simulation import simulate  # noqa: E402
 PEER_LADDER = (1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 3e-6, 1e-6, 3e-7, 1e-7, 3e-8, 1e-8, 3e-9, 1e-9, 3e-10, 1e-10, 3e-11, 1e-11)
 LIBRARY_LADDER = (1e-4, 5e-5, 2e-5, 1e-5, 5e-6, 2e-6, 1e-6, 5e-7, 2e-7, 1e-7, 5e-8, 2e-8, 1e-8, 5e-9, 2e-9, 1e-9)
 HAS_COMPILED = "compiled" in inspect.signature(simulate).parameters
+CONTINUOUS_SCHEME = "runge_kutta5"  # the continuous twin's integrator (Drake's), as simulate() falls back to
 
 
 @dataclasses.dataclass
@@ -77,10 +79,13 @@ def numba_loop(scenario, rtol):
     return _timed(go)
 
 
-def library(compiled: bool | None, monitor: bool = True):
-    """simulate() at ``accuracy`` (None: the default path's own integrator and accuracy)."""
+def library(compiled: bool | None, monitor: bool = True, integrator: str | None = None):
+    """simulate() at ``accuracy`` (None: the default path's own integrator and accuracy); ``integrator``: a
+    scheme (default: simulate()'s, the discrete twin; a Drake scheme runs the continuous twin)."""
     extra = {} if compiled is None or not HAS_COMPILED else {"compiled": compiled}
     extra["monitor"] = monitor
+    if integrator is not None:
+        extra["integrator"] = integrator
 
     def run(scenario, accuracy):
         def go():
@@ -94,7 +99,7 @@ def library(compiled: bool | None, monitor: bool = True):
 
 
 def twin_bare(scenario, accuracy, cache_dir=None):
-    """The compiled twin alone in a Simulator: the default integrator at ``accuracy``, no monitor, no loggers."""
+    """The continuous twin alone in a Simulator: Drake's RK5 at ``accuracy``, no monitor, no loggers."""
     from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 
     from flexform_drake.sim import config as sim_config
@@ -108,8 +113,7 @@ def twin_bare(scenario, accuracy, cache_dir=None):
     simulator = Simulator(twin.diagram)
     root = simulator.get_mutable_context()
     twin.set_initial_state(root)
-    integrator = sim_config.DEFAULT_INTEGRATOR
-    ResetIntegratorFromFlags(simulator, integrator, sim_config.DEFAULT_MAX_STEP)
+    ResetIntegratorFromFlags(simulator, CONTINUOUS_SCHEME, sim_config.DEFAULT_MAX_STEP)
     simulator.get_mutable_integrator().set_target_accuracy(accuracy)
     simulator.Initialize()
     t0 = time.perf_counter()
@@ -134,10 +138,13 @@ def all_paths(interpreted: bool = True) -> list[Path]:
                   lambda s: "defaults"),
              Path("flexform-drake simulate() at the fidelity", "library", library(None), LIBRARY_LADDER, acc)]
     if HAS_COMPILED:
-        paths.append(Path("compiled twin, bare Simulator", "library", twin_bare, LIBRARY_LADDER, acc))
+        continuous = library(None, integrator=CONTINUOUS_SCHEME)
+        paths += [Path("continuous twin simulate() (RK5 default)", "library", continuous, (None,), str),
+                  Path("continuous twin simulate() at the fidelity", "library", continuous, LIBRARY_LADDER, acc),
+                  Path("continuous twin, bare Simulator", "library", twin_bare, LIBRARY_LADDER, acc)]
         if interpreted:
-            paths.append(Path("interpreted diagram simulate(compiled=False)", "library", library(False),
-                              LIBRARY_LADDER, acc))
+            paths.append(Path("interpreted diagram simulate(compiled=False)", "library",
+                              library(False, integrator=CONTINUOUS_SCHEME), LIBRARY_LADDER, acc))
     return paths
 
 

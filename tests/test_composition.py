@@ -156,8 +156,10 @@ def test_a_python_sink_keeps_the_twin_and_receives_every_step(case2):
 
 def test_a_python_sink_gets_the_same_samples_as_on_the_interpreted_diagram(case2):
     on_twin, on_diagram = ULogger(), ULogger()
-    simulate(case2, duration=1.0, monitor=False, build=lambda sc: _with_sink(sc, on_twin))
-    simulate(case2, duration=1.0, monitor=False, compiled=False, build=lambda sc: _with_sink(sc, on_diagram))
+    # Drake's RK5 on both (the continuous twin: a per-step sink sees the integrator's steps, as on the diagram)
+    simulate(case2, duration=1.0, monitor=False, integrator="runge_kutta5", build=lambda sc: _with_sink(sc, on_twin))
+    simulate(case2, duration=1.0, monitor=False, integrator="runge_kutta5", compiled=False,
+             build=lambda sc: _with_sink(sc, on_diagram))
     assert len(on_twin.samples) == len(on_diagram.samples)
     for (t, u, s), (t_ref, u_ref, s_ref) in zip(on_twin.samples, on_diagram.samples, strict=True):
         assert t == pytest.approx(t_ref, abs=1e-9)

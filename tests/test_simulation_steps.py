@@ -78,8 +78,12 @@ def test_monitor_shorthands_fill_unset_options_and_a_disagreement_names_both():
 
 
 def test_simulate_takes_monitor_options():
-    result = ff.simulate(ff.paper_case(2), duration=1.0, monitor=ff.MonitorOptions(period=0.5))
+    """The continuous path checks every period; the discrete twin at every accepted step in compiled code."""
+    options = ff.MonitorOptions(period=0.5)
+    result = ff.simulate(ff.paper_case(2), duration=1.0, integrator="runge_kutta5", monitor=options)
     assert result.monitor.message.startswith("eq. (31) held at 3 checks")  # t = 0, 0.5 and the final state
+    result = ff.simulate(ff.paper_case(2), duration=1.0, monitor=ff.MonitorOptions(period=0.5))
+    assert result.monitor.message.startswith(f"eq. (31) held at {result.steps + 1} checks")
 
 
 def test_an_unknown_keyword_names_itself_with_a_suggestion():

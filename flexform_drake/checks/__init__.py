@@ -66,6 +66,8 @@ both tables against Drake):
     ERROR_CONTROLLED_SCHEMES     the schemes that estimate their error, so that a target accuracy means
                                  something; ``integrator`` accepts these.
     REFUSED_SCHEMES              the others, each with the reason it is refused.
+    DISCRETE_SCHEME              not Drake's: the discrete twin (``sim/discrete.py``), whose compiled
+                                 library integrates each period itself; ``integrator`` accepts it too.
 """
 
 from __future__ import annotations
@@ -98,6 +100,7 @@ MAX_SEED = 2**32 - 1
 MAX_MANIPULATORS = 1024
 ERROR_CONTROLLED_SCHEMES = ("bogacki_shampine3", "implicit_euler", "radau1", "radau3", "runge_kutta3",
                             "runge_kutta5", "velocity_implicit_euler")
+DISCRETE_SCHEME = "discrete_dopri5"
 REFUSED_SCHEMES = {
     "explicit_euler": "is fixed-step (no error estimate, so no accuracy control)",
     "runge_kutta2": "is fixed-step (no error estimate, so no accuracy control)",
@@ -108,7 +111,8 @@ REFUSED_SCHEMES = {
 __all__ = [
     "MAX_ANGLE", "MAX_COUNT", "MAX_DURATION", "MAX_GAIN", "MAX_INERTIA", "MAX_LENGTH", "MAX_MANIPULATORS", "MAX_MASS",
     "MAX_POSITION", "MAX_RATE", "MAX_SEED", "MAX_STIFFNESS", "MIN_ACCURACY", "MIN_STEP", "CheckTypeError",
-    "ERROR_CONTROLLED_SCHEMES", "REFUSED_SCHEMES", "accuracy", "choice", "did_you_mean", "duration", "flag", "integer",
+    "DISCRETE_SCHEME", "ERROR_CONTROLLED_SCHEMES", "REFUSED_SCHEMES", "accuracy", "choice", "did_you_mean", "duration",
+    "flag", "integer",
     "integrator", "max_step", "non_negative", "non_negative_int", "number",
     "optional_positive", "positive", "positive_array", "positive_int", "seed", "show", "unknown_key", "vector",
     "OutputError", "SCHEDULER_SCHEMES", "flag_names", "instance", "output_dir", "output_file", "scheduler_address",
@@ -355,7 +359,8 @@ def max_step(value, name: str = "max_step", *, text: bool = False) -> float | No
 
 
 def integrator(name: str, value) -> str | None:
-    """``value`` if it is one of ERROR_CONTROLLED_SCHEMES; None (the caller's default) passes through.
+    """``value`` if it is DISCRETE_SCHEME or one of ERROR_CONTROLLED_SCHEMES; None (the caller's default)
+    passes through.
 
     Raises:
         ValueError: a refused scheme, with its reason (``integrator: 'explicit_euler' is fixed-step ...``),
@@ -365,8 +370,8 @@ def integrator(name: str, value) -> str | None:
         return None
     if isinstance(value, str) and value in REFUSED_SCHEMES:
         raise ValueError(f"{name}: {show(value)} {REFUSED_SCHEMES[value]}; use one of "
-                         f"{', '.join(ERROR_CONTROLLED_SCHEMES)}")
-    return choice(name, value, ERROR_CONTROLLED_SCHEMES)
+                         f"{', '.join((DISCRETE_SCHEME, *ERROR_CONTROLLED_SCHEMES))}")
+    return choice(name, value, (DISCRETE_SCHEME, *ERROR_CONTROLLED_SCHEMES))
 
 
 # ---------------------------------------------------------------------------------------------

@@ -41,7 +41,7 @@ import numpy as np
 from pydrake.symbolic import Expression, MakeVectorVariable
 
 from flexform_drake.model.dynamics import friction_torque
-from flexform_drake.sim import codegen, csources, fingerprint, toolchain
+from flexform_drake.sim import codegen, csources, fingerprint, integrator_c, toolchain
 from flexform_drake.sim.diagram import FormationDiagram
 from flexform_drake.sim.reading import (
     Kept,
@@ -79,7 +79,8 @@ def _energy_source(handles, layout: Layout) -> str:
 
 
 def _write_energy_source(handles, layout: Layout) -> str:
-    """C for ``flexform_energy(x, out)``: out = [U, U̇, U̇_ideal, scale] as ``LyapunovRates``.
+    """C for ``flexform_energy(x, e, out)`` and ``flexform_energy_rate(x, xdot, out)`` (the same at a
+    given ẋ): out = [U, U̇, U̇_ideal, scale] as ``LyapunovRates``, then the friction power.
 
     U of eq. (29) is the library's ``lyapunov_value`` on symbolic states. U̇ = Σ_k ∂U/∂x_k ẋ_k
     with the compiled ẋ, and ∂U/∂x by the chain rule written out over U's own expression
@@ -110,13 +111,16 @@ def _write_energy_source(handles, layout: Layout) -> str:
                         "double rate = 0.0, scale = 0.0;",
                         f"for (int k = 0; k < {n}; ++k) {{ rate += g[k] * xdot[k]; scale += fabs(g[k] * xdot[k]); }}",
                         "out[0] = acc[0];", "out[1] = rate;", "out[2] = -(acc[1] + acc[2]);",
-                        "out[3] = scale + acc[3] + acc[1] + fabs(acc[2]);"])
+                        "out[3] = scale + acc[3] + acc[1] + fabs(acc[2]);", "out[4] = acc[2];"])
     return ("#include <math.h>\n"
             "void flexform_eval(const double *restrict x, const double *restrict e, double *restrict xdot,\n"
             "                   double *restrict sig_out);\n"
             + sums.source()
-            + "void flexform_energy(const double *restrict x, const double *restrict e, double *restrict out) {\n"
-            f"  double xdot[{n}];\n  flexform_eval(x, e, xdot, 0);\n  {body}\n}}\n")
+            + "void flexform_energy_rate(const double *restrict x, const double *restrict xdot,\n"
+            "                          double *restrict out) {\n"
+            f"  {body}\n}}\n"
+            "void flexform_energy(const double *restrict x, const double *restrict e, double *restrict out) {\n"
+            f"  double xdot[{n}];\n  flexform_eval(x, e, xdot, 0);\n  flexform_energy_rate(x, xdot, out);\n}}\n")
 
 
 def _wiring(reader: Reader, kept: list[Kept], index: dict) -> Wiring:
@@ -173,7 +177,8 @@ class _Reading:
         codegen.raise_recursion_limit()
         try:
             rhs, _ = csources.rhs_source(self.reader.order, self.layout.num_states, self.wiring.external_size)
-            return {"rhs.c": rhs, "energy.c": _energy_source(self.handles, self.layout)}
+            return {"rhs.c": rhs, "energy.c": _energy_source(self.handles, self.layout),
+                    "advance.c": integrator_c.advance_source()}
         except codegen.UnsupportedExpression as error:
             raise NotCompilable(str(error)) from None
 

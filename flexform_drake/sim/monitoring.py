@@ -38,6 +38,7 @@ class MonitorOptions:
         enabled: check Theorem 3.1 along the run (False: no monitor).
         period: simulated seconds between full checks (> 0); None: the run's duration / MONITOR_CHECKS.
             Finiteness and the joint-speed bound are checked after every step whatever the period.
+            (The discrete twin runs every check at every accepted step, in compiled code: no period.)
         rtol: a fixed tolerance rtol x U(0) for the rise of U (> 0), instead of the one measured from
             the energy balance; None: measured.
         enforce: stop the run on a failed identity or integrated check (True) or only report it
@@ -124,7 +125,9 @@ def attach_monitor(simulator: Simulator, handles, options: MonitorOptions | None
     w_index = layout.dissipation_indices
     rise_tolerance = None
     if options.rtol is not None:
-        x0 = simulator.get_context().get_continuous_state_vector().CopyToVector()
+        state_of = getattr(handles, "state_vector", None)  # the twins know their state
+        root = simulator.get_context()
+        x0 = state_of(root) if callable(state_of) else root.get_continuous_state_vector().CopyToVector()
         rise_tolerance = options.rtol * float(lyapunov_value(handles.scenario, layout.states(x0)))
     monitor = LyapunovMonitor(
         rates=handles.lyapunov_rates,
@@ -135,6 +138,9 @@ def attach_monitor(simulator: Simulator, handles, options: MonitorOptions | None
         friction_power=_friction_power(handles, layout), rise_tolerance=rise_tolerance,
         reference_energy=reference_energy(handles.scenario), progress=progress,
         outside_loop=outside_loop_inputs(handles))
+    if callable(getattr(handles, "configure_checks", None)):  # the discrete twin: the checks run in C
+        handles.configure_checks(monitor)
+        monitor.record = handles.memory
     monitor.attach(simulator)
     return monitor
 

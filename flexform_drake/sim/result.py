@@ -48,6 +48,7 @@ class SimulationResult:
     dense: object = None  # PiecewisePolynomial of the diagram's continuous state (dense output)
     state_slices: tuple = ()  # per manipulator: (plant state index, controller W index) in ``dense``
     energy_drift: float = float("nan")
+    path: str = ""  # which path ran (sim.path): "discrete twin", "continuous twin" or "interpreted diagram"
 
     def resample(self, num: int = 1000, times=None) -> "SimulationResult":
         """The same run at ``times`` (default: ``num`` uniform times), for plotting: integrator
@@ -161,6 +162,7 @@ class SimulationResult:
             "max_U_rise": float(self.max_U_rise),
             "energy_drift": float(self.energy_drift),
             "monitor": self.monitor.to_dict(),
+            "path": self.path,
             "integrator": self.integrator,
             "accuracy": self.accuracy,
             "wall_seconds": self.wall_seconds,

@@ -21,10 +21,10 @@ from tqdm import tqdm
 
 from flexform_drake import checks
 from flexform_drake.scenario.scenario import Scenario
-from flexform_drake.sim.compile import compile_formation
 from flexform_drake.sim.config import simulator_config
 from flexform_drake.sim.diagram import add_formation, build_formation_diagram
 from flexform_drake.sim.monitoring import MonitorOptions, attach_monitor, attach_progress, layout_of
+from flexform_drake.sim.path import DISCRETE, check_period, choose_path
 from flexform_drake.sim.result import SimulationResult
 from flexform_drake.systems.lyapunov import MonitorVerdict
 from flexform_drake.systems.monitor import LyapunovMonitor
@@ -33,7 +33,7 @@ __all__ = ["MonitorOptions", "attach_monitor", "collect_result", "monitor_option
 
 # The progress bar appears only for runs that take longer than this (wall seconds).
 PROGRESS_DELAY = 1.0
-_OWN_ARGUMENTS = ("duration", "accuracy", "integrator", "max_step", "config", "monitor", "monitor_period",
+_OWN_ARGUMENTS = ("duration", "accuracy", "integrator", "max_step", "config", "period", "monitor", "monitor_period",
                   "monitor_rtol", "monitor_enforce", "progress", "compiled", "build")
 
 
@@ -77,7 +77,7 @@ def _check_build(build, build_kwargs: dict) -> None:
 
 def collect_result(simulator: Simulator, handles, monitor: LyapunovMonitor | None = None, *,
                    config: SimulatorConfig | None = None, wall_seconds: float = float("nan"),
-                   dense=None) -> SimulationResult:
+                   dense=None, path: str = "") -> SimulationResult:
     """The ``SimulationResult`` of a run that ``simulator`` has advanced (by ``simulate`` or by hand).
 
     Args:
@@ -89,6 +89,7 @@ def collect_result(simulator: Simulator, handles, monitor: LyapunovMonitor | Non
             (default: the integrator's target accuracy, and integrator "unknown": Drake's Python
             bindings do not name the scheme of a configured integrator).
         wall_seconds: wall time of the advance (s). dense: the integrator's dense output, if any.
+        path: which path ran (``sim.path``: "discrete twin", "continuous twin", "interpreted diagram").
     """
     root = simulator.get_context()
     verdict = MonitorVerdict("ok", None, "not monitored (monitor=False)")
@@ -100,16 +101,17 @@ def collect_result(simulator: Simulator, handles, monitor: LyapunovMonitor | Non
     integ = simulator.get_integrator()
     scheme = config.integration_scheme if config is not None else "unknown"
     accuracy = float(config.accuracy) if config is not None else float(integ.get_target_accuracy())
+    counts = handles.counts(root) if callable(getattr(handles, "counts", None)) else {  # the discrete twin's own
+        "steps": integ.get_num_steps_taken(), "derivative_evaluations": integ.get_num_derivative_evaluations()}
     logs = [lg.FindLog(root) for lg in handles.state_loggers]
     states = np.stack([lg.data().T for lg in logs], axis=1)
     dissipated = np.stack([lg.FindLog(root).data()[0] for lg in handles.dissipation_loggers], axis=1)
     return SimulationResult(scenario=handles.scenario, times=logs[0].sample_times(), states=states,
                             dissipated=dissipated, monitor=verdict,
                             max_U_rise=monitor.max_rise if monitor else float("nan"), wall_seconds=wall_seconds,
-                            steps=int(integ.get_num_steps_taken()),
-                            derivative_evaluations=int(integ.get_num_derivative_evaluations()),
+                            steps=int(counts["steps"]), derivative_evaluations=int(counts["derivative_evaluations"]),
                             integrator=scheme, accuracy=accuracy, dense=dense, state_slices=layout_of(handles),
-                            energy_drift=monitor.max_drift if monitor else float("nan"))
+                            energy_drift=monitor.max_drift if monitor else float("nan"), path=path)
 
 
 def _advance(simulator: Simulator, cfg: SimulatorConfig, duration: float, monitor: LyapunovMonitor | None):
@@ -117,7 +119,7 @@ def _advance(simulator: Simulator, cfg: SimulatorConfig, duration: float, monito
     integ = simulator.get_mutable_integrator()
     # Drake's implicit integrators abort in StopDenseIntegration after a rejected first step
     # (RemoveFinalSegment on an empty trajectory), so dense output is used for explicit ones only.
-    use_dense = cfg.integration_scheme.startswith(("runge_kutta", "bogacki"))
+    use_dense = cfg.integration_scheme.startswith(("runge_kutta", "bogacki"))  # (the discrete twin: no dense)
     start = time.perf_counter()
     dense_started = False
     try:
@@ -136,7 +138,7 @@ def _advance(simulator: Simulator, cfg: SimulatorConfig, duration: float, monito
 
 def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: float | None = None,
              integrator: str | None = None, max_step: float | None = None, config: SimulatorConfig | None = None,
-             monitor: bool | MonitorOptions = True, monitor_period: float | None = None,
+             period: float | None = None, monitor: bool | MonitorOptions = True, monitor_period: float | None = None,
              monitor_rtol: float | None = None, monitor_enforce: bool | None = None, progress: bool = False,
              compiled: bool = True, build=build_formation_diagram, **build_kwargs) -> SimulationResult:
     """Runs ``scenario`` with an error-controlled integrator and returns the logged result.
@@ -150,6 +152,15 @@ def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: flo
         integrator, accuracy, max_step, config: the integrator settings, merged field by field into
             one SimulatorConfig (``sim.config.simulator_config`` documents the precedence: explicit
             argument, then a set field of ``config``, then the scenario's accuracy, then defaults).
+            The scheme picks the path (``sim.path``): ``checks.DISCRETE_SCHEME`` (the default) runs
+            the discrete twin, whose compiled library integrates every period itself with a
+            Dormand-Prince 5(4) pair at ``accuracy`` and steps of at most ``max_step``; Drake's
+            schemes run the continuous twin (or, ``compiled=False``, the diagram itself). The
+            result's ``path`` says which ran.
+        period: the discrete twin's period (s): the state is logged and the kept systems' outputs
+            are held once per period. Default: the cameras' sample period when they sample, else
+            duration / 1000, at most 0.1 s (``sim.discrete.twin_period``); it must divide the
+            duration and every camera period.
         monitor: True/False, or ``MonitorOptions``: check Theorem 3.1 along the run
             (``systems.monitor.LyapunovMonitor``). ``monitor_period`` (s), ``monitor_rtol`` and
             ``monitor_enforce`` are shorthands for its fields (see ``monitor_options``).
@@ -168,16 +179,17 @@ def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: flo
         raise checks.CheckTypeError(f"scenario: expected a Scenario, got {checks.show(scenario)}")
     duration = checks.duration(scenario.duration if duration is None else duration)
     cfg = simulator_config(scenario, integrator=integrator, accuracy=accuracy, max_step=max_step, config=config)
+    period = check_period(period, duration, cfg.integration_scheme)
     options = monitor_options(monitor, period=monitor_period, rtol=monitor_rtol, enforce=monitor_enforce)
     progress = checks.flag("progress", progress)
     compiled = checks.flag("compiled", compiled)
     _check_build(build, build_kwargs)
 
-    handles = build(scenario, **build_kwargs)
-    if compiled:
-        handles = compile_formation(handles) or handles
+    chosen = choose_path(build(scenario, **build_kwargs), cfg, duration, compiled=compiled, period=period)
+    handles, cfg = chosen.handles, chosen.config
     simulator = Simulator(handles.diagram)
-    ApplySimulatorConfig(cfg, simulator)
+    if chosen.name != DISCRETE:  # the discrete twin has no continuous state: Drake's integrator idles
+        ApplySimulatorConfig(cfg, simulator)
     handles.set_initial_state(simulator.get_mutable_context())
     bar = _progress_bar(scenario, duration) if progress else None
     on_step = None if bar is None else (lambda t: bar.update(min(t, duration) - bar.n))
@@ -191,7 +203,7 @@ def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: flo
     finally:
         if bar is not None:
             bar.close()
-    return collect_result(simulator, handles, watcher, config=cfg, wall_seconds=wall, dense=dense)
+    return collect_result(simulator, handles, watcher, config=cfg, wall_seconds=wall, dense=dense, path=chosen.name)
 
 
 def _progress_bar(scenario: Scenario, duration: float):

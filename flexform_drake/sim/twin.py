@@ -1,12 +1,12 @@
-"""The compiled twin as Drake systems: the loaded library, one LeafSystem, its loggers and handles.
+"""The compiled twin as Drake systems: one LeafSystem over the loaded library, its loggers and handles.
 
-``compile.py`` makes the C sources and compiles them; here the shared library is loaded with
-ctypes and wrapped so that ``simulate()`` can use the twin where it uses a FormationDiagram.
+``compile.py`` makes the C sources and compiles them, ``library.py`` loads them with ctypes; here
+they are wrapped so that ``simulate()`` can use the twin where it uses a FormationDiagram. The
+continuous twin (``CompiledFormationSystem``) is here; the discrete one is ``discrete.py``.
 """
 
 from __future__ import annotations
 
-import ctypes
 import dataclasses
 
 import numpy as np
@@ -15,6 +15,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem, Value
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
 from flexform_drake import names
+from flexform_drake.sim.library import CompiledLibrary
 from flexform_drake.sim.relay import SinkRelay
 from flexform_drake.sim.signals import FromKept, FromTwinU
 from flexform_drake.systems.lyapunov import LyapunovRates
@@ -55,74 +56,20 @@ class Wiring:
         return sum(size for _, size in self.inputs)
 
 
-class CompiledLibrary:
-    """The loaded shared library on float arrays: ``rhs(x, e) -> ẋ``, ``signals(x, e)`` (every
-    signal of the compiled part) and ``energy(x, e) -> LyapunovRates`` (U, U̇, U̇_ideal, scale).
-    ``e``: the external input (values of the kept systems' outputs; None: zeros)."""
+class TwinSystem(LeafSystem):
+    """What the continuous and the discrete twin share: the closed loop as one LeafSystem over the
+    compiled library, its state the formation diagram's, in the diagram's own layout.
 
-    def __init__(self, path, num_states: int, external_size: int = 0, signal_size: int = 0):
-        self.path = path
-        self.num_states = num_states
-        self.external_size = external_size
-        self.signal_size = signal_size
-        self._lib = ctypes.CDLL(str(path))
-        self._rhs = self._lib.flexform_rhs
-        self._rhs.argtypes = (ctypes.c_void_p, ctypes.c_void_p)
-        self._eval = self._lib.flexform_eval
-        self._eval.argtypes = (ctypes.c_void_p,) * 4
-        self._energy = self._lib.flexform_energy
-        self._energy.argtypes = (ctypes.c_void_p,) * 3
-        for f in (self._rhs, self._eval, self._energy):
-            f.restype = None
-        self._xdot = np.zeros(num_states)
-        self._xdot_address = self._xdot.ctypes.data
-        self._sig = np.zeros(max(signal_size, 1))
-        self._out = np.zeros(4)
-
-    def _x(self, x) -> np.ndarray:
-        x = np.ascontiguousarray(x, dtype=float)
-        if x.shape != (self.num_states,):
-            raise ValueError(f"x: expected {self.num_states} states, got shape {x.shape}")
-        return x
-
-    def _e(self, e):
-        if e is None:
-            return None
-        e = np.ascontiguousarray(e, dtype=float)
-        if e.shape != (self.external_size,):
-            raise ValueError(f"e: expected {self.external_size} external inputs, got shape {e.shape}")
-        return e
-
-    def rhs(self, x, e=None) -> np.ndarray:
-        """ẋ = f(x, e) (a view on a buffer reused by the next call)."""
-        x, e = self._x(x), self._e(e)
-        self._eval(x.ctypes.data, None if e is None else e.ctypes.data, self._xdot_address, None)
-        return self._xdot
-
-    def signals(self, x, e=None) -> np.ndarray:
-        """Every signal of the compiled part at (x, e): leaf outputs, e, constants."""
-        x, e = self._x(x), self._e(e)
-        self._eval(x.ctypes.data, None if e is None else e.ctypes.data, None, self._sig.ctypes.data)
-        return self._sig
-
-    def energy(self, x, e=None) -> LyapunovRates:
-        """LyapunovRates (U of eq. (29), ∂U/∂x · ẋ, -Σ k_D |q̇^a|² - friction power; scale) at (x, e)."""
-        x, e = self._x(x), self._e(e)
-        self._energy(x.ctypes.data, None if e is None else e.ctypes.data, self._out.ctypes.data)
-        return LyapunovRates(*self._out)
-
-
-class CompiledFormationSystem(LeafSystem):
-    """The closed loop as one LeafSystem evaluating the compiled ẋ = f(x, e).
-
-    State: the formation diagram's continuous state, in the diagram's own layout.
     Ports:
-        x (output, size of the state): the continuous state.
+        x (output, size of the state): the state.
         manipulator_<i>_state (output, 4): [q (rad), q̇ (rad/s)]; controller_<i>_dissipated_energy (output, 1, J).
         U (output, 1, J): the Lyapunov function of eq. (29).
         With kept systems (``Wiring``): one input port ``from_<system>_<port>`` per kept output
         the compiled part reads, one output port ``to_<system>_<port>`` per kept input it feeds
         (depending on the state and on the inputs it needs only).
+
+    Subclasses declare the state (``_declare_state`` -> (state output callback, state ticket)) and
+    read it (``state_vector``).
     """
 
     def __init__(self, library: CompiledLibrary, layout: Layout, wiring: Wiring | None = None):
@@ -130,9 +77,8 @@ class CompiledFormationSystem(LeafSystem):
         self.library = library
         self.layout = layout
         self.wiring = wiring = wiring or Wiring()
-        index = self.DeclareContinuousState(layout.num_states)
-        self.DeclareStateOutputPort("x", index)
-        state_only = {self.xc_ticket()}
+        ticket = self._declare_state(layout.num_states)
+        state_only = {ticket}
         for i, (first, w) in enumerate(layout.state_slices):
             self.DeclareVectorOutputPort(names.state_port_name(i), 4, self._slice_calc(first, first + 4),
                                          prerequisites_of_calc=state_only)
@@ -144,18 +90,15 @@ class CompiledFormationSystem(LeafSystem):
         # many kept systems read them.
         self._state_signals = self.DeclareCacheEntry(
             "state_signals", ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(0)),
-                                           calc=self._calc_state_signals), {self.xc_ticket()})
+                                           calc=self._calc_state_signals), {ticket})
         for name, rows, values, depends in wiring.outputs:
-            tickets = {self.xc_ticket(), *(self._inputs[k].ticket() for k in depends)}
+            tickets = {ticket, *(self._inputs[k].ticket() for k in depends)}
             self.DeclareVectorOutputPort(name, len(rows), self._signal_calc(rows, values, depends),
                                          prerequisites_of_calc=tickets)
         # Fixed buffers with their addresses taken once: the per-call cost is then one copy in,
         # the C call and one copy out (numpy's .ctypes.data alone costs more than the C function).
-        self._rhs, self._evaluate = library._rhs, library._eval
         self._x = np.zeros(layout.num_states)
         self._x_address = self._x.ctypes.data
-        self._xdot = np.zeros(layout.num_states)
-        self._xdot_address = self._xdot.ctypes.data
         self._e = np.zeros(max(wiring.external_size, 1))
         self._e_address = self._e.ctypes.data
         self._e_slices = []
@@ -164,10 +107,20 @@ class CompiledFormationSystem(LeafSystem):
             self._e_slices.append(slice(first, first + size))
             first += size
 
-    @staticmethod
-    def _slice_calc(start: int, stop: int):
+    def _declare_state(self, size: int):
+        raise NotImplementedError
+
+    def state_vector(self, context) -> np.ndarray:
+        """A copy of the twin's state in ``context`` (its own context)."""
+        raise NotImplementedError
+
+    def set_state(self, context, x) -> None:
+        """Writes the state ``x`` into ``context`` (its own context)."""
+        raise NotImplementedError
+
+    def _slice_calc(self, start: int, stop: int):
         def calc(context, output):
-            output.SetFromVector(context.get_continuous_state_vector().CopyToVector()[start:stop])
+            output.SetFromVector(self.state_vector(context)[start:stop])
         return calc
 
     def external_input(self, context, ports=None) -> np.ndarray:
@@ -184,15 +137,38 @@ class CompiledFormationSystem(LeafSystem):
 
         def calc(context, output):
             if depends:
-                signals = self.library.signals(context.get_continuous_state_vector().CopyToVector(),
-                                               self.external_input(context, depends))
+                signals = self.library.signals(self.state_vector(context), self.external_input(context, depends))
             else:
                 signals = self._state_signals.Eval(context)
             output.SetFromVector(np.where(constant, values, signals[rows_or_zero]))
         return calc
 
     def _calc_state_signals(self, context, value):
-        value.set_value(self.library.signals(context.get_continuous_state_vector().CopyToVector()).copy())
+        value.set_value(self.library.signals(self.state_vector(context)).copy())
+
+    def _calc_U(self, context, output):  # U reads the state only; e does not enter it
+        output.SetAtIndex(0, self.library.energy(self.state_vector(context))[0])
+
+
+class CompiledFormationSystem(TwinSystem):
+    """The continuous twin: ``TwinSystem`` with a continuous state whose derivatives are the compiled
+    ẋ = f(x, e), integrated by Drake's integrator (one C call per derivative evaluation)."""
+
+    def __init__(self, library: CompiledLibrary, layout: Layout, wiring: Wiring | None = None):
+        TwinSystem.__init__(self, library, layout, wiring)
+        self._rhs, self._evaluate = library.rhs_function, library.eval_function
+        self._xdot = np.zeros(layout.num_states)
+        self._xdot_address = self._xdot.ctypes.data
+
+    def _declare_state(self, size: int):
+        self.DeclareStateOutputPort("x", self.DeclareContinuousState(size))
+        return self.xc_ticket()
+
+    def state_vector(self, context) -> np.ndarray:
+        return context.get_continuous_state_vector().CopyToVector()
+
+    def set_state(self, context, x) -> None:
+        context.SetContinuousState(x)
 
     def DoCalcTimeDerivatives(self, context, derivatives):
         self._x[:] = context.get_continuous_state_vector().value()
@@ -202,9 +178,6 @@ class CompiledFormationSystem(LeafSystem):
         else:
             self._rhs(self._x_address, self._xdot_address)
         derivatives.SetFromVector(self._xdot)
-
-    def _calc_U(self, context, output):  # U reads the state only; e does not enter it
-        output.SetAtIndex(0, self.library.energy(context.get_continuous_state_vector().CopyToVector())[0])
 
 
 class _SliceLog:
@@ -256,13 +229,14 @@ class CompiledFormation:
     """
 
     diagram: Diagram
-    system: CompiledFormationSystem
+    system: TwinSystem
     source: object
     library: CompiledLibrary
     state_loggers: list
     dissipation_loggers: list
     cached: bool
     timings: dict
+    clones: list | None = None  # the kept systems' copies in ``diagram`` (None: those of the wiring)
 
     @property
     def scenario(self):
@@ -296,33 +270,51 @@ class CompiledFormation:
         """Writes every manipulator's q(0), q̇(0) (and W_i = 0) into ``root_context`` of ``diagram``,
         and into each kept system's copy the state the interpreted diagram starts with (camera
         holds and delay lines filled, noise seeded)."""
-        self.system.GetMyMutableContextFromRoot(root_context).SetContinuousState(self.initial_state())
-        for kept in self.system.wiring.kept:
-            context = kept.original.CreateDefaultContext()
-            self.source.set_subsystem_initial_state(kept.original, context)
-            if isinstance(kept.clone, SinkRelay):  # the user's own sink, driven beside the twin
-                kept.clone.start_from(context)
+        self.system.set_state(self.system.GetMyMutableContextFromRoot(root_context), self.initial_state())
+        kept = self.system.wiring.kept
+        clones = self.clones if self.clones is not None else [k.clone for k in kept]
+        for k, clone in zip(kept, clones, strict=True):
+            context = k.original.CreateDefaultContext()
+            self.source.set_subsystem_initial_state(k.original, context)
+            if isinstance(clone, SinkRelay):  # the user's own sink, driven beside the twin
+                clone.start_from(context)
             else:
-                kept.clone.GetMyMutableContextFromRoot(root_context).SetStateAndParametersFrom(context)
+                clone.GetMyMutableContextFromRoot(root_context).SetStateAndParametersFrom(context)
+
+    def state_vector(self, root_context) -> np.ndarray:
+        """The twin's state in ``root_context`` (the diagram's layout)."""
+        return self.system.state_vector(self.system.GetMyContextFromRoot(root_context))
 
     def lyapunov_rates(self, root_context) -> LyapunovRates:
         """(U, U̇, U̇_ideal) at the state of ``root_context``: U of eq. (29), U̇ = ∂U/∂x · ẋ with the
         compiled ẋ (the kept systems' current outputs entering it), and -Σ k_D |q̇^a|² (eq. (31))
         minus the friction power."""
         context = self.system.GetMyContextFromRoot(root_context)
-        x = context.get_continuous_state_vector().CopyToVector()
+        x = self.system.state_vector(context)
         e = self.system.external_input(context) if self.system.wiring.inputs else None
         return self.library.energy(x, e)
 
 
 def twin_diagram(handles, library: CompiledLibrary, layout: Layout, wiring: Wiring, log: bool):
-    """The Diagram of the twin: the compiled system, copies of the kept systems wired as in the
-    interpreted diagram, and (``log``) one state logger."""
+    """The Diagram of the continuous twin: the compiled system, copies of the kept systems wired as in
+    the interpreted diagram, and (``log``) one state logger (every step). Returns (diagram, system,
+    state_loggers, dissipation_loggers)."""
+    system = CompiledFormationSystem(library, layout, wiring)
+    diagram, state_loggers, dissipation_loggers = assemble(handles, system, [k.clone for k in wiring.kept], log)
+    return diagram, system, state_loggers, dissipation_loggers
+
+
+def assemble(handles, system: TwinSystem, clones: list, log: bool, publish_period: float | None = None):
+    """A Diagram of ``system`` (named "compiled_formation"), the kept systems' copies ``clones`` (one
+    per ``system.wiring.kept``) wired as in the interpreted diagram, and (``log``) one state logger,
+    every step or every ``publish_period`` s. Returns (diagram, state_loggers, dissipation_loggers)."""
+    wiring, layout = system.wiring, system.layout
     builder = DiagramBuilder()
-    system = builder.AddNamedSystem("compiled_formation", CompiledFormationSystem(library, layout, wiring))
-    clones = [builder.AddNamedSystem(k.clone.get_name(), k.clone) for k in wiring.kept]
+    builder.AddNamedSystem("compiled_formation", system)
+    for clone in clones:
+        builder.AddNamedSystem(clone.get_name(), clone)
     port = 0
-    for kept, clone in zip(wiring.kept, clones):
+    for kept, clone in zip(wiring.kept, clones, strict=True):
         for index, source in enumerate(kept.inputs):
             if source is None:
                 continue
@@ -337,13 +329,14 @@ def twin_diagram(handles, library: CompiledLibrary, layout: Layout, wiring: Wiri
         builder.Connect(clones[k].get_output_port(output), system.GetInputPort(name))
     state_loggers, dissipation_loggers = [], []
     if log:
-        logger = LogVectorOutput(system.GetOutputPort("x"), builder)
+        if publish_period is None:
+            logger = LogVectorOutput(system.GetOutputPort("x"), builder)
+        else:
+            logger = LogVectorOutput(system.GetOutputPort("x"), builder, publish_period=publish_period)
         logger.set_name("state_logger")
         for i, (first, w) in enumerate(layout.state_slices):
             state_loggers.append(SliceLogger(logger, slice(first, first + 4), names.state_logger_name(i)))
             dissipation_loggers.append(SliceLogger(logger, slice(w, w + 1), names.dissipation_logger_name(i)))
     diagram = builder.Build()
     diagram.set_name(f"{handles.diagram.get_name()}_compiled")
-    return diagram, system, state_loggers, dissipation_loggers
-
-
+    return diagram, state_loggers, dissipation_loggers

@@ -44,6 +44,10 @@ IDENTITY_RTOL = 1e-12
 DRIFT_FACTOR = 2.0
 ROUNDING_ULPS = 64
 DIVERGENCE_FACTOR = 100.0
+# The compiled checks' codes for how a run stopped (``sim/integrator_c.py``): status, and check
+# (finite: a = 0 for the state, 1 for U or U̇; bound: 4 for U, 5 for a joint speed).
+STOP_STATUS = {1: "stopped", 2: "diverged"}
+STOP_CHECK = {1: "identity", 2: "integrated", 3: "finite", 4: "bound", 5: "bound"}
 MAX_SPEED = checks.MAX_RATE  # rad/s (1e3, about 160 revolutions per second): the bound on any input velocity too
 
 
@@ -81,6 +85,10 @@ class LyapunovMonitor:
         reference_energy: E_ref of the divergence bound (J). progress: callable(t) after every step.
         outside_loop: the plant inputs fed from outside the paper's loop ('<plant>.<port>',
             ``sim.loop.outside_loop_inputs``); a stop then names them and ``monitor_enforce=False``.
+        record: root context -> the memory of the same checks run in compiled code at every
+            accepted integration step (``sim.integrator_c.Memory``, the discrete twin, which ends
+            the run itself when they stop it): the monitor then evaluates nothing, ``check`` reads
+            the record and the verdict reports from it; ``rates`` is not called.
 
     Attributes after a run: ``checks``, ``U_initial``, ``U_last``, ``max_rise`` (J) and its
     ``max_rise_time``, ``max_drift``
@@ -99,6 +107,7 @@ class LyapunovMonitor:
     reference_energy: float = 0.0
     progress: Callable | None = None
     outside_loop: tuple = ()
+    record: Callable | None = None
     checks: int = 0
     U_initial: float | None = None
     U_last: float | None = None
@@ -132,10 +141,12 @@ class LyapunovMonitor:
         t = root_context.get_time()
         if self.progress is not None:
             self.progress(t)
+        if self.record is not None:  # the compiled checks end the run themselves; ``check`` reads them
+            return EventStatus.DidNothing()
         x = root_context.get_continuous_state_vector().CopyToVector()
         # After every step, so cheaply: the sum is finite iff every entry is (or it overflowed, beyond any bound).
         if not math.isfinite(x.sum()):
-            return self._stop("diverged", "finite", f"diverged at t = {t:.6g} s: the state is not finite", t, np.inf)
+            return self._stop("diverged", "finite", _finite_message(t, "the state"), t, np.inf)
         if self.friction_power is not None:
             power = float(self.friction_power(x))
             if self._last_power is not None and t > self._last_power[0]:
@@ -145,14 +156,16 @@ class LyapunovMonitor:
             v = x[self.velocity_indices]
             speed = max(float(v.max()), -float(v.min()))
             if speed > MAX_SPEED:
-                return self._stop("diverged", "bound", f"diverged at t = {t:.6g} s: a joint turns at {speed:.3g} "
-                                  f"rad/s, beyond MAX_SPEED = {MAX_SPEED:g} rad/s", t, speed)
+                return self._stop("diverged", "bound", _speed_message(t, speed), t, speed)
         if t < self._next_check:
             return EventStatus.DidNothing()
         return self.check(root_context)
 
     def check(self, root_context):
-        """Runs every check now; returns EventStatus.Failed when the run must stop."""
+        """Runs every check now (with ``record``: reads the compiled checks' record whole); returns
+        EventStatus.Failed when the run must stop."""
+        if self.record is not None:
+            return self.read(self.record(root_context))
         t = root_context.get_time()
         self._next_check = t + self.period
         rates = self.rates(root_context)
@@ -162,11 +175,9 @@ class LyapunovMonitor:
         if self.U_initial is None:
             self.U_initial = U
         if not (np.isfinite(U) and np.isfinite(U_dot)):
-            return self._stop("diverged", "finite", f"diverged at t = {t:.6g} s: U or U̇ is not finite", t, np.inf)
+            return self._stop("diverged", "finite", _finite_message(t, "U or U̇"), t, np.inf)
         if U > self.divergence_bound:
-            return self._stop("diverged", "bound", f"diverged at t = {t:.6g} s: U = {U:.3e} J passed the divergence "
-                              f"bound {self.divergence_bound:.3e} J (= {DIVERGENCE_FACTOR:g} x max(U(0), E_ref))",
-                              t, U)
+            return self._stop("diverged", "bound", _bound_message(t, U, self.divergence_bound), t, U)
         if self.identity:
             status = self._check_identity(t, U_dot, U_dot_ideal, getattr(rates, "scale", np.nan))
             if status is not None:
@@ -185,9 +196,8 @@ class LyapunovMonitor:
             return None
         self._identity_worst.record(error, t, tolerance)
         if self.enforce:
-            return self._stop("stopped", "identity", f"eq. (31) violated at t = {t:.6g} s: U̇ = {U_dot:.6e} W but "
-                              f"-Σ k_D ||q̇^a||² - friction power = {U_dot_ideal:.6e} W (difference {error:.2e} W, "
-                              f"tolerance {tolerance:.1e} W)", t, error)
+            return self._stop("stopped", "identity", _identity_message(t, U_dot, U_dot_ideal, error, tolerance),
+                              t, error)
         return None
 
     def _check_rise(self, t, U, root_context):
@@ -205,10 +215,36 @@ class LyapunovMonitor:
             return None
         self._rise_worst.record(rise, t, tolerance)
         if self.enforce:
-            return self._stop("stopped", "integrated", f"U rose by {rise:.3e} J above its running minimum at "
-                              f"t = {t:.6g} s (tolerance {tolerance:.1e} J, from the measured energy-balance "
-                              f"error): U = {U:.6e} J", t, rise)
+            return self._stop("stopped", "integrated", _rise_message(t, rise, tolerance, U), t, rise)
         return None
+
+    def read(self, memory):
+        """Takes over everything the compiled checks recorded (``memory``: ``integrator_c.Memory``);
+        EventStatus.Failed when they stopped the run."""
+        self.checks = int(memory["checks"])
+        if self.checks:
+            self.U_initial, self.U_last, self.U_min = memory["U_initial"], memory["U_last"], memory["U_min"]
+        self.max_rise, self.max_drift = memory["max_rise"], memory["max_drift"]
+        self.max_rise_time = memory["max_rise_time"] if self.max_rise > 0 else None
+        self.max_identity_error, self.max_identity_ratio = memory["max_identity_error"], memory["max_identity_ratio"]
+        self.friction_work = memory["friction_work"]
+        for worst, prefix in ((self._identity_worst, "identity"), (self._rise_worst, "rise")):
+            worst.count = int(memory[f"{prefix}_count"])
+            if worst.count:
+                worst.value, worst.time = memory[f"{prefix}_value"], memory[f"{prefix}_time"]
+                worst.tolerance = memory[f"{prefix}_tolerance"]
+        code = int(memory["stop_status"])
+        if not code:
+            return EventStatus.Succeeded()
+        t, violation = memory["stop_time"], memory["stop_violation"]
+        a, b, tolerance = memory["stop_a"], memory["stop_b"], memory["stop_tolerance"]
+        check = int(memory["stop_check"])
+        message = {1: lambda: _identity_message(t, a, b, violation, tolerance),
+                   2: lambda: _rise_message(t, violation, tolerance, a),
+                   3: lambda: _finite_message(t, "the state" if a == 0.0 else "U or U̇"),
+                   4: lambda: _bound_message(t, a, b),
+                   5: lambda: _speed_message(t, a)}[check]()
+        return self._stop(STOP_STATUS[code], STOP_CHECK[check], message, t, violation)
 
     def _stop(self, status, check, message, t, violation):
         if status == "stopped" and self.outside_loop:
@@ -242,3 +278,26 @@ class LyapunovMonitor:
 
     def attach(self, simulator: Simulator) -> None:
         simulator.set_monitor(self)
+
+
+def _finite_message(t, what: str) -> str:
+    return f"diverged at t = {t:.6g} s: {what} is not finite"
+
+
+def _speed_message(t, speed) -> str:
+    return f"diverged at t = {t:.6g} s: a joint turns at {speed:.3g} rad/s, beyond MAX_SPEED = {MAX_SPEED:g} rad/s"
+
+
+def _bound_message(t, U, bound) -> str:
+    return (f"diverged at t = {t:.6g} s: U = {U:.3e} J passed the divergence bound {bound:.3e} J "
+            f"(= {DIVERGENCE_FACTOR:g} x max(U(0), E_ref))")
+
+
+def _identity_message(t, U_dot, U_dot_ideal, error, tolerance) -> str:
+    return (f"eq. (31) violated at t = {t:.6g} s: U̇ = {U_dot:.6e} W but -Σ k_D ||q̇^a||² - friction power = "
+            f"{U_dot_ideal:.6e} W (difference {error:.2e} W, tolerance {tolerance:.1e} W)")
+
+
+def _rise_message(t, rise, tolerance, U) -> str:
+    return (f"U rose by {rise:.3e} J above its running minimum at t = {t:.6g} s (tolerance {tolerance:.1e} J, "
+            f"from the measured energy-balance error): U = {U:.6e} J")

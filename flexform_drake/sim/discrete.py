@@ -1,0 +1,309 @@
+"""The discrete twin: the compiled closed loop as one LeafSystem with a periodic discrete update, the way
+``MultibodyPlant(time_step)`` runs.
+
+At every period boundary t_k = k h one call of the compiled ``flexform_advance`` (``integrator_c.py``)
+integrates ẋ = f(x, e) over [t_k, t_k+1] with an error-controlled Dormand–Prince 5(4) pair and runs the
+Lyapunov monitor's checks at every accepted internal step; no Python runs inside the period. The state
+at t_k is x(t_k): a logger publishing every period (``LogVectorOutput(..., publish_period=h)``) logs
+the trajectory at the period boundaries.
+
+Inputs from the systems the twin keeps as they are (cameras that sample or delay, with or without
+noise) are held over a period, as the camera holds them: the kept systems sample at the boundaries,
+and the twin's update comes right after theirs (an offset of ``KEPT_OFFSET`` periods, so that it reads
+the frame taken at t_k, exactly as the continuous diagram does on [t_k, t_k+1)).
+
+Period rules (``twin_period``): the period is the kept systems' sample period when there are any,
+else ``default_period(duration)``; a period the user sets must be positive, divide the duration
+and divide every sample period of the kept systems. A kept system the twin reads must hold its
+output between its samples (no direct feedthrough; each of its leaves with an input updates its
+discrete state by one periodic discrete update, sources inside it are seen through those); otherwise the
+diagram is not run discretely (``discrete_reason`` says why) and keeps the continuous twin.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import math
+
+import numpy as np
+from pydrake.systems.framework import Diagram, EventStatus
+
+from flexform_drake import checks
+from flexform_drake.sim import integrator_c
+from flexform_drake.sim.relay import SinkRelay
+from flexform_drake.sim.twin import CompiledFormation, SliceLogger, TwinSystem, assemble
+from flexform_drake.systems import monitor as monitor_module
+
+# Periods per run by default (the figures' resolution), and the longest default period (s).
+DEFAULT_PERIODS = 1000
+MAX_DEFAULT_PERIOD = 0.1
+# The twin's update comes this fraction of a period after the boundary when it reads kept systems.
+KEPT_OFFSET = 1e-9
+# Relative slack when deciding that one time is a whole multiple of another.
+MULTIPLE_RTOL = 1e-9
+# The local-error weight is ATOL_RATIO x accuracy + accuracy x |x|.
+ATOL_RATIO = 1e-3
+
+
+class PeriodError(ValueError):
+    """A period that breaks the rules (one line naming the rule)."""
+
+
+class _Parameters(ctypes.Structure):
+    _fields_ = [(name, {"int": ctypes.c_int, "double": ctypes.c_double}.get(ctype, ctypes.c_void_p))
+                for name, ctype in integrator_c.PARAMETERS]
+
+
+def default_period(duration: float) -> float:
+    """duration / DEFAULT_PERIODS, or the largest period of at most MAX_DEFAULT_PERIOD dividing the duration."""
+    return duration / max(DEFAULT_PERIODS, math.ceil(duration / MAX_DEFAULT_PERIOD - MULTIPLE_RTOL))
+
+
+def _multiple(big: float, small: float) -> bool:
+    ratio = big / small
+    return round(ratio) >= 1 and abs(ratio - round(ratio)) <= MULTIPLE_RTOL * max(ratio, 1.0)
+
+
+def _leaves(system):
+    if isinstance(system, Diagram):
+        for child in system.GetSystems():
+            yield from _leaves(child)
+    else:
+        yield system
+
+
+def sample_periods(wiring) -> tuple[dict, str | None]:
+    """({kept system name: its sample period (s)}, None) for the kept systems the twin reads, or
+    ({}, reason) when one of them does not hold its output between samples."""
+    read = {k for k, _ in wiring.input_sources}
+    periods = {}
+    for index in sorted(read):
+        system = wiring.kept[index].original
+        name = system.get_name()
+        if system.HasAnyDirectFeedthrough():
+            return {}, f"{name} passes its input straight through (no sample and hold)"
+        found = set()
+        for leaf in _leaves(system):
+            # Sources inside (noise) are seen only through the samplers: their own updates do not count.
+            if leaf.num_input_ports() and leaf.CreateDefaultContext().num_discrete_state_groups():
+                attribute = leaf.GetUniquePeriodicDiscreteUpdateAttribute()
+                if attribute is None:
+                    return {}, f"{leaf.GetSystemPathname()} has discrete updates that are not one periodic event"
+                if attribute.offset_sec() != 0.0:
+                    return {}, f"{leaf.GetSystemPathname()} samples with an offset"
+                found.add(attribute.period_sec())
+        if not found:
+            return {}, f"{name} has no periodic sample"
+        periods[name] = min(found)
+        if any(not _multiple(p, periods[name]) for p in found):
+            return {}, f"{name} samples at periods that are not multiples of each other"
+    return periods, None
+
+
+def twin_period(duration: float, samples: dict, period: float | None = None) -> float:
+    """The discrete twin's period (s) for a run of ``duration`` whose kept systems sample at ``samples``
+    ({name: period}); ``period``: the user's, checked.
+
+    Raises:
+        PeriodError: ``period`` is not positive and finite, does not divide ``duration``, or a kept
+            system's sample period is not a whole number of it; with ``period`` None, when the
+            duration is not a whole number of sample periods.
+    """
+    if period is None:
+        if not samples:
+            return default_period(duration)
+        name, h = min(samples.items(), key=lambda item: item[1])
+        if not _multiple(duration, h):
+            raise PeriodError(f"period: the duration {duration:g} s is not a whole number of the sample period "
+                              f"{h:g} s of {name}")
+    else:
+        h = checks.positive("period", period, unit="s")
+        if h > duration:
+            raise PeriodError(f"period: must be at most the duration {duration:g} s, got {h!r} s")
+        if not _multiple(duration, h):
+            raise PeriodError(f"period: must divide the duration {duration:g} s into whole periods, got {h!r} s")
+    for name, sample in samples.items():
+        if not _multiple(sample, h):
+            raise PeriodError(f"period: the sample period {sample:g} s of {name} is not a whole number of "
+                              f"periods, got {h!r} s")
+    return h
+
+
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    """The integration inside a period: accuracy (rtol; atol = ATOL_RATIO x accuracy) and max_step (s)."""
+
+    accuracy: float
+    max_step: float
+
+
+class DiscreteFormationSystem(TwinSystem):
+    """The discrete twin: ``TwinSystem`` whose state is discrete, updated every ``period`` s by one call
+    of the compiled integrator (``integrator_c``), with the monitor's memory as a second discrete
+    state group (``integrator_c.MEMORY``, zeros at the start).
+
+    ``configure_checks(monitor)`` switches the compiled checks on with a ``LyapunovMonitor``'s
+    settings; without it only the integration runs.
+    """
+
+    def __init__(self, library, layout, wiring, period: float, settings: Settings):
+        if library.advance_function is None:
+            raise ValueError("library: built without flexform_advance (no discrete twin)")
+        self.period = float(period)
+        self.offset = KEPT_OFFSET * self.period if wiring.inputs else 0.0
+        TwinSystem.__init__(self, library, layout, wiring)
+        n, ne = layout.num_states, wiring.external_size
+        self._memory = np.zeros(len(integrator_c.MEMORY))
+        self._work = np.zeros(integrator_c.work_size(n, ne))
+        self._indices = {"v": np.array([i + k for i, _ in layout.state_slices for k in (2, 3)], dtype=np.int32),
+                         "w": np.array([w for _, w in layout.state_slices], dtype=np.int32)}
+        p = self.parameters = _Parameters()
+        p.n, p.ne = n, ne
+        p.nv, p.nw = len(self._indices["v"]), len(self._indices["w"])
+        p.v_index, p.w_index = self._indices["v"].ctypes.data, self._indices["w"].ctypes.data
+        p.rtol, p.atol, p.max_step = settings.accuracy, ATOL_RATIO * settings.accuracy, settings.max_step
+        p.monitor = 0
+        self.settings = settings
+        self._advance = library.advance_function
+        self._addresses = (ctypes.addressof(p), self._x_address, self._e_address, self._memory.ctypes.data,
+                           self._work.ctypes.data)
+
+    def _declare_state(self, size: int):
+        index = self.DeclareDiscreteState(size)
+        self.DeclareStateOutputPort("x", index)
+        self.DeclareDiscreteState(len(integrator_c.MEMORY))
+        self.DeclarePeriodicDiscreteUpdateEvent(self.period, self.offset, self._update)
+        return self.discrete_state_ticket(index)
+
+    def state_vector(self, context) -> np.ndarray:
+        return context.get_discrete_state(0).CopyToVector()
+
+    def set_state(self, context, x) -> None:
+        context.SetDiscreteState(0, x)
+        context.SetDiscreteState(1, np.zeros(len(integrator_c.MEMORY)))
+
+    def memory(self, context) -> integrator_c.Memory:
+        """The compiled checks' memory in ``context`` (its own context)."""
+        return integrator_c.Memory(context.get_discrete_state(1).value())
+
+    def configure_checks(self, monitor) -> None:
+        """Runs ``monitor``'s checks (a LyapunovMonitor: enforce, identity, rise_tolerance,
+        reference_energy, friction) in C at every accepted step, with the monitor's thresholds."""
+        p = self.parameters
+        p.monitor, p.enforce, p.identity = 1, int(monitor.enforce), int(monitor.identity)
+        p.friction = int(monitor.friction_power is not None)
+        p.identity_rtol, p.drift_factor = monitor_module.IDENTITY_RTOL, monitor_module.DRIFT_FACTOR
+        p.rounding = monitor_module.ROUNDING_ULPS * monitor_module.EPS
+        p.divergence_factor, p.max_speed = monitor_module.DIVERGENCE_FACTOR, monitor_module.MAX_SPEED
+        p.reference_energy = float(monitor.reference_energy)
+        p.rise_tolerance = math.nan if monitor.rise_tolerance is None else float(monitor.rise_tolerance)
+        if monitor.velocity_indices is None:
+            p.nv = 0
+
+    def _update(self, context, discrete_state):
+        # Drake hands the update its state's current values; they are copied through fixed buffers
+        # (taking a numpy view's address costs more than copying it).
+        x, memory = discrete_state.get_mutable_value(0), discrete_state.get_mutable_value(1)
+        self._x[:] = x
+        self._memory[:] = memory
+        if self._inputs:
+            self._e[:self.wiring.external_size] = self.external_input(context)
+        t0 = round((context.get_time() - self.offset) / self.period) * self.period
+        code = self._advance(self._addresses[0], t0, t0 + self.period, *self._addresses[1:])
+        if code == integrator_c.STEP_UNDERFLOW:
+            raise RuntimeError(f"discrete twin: the step size fell below 1e-14 s of t in [{t0:g}, "
+                               f"{t0 + self.period:g}] s (the error control cannot proceed)")
+        x[:] = self._x
+        memory[:] = self._memory
+        if code == integrator_c.STOPPED:  # the state and the record of the stop are kept; the run ends
+            return EventStatus.ReachedTermination(self, "the compiled monitor checks stopped the run")
+        return EventStatus.Succeeded()
+
+
+class _StoppedLog:
+    """A slice of the state log that ends where the compiled checks stopped the run (t_s, x(t_s))."""
+
+    def __init__(self, log, rows, stop):
+        times = log.sample_times()
+        keep = times < stop[0]
+        self._times = np.append(times[keep], stop[0])
+        self._data = np.column_stack([log.data()[rows][:, keep], stop[1][rows]])
+
+    def sample_times(self):
+        return self._times
+
+    def data(self):
+        return self._data
+
+    def num_samples(self):
+        return len(self._times)
+
+
+@dataclasses.dataclass(frozen=True)
+class DiscreteSliceLogger(SliceLogger):
+    """A SliceLogger of the discrete twin: a run the checks stopped ends at the stop's time and state."""
+
+    system: DiscreteFormationSystem = None
+
+    def FindLog(self, root_context):
+        context = self.system.GetMyContextFromRoot(root_context)
+        memory = self.system.memory(context)
+        log = self.logger.FindLog(root_context)
+        if not memory["stop_status"]:
+            return SliceLogger.FindLog(self, root_context)
+        return _StoppedLog(log, self.rows, (memory["stop_time"], self.system.state_vector(context)))
+
+
+@dataclasses.dataclass
+class DiscreteFormation(CompiledFormation):
+    """The discrete twin of a FormationDiagram, with the attributes ``simulate()`` uses (those of
+    ``CompiledFormation``); ``period`` (s); ``configure_checks(monitor)``; ``memory(root_context)``."""
+
+    period: float = 0.0
+
+    def configure_checks(self, monitor) -> None:
+        self.system.configure_checks(monitor)
+
+    def memory(self, root_context) -> integrator_c.Memory:
+        return self.system.memory(self.system.GetMyContextFromRoot(root_context))
+
+    def counts(self, root_context) -> dict:
+        """{"steps", "derivative_evaluations", "rejected"}: the compiled integrator's work so far."""
+        m = self.memory(root_context)
+        return {"steps": int(m["steps"]), "derivative_evaluations": int(m["evaluations"]),
+                "rejected": int(m["rejected"])}
+
+
+def discrete_reason(twin: CompiledFormation) -> str | None:
+    """Why ``twin`` cannot run discretely (a kept system that does not sample and hold), or None."""
+    if twin.library.advance_function is None:
+        return "the library has no flexform_advance"
+    return sample_periods(twin.system.wiring)[1]
+
+
+def discrete_twin(twin: CompiledFormation, duration: float, settings: Settings,
+                  period: float | None = None) -> DiscreteFormation:
+    """The discrete twin of the continuous ``twin`` (same library, layout and wiring; fresh copies of
+    the kept systems), for a run of ``duration`` s.
+
+    Raises:
+        PeriodError: the period rules (``twin_period``). ValueError: ``discrete_reason`` is not None.
+    """
+    reason = discrete_reason(twin)
+    if reason is not None:
+        raise ValueError(f"discrete twin: {reason}")
+    wiring = twin.system.wiring
+    h = twin_period(duration, sample_periods(wiring)[0], period)
+    system = DiscreteFormationSystem(twin.library, twin.system.layout, wiring, h, settings)
+    clones = []
+    for kept in wiring.kept:  # fresh copies: a system belongs to one diagram
+        clone = SinkRelay(kept.original) if isinstance(kept.clone, SinkRelay) else kept.original.Clone()
+        clone.set_name(kept.clone.get_name())
+        clones.append(clone)
+    log = bool(twin.state_loggers)
+    diagram, state_loggers, dissipation_loggers = assemble(twin.source, system, clones, log, publish_period=h)
+    state_loggers = [DiscreteSliceLogger(s.logger, s.rows, s.name, system) for s in state_loggers]
+    dissipation_loggers = [DiscreteSliceLogger(s.logger, s.rows, s.name, system) for s in dissipation_loggers]
+    return DiscreteFormation(diagram, system, twin.source, twin.library, state_loggers, dissipation_loggers,
+                             cached=twin.cached, timings=twin.timings, clones=clones, period=h)

@@ -1,0 +1,258 @@
+"""The C text of the discrete twin's period step: an embedded Dormand–Prince 5(4) integrator over
+``flexform_eval`` with the Lyapunov monitor's checks at every accepted step.
+
+``flexform_advance(params, t0, t1, x, e, memory, work)`` integrates ẋ = f(x, e) from t0 to t1 with
+``e`` held, in place on ``x``, with the error control of Dormand and Prince's pair (RMS norm of the
+local error weighted by atol + rtol max(|x|, |x_new|), safety 0.9, step factors in [0.2, 10], no
+growth right after a rejection; first step by Hairer, Nørsett and Wanner's rule), steps of at most
+``max_step`` and cut to end at t1. After every accepted step (and once at the first state) it runs
+the checks of ``systems/monitor.py`` on ``flexform_energy_rate`` (U of eq. (29), U̇ = ∂U/∂x · ẋ,
+U̇_ideal of eq. (31), the scale of the cancelled terms, the friction power):
+
+- divergence: a non-finite state, U or U̇, a joint speed above the speed bound, U above the
+  divergence bound — ends the integration at once;
+- identity: |U̇ - U̇_ideal| against the tolerance identity_rtol x scale (worst value, its time, count);
+- integrated: the rise of U over its running minimum against drift_factor x the largest energy-
+  balance error |U + Σ W_i + W_f - U(0) - Σ W_i(0)| so far plus a few ulps of U(0), or a fixed
+  tolerance; W_f the friction work by the trapezoid rule over the accepted steps.
+
+With ``enforce`` a failed identity or integrated check also ends it. The thresholds come from the
+caller (the monitor's constants); everything the checks remember lives in ``memory`` (the layout
+``MEMORY``, a part of the twin's discrete state), so a period's result depends on its inputs only.
+``work`` is scratch (``work_size(n, ne)`` doubles); it also keeps f(x) of the last state reached,
+reused as the first stage of the next period when x and e are those of that state (FSAL).
+
+Return codes: ADVANCED (reached t1), STOPPED (a check ended it; ``memory`` says which, when, by how
+much), STEP_UNDERFLOW (the step size fell below 1e-14 of t: the error control cannot proceed).
+"""
+
+from __future__ import annotations
+
+# The checks' memory, in order: one double each (counts as doubles too).
+MEMORY = (
+    "h",  # the next step size proposed (0: none yet)
+    "checks", "steps", "evaluations", "rejected",
+    "U_initial", "B_initial", "U_last", "U_min", "max_rise", "max_rise_time", "max_drift",
+    "friction_work", "last_power", "last_time",
+    "max_identity_error", "max_identity_ratio",
+    "identity_value", "identity_time", "identity_tolerance", "identity_count",
+    "rise_value", "rise_time", "rise_tolerance", "rise_count",
+    # How a stop happened: status and check as codes (``systems.monitor.STOP_STATUS``, ``STOP_CHECK``;
+    # 0: none), its time and violation; a, b: the values the message shows; the tolerance then.
+    "stop_status", "stop_check", "stop_time", "stop_violation", "stop_a", "stop_b", "stop_tolerance",
+)
+ADVANCED, STOPPED, STEP_UNDERFLOW = 0, 1, 2
+
+# The parameters' struct, as ctypes fields (name, C type) in order.
+PARAMETERS = (
+    ("n", "int"), ("ne", "int"), ("nv", "int"), ("nw", "int"),
+    ("v_index", "const int *"), ("w_index", "const int *"),
+    ("rtol", "double"), ("atol", "double"), ("max_step", "double"),
+    ("monitor", "int"), ("enforce", "int"), ("identity", "int"), ("friction", "int"),
+    ("identity_rtol", "double"), ("drift_factor", "double"), ("rounding", "double"),
+    ("divergence_factor", "double"), ("max_speed", "double"), ("reference_energy", "double"),
+    ("rise_tolerance", "double"),  # NaN: the measured tolerance
+)
+
+
+class Memory:
+    """Named read access to a memory vector (the layout ``MEMORY``): ``memory["max_rise"]``."""
+
+    INDEX = {name: k for k, name in enumerate(MEMORY)}
+
+    def __init__(self, values):
+        self.values = values
+
+    def __getitem__(self, name: str) -> float:
+        return float(self.values[self.INDEX[name]])
+
+
+def work_size(n: int, ne: int) -> int:
+    """Doubles of scratch ``flexform_advance`` needs for n states and ne external inputs."""
+    return 11 * n + ne + 2
+
+
+_BODY = r"""
+#include <math.h>
+#include <string.h>
+
+void flexform_eval(const double *restrict x, const double *restrict e, double *restrict xdot,
+                   double *restrict sig_out);
+void flexform_energy_rate(const double *restrict x, const double *restrict xdot, double *restrict out);
+
+static const double C2 = 1.0 / 5, C3 = 3.0 / 10, C4 = 4.0 / 5, C5 = 8.0 / 9;
+static const double A21 = 1.0 / 5;
+static const double A31 = 3.0 / 40, A32 = 9.0 / 40;
+static const double A41 = 44.0 / 45, A42 = -56.0 / 15, A43 = 32.0 / 9;
+static const double A51 = 19372.0 / 6561, A52 = -25360.0 / 2187, A53 = 64448.0 / 6561, A54 = -212.0 / 729;
+static const double A61 = 9017.0 / 3168, A62 = -355.0 / 33, A63 = 46732.0 / 5247, A64 = 49.0 / 176,
+                    A65 = -5103.0 / 18656;
+static const double B1 = 35.0 / 384, B3 = 500.0 / 1113, B4 = 125.0 / 192, B5 = -2187.0 / 6784, B6 = 11.0 / 84;
+static const double E1 = 71.0 / 57600, E3 = -71.0 / 16695, E4 = 71.0 / 1920, E5 = -17253.0 / 339200,
+                    E6 = 22.0 / 525, E7 = -1.0 / 40;
+
+static int stop(const struct flexform_params *p, double *m, int status, int check, double t, double violation,
+                double a, double b, double tolerance) {
+  (void)p;
+  m[M_stop_status] = status; m[M_stop_check] = check; m[M_stop_time] = t; m[M_stop_violation] = violation;
+  m[M_stop_a] = a; m[M_stop_b] = b; m[M_stop_tolerance] = tolerance;
+  return 1;
+}
+
+/* The monitor's checks at (t, x) with xdot = f(x, e); 1 when the integration must end. */
+static int check(const struct flexform_params *p, double t, const double *x, const double *xdot, double *m) {
+  const int n = p->n;
+  double sum = 0.0;
+  for (int k = 0; k < n; ++k) sum += x[k];
+  if (!isfinite(sum)) return stop(p, m, 2, 3, t, INFINITY, 0.0, 0.0, 0.0);
+  double r[5];
+  flexform_energy_rate(x, xdot, r);
+  const double U = r[0], U_dot = r[1], U_ideal = r[2], power = r[4];
+  double scale = r[3];
+  const int first = m[M_checks] == 0.0;
+  if (p->friction) {
+    if (!first && t > m[M_last_time]) m[M_friction_work] += 0.5 * (power + m[M_last_power]) * (t - m[M_last_time]);
+    m[M_last_power] = power; m[M_last_time] = t;
+  }
+  double speed = 0.0;
+  for (int k = 0; k < p->nv; ++k) speed = fmax(speed, fabs(x[p->v_index[k]]));
+  if (speed > p->max_speed) return stop(p, m, 2, 5, t, speed, speed, 0.0, p->max_speed);
+  m[M_checks] += 1.0;
+  m[M_U_last] = U;
+  if (first) m[M_U_initial] = U;
+  if (!(isfinite(U) && isfinite(U_dot))) return stop(p, m, 2, 3, t, INFINITY, 1.0, 0.0, 0.0);
+  const double bound = p->divergence_factor * fmax(m[M_U_initial], p->reference_energy);
+  if (U > bound) return stop(p, m, 2, 4, t, U, U, bound, bound);
+  if (p->identity) {
+    if (!isfinite(scale)) scale = fabs(U_dot) + fabs(U_ideal);
+    const double error = fabs(U_dot - U_ideal), tolerance = p->identity_rtol * scale;
+    m[M_max_identity_error] = fmax(m[M_max_identity_error], error);
+    if (scale > 0) m[M_max_identity_ratio] = fmax(m[M_max_identity_ratio], error / scale);
+    if (!(error <= tolerance)) {
+      m[M_identity_count] += 1.0;
+      if (m[M_identity_count] == 1.0 || error > m[M_identity_value]) {
+        m[M_identity_value] = error; m[M_identity_time] = t; m[M_identity_tolerance] = tolerance;
+      }
+      if (p->enforce) return stop(p, m, 1, 1, t, error, U_dot, U_ideal, tolerance);
+    }
+  }
+  double B = U + m[M_friction_work];
+  for (int k = 0; k < p->nw; ++k) B += x[p->w_index[k]];
+  if (first) m[M_B_initial] = B;
+  m[M_max_drift] = fmax(m[M_max_drift], fabs(B - m[M_B_initial]));
+  const double rise = first ? 0.0 : U - m[M_U_min];
+  if (rise > m[M_max_rise]) { m[M_max_rise] = rise; m[M_max_rise_time] = t; }
+  if (first || U < m[M_U_min]) m[M_U_min] = U;
+  const double tolerance = isnan(p->rise_tolerance)
+      ? p->drift_factor * m[M_max_drift] + p->rounding * m[M_U_initial] : p->rise_tolerance;
+  if (rise > tolerance) {
+    m[M_rise_count] += 1.0;
+    if (m[M_rise_count] == 1.0 || rise > m[M_rise_value]) {
+      m[M_rise_value] = rise; m[M_rise_time] = t; m[M_rise_tolerance] = tolerance;
+    }
+    if (p->enforce) return stop(p, m, 1, 2, t, rise, U, 0.0, tolerance);
+  }
+  return 0;
+}
+
+static double norm(int n, const double *err, const double *y, const double *y_new, double rtol, double atol) {
+  double s = 0.0;
+  for (int k = 0; k < n; ++k) s = fmax(s, fabs(err[k]) / (atol + rtol * fmax(fabs(y[k]), fabs(y_new[k]))));
+  return s;
+}
+
+int flexform_advance(const struct flexform_params *restrict p, double t0, double t1, double *restrict x,
+                     const double *restrict e, double *restrict m, double *restrict work) {
+  const int n = p->n, ne = p->ne;
+  if (m[M_stop_status] != 0.0) return 1;  /* stopped before: the state stays where the checks ended it */
+  double *valid = work, *k1 = work + 2, *k2 = k1 + n, *k3 = k2 + n, *k4 = k3 + n, *k5 = k4 + n, *k6 = k5 + n,
+         *k7 = k6 + n, *y = k7 + n, *tmp = y + n, *seen_x = tmp + n, *seen_e = seen_x + n;
+  /* FSAL: f(x, e) of the last state reached, if this period starts there with the same input. */
+  if (!(valid[0] == 1.0 && memcmp(seen_x, x, n * sizeof(double)) == 0
+        && (ne == 0 || memcmp(seen_e, e, ne * sizeof(double)) == 0))) {
+    flexform_eval(x, e, k1, 0);
+    m[M_evaluations] += 1.0;
+  }
+  if (p->monitor && m[M_checks] == 0.0 && check(p, t0, x, k1, m)) goto stopped;
+  double h = m[M_h], t = t0;
+  if (!(h > 0.0)) {  /* the first step */
+    double d0 = 0.0, d1 = 0.0, d2 = 0.0;
+    for (int k = 0; k < n; ++k) {
+      const double sc = p->atol + p->rtol * fabs(x[k]);
+      d0 += (x[k] / sc) * (x[k] / sc);
+      d1 += (k1[k] / sc) * (k1[k] / sc);
+    }
+    d0 = sqrt(d0 / n); d1 = sqrt(d1 / n);
+    double h0 = (d0 < 1e-5 || d1 < 1e-5) ? 1e-6 : 0.01 * d0 / d1;
+    h0 = fmin(h0, t1 - t0);
+    for (int k = 0; k < n; ++k) tmp[k] = x[k] + h0 * k1[k];
+    flexform_eval(tmp, e, k2, 0);
+    m[M_evaluations] += 1.0;
+    for (int k = 0; k < n; ++k) {
+      const double w = (k2[k] - k1[k]) / (p->atol + p->rtol * fabs(x[k]));
+      d2 += w * w;
+    }
+    d2 = sqrt(d2 / n) / h0;
+    const double h1 = (d1 <= 1e-15 && d2 <= 1e-15) ? fmax(1e-6, h0 * 1e-3) : pow(0.01 / fmax(d1, d2), 0.2);
+    h = fmin(100 * h0, h1);
+  }
+  int rejected = 0;
+  while (t < t1) {
+    double step = fmin(h, p->max_step);
+    const int last = t + 1.0000001 * step >= t1;
+    if (last) step = t1 - t;
+    if (!(step > 1e-14 * fmax(fabs(t), 1.0))) { m[M_h] = h; return 2; }
+    for (int k = 0; k < n; ++k) tmp[k] = x[k] + step * A21 * k1[k];
+    flexform_eval(tmp, e, k2, 0);
+    for (int k = 0; k < n; ++k) tmp[k] = x[k] + step * (A31 * k1[k] + A32 * k2[k]);
+    flexform_eval(tmp, e, k3, 0);
+    for (int k = 0; k < n; ++k) tmp[k] = x[k] + step * (A41 * k1[k] + A42 * k2[k] + A43 * k3[k]);
+    flexform_eval(tmp, e, k4, 0);
+    for (int k = 0; k < n; ++k) tmp[k] = x[k] + step * (A51 * k1[k] + A52 * k2[k] + A53 * k3[k] + A54 * k4[k]);
+    flexform_eval(tmp, e, k5, 0);
+    for (int k = 0; k < n; ++k)
+      tmp[k] = x[k] + step * (A61 * k1[k] + A62 * k2[k] + A63 * k3[k] + A64 * k4[k] + A65 * k5[k]);
+    flexform_eval(tmp, e, k6, 0);
+    for (int k = 0; k < n; ++k)
+      y[k] = x[k] + step * (B1 * k1[k] + B3 * k3[k] + B4 * k4[k] + B5 * k5[k] + B6 * k6[k]);
+    flexform_eval(y, e, k7, 0);
+    m[M_evaluations] += 6.0;
+    for (int k = 0; k < n; ++k)
+      tmp[k] = step * (E1 * k1[k] + E3 * k3[k] + E4 * k4[k] + E5 * k5[k] + E6 * k6[k] + E7 * k7[k]);
+    const double err = norm(n, tmp, x, y, p->rtol, p->atol);
+    (void)C2; (void)C3; (void)C4; (void)C5;
+    if (err < 1.0) {
+      t = last ? t1 : t + step;
+      memcpy(x, y, n * sizeof(double));
+      memcpy(k1, k7, n * sizeof(double));
+      m[M_steps] += 1.0;
+      double factor = err == 0.0 ? 10.0 : fmin(10.0, 0.9 * pow(err, -0.2));
+      if (rejected) factor = fmin(1.0, factor);
+      /* A step cut to end the period does not shrink the next one. */
+      h = (last && step < h) ? fmax(h, step * factor) : step * factor;
+      rejected = 0;
+      if (p->monitor && check(p, t, x, k1, m)) goto stopped;
+    } else {
+      h = step * fmax(0.2, 0.9 * pow(err, -0.2));
+      rejected = 1;
+      m[M_rejected] += 1.0;
+    }
+  }
+  m[M_h] = h;
+  valid[0] = 1.0;
+  memcpy(seen_x, x, n * sizeof(double));
+  if (ne) memcpy(seen_e, e, ne * sizeof(double));
+  return 0;
+stopped:
+  valid[0] = 0.0;
+  return 1;
+}
+"""
+
+
+def advance_source() -> str:
+    """The C translation unit of ``flexform_advance`` (the same text for every diagram: sizes and
+    indices come in the parameters)."""
+    defines = "".join(f"#define M_{name} {k}\n" for k, name in enumerate(MEMORY))
+    fields = "".join(f"  {ctype} {name};\n" for name, ctype in PARAMETERS)
+    return defines + "struct flexform_params {\n" + fields + "};\n" + _BODY

@@ -1,0 +1,85 @@
+"""Which path a run takes: the discrete twin, the continuous twin, or the interpreted diagram.
+
+- **discrete twin** (``sim/discrete.py``): the integration scheme ``DISCRETE_SCHEME``; the compiled
+  library integrates each period itself (Dormand–Prince 5(4), the monitor's checks at every step).
+  It needs the compiled twin and kept systems that sample and hold; otherwise the run takes the
+  continuous twin with Drake's ``FALLBACK_SCHEME`` (``RunPath.reason`` says why).
+- **continuous twin** (``CompiledFormationSystem``): any of Drake's schemes; Drake's integrator
+  calls the compiled ẋ = f(x) once per evaluation.
+- **interpreted diagram**: ``compiled=False``, or when the twin cannot be made.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from pydrake.systems.analysis import SimulatorConfig
+
+from flexform_drake.checks import DISCRETE_SCHEME
+from flexform_drake.sim.compile import compile_formation
+from flexform_drake.sim.config import DEFAULT_ACCURACY, default_accuracy
+from flexform_drake.sim.discrete import PeriodError, Settings, discrete_reason, discrete_twin, twin_period
+
+FALLBACK_SCHEME = "runge_kutta5"
+DISCRETE, CONTINUOUS, INTERPRETED = "discrete twin", "continuous twin", "interpreted diagram"
+
+
+@dataclasses.dataclass
+class RunPath:
+    """The handles a run simulates, the path's name (DISCRETE, CONTINUOUS or INTERPRETED), the
+    SimulatorConfig it runs with, and why it is not the discrete twin when that was asked for."""
+
+    handles: object
+    name: str
+    config: SimulatorConfig
+    reason: str | None = None
+
+
+def check_period(period, duration: float, scheme: str) -> float | None:
+    """``period`` (s) checked against ``duration`` before anything is built (None passes through).
+
+    Raises:
+        PeriodError: a bad value or one that does not divide the duration (``discrete.twin_period``),
+            or a period for a scheme other than DISCRETE_SCHEME.
+    """
+    if period is None:
+        return None
+    if scheme != DISCRETE_SCHEME:
+        raise PeriodError(f"period: only the discrete twin (integrator {DISCRETE_SCHEME!r}) has a period, "
+                          f"got integrator {scheme!r}")
+    return twin_period(duration, {}, period)
+
+
+def _fallback(config: SimulatorConfig) -> SimulatorConfig:
+    """The config of the continuous path in place of the discrete scheme: FALLBACK_SCHEME, at its own
+    default accuracy unless another accuracy was asked for."""
+    accuracy = config.accuracy
+    if accuracy == DEFAULT_ACCURACY.get(DISCRETE_SCHEME):
+        accuracy = default_accuracy(FALLBACK_SCHEME)
+    return SimulatorConfig(integration_scheme=FALLBACK_SCHEME, max_step_size=config.max_step_size,
+                           accuracy=accuracy, use_error_control=True, start_time=0.0,
+                           target_realtime_rate=config.target_realtime_rate,
+                           publish_every_time_step=config.publish_every_time_step)
+
+
+def choose_path(handles, config: SimulatorConfig, duration: float, *, compiled: bool = True,
+                period: float | None = None) -> RunPath:
+    """The path a run of ``handles`` (a built FormationDiagram) over ``duration`` s takes with ``config``.
+
+    ``period``: the discrete twin's period (s; default ``discrete.twin_period``'s). A period the user
+    set that breaks the rules is a PeriodError; a default one that cannot be met (a duration that
+    is not a whole number of camera periods) sends the run to the continuous path.
+    """
+    twin = compile_formation(handles) if compiled else None
+    if config.integration_scheme != DISCRETE_SCHEME:
+        return RunPath(twin or handles, CONTINUOUS if twin else INTERPRETED, config)
+    reason = "no compiled twin" if twin is None else discrete_reason(twin)
+    if reason is None:
+        try:
+            settings = Settings(accuracy=float(config.accuracy), max_step=float(config.max_step_size))
+            return RunPath(discrete_twin(twin, duration, settings, period), DISCRETE, config)
+        except PeriodError as error:
+            if period is not None:
+                raise
+            reason = str(error).removeprefix("period: ")
+    return RunPath(twin or handles, CONTINUOUS if twin else INTERPRETED, _fallback(config), reason)
