@@ -72,6 +72,21 @@ def test_single_case_reachable_figure_is_readable():
         plt.close(fig)
 
 
+def test_certified_reachable_figures_are_readable():
+    import matplotlib.pyplot as plt
+
+    from flexform_drake.analysis.certify import certify
+    from flexform_drake.analysis.reachable import solve_reachable
+    from flexform_drake.viz.certified_figure import figure_2_certified, plot_certified
+
+    scenario = paper_case(4)  # certified empty within a few boxes
+    result, certificate = solve_reachable(scenario, starts=20), certify(scenario, max_boxes=2000)
+    assert certificate.status == "empty"
+    for fig in (plot_certified(result, certificate).figure, figure_2_certified([result] * 2, [certificate] * 2)):
+        assert layout_problems(fig) == []
+        plt.close(fig)
+
+
 # --- files ---------------------------------------------------------------------------------------------
 
 
@@ -174,3 +189,13 @@ def test_cli_refuses_bad_figure_flags_in_one_line(flag, value, fragment, capsys)
     assert main(["simulate", "case2", flag, value]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("flexform simulate: error: " + fragment) and "\n" not in err
+
+
+def test_cli_single_case_reachable_figure_has_its_readable_size(tmp_path, capsys):
+    import matplotlib.image
+
+    from flexform_drake.viz import style
+
+    main(["reachable", "case3", "--starts", "40", "--out", str(tmp_path)])
+    image = matplotlib.image.imread(tmp_path / "reachable_case3.png")
+    assert image.shape[:2] == (round(style.SINGLE_PANEL[1] * 120), round(style.SINGLE_PANEL[0] * 120))
