@@ -78,6 +78,7 @@ class FormationGraph:
         for k, (i, j) in enumerate(self.edges):
             self._incident[i].append((k, j, +1))
             self._incident[j].append((k, i, -1))
+        self._neighbours = tuple(tuple(sorted({j for _, j, _ in incident})) for incident in self._incident)
 
     @classmethod
     def from_one_based(cls, num_nodes: int, edges: Sequence[Sequence[int]]) -> "FormationGraph":
@@ -135,7 +136,7 @@ class FormationGraph:
 
     def neighbours(self, i: int) -> tuple[int, ...]:
         """N_i: the nodes sharing an edge with node i, in increasing order."""
-        return tuple(sorted({j for _, j, _ in self._incident[i]}))
+        return self._neighbours[i]
 
     def incident_edges(self, i: int) -> tuple[tuple[int, int, int], ...]:
         """(k, other, sign) for every edge k touching node i, in edge order; sign = b_ik."""

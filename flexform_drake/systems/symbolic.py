@@ -234,14 +234,15 @@ class SymbolicController(Diagram):
     reference controller. ``shared``: take the law's expressions from the cache, with the bases as
     variables fed by ``constants``; otherwise the bases are constants too (cheaper to evaluate by
     one leaf and a few variables, so it is the choice for a controller of a shape seen once).
+    ``shape``: ``controller_shape(local)``, if the caller has it already.
     """
 
-    def __init__(self, local: LocalFormation, shared: bool = False):
+    def __init__(self, local: LocalFormation, shared: bool = False, shape: tuple | None = None):
         Diagram.__init__(self)
         self.local = local
         arms = [local.manipulator] + [m for _, m in local.neighbours]
         constant_bases = None if shared else tuple(tuple(float(v) for v in m.base) for m in arms)
-        shape = controller_shape(local)
+        shape = controller_shape(local) if shape is None else shape
         y, c, w, torque, rate, which = controller_expressions(*shape, constant_bases)
         neighbours = [j for j, _ in local.neighbours]
         builder = DiagramBuilder()
@@ -268,6 +269,14 @@ class SymbolicController(Diagram):
 
 
 def controller_factory(locals_: list[LocalFormation]):
-    """A SymbolicController factory for a team: shared expressions for the shapes seen more than once."""
-    counts = collections.Counter(controller_shape(local) for local in locals_)
-    return lambda local: SymbolicController(local, shared=counts[controller_shape(local)] > 1)
+    """A SymbolicController factory for a team: shared expressions for the shapes seen more than once.
+    Each controller's shape is worked out once (here), for the controllers of ``locals_`` themselves."""
+    shapes = {id(local): (local, controller_shape(local)) for local in locals_}
+    counts = collections.Counter(shape for _, shape in shapes.values())
+
+    def make(local: LocalFormation) -> SymbolicController:
+        known, shape = shapes.get(id(local), (None, None))
+        shape = shape if known is local else controller_shape(local)
+        return SymbolicController(local, shared=counts[shape] > 1, shape=shape)
+
+    return make
