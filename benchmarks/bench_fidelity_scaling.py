@@ -112,9 +112,12 @@ def plot(rows, path: Path) -> None:
     for name in dict.fromkeys(e["name"] for r in rows for e in r["paths"]):
         pts = [(r["n"], 1e6 * e["per_arm_second"]) for r in rows for e in r["paths"] if e["name"] == name]
         ax.plot(*zip(*pts), marker="o", linestyle="--" if kinds[name] == "peer" else "-", label=name)
+    defaults = [(r["n"], next(e for e in r["paths"] if e["name"].startswith("flexform-drake default"))) for r in rows]
+    ax.plot([n for n, _ in defaults], [1e6 * e["call"] / (n * DURATION) for n, e in defaults], marker="D",
+            linestyle="-.", color="0.3", label="default simulate(): whole call (build, cached twin, run, result)")
     if rows[0]["build"]:
-        pts = [(r["n"], 1e6 * (next(e for e in r["paths"] if e["name"].startswith("flexform-drake default"))["wall"]
-                               + r["build"]["uncached"]["total"]) / (r["n"] * DURATION)) for r in rows]
+        pts = [(n, 1e6 * (e["wall"] + r["build"]["uncached"]["total"]) / (n * DURATION))
+               for (n, e), r in zip(defaults, rows)]
         ax.plot(*zip(*pts), marker="s", linestyle=":", color="k", label="default simulate() + uncached build")
     ax.set_xscale("log", base=2)
     ax.set_yscale("log")

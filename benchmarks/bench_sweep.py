@@ -1,8 +1,9 @@
-"""Issue 6: sweep throughput on Dask, 2 workers against 1 (target: >= 1.7x on a 2-core machine).
+"""Sweep throughput on Dask, 2 workers against 1 (target: >= 1.7x on a 2-core machine), and the cost per sample.
 
 Run:  .venv/bin/python benchmarks/bench_sweep.py [--samples 64] [--duration 30] [--repeats 2] [--out benchmarks/results]
       .venv/bin/python benchmarks/bench_sweep.py --store 300 --journal-from f4cb77d --repeats 3   (store cost per row)
       .venv/bin/python benchmarks/bench_sweep.py --executor 2000 --repeats 3   (executor vs client.map per task)
+      .venv/bin/python benchmarks/bench_sweep.py --overhead 200 --sweep 1000 --duration 100   (cost per sample)
 
 The sweep is 64 samples of paper Case 2 (30 s simulated each, q(0) perturbed by a radius drawn in
 [0, 0.1] rad so that every sample is a distinct run of similar cost), through the same code path
@@ -190,6 +191,65 @@ def executor_overhead(tasks: int, repeats: int) -> None:
                   f"ms per task ({tasks} tasks)", flush=True)
 
 
+def sample_overhead(samples: int, duration: float, sweep_samples: int, workers: int, out: Path) -> None:
+    """The cost of one sample beyond its integration, and a sweep of ``sweep_samples`` on ``workers``.
+
+    ``sweep.run_sample`` runs the sample as a sweep's worker does (the default ``simulate`` path: the
+    compiled twin, the monitor reporting), in this process after one warm-up sample; per sample, the
+    integration is ``sim_wall_seconds`` (Initialize + AdvanceTo) and the rest of its wall time is the
+    overhead: drawing the scenario, the diagram, the twin (its library cached), the monitor, the result
+    and the row. The host's parts are then timed one by one (diagram; twin). The sweep is ``run_sweep``
+    on a warmed-up LocalCluster of ``workers``, as ``measure`` runs it.
+    """
+    from flexform_drake.sim.compile import compile_formation
+    from flexform_drake.sim.diagram import build_formation_diagram
+
+    spec = sweep.SweepSpec(paper_case(2), ["q0_perturbation=0:0.1"], samples=samples, seed=2024, duration=duration)
+    sweep.run_sample(spec.task(0))
+    rows = [sweep.run_sample(spec.task(k)) for k in range(samples)]
+    assert all(r["error"] == "" for r in rows), "a sample failed"
+    walls = [r["wall_seconds"] for r in rows]
+    sims = [r["sim_wall_seconds"] for r in rows]
+    over = [w - s for w, s in zip(walls, sims)]
+    scenario = paper_case(2, duration=duration)
+    diagram, twin = [], []
+    for _ in range(20):
+        start = time.perf_counter()
+        handles = build_formation_diagram(scenario)
+        built = time.perf_counter()
+        compile_formation(handles)
+        diagram.append(built - start)
+        twin.append(time.perf_counter() - built)
+    stamp = datetime.datetime.now().strftime("%Y-%m-%d %H:%M")
+    machine = f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    med = statistics.median
+    lines = [f"Machine: {machine}, shared (1-minute load {os.getloadavg()[0]:.1f}); measured {stamp}.", "",
+             f"One sample of paper Case 2 ({duration:g} s simulated, q(0) perturbed by up to 0.1 rad), "
+             f"`sweep.run_sample` in one process, {samples} samples after a warm-up (medians):", "",
+             "| sample wall (s) | integration (s) | overhead (s) | overhead share | of which diagram (s) | "
+             "twin, cached (s) |", "|---:|---:|---:|---:|---:|---:|",
+             f"| {med(walls):.4f} | {med(sims):.4f} | {med(over):.4f} | {med(over) / med(walls):.0%} | "
+             f"{med(diagram):.4f} | {med(twin):.4f} |"]
+    result = {"machine": machine, "measured": stamp, "samples": samples, "duration": duration,
+              "sample_wall": med(walls), "integration": med(sims), "overhead": med(over),
+              "diagram": med(diagram), "twin": med(twin)}
+    if sweep_samples:
+        big = sweep.SweepSpec(paper_case(2), ["q0_perturbation=0:0.1"], samples=sweep_samples, seed=2024,
+                              duration=duration)
+        with tempfile.TemporaryDirectory() as tmp:
+            m = measure(big, workers, Path(tmp), "overhead")
+        result["sweep"] = m
+        lines += ["", f"{sweep_samples} samples on {workers} Dask workers (`run_sweep`, warmed-up LocalCluster): "
+                      f"**{m['wall']:.1f} s** ({m['throughput']:.1f} samples/s, mean sample wall "
+                      f"{m['sample_wall_mean']:.3f} s, parallelism {m['parallelism']:.2f}, CPU steal "
+                      f"{100 * m['steal']:.0f} %, load {m['load_before']:.1f} -> {m['load_after']:.1f})."]
+    text = "\n".join(lines)
+    print(text)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "sweep_overhead.md").write_text(text + "\n")
+    (out / "sweep_overhead.json").write_text(json.dumps(result, indent=1) + "\n")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--store", type=int, default=None, metavar="ROWS",
@@ -198,6 +258,11 @@ def main(argv=None) -> int:
     parser.add_argument("--journal-from", default=None, metavar="REV")
     parser.add_argument("--executor", type=int, default=None, metavar="TASKS",
                         help="only measure the Dask executor's cost per task against client.map")
+    parser.add_argument("--overhead", type=int, default=None, metavar="SAMPLES",
+                        help="only measure the cost of a sample beyond its integration (and, with --sweep, a sweep)")
+    parser.add_argument("--sweep", type=int, default=0, metavar="SAMPLES",
+                        help="with --overhead: also time a sweep of this many samples on --workers workers")
+    parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--samples", type=int, default=64)
     parser.add_argument("--duration", type=float, default=30.0)
     parser.add_argument("--repeats", type=int, default=2)
@@ -210,6 +275,9 @@ def main(argv=None) -> int:
         return 0
     if args.executor is not None:
         executor_overhead(args.executor, args.repeats)
+        return 0
+    if args.overhead is not None:
+        sample_overhead(args.overhead, args.duration, args.sweep, args.workers, args.out)
         return 0
     spec = sweep.SweepSpec(paper_case(2), ["q0_perturbation=0:0.1"], samples=args.samples, seed=2024,
                            duration=args.duration)

@@ -19,8 +19,10 @@ from scipy.sparse import linalg as sparse_linalg
 
 from flexform_drake import checks
 
-# Up to this many columns (2N) rigidity is decided by a dense SVD; above it, by the sparse test.
-DENSE_RIGIDITY_COLUMNS = 200
+# Up to this many columns (2N: 16 arms) rigidity is decided by a dense SVD; above it, by the sparse test
+# (a sparse LU and a few Lanczos steps: linear in N for strips and other banded graphs, where the
+# SVD is cubic).
+DENSE_RIGIDITY_COLUMNS = 32
 RIGIDITY_SOLVERS = ("auto", "dense", "sparse")
 
 
@@ -171,8 +173,8 @@ class FormationGraph:
         """rank R(x*) = 2N - 3 (Section 2.2): R's singular values but the three of the rigid motions
         exceed ``tol`` times the largest (at least 1).
 
-        ``solver``: "dense" (an SVD), "sparse" (``sparse_rank_deficient``: work and memory linear in
-        the graph's size) or "auto" (dense up to DENSE_RIGIDITY_COLUMNS columns 2N).
+        ``solver``: "dense" (an SVD), "sparse" (``sparse_rank_deficient``) or "auto" (dense up to
+        DENSE_RIGIDITY_COLUMNS columns 2N).
         """
         solver = checks.choice("solver", solver, RIGIDITY_SOLVERS)
         if self.num_edges < 2 * self.num_nodes - 3:
