@@ -270,7 +270,7 @@ def test_marker_names_the_run_of_formation_result(pytester):
 def test_one_based_pairs_given_to_the_zero_based_constructor_are_refused_naming_the_base():
     from flexform_drake.model.graph import FormationGraph
 
-    with pytest.raises(ValueError, match=r"^graph: edge 3 \(3, 4\) names node 4, but there are 4 nodes, 0-based "
+    with pytest.raises(ValueError, match=r"^edges: edge 3 \(3, 4\) names node 4, but there are 4 nodes, 0-based "
                                          r"0\.\.3 \(FormationGraph takes 0-based indices; .*from_one_based\)$"):
         FormationGraph(4, [(1, 2), (2, 3), (3, 4), (4, 1)])
     with pytest.warns(UserWarning, match=r"no edge touches node 0 \(manipulator 1\).*were these edges 1-based"):
@@ -284,7 +284,7 @@ def test_from_one_based_is_the_papers_numbering(case2):
     assert g.edges == case2.graph.edges == ((0, 1), (1, 2), (2, 3), (3, 0), (0, 2))
     assert g.one_based_edges == ((1, 2), (2, 3), (3, 4), (4, 1), (1, 3))
     assert eval(repr(g), {"FormationGraph": FormationGraph}).edges == g.edges
-    with pytest.raises(ValueError, match=r"^graph: edge 1 \(0, 1\) names manipulator 0, but manipulators are "
+    with pytest.raises(ValueError, match=r"^edges: edge 1 \(0, 1\) names manipulator 0, but manipulators are "
                                          r"numbered 1\.\.4"):
         FormationGraph.from_one_based(4, [(0, 1)])
 

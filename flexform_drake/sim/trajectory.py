@@ -41,7 +41,7 @@ METADATA_KEY = "flexform"
 FORMAT_VERSION = 1
 # The SimulationResult fields kept in a file besides the scenario and the logged arrays.
 SCALAR_FIELDS = ("max_U_rise", "energy_drift", "wall_seconds", "steps", "derivative_evaluations", "integrator",
-                 "accuracy")
+                 "accuracy", "path")
 
 
 def state_columns(num_manipulators: int) -> list[str]:
@@ -88,7 +88,7 @@ def metadata(result) -> dict:
     """The plain data a file keeps besides the columns: the scenario's YAML text, the verdict, the scalars."""
     from flexform_drake.scenario.files import dumps_scenario
 
-    scalars = {name: getattr(result, name) for name in SCALAR_FIELDS}
+    scalars = {name: getattr(result, name) for name in SCALAR_FIELDS if hasattr(result, name)}
     for name in ("steps", "derivative_evaluations"):
         scalars[name] = int(scalars[name])
     for name in ("max_U_rise", "energy_drift", "wall_seconds", "accuracy"):
@@ -198,4 +198,4 @@ def read_result(path):
     dissipated = np.column_stack([data[f"W_{i}"] for i in range(1, n + 1)])
     return SimulationResult(scenario=scenario, times=np.asarray(data["t"], dtype=float), states=states,
                             dissipated=dissipated, monitor=MonitorVerdict(**meta["monitor"]),
-                            **{name: meta[name] for name in SCALAR_FIELDS})
+                            **{name: meta[name] for name in SCALAR_FIELDS if name in meta})
