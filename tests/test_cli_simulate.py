@@ -351,11 +351,12 @@ def test_final_assumptions_are_checked_at_the_last_state():
         (1, "A1", True), (2, "A1", False), (3, "A2", True), (4, "A3", True)]
 
 
-# --- the monitor's verdict in the issue's runs -------------------------------------------------
+# --- the monitor's verdict under disturbances: reported, not stopped -----------------------------
 
 
 def test_camera_noise_run_prints_reported_not_stopped(monkeypatch, tmp_path, capsys):
-    """The issue's run: the monitor reports (noise voids eq. (31)); the run goes the full 5 s."""
+    """Camera noise on Case 2: the monitor reports (noise voids eq. (31)) and does not stop the run, which goes
+    the full 5 s."""
     monkeypatch.chdir(tmp_path)
     assert main(["simulate", "case2", "--camera-noise", "0.02", "--duration", "5", "--accuracy", "1e-4", "--json",
                  "--no-figures"]) == 1

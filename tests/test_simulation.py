@@ -77,7 +77,7 @@ def test_case2_starts_from_the_papers_initial_state(case2_run):
     assert case2_run.U[0] == pytest.approx(4.133166187542, rel=1e-9)  # U(0) of eq. (29)
 
 
-def test_summary_is_json_with_the_issue_fields(case2_run):
+def test_summary_is_json_with_the_final_state_errors_energy_and_monitor(case2_run):
     summary = json.loads(json.dumps(case2_run.summary()))
     for key in ("final_q", "final_x_end", "max_formation_error", "U_initial", "U_final", "max_U_rise", "monitor",
                 "wall_seconds", "steps"):

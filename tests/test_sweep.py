@@ -116,18 +116,18 @@ def test_scenario_and_tasks_pickle():
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--vary", "k_q=0:1"], "--vary k_q=0:1: unknown field 'k_q' (did you mean 'k_s'?)"),
-    (["--vary", "q0_perturbation=0.5:0.1"], "--vary q0_perturbation=0.5:0.1: empty range: hi 0.1 < lo 0.5"),
-    (["--vary", "k_s="], "--vary k_s=: empty range"),
+    (["--vary", "k_q=0:1"], "--vary: 'k_q=0:1': unknown field 'k_q' (did you mean 'k_s'?)"),
+    (["--vary", "q0_perturbation=0.5:0.1"], "--vary: 'q0_perturbation=0.5:0.1': empty range: hi 0.1 < lo 0.5"),
+    (["--vary", "k_s="], "--vary: 'k_s=': empty range"),
     (["--vary", "k_s=0.1:0.5", "--samples", "0"], "--samples: must be at least 1, got 0"),
     (["--vary", "k_s=0.1:0.5", "--samples", "-3"], "--samples: must be at least 1, got -3"),
-    (["--vary", "k_s=a:b"], "--vary k_s=a:b: k_s: expected a number, got 'a'"),
-    (["--vary", "k_s=0.1:0.5:2:3"], "--vary k_s=0.1:0.5:2:3: malformed range"),
-    (["--vary", "k_d=0.3,,0.5"], "--vary k_d=0.3,,0.5: malformed list"),
-    (["--vary", "k_s"], "--vary k_s: expected FIELD=RANGE"),
-    (["--vary", "team_size=2:8"], "--vary team_size=2:8: team_size: must be >= 3, got 2"),
-    (["--vary", "team_size=4.5:8"], "--vary team_size=4.5:8: team_size: takes integers, got '4.5'"),
-    (["--vary", "camera_noise=0:1e-2:log"], "--vary camera_noise=0:1e-2:log: a log range needs lo > 0"),
+    (["--vary", "k_s=a:b"], "--vary: 'k_s=a:b': k_s: expected a number, got 'a'"),
+    (["--vary", "k_s=0.1:0.5:2:3"], "--vary: 'k_s=0.1:0.5:2:3': malformed range"),
+    (["--vary", "k_d=0.3,,0.5"], "--vary: 'k_d=0.3,,0.5': malformed list"),
+    (["--vary", "k_s"], "--vary: 'k_s': expected FIELD=RANGE"),
+    (["--vary", "team_size=2:8"], "--vary: 'team_size=2:8': team_size: must be >= 3, got 2"),
+    (["--vary", "team_size=4.5:8"], "--vary: 'team_size=4.5:8': team_size: expected an integer, got '4.5'"),
+    (["--vary", "camera_noise=0:1e-2:log"], "--vary: 'camera_noise=0:1e-2:log': a log range needs lo > 0"),
     (["--vary", "k_s=0.1:0.5", "--vary", "k_s=1"], "--vary: field(s) given more than once: k_s"),
     (["--vary", "camera_delay=0.1,0.2"], "--vary: the sample with camera_delay=0.1 is invalid: camera_delay: "
                                          "needs camera_rate"),
@@ -142,7 +142,7 @@ def test_scenario_and_tasks_pickle():
                                                                   "port in 1..65535"),
     (["--vary", "k_s=0.1:0.5", "--connect-timeout", "0"], "--connect-timeout: must be positive, got 0"),
     (["--vary", "k_s=0.1:0.5", "--connect-timeout", "nan"], "--connect-timeout: must be finite, got nan"),
-    (["--vary", "q0_perturbation=0:1:100000000"], "--vary q0_perturbation=0:1:100000000: a list has at most 10000 "
+    (["--vary", "q0_perturbation=0:1:100000000"], "--vary: 'q0_perturbation=0:1:100000000': a list has at most 10000 "
                                                   "values"),
     (["--vary", "k_s=0.1:0.5", "--samples", "2000000"], "--samples: must be at most 1000000, got 2000000"),
     (["--vary", "k_d=1:2:5000", "--samples", "1000"], "--samples: the sweep would have 5000000 samples"),

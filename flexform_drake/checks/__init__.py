@@ -35,6 +35,7 @@ Functions:
     max_step(value, name="max_step", *, text=False)                    >= MIN_STEP s (capped at MAX_DURATION).
     flag(name, value) -> bool                                          True or False (numpy bools too; no 0/1).
     instance(name, value, kind, what)                                  ``value`` if ``isinstance(value, kind)``.
+    run(name, value)                                                   a simulation run: scenario, times, states.
     integrator(name, value) -> str | None                              an error-controlled Drake scheme, None passes.
     choice(name, value, choices)                                       one of ``choices``, with "did you mean".
     unknown_key(name, key, allowed) -> ValueError                      the error for a misspelt mapping key.
@@ -115,7 +116,8 @@ __all__ = [
     "flag", "integer",
     "integrator", "max_step", "non_negative", "non_negative_int", "number",
     "optional_positive", "positive", "positive_array", "positive_int", "seed", "show", "unknown_key", "vector",
-    "OutputError", "SCHEDULER_SCHEMES", "flag_names", "instance", "output_dir", "output_file", "scheduler_address",
+    "OutputError", "SCHEDULER_SCHEMES", "flag_names", "instance", "output_dir", "output_file", "run",
+    "scheduler_address",
 ]
 
 
@@ -401,6 +403,17 @@ def instance(name: str, value, kind: type | tuple[type, ...], what: str):
     (e.g. ``result: expected a SimulationResult, got 'x'``)."""
     if not isinstance(value, kind):
         raise CheckTypeError(f"{name}: expected {what}, got {show(value)}")
+    return value
+
+
+def run(name: str, value):
+    """``value`` if it reads as a simulation run: it has ``scenario``, ``times`` and ``states`` (a SimulationResult,
+    or any object with those, as the test assertions take) and holds at least one sample."""
+    if not all(hasattr(value, attribute) for attribute in ("scenario", "times", "states")):
+        raise CheckTypeError(f"{name}: expected a SimulationResult (with scenario, times, states), "
+                             f"got {type(value).__name__}")
+    if len(value.times) == 0:
+        raise ValueError(f"{name}: the run holds no samples")
     return value
 
 

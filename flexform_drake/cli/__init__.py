@@ -16,10 +16,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import sys
 from importlib.metadata import PackageNotFoundError, version
 
 from flexform_drake import __version__
+from flexform_drake.checks import did_you_mean
 from flexform_drake.cli.output import os_error_message
 
 # Sub-command modules of this package; each defines ``register(subparsers)``.
@@ -35,10 +37,33 @@ class CommandError(Exception):
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse with a one-line error (no usage block): `flexform simulate: error: ...`, exit 2."""
+    """argparse with a one-line error in the commands' dialect (no usage block), exit 2:
+    ``flexform simulate: error: --starts: expected one argument (see --help)``."""
 
     def error(self, message):
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+        self.exit(2, f"{self.prog}: error: {_in_dialect(message, self._option_string_actions)} (see --help)\n")
+
+
+def _name(argument: str) -> str:
+    """A flag as it is (``--starts``), a positional argument in lower case (``COMMAND`` -> ``command``)."""
+    return argument if argument.startswith("-") else argument.lower()
+
+
+def _in_dialect(message: str, options) -> str:
+    """argparse's own messages as ``<flag>: <what is wrong>``, like the checks' (``flexform_drake.checks``)."""
+    if m := re.fullmatch(r"argument (\S+): invalid choice: '(.*)' \(choose from (.*)\)", message):
+        choices = [c.strip("'") for c in m[3].split(", ")]
+        return (f"{_name(m[1])}: unknown choice {m[2]!r}{did_you_mean(m[2], choices)}; "
+                f"expected one of {', '.join(choices)}")
+    if m := re.fullmatch(r"argument (\S+): (.*)", message):
+        return f"{_name(m[1])}: {m[2]}"
+    if m := re.fullmatch(r"the following arguments are required: (.*)", message):
+        return f"{_name(m[1].split(', ')[0])}: required"
+    if m := re.fullmatch(r"unrecognized arguments: (\S+).*", message):
+        if not m[1].startswith("-"):
+            return f"{m[1]}: unexpected argument"
+        return f"{m[1]}: unknown flag{did_you_mean(m[1], options)}"
+    return message
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -55,6 +80,7 @@ def build_parser() -> argparse.ArgumentParser:
                 continue
             raise
         module.register(sub)
+    parser.set_defaults(commands=sub.choices)  # name -> sub-command parser (see main)
     return parser
 
 
@@ -69,7 +95,9 @@ def _version_text() -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, unknown = parser.parse_known_args(argv)
+    if unknown:  # named by the sub-command's parser, which knows the flags to suggest
+        args.commands[args.command].error(f"unrecognized arguments: {' '.join(unknown)}")
     try:
         return int(args.func(args) or 0)
     except CommandError as exc:

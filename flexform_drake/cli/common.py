@@ -6,20 +6,37 @@ import json
 import sys
 from pathlib import Path
 
+from flexform_drake import checks
 from flexform_drake.checks import did_you_mean, show
+from flexform_drake.model.formation import Method
 from flexform_drake.scenario.files import load_scenario
 from flexform_drake.scenario.paper import paper_case, paper_cases
 from flexform_drake.scenario.scenario import Scenario
 
+METHODS = tuple(m.value for m in Method)
 
-def add_scenario_argument(parser, help_extra: str = "") -> None:
-    parser.add_argument("scenario", help="a paper case (case1..case4) or a scenario YAML file" + help_extra)
-    parser.add_argument("--method", choices=("distance", "displacement"), default=None,
+
+def one_of(choices) -> str:
+    """The metavar of a flag taking one of ``choices``: ``{a,b,c}``. The command checks the value with
+    ``checks.choice(flag, ...)``, so a wrong one reads like every other bad flag (``--solver: unknown choice
+    'snpot' (did you mean 'snopt'?); ...``), not argparse's "invalid choice"."""
+    return "{" + ",".join(choices) + "}"
+
+
+def add_method_argument(parser) -> None:
+    parser.add_argument("--method", metavar=one_of(METHODS), default=None,
                         help="formation method (default: the scenario's; paper cases: distance)")
 
 
+def add_scenario_argument(parser, help_extra: str = "") -> None:
+    parser.add_argument("scenario", help="a paper case (case1..case4) or a scenario YAML file" + help_extra)
+    add_method_argument(parser)
+
+
 def resolve_scenario(spec: str, method: str | None = None) -> Scenario:
-    """A paper case name or a scenario file, with an optional method override."""
+    """A paper case name or a scenario file, with an optional method override (``--method``, checked here)."""
+    if method is not None:
+        checks.choice("--method", method, METHODS)
     if spec.lower() in paper_cases():
         return paper_case(spec, method or "distance")
     path = Path(spec)

@@ -6,13 +6,14 @@ import sys
 
 from flexform_drake import checks
 from flexform_drake.cli import CommandError
-from flexform_drake.cli.common import add_scenario_argument, resolve_scenario
+from flexform_drake.cli.common import add_scenario_argument, one_of, resolve_scenario
 from flexform_drake.cli.output import atomic_path
 from flexform_drake.sim.diagram import IMPLEMENTATIONS
 from flexform_drake.sim.simulation import simulate
 from flexform_drake.viz.drawing import save_formation_drawing
 from flexform_drake.viz.graphviz import (
     DEFAULT_MAX_DEPTH,
+    FORMATS,
     GraphvizNotFoundError,
     diagram_graphviz,
     format_of,
@@ -31,14 +32,14 @@ def register(subparsers) -> None:
                     "instead (every system and port), with system ids renumbered so the text is reproducible. "
                     "svg/png/pdf need the Graphviz 'dot' program; the dot text needs nothing.")
     add_scenario_argument(p)
-    p.add_argument("--format", choices=("dot", "svg", "png", "pdf"), default=None,
+    p.add_argument("--format", metavar=one_of(FORMATS), default=None,
                    help="output format (default: from the --out suffix: .dot/.gv, .svg, .png, .pdf; dot without one)")
     p.add_argument("--full", action="store_true",
                    help="Drake's full view (every system, loggers included, every port) instead of the formation view")
     p.add_argument("--max-depth", default=None, metavar="N",
                    help="with --full: levels of nested diagrams to expand: 0 = one block, 1 (default) = "
                         "manipulators, controllers, Lyapunov function and loggers as blocks, 'all' = everything")
-    p.add_argument("--implementation", choices=IMPLEMENTATIONS, default="symbolic",
+    p.add_argument("--implementation", metavar=one_of(IMPLEMENTATIONS), default="symbolic",
                    help="which systems to build (default: symbolic)")
     p.add_argument("--out", required=True, metavar="FILE", help="output file ('-' writes dot text to stdout)")
     p.set_defaults(func=run_diagram)
@@ -65,18 +66,19 @@ def _max_depth(text: str | None) -> int | None:
 
 
 def run_diagram(args) -> int:
+    checks.choice("--implementation", args.implementation, IMPLEMENTATIONS)
+    if args.format is not None:
+        checks.choice("--format", args.format, FORMATS)
     if args.max_depth is not None and not args.full:
         raise CommandError("--max-depth: only with --full (the formation view has one level)")
     depth = _max_depth(args.max_depth)
     fmt = args.format
     if fmt is None and args.out != "-":
-        try:
+        with checks.flag_names({"path": "--out"}):
             fmt = format_of(args.out)
-        except ValueError as exc:
-            raise CommandError(f"--{exc}") from None
     fmt = fmt or "dot"
     if args.out == "-" and fmt != "dot":
-        raise CommandError("--out - writes dot text only; give a file for svg/png/pdf")
+        raise CommandError(f"--out: '-' writes dot text only; give a file for svg/png/pdf, got --format {fmt}")
     if args.out != "-":
         checks.output_file("--out", args.out)  # before any work (cli.output)
     scenario = resolve_scenario(args.scenario, args.method)
@@ -103,7 +105,7 @@ def run_diagram(args) -> int:
 def run_draw(args) -> int:
     checks.output_file("--out", args.out, suffixes=(".png", ".svg", ".pdf"))  # before any work
     if args.duration is not None and not args.simulate:
-        raise CommandError("--duration needs --simulate")
+        raise CommandError("--duration: needs --simulate")
     duration = None if args.duration is None else checks.duration(args.duration, "--duration", text=True)
     scenario = resolve_scenario(args.scenario, args.method)
     result = None

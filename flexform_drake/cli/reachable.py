@@ -13,11 +13,12 @@ from pathlib import Path
 from flexform_drake import checks
 from flexform_drake.analysis import certify, equations, program, reachable
 from flexform_drake.cli import CommandError
-from flexform_drake.cli.common import print_json, resolve_scenario
+from flexform_drake.cli.common import METHODS, add_method_argument, one_of, print_json, resolve_scenario
 from flexform_drake.cli.output import save_figure
 from flexform_drake.scenario.paper import paper_case, paper_cases
 from flexform_drake.viz import certified_figure, reachable_figure
 
+SOLVERS = ("auto",) + program.SOLVERS
 FIGURE_2_NAME = "fig2_reachable.png"
 FIGURE_2_CERTIFIED_NAME = "fig2_certified.png"  # with --all --certify
 
@@ -30,8 +31,7 @@ def register(subparsers) -> None:
                     "A1-A3 of Assumption 3.1 and pick a reference shape. Exit code 1 when S_W is found empty.")
     parser.add_argument("scenario", nargs="?", default=None,
                         help="a paper case (case1..case4) or a scenario YAML file (omit with --all)")
-    parser.add_argument("--method", choices=("distance", "displacement"), default=None,
-                        help="formation method (default: the scenario's; paper cases: distance)")
+    add_method_argument(parser)
     parser.add_argument("--all", action="store_true",
                         help="run Cases 1-4 and write the four-panel Fig. 2 to DIR/" + FIGURE_2_NAME
                              + " (DIR defaults to the current directory; with --certify DIR/"
@@ -41,7 +41,7 @@ def register(subparsers) -> None:
     parser.add_argument("--seed", default=0, metavar="N", help="seed of the random starts (default 0)")
     parser.add_argument("--workers", default=1, metavar="W",
                         help="processes to spread the starts over (default 1; the result does not depend on it)")
-    parser.add_argument("--solver", choices=("auto",) + program.SOLVERS, default="auto",
+    parser.add_argument("--solver", metavar=one_of(SOLVERS), default="auto",
                         help="nonlinear solver (default auto: SNOPT, else IPOPT, else NLopt)")
     parser.add_argument("--out", metavar="DIR", default=None,
                         help="write the Fig. 2-style scatter of x̂_1 as DIR/reachable_<scenario>.png")
@@ -134,7 +134,10 @@ def run(args) -> int:
         raise CommandError(f"scenario: missing (a paper case {', '.join(paper_cases())} or a YAML file), or --all")
     args.starts = checks.positive_int("--starts", args.starts, text=True)
     args.seed = checks.seed("--seed", args.seed, text=True)
-    args.workers = checks.positive_int("--workers", args.workers, high=1024, text=True)
+    args.workers = checks.positive_int("--workers", args.workers, text=True)
+    args.solver = checks.choice("--solver", args.solver, SOLVERS)
+    if args.method is not None:
+        checks.choice("--method", args.method, METHODS)
     args.budget_seconds = checks.positive("--budget-seconds", args.budget_seconds, high=certify.MAX_BUDGET_SECONDS,
                                           unit="s", text=True)
     if args.out is not None or args.all:  # before any work: --out must be a writable directory

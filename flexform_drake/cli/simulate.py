@@ -17,7 +17,7 @@ from flexform_drake import checks
 from flexform_drake.analysis.equations import check_assumptions
 from flexform_drake.analysis.reachable import DEFAULT_FIND_STARTS
 from flexform_drake.cli import CommandError
-from flexform_drake.cli.common import add_scenario_argument, print_json, resolve_scenario
+from flexform_drake.cli.common import add_scenario_argument, one_of, print_json, resolve_scenario
 from flexform_drake.cli.disturbance_flags import add_disturbance_arguments, disturbances_from_args
 from flexform_drake.cli.output import atomic_path, staged_directory
 from flexform_drake.cli.output_flags import add_output_arguments, output_options, write_trajectory
@@ -58,7 +58,7 @@ def register(subparsers) -> None:
                    help="a Drake error-controlled scheme: runge_kutta5 (default, chosen by fidelity: "
                         "docs/performance.md), radau3, runge_kutta3, bogacki_shampine3, radau1, implicit_euler, "
                         "velocity_implicit_euler (the last two are very slow at tight accuracy)")
-    p.add_argument("--implementation", choices=IMPLEMENTATIONS, default="symbolic",
+    p.add_argument("--implementation", metavar=one_of(IMPLEMENTATIONS), default="symbolic",
                    help="symbolic (default: the equations as Drake symbolic systems, C++ evaluation) or python "
                         "(the reference LeafSystems; same trajectories, much slower)")
     p.add_argument("--interpreted", action="store_true",
@@ -226,8 +226,11 @@ def run(args) -> int:
     duration = None if args.duration is None else checks.duration(args.duration, "--duration", text=True)
     accuracy = checks.accuracy(args.accuracy, "--accuracy", text=True)
     integrator = checks.integrator("--integrator", args.integrator)
+    checks.choice("--implementation", args.implementation, IMPLEMENTATIONS)
     starts = checks.non_negative_int("--starts", args.starts, text=True)
     seed = checks.seed("--seed", args.seed, text=True)
+    if args.reference_shape and starts == 0:
+        raise CommandError("--starts: --reference-shape needs at least 1 start, got 0")
     animation = _animation_path(args.animate)
     outputs = output_options(args)
     scenario = resolve_scenario(args.scenario, args.method)

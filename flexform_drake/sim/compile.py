@@ -40,6 +40,7 @@ import warnings
 import numpy as np
 from pydrake.symbolic import Expression, MakeVectorVariable
 
+from flexform_drake import checks
 from flexform_drake.model.dynamics import friction_torque
 from flexform_drake.sim import codegen, csources, fingerprint, integrator_c, toolchain
 from flexform_drake.sim.diagram import FormationDiagram
@@ -229,6 +230,7 @@ def compile_formation(handles: FormationDiagram, *, cache_dir=None, quiet: bool 
         CompiledFormation, or None (after a ``TwinFallbackWarning`` saying why) when the diagram
         holds systems the twin cannot read or no C compiler works: run ``handles.diagram`` instead.
     """
+    quiet = checks.flag("quiet", quiet)
     start = time.perf_counter()
     try:
         reading = _read(handles)

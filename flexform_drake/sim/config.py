@@ -68,18 +68,6 @@ def _merged(field: str, argument, config: SimulatorConfig | None, *, config_alwa
     return check(f"config.{field}", getattr(config, field)) if evident or config_always else None
 
 
-def _check_config(config) -> SimulatorConfig:
-    if not isinstance(config, SimulatorConfig):
-        raise checks.CheckTypeError(f"config: expected a pydrake SimulatorConfig or None, got {checks.show(config)}")
-    if not config.use_error_control:
-        raise ValueError("config.use_error_control: must be True (the monitor and the defaults rely on the "
-                         "integrator's error control)")
-    if config.start_time != 0.0:
-        raise ValueError(f"config.start_time: must be 0 (runs start at t = 0), got {config.start_time!r}")
-    checks.non_negative("config.target_realtime_rate", config.target_realtime_rate)
-    return config
-
-
 def simulator_config(scenario: Scenario, *, integrator: str | None = None, accuracy: float | None = None,
                      max_step: float | None = None, config: SimulatorConfig | None = None) -> SimulatorConfig:
     """The SimulatorConfig a run applies, merged by the precedence of this module's docstring.
@@ -89,7 +77,13 @@ def simulator_config(scenario: Scenario, *, integrator: str | None = None, accur
     ``publish_every_time_step`` are kept.
     """
     if config is not None:
-        _check_config(config)
+        checks.instance("config", config, SimulatorConfig, "a pydrake SimulatorConfig or None")
+        if not config.use_error_control:
+            raise ValueError("config.use_error_control: must be True (the monitor and the defaults rely on the "
+                             "integrator's error control)")
+        if config.start_time != 0.0:
+            raise ValueError(f"config.start_time: must be 0 (runs start at t = 0), got {config.start_time!r}")
+        checks.non_negative("config.target_realtime_rate", config.target_realtime_rate)
     base = _DRAKE_DEFAULT if config is None else config
     scheme = _merged("integration_scheme", integrator, config, config_always=True) or DEFAULT_INTEGRATOR
     step = _merged("max_step_size", max_step, config) or DEFAULT_MAX_STEP

@@ -91,6 +91,7 @@ def collect_result(simulator: Simulator, handles, monitor: LyapunovMonitor | Non
         wall_seconds: wall time of the advance (s). dense: the integrator's dense output, if any.
         path: which path ran (``sim.path``: "discrete twin", "continuous twin", "interpreted diagram").
     """
+    checks.instance("simulator", simulator, Simulator, "a pydrake Simulator")
     root = simulator.get_context()
     verdict = MonitorVerdict("ok", None, "not monitored (monitor=False)")
     if monitor is not None:

@@ -44,10 +44,8 @@ class FieldInfo:
         """``x`` (a number, or a string holding one with ``text``) as the field's value, else a
         one-line ValueError ``<name>: <reason>, got <x>`` (``checks.number``)."""
         value = checks.number(self.name, x, low=self.minimum, low_open=self.strict, high=self.maximum, text=text)
-        if self.integer:
-            if value != int(value):
-                raise ValueError(f"{self.name}: takes integers, got {checks.show(x)}")
-            return int(value)
+        if self.integer:  # a whole number, however written (8, 8.0, "8"); else "expected an integer"
+            return int(value) if value == int(value) else checks.integer(self.name, x, text=text)
         return value
 
 
@@ -105,7 +103,8 @@ class Variation:
 
 
 def _fail(spec: str, message: str) -> ValueError:
-    return ValueError(f"vary {spec}: {message}")
+    """``vary: 'k_s=a:b': <what is wrong>``: the argument, the text given, the reason."""
+    return ValueError(f"vary: {checks.show(spec)}: {message}")
 
 
 def _parse_number(spec: str, text: str, info: FieldInfo):

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from flexform_drake import checks
 from flexform_drake.model import formation, kinematics
 from flexform_drake.model.state import positions, velocities
 from flexform_drake.sim.result import CONVERGED_FORMATION_ERROR
@@ -22,16 +23,6 @@ DEFAULT_TOL = CONVERGED_FORMATION_ERROR
 # Allowed rise of U relative to U(0): room for rounding and for integrators other than the default,
 # far below the rise a push or a wrong controller causes (docs/testing.md).
 DEFAULT_RTOL = 1e-9
-
-
-def _check_result(result) -> None:
-    __tracebackhide__ = True
-    for name in ("scenario", "times", "states"):
-        if not hasattr(result, name):
-            raise TypeError(f"result: expected a SimulationResult (with scenario, times, states), "
-                            f"got {type(result).__name__}")
-    if len(result.times) == 0:
-        raise ValueError("result: the run holds no samples")
 
 
 def monitor_verdict(result) -> tuple[str, str, float | None]:
@@ -116,7 +107,7 @@ def assert_lyapunov_nonincreasing(result, *, rtol: float | None = None, atol: fl
             and the monitor's verdict when the monitor stopped the run.
     """
     __tracebackhide__ = True
-    _check_result(result)
+    checks.run("result", result)
     status, message, when = monitor_verdict(result)
     U, t = _U(result), np.asarray(result.times, dtype=float)
     name = getattr(result.scenario, "name", "scenario")
@@ -170,7 +161,7 @@ def assert_formation_reached(result, tol: float = DEFAULT_TOL, *, virtual: bool 
             and when the monitor stopped the run early.
     """
     __tracebackhide__ = True
-    _check_result(result)
+    checks.run("result", result)
     sc, final, t_end = result.scenario, np.asarray(result.states[-1]), float(result.times[-1])
     if virtual:
         x = np.array([kinematics.virtual_end_effector(m, q) for m, q in zip(sc.manipulators, positions(final))])
@@ -204,7 +195,7 @@ def assert_passive_joints_at_rest(result, tol: float = DEFAULT_TOL) -> None:
             and when the monitor stopped the run early.
     """
     __tracebackhide__ = True
-    _check_result(result)
+    checks.run("result", result)
     sc, final, t_end = result.scenario, np.asarray(result.states[-1]), float(result.times[-1])
     off = []
     for i, m in enumerate(sc.manipulators):

@@ -154,7 +154,7 @@ def format_of(path: str | Path) -> str:
     if not suffix or suffix == "gv":
         return "dot"
     if suffix not in FORMATS:
-        raise ValueError(f"out: cannot write {suffix!r} files; use .dot, .svg, .png or .pdf (or --format)")
+        raise ValueError(f"path: cannot write {suffix!r} files; use .dot, .svg, .png or .pdf, got {str(path)!r}")
     return suffix
 
 

@@ -31,8 +31,10 @@ from pydrake.math import RigidTransform_, RollPitchYaw_
 from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
+from flexform_drake import checks
 from flexform_drake.model import kinematics
 from flexform_drake.model.state import positions
+from flexform_drake.sim.diagram import FormationDiagram
 from flexform_drake.systems.lyapunov import state_port_name
 from flexform_drake.viz.visualizer import LINK_WIDTH, arm_colour
 
@@ -126,6 +128,7 @@ def add_formation_geometry(builder, handles, scene_graph: SceneGraph) -> Formati
     """
     if not isinstance(scene_graph, SceneGraph):
         raise TypeError(f"scene_graph: expected a pydrake SceneGraph, got {type(scene_graph).__name__}")
+    checks.instance("handles", handles, FormationDiagram, "the handles of add_formation(builder, ...)")
     if getattr(handles, "diagram", None) is not None:
         raise ValueError("handles: the diagram is already built; add the geometry before handles.build(builder)")
     source = scene_graph.RegisterSource(SOURCE_NAME)
