@@ -224,3 +224,34 @@ def test_without_a_compiler_the_discrete_scheme_runs_the_diagram(case2, monkeypa
         result = simulate(case2, duration=1.0, integrator=DISCRETE_SCHEME)
     assert result.path == INTERPRETED and result.integrator == "runge_kutta5"
     assert result.monitor.status == "ok" and result.times[-1] == pytest.approx(1.0)
+
+
+# --- free running: periods shorter than the steps ---------------------------------------------------
+
+def test_free_running_takes_fewer_steps_than_periods_and_reads_the_boundaries_from_the_dense_output(case2):
+    result = simulate(case2, duration=10.0)  # period 0.01 s, steps up to 0.1 s
+    assert result.path == DISCRETE and len(result.times) == 1001 and result.steps < 1000  # fewer steps than periods
+    tight = simulate(case2, duration=10.0, **TIGHT)
+    assert tight.dense is not None
+    error = np.abs(result.states - tight.resample(times=result.times).states)
+    # Mid-transient (|q̇| up to 1.5 rad/s) the order-4 dense output adds to the step's own error in q̇
+    # (measured: q 8e-8 rad, q̇ 4.7e-6 rad/s at the samples, 1.8e-6 rad/s where steps end).
+    assert error[..., :2].max() < LIMIT and error[..., 2:].max() < 10 * LIMIT
+    assert_agree(result, tight)
+
+
+def test_the_free_integrator_starts_again_in_a_fresh_context(case2):
+    """Its own state is scratch: a second context (or a state written by hand) does not reuse it."""
+    from pydrake.systems.analysis import Simulator
+
+    from flexform_drake.sim.discrete import Settings, discrete_twin
+
+    dtwin = discrete_twin(compile_formation(build_formation_diagram(case2)), 2.0, Settings(5e-7, 0.1))
+    assert dtwin.system.free
+    finals = []
+    for _ in range(2):
+        simulator = Simulator(dtwin.diagram)
+        dtwin.set_initial_state(simulator.get_mutable_context())
+        simulator.AdvanceTo(2.0)
+        finals.append(dtwin.state_vector(simulator.get_context()))
+    np.testing.assert_array_equal(finals[0], finals[1])

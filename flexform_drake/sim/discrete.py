@@ -42,6 +42,8 @@ MAX_DEFAULT_PERIOD = 0.1
 KEPT_OFFSET = 1e-9
 # Relative slack when deciding that one time is a whole multiple of another.
 MULTIPLE_RTOL = 1e-9
+# Free running needs periods shorter than FREE_RATIO x the max step.
+FREE_RATIO = 0.5
 # The local-error weight is ATOL_RATIO x accuracy + accuracy x |x|.
 ATOL_RATIO = 1e-3
 
@@ -141,25 +143,34 @@ class Settings:
 class DiscreteFormationSystem(TwinSystem):
     """The discrete twin: ``TwinSystem`` whose state is discrete, updated every ``period`` s by one call
     of the compiled integrator (``integrator_c``), with the monitor's memory as a second discrete
-    state group (``integrator_c.MEMORY``, zeros at the start).
+    state group (``integrator_c.MEMORY``, zeros at the start). Without kept systems feeding it, and
+    with periods shorter than FREE_RATIO x the max step, the integrator runs free (steps cut at
+    ``end_time``, the run's end, and at a boundary only when that keeps at least half the step; its
+    own state is scratch that it carries on from only where it left off) and the state at the other
+    boundaries comes from its dense output; otherwise every boundary is a step's end.
 
     ``configure_checks(monitor)`` switches the compiled checks on with a ``LyapunovMonitor``'s
     settings; without it only the integration runs.
     """
 
-    def __init__(self, library, layout, wiring, period: float, settings: Settings):
+    def __init__(self, library, layout, wiring, period: float, settings: Settings, end_time: float = math.inf):
         if library.advance_function is None:
             raise ValueError("library: built without flexform_advance (no discrete twin)")
         self.period = float(period)
         self.offset = KEPT_OFFSET * self.period if wiring.inputs else 0.0
-        TwinSystem.__init__(self, library, layout, wiring)
+        # Free running when no kept system feeds the twin and the periods are shorter than the steps may
+        # be: its steps then need not end at the periods (otherwise every boundary is a step's end).
+        self.free = not wiring.inputs and self.period < FREE_RATIO * settings.max_step
         n, ne = layout.num_states, wiring.external_size
+        TwinSystem.__init__(self, library, layout, wiring)
         self._memory = np.zeros(len(integrator_c.MEMORY))
+        self._dense = np.zeros(integrator_c.dense_size(n) if self.free else 1)
         self._work = np.zeros(integrator_c.work_size(n, ne))
         self._indices = {"v": np.array([i + k for i, _ in layout.state_slices for k in (2, 3)], dtype=np.int32),
                          "w": np.array([w for _, w in layout.state_slices], dtype=np.int32)}
         p = self.parameters = _Parameters()
         p.n, p.ne = n, ne
+        p.free, p.t_end = int(self.free), float(end_time)
         p.nv, p.nw = len(self._indices["v"]), len(self._indices["w"])
         p.v_index, p.w_index = self._indices["v"].ctypes.data, self._indices["w"].ctypes.data
         p.rtol, p.atol, p.max_step = settings.accuracy, ATOL_RATIO * settings.accuracy, settings.max_step
@@ -167,7 +178,7 @@ class DiscreteFormationSystem(TwinSystem):
         self.settings = settings
         self._advance = library.advance_function
         self._addresses = (ctypes.addressof(p), self._x_address, self._e_address, self._memory.ctypes.data,
-                           self._work.ctypes.data)
+                           self._work.ctypes.data, self._dense.ctypes.data)
 
     def _declare_state(self, size: int):
         index = self.DeclareDiscreteState(size)
@@ -295,7 +306,7 @@ def discrete_twin(twin: CompiledFormation, duration: float, settings: Settings,
         raise ValueError(f"discrete twin: {reason}")
     wiring = twin.system.wiring
     h = twin_period(duration, sample_periods(wiring)[0], period)
-    system = DiscreteFormationSystem(twin.library, twin.system.layout, wiring, h, settings)
+    system = DiscreteFormationSystem(twin.library, twin.system.layout, wiring, h, settings, end_time=duration)
     clones = []
     for kept in wiring.kept:  # fresh copies: a system belongs to one diagram
         clone = SinkRelay(kept.original) if isinstance(kept.clone, SinkRelay) else kept.original.Clone()

@@ -1,11 +1,22 @@
 """The C text of the discrete twin's period step: an embedded Dormand–Prince 5(4) integrator over
 ``flexform_eval`` with the Lyapunov monitor's checks at every accepted step.
 
-``flexform_advance(params, t0, t1, x, e, memory, work)`` integrates ẋ = f(x, e) from t0 to t1 with
-``e`` held, in place on ``x``, with the error control of Dormand and Prince's pair (RMS norm of the
-local error weighted by atol + rtol max(|x|, |x_new|), safety 0.9, step factors in [0.2, 10], no
-growth right after a rejection; first step by Hairer, Nørsett and Wanner's rule), steps of at most
-``max_step`` and cut to end at t1. After every accepted step (and once at the first state) it runs
+``flexform_advance(params, t0, t1, x, e, memory, work, dense)`` integrates ẋ = f(x, e) from t0 to t1
+with ``e`` held and writes x(t1) in place of x(t0), with the error control of Dormand and Prince's pair
+(max norm of the local error weighted by atol + rtol max(|x|, |x_new|), safety 0.9, step factors in
+[0.2, 10], no growth right after a rejection; first step by Hairer, Nørsett and Wanner's rule) and
+steps of at most ``max_step``. Two modes:
+
+- clip (``free`` 0, needed when e changes at the period boundaries): x is the integrator's state;
+  steps are cut to end at t1.
+- free running (``free`` 1, no external input): the integrator keeps its own state in ``dense``
+  (``dense_size(n)`` doubles of scratch: x_s at ``memory["t_step"]``, f(x_s), the last step's dense
+  output, and what it wrote, so that it carries on only from where it left off); a step that
+  would pass t1 is cut to end there when that keeps at least half of it, else it goes on and x(t1)
+  is read from its dense output (DOPRI5's continuous extension, order 4), so periods much shorter
+  than the steps cost no extra steps; steps are always cut to end at ``t_end``.
+
+After every accepted step (and once at the first state) it runs
 the checks of ``systems/monitor.py`` on ``flexform_energy_rate`` (U of eq. (29), U̇ = ∂U/∂x · ẋ,
 U̇_ideal of eq. (31), the scale of the cancelled terms, the friction power):
 
@@ -31,6 +42,9 @@ from __future__ import annotations
 # The checks' memory, in order: one double each (counts as doubles too).
 MEMORY = (
     "h",  # the next step size proposed (0: none yet)
+    # Free running: started (1 once the integrator's own state is set), the time it has reached and the
+    # start of its last step.
+    "started", "t_step", "t_previous",
     "checks", "steps", "evaluations", "rejected",
     "U_initial", "B_initial", "U_last", "U_min", "max_rise", "max_rise_time", "max_drift",
     "friction_work", "last_power", "last_time",
@@ -45,7 +59,7 @@ ADVANCED, STOPPED, STEP_UNDERFLOW = 0, 1, 2
 
 # The parameters' struct, as ctypes fields (name, C type) in order.
 PARAMETERS = (
-    ("n", "int"), ("ne", "int"), ("nv", "int"), ("nw", "int"),
+    ("n", "int"), ("ne", "int"), ("nv", "int"), ("nw", "int"), ("free", "int"), ("t_end", "double"),
     ("v_index", "const int *"), ("w_index", "const int *"),
     ("rtol", "double"), ("atol", "double"), ("max_step", "double"),
     ("monitor", "int"), ("enforce", "int"), ("identity", "int"), ("friction", "int"),
@@ -67,6 +81,11 @@ class Memory:
         return float(self.values[self.INDEX[name]])
 
 
+def dense_size(n: int) -> int:
+    """Doubles of scratch the free-running mode needs for n states."""
+    return 8 * n + 2
+
+
 def work_size(n: int, ne: int) -> int:
     """Doubles of scratch ``flexform_advance`` needs for n states and ne external inputs."""
     return 11 * n + ne + 2
@@ -80,7 +99,6 @@ void flexform_eval(const double *restrict x, const double *restrict e, double *r
                    double *restrict sig_out);
 void flexform_energy_rate(const double *restrict x, const double *restrict xdot, double *restrict out);
 
-static const double C2 = 1.0 / 5, C3 = 3.0 / 10, C4 = 4.0 / 5, C5 = 8.0 / 9;
 static const double A21 = 1.0 / 5;
 static const double A31 = 3.0 / 40, A32 = 9.0 / 40;
 static const double A41 = 44.0 / 45, A42 = -56.0 / 15, A43 = 32.0 / 9;
@@ -88,6 +106,9 @@ static const double A51 = 19372.0 / 6561, A52 = -25360.0 / 2187, A53 = 64448.0 /
 static const double A61 = 9017.0 / 3168, A62 = -355.0 / 33, A63 = 46732.0 / 5247, A64 = 49.0 / 176,
                     A65 = -5103.0 / 18656;
 static const double B1 = 35.0 / 384, B3 = 500.0 / 1113, B4 = 125.0 / 192, B5 = -2187.0 / 6784, B6 = 11.0 / 84;
+static const double D1 = -12715105075.0 / 11282082432.0, D3 = 87487479700.0 / 32700410799.0,
+                    D4 = -10690763975.0 / 1880347072.0, D5 = 701980252875.0 / 199316789632.0,
+                    D6 = -1453857185.0 / 822651844.0, D7 = 69997945.0 / 29380423.0;
 static const double E1 = 71.0 / 57600, E3 = -71.0 / 16695, E4 = 71.0 / 1920, E5 = -17253.0 / 339200,
                     E6 = 22.0 / 525, E7 = -1.0 / 40;
 
@@ -161,35 +182,55 @@ static double norm(int n, const double *err, const double *y, const double *y_ne
   return s;
 }
 
+/* x(t) on the last accepted step [m[t_previous], m[t_step]] from its dense output r (5 n), order 4. */
+static void interpolate(int n, const double *r, double theta, double *x) {
+  const double *r1 = r, *r2 = r + n, *r3 = r + 2 * n, *r4 = r + 3 * n, *r5 = r + 4 * n;
+  const double eta = 1.0 - theta;
+  for (int k = 0; k < n; ++k) x[k] = r1[k] + theta * (r2[k] + eta * (r3[k] + theta * (r4[k] + eta * r5[k])));
+}
+
 int flexform_advance(const struct flexform_params *restrict p, double t0, double t1, double *restrict x,
-                     const double *restrict e, double *restrict m, double *restrict work) {
+                     const double *restrict e, double *restrict m, double *restrict work, double *restrict dense) {
   const int n = p->n, ne = p->ne;
   if (m[M_stop_status] != 0.0) return 1;  /* stopped before: the state stays where the checks ended it */
-  double *valid = work, *k1 = work + 2, *k2 = k1 + n, *k3 = k2 + n, *k4 = k3 + n, *k5 = k4 + n, *k6 = k5 + n,
+  double *valid = work, *k2 = work + 2 + n, *k3 = k2 + n, *k4 = k3 + n, *k5 = k4 + n, *k6 = k5 + n,
          *k7 = k6 + n, *y = k7 + n, *tmp = y + n, *seen_x = tmp + n, *seen_e = seen_x + n;
-  /* FSAL: f(x, e) of the last state reached, if this period starts there with the same input. */
-  if (!(valid[0] == 1.0 && memcmp(seen_x, x, n * sizeof(double)) == 0
-        && (ne == 0 || memcmp(seen_e, e, ne * sizeof(double)) == 0))) {
-    flexform_eval(x, e, k1, 0);
-    m[M_evaluations] += 1.0;
+  /* The integrator's own state: x itself, cut at t1 (clip mode), or, free running, in dense = [valid,
+     m[t_step] then, the x it wrote then (n), x_s (n), f(x_s) (n), the last step's dense output (5 n)],
+     x_s at m[t_step] >= t0. It carries on from there when this period starts where it left off;
+     otherwise (another context, a state set by hand) it starts again from x at t0. */
+  double *xs = p->free ? dense + 2 + n : x, *k1 = p->free ? xs + n : work + 2, *r = xs + 2 * n;
+  double ts = t0;
+  const double cut = p->free ? p->t_end : t1;
+  if (p->free && m[M_started] != 0.0 && dense[0] == 1.0 && dense[1] == m[M_t_step]
+      && memcmp(dense + 2, x, n * sizeof(double)) == 0) {
+    ts = m[M_t_step];
+  } else {
+    if (p->free) { memcpy(xs, x, n * sizeof(double)); m[M_started] = 1.0; m[M_t_step] = m[M_t_previous] = t0; }
+    /* FSAL in clip mode: f(x, e) of the last state reached, if this period starts there with the same input. */
+    if (p->free || !(valid[0] == 1.0 && memcmp(seen_x, x, n * sizeof(double)) == 0
+                     && (ne == 0 || memcmp(seen_e, e, ne * sizeof(double)) == 0))) {
+      flexform_eval(xs, e, k1, 0);
+      m[M_evaluations] += 1.0;
+    }
   }
-  if (p->monitor && m[M_checks] == 0.0 && check(p, t0, x, k1, m)) goto stopped;
-  double h = m[M_h], t = t0;
+  if (p->monitor && m[M_checks] == 0.0 && check(p, t0, xs, k1, m)) goto stopped;
+  double h = m[M_h];
   if (!(h > 0.0)) {  /* the first step */
     double d0 = 0.0, d1 = 0.0, d2 = 0.0;
     for (int k = 0; k < n; ++k) {
-      const double sc = p->atol + p->rtol * fabs(x[k]);
-      d0 += (x[k] / sc) * (x[k] / sc);
+      const double sc = p->atol + p->rtol * fabs(xs[k]);
+      d0 += (xs[k] / sc) * (xs[k] / sc);
       d1 += (k1[k] / sc) * (k1[k] / sc);
     }
     d0 = sqrt(d0 / n); d1 = sqrt(d1 / n);
     double h0 = (d0 < 1e-5 || d1 < 1e-5) ? 1e-6 : 0.01 * d0 / d1;
     h0 = fmin(h0, t1 - t0);
-    for (int k = 0; k < n; ++k) tmp[k] = x[k] + h0 * k1[k];
+    for (int k = 0; k < n; ++k) tmp[k] = xs[k] + h0 * k1[k];
     flexform_eval(tmp, e, k2, 0);
     m[M_evaluations] += 1.0;
     for (int k = 0; k < n; ++k) {
-      const double w = (k2[k] - k1[k]) / (p->atol + p->rtol * fabs(x[k]));
+      const double w = (k2[k] - k1[k]) / (p->atol + p->rtol * fabs(xs[k]));
       d2 += w * w;
     }
     d2 = sqrt(d2 / n) / h0;
@@ -197,33 +238,47 @@ int flexform_advance(const struct flexform_params *restrict p, double t0, double
     h = fmin(100 * h0, h1);
   }
   int rejected = 0;
-  while (t < t1) {
-    double step = fmin(h, p->max_step);
-    const int last = t + 1.0000001 * step >= t1;
-    if (last) step = t1 - t;
-    if (!(step > 1e-14 * fmax(fabs(t), 1.0))) { m[M_h] = h; return 2; }
-    for (int k = 0; k < n; ++k) tmp[k] = x[k] + step * A21 * k1[k];
+  while (ts < t1) {
+    double step = fmin(h, p->max_step), target = cut;
+    int last = ts < cut && ts + 1.0000001 * step >= cut;
+    /* Free running: a step that would end past t1 ends there if it stays at least half its size, so
+       the boundaries are step ends whenever the steps are about a period long (read from the dense
+       output only when the steps are much longer). */
+    if (p->free && t1 < cut && ts + step > t1 && t1 - ts >= 0.5 * step) { last = 1; target = t1; }
+    if (last) step = target - ts;
+    if (!(step > 1e-14 * fmax(fabs(ts), 1.0))) { m[M_h] = h; return 2; }
+    for (int k = 0; k < n; ++k) tmp[k] = xs[k] + step * A21 * k1[k];
     flexform_eval(tmp, e, k2, 0);
-    for (int k = 0; k < n; ++k) tmp[k] = x[k] + step * (A31 * k1[k] + A32 * k2[k]);
+    for (int k = 0; k < n; ++k) tmp[k] = xs[k] + step * (A31 * k1[k] + A32 * k2[k]);
     flexform_eval(tmp, e, k3, 0);
-    for (int k = 0; k < n; ++k) tmp[k] = x[k] + step * (A41 * k1[k] + A42 * k2[k] + A43 * k3[k]);
+    for (int k = 0; k < n; ++k) tmp[k] = xs[k] + step * (A41 * k1[k] + A42 * k2[k] + A43 * k3[k]);
     flexform_eval(tmp, e, k4, 0);
-    for (int k = 0; k < n; ++k) tmp[k] = x[k] + step * (A51 * k1[k] + A52 * k2[k] + A53 * k3[k] + A54 * k4[k]);
+    for (int k = 0; k < n; ++k) tmp[k] = xs[k] + step * (A51 * k1[k] + A52 * k2[k] + A53 * k3[k] + A54 * k4[k]);
     flexform_eval(tmp, e, k5, 0);
     for (int k = 0; k < n; ++k)
-      tmp[k] = x[k] + step * (A61 * k1[k] + A62 * k2[k] + A63 * k3[k] + A64 * k4[k] + A65 * k5[k]);
+      tmp[k] = xs[k] + step * (A61 * k1[k] + A62 * k2[k] + A63 * k3[k] + A64 * k4[k] + A65 * k5[k]);
     flexform_eval(tmp, e, k6, 0);
     for (int k = 0; k < n; ++k)
-      y[k] = x[k] + step * (B1 * k1[k] + B3 * k3[k] + B4 * k4[k] + B5 * k5[k] + B6 * k6[k]);
+      y[k] = xs[k] + step * (B1 * k1[k] + B3 * k3[k] + B4 * k4[k] + B5 * k5[k] + B6 * k6[k]);
     flexform_eval(y, e, k7, 0);
     m[M_evaluations] += 6.0;
     for (int k = 0; k < n; ++k)
       tmp[k] = step * (E1 * k1[k] + E3 * k3[k] + E4 * k4[k] + E5 * k5[k] + E6 * k6[k] + E7 * k7[k]);
-    const double err = norm(n, tmp, x, y, p->rtol, p->atol);
-    (void)C2; (void)C3; (void)C4; (void)C5;
+    const double err = norm(n, tmp, xs, y, p->rtol, p->atol);
     if (err < 1.0) {
-      t = last ? t1 : t + step;
-      memcpy(x, y, n * sizeof(double));
+      if (p->free) {  /* the step's dense output (Hairer, Norsett & Wanner's DOPRI5) */
+        double *r1 = r, *r2 = r + n, *r3 = r + 2 * n, *r4 = r + 3 * n, *r5 = r + 4 * n;
+        for (int k = 0; k < n; ++k) {
+          r1[k] = xs[k];
+          r2[k] = y[k] - xs[k];
+          r3[k] = step * k1[k] - r2[k];
+          r4[k] = r2[k] - step * k7[k] - r3[k];
+          r5[k] = step * (D1 * k1[k] + D3 * k3[k] + D4 * k4[k] + D5 * k5[k] + D6 * k6[k] + D7 * k7[k]);
+        }
+        m[M_t_previous] = ts;
+      }
+      ts = last ? target : ts + step;
+      memcpy(xs, y, n * sizeof(double));
       memcpy(k1, k7, n * sizeof(double));
       m[M_steps] += 1.0;
       double factor = err == 0.0 ? 10.0 : fmin(10.0, 0.9 * pow(err, -0.2));
@@ -231,7 +286,8 @@ int flexform_advance(const struct flexform_params *restrict p, double t0, double
       /* A step cut to end the period does not shrink the next one. */
       h = (last && step < h) ? fmax(h, step * factor) : step * factor;
       rejected = 0;
-      if (p->monitor && check(p, t, x, k1, m)) goto stopped;
+      if (p->free) m[M_t_step] = ts;
+      if (p->monitor && check(p, ts, xs, k1, m)) goto stopped;
     } else {
       h = step * fmax(0.2, 0.9 * pow(err, -0.2));
       rejected = 1;
@@ -239,12 +295,21 @@ int flexform_advance(const struct flexform_params *restrict p, double t0, double
     }
   }
   m[M_h] = h;
+  if (p->free) {  /* x(t1) on the step that reached past it */
+    if (ts == t1) memcpy(x, xs, n * sizeof(double));
+    else interpolate(n, r, (t1 - m[M_t_previous]) / (ts - m[M_t_previous]), x);
+    dense[0] = 1.0; dense[1] = m[M_t_step];
+    memcpy(dense + 2, x, n * sizeof(double));
+    return 0;
+  }
   valid[0] = 1.0;
   memcpy(seen_x, x, n * sizeof(double));
   if (ne) memcpy(seen_e, e, ne * sizeof(double));
   return 0;
 stopped:
+  if (p->free) memcpy(x, xs, n * sizeof(double));
   valid[0] = 0.0;
+  if (p->free) dense[0] = 0.0;
   return 1;
 }
 """

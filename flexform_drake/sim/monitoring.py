@@ -94,7 +94,9 @@ def attach_monitor(simulator: Simulator, handles, options: MonitorOptions | None
                    duration: float | None = None, progress=None) -> LyapunovMonitor:
     """Attaches the Lyapunov monitor to ``simulator`` (``Simulator.set_monitor``) and returns it.
 
-    Attach after the initial state is set: with ``options.rtol`` the tolerance is rtol x U of the
+    On the discrete twin the checks run in its compiled integrator at every accepted step and the
+    monitor reads their record (``LyapunovMonitor.record``); it is set on the simulator only to
+    show progress. Attach after the initial state is set: with ``options.rtol`` the tolerance is rtol x U of the
     context's state now.
 
     Args:
@@ -141,6 +143,8 @@ def attach_monitor(simulator: Simulator, handles, options: MonitorOptions | None
     if callable(getattr(handles, "configure_checks", None)):  # the discrete twin: the checks run in C
         handles.configure_checks(monitor)
         monitor.record = handles.memory
+        if progress is None:  # nothing to do after a step: the run ends itself at a stop
+            return monitor
     monitor.attach(simulator)
     return monitor
 
