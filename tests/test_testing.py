@@ -320,24 +320,10 @@ def pump_arm_2(local):
     return MyController(local, damping=-1.0 if local.index == 1 else 1.0)
 
 
-def test_my_team_dissipates(formation_run):
-    result = formation_run("my_team.yaml", duration=10.0, implementation="python", controller_factory=pump_arm_2)
+def test_my_team_dissipates(formation_run):  # a Python controller: the interpreted diagram (compiled=False)
+    result = formation_run("my_team.yaml", duration=10.0, compiled=False, controller_factory=pump_arm_2)
     assert_lyapunov_nonincreasing(result)
 '''
-
-
-def _failure_report(stdout: str) -> list[str]:
-    """pytest's report without the sections that show what the test printed or warned (not the failure)."""
-    lines, skip = [], False
-    for line in stdout.splitlines():
-        if line.startswith("-") and " Captured " in line or line.startswith("=") and "warnings summary" in line:
-            skip = True
-            continue
-        if skip and (line.startswith("=") or line.startswith("_")):
-            skip = False
-        if not skip:
-            lines.append(line)
-    return lines
 
 
 def test_a_failing_user_test_prints_at_most_15_lines_and_names_the_arm(tmp_path):
@@ -353,8 +339,8 @@ def test_a_failing_user_test_prints_at_most_15_lines_and_names_the_arm(tmp_path)
     proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "test_user.py"],
                           cwd=tmp_path, capture_output=True, text=True, timeout=300, env=env)
     assert proc.returncode == 1, proc.stdout + proc.stderr
-    report = _failure_report(proc.stdout)
-    assert len(report) <= 15, "\n".join(report)
+    report = proc.stdout.splitlines()
+    assert len(report) <= 15, proc.stdout
     assert "assertions.py" not in proc.stdout  # the helpers' frames are hidden
     (error,) = [line for line in report if line.startswith("E ")]
     assert "Manipulator 2 (AP) broke eq. (31) first: its loop added" in error
@@ -411,3 +397,20 @@ def test_default_tol_is_the_results_convergence_threshold():
     from flexform_drake.testing import DEFAULT_TOL
 
     assert DEFAULT_TOL is CONVERGED_FORMATION_ERROR
+
+
+def test_a_push_on_a_passive_joint_is_named_on_its_arm(case2):
+    """A torque on manipulator 3's passive elbow (external_torque) is energy its loop adds beyond eq. (31)."""
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    def build_pushed(scenario):
+        builder = DiagramBuilder()
+        handles = add_formation(builder, scenario)
+        push = builder.AddNamedSystem("push", ConstantVectorSource([0.0, 0.3]))  # N m on q_3,2 (passive)
+        builder.Connect(push.get_output_port(), handles.plants[2].GetInputPort("external_torque"))
+        return handles.build(builder)
+
+    run = simulate(case2, duration=2.0, build=build_pushed)
+    with pytest.raises(AssertionError, match=r"Manipulator 3 \(AP\) broke eq\. \(31\) first: its loop added"):
+        assert_lyapunov_nonincreasing(run)

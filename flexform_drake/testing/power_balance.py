@@ -11,8 +11,8 @@ adds energy. Between two logged samples the first term is ∇_{x_i}U at the midp
 of x_i (``systems.lyapunov.SymbolicGradient``: the library's U) and the second the trapezoidal
 integral of the scenario's damping power (``systems.controller.dissipation_rate``): with the
 scenario's gains, as the theorem states them, whatever the wired controller logs as its W_i. The
-quadrature's own error is measured on the same samples (U is exact there) and an arm is named only
-when what it added exceeds it.
+quadrature's own error is estimated per arm (midpoint against trapezoidal rule) and an arm is named
+only when what it added exceeds SAFETY times that estimate.
 """
 
 from __future__ import annotations
@@ -26,26 +26,37 @@ from flexform_drake.systems.controller import LocalFormation, dissipation_rate
 from flexform_drake.systems.lyapunov import SymbolicGradient
 
 SUBSTEPS = 16  # dense-output samples per logged step for the quadrature
-MAX_SAMPLES = 20_000
+MAX_SAMPLES = 8_000
+# An arm is named only when what it added exceeds this many times the quadrature's error estimate:
+# the estimate is the size of the error, not a bound on it.
+SAFETY = 10.0
 
 
 def arm_energy_excess(times, states, scenario) -> tuple[np.ndarray, np.ndarray]:
-    """(excess, closure) between consecutive samples of ``states`` (T, N, 4) at ``times`` (T,).
+    """(excess, error) between consecutive samples of ``states`` (T, N, 4) at ``times`` (T,), both (T-1, N).
 
-    excess (T-1, N): the energy (J) each arm's loop added beyond eq. (31). closure (T-1,): the
-    quadrature's own error, Σ_i ∇_{x_i}U · Δx_i - ΔU with U exact at the samples (J).
+    excess: the energy (J) each arm's loop added beyond eq. (31), by Simpson's rule on each step
+    (∇U and the damping power at both ends and at the midpoint). error: an estimate of that
+    quadrature's own error per arm, |midpoint rule - trapezoidal rule| (J), which bounds it unless
+    the samples are far too sparse for the motion.
     """
     x = np.asarray(states, dtype=float)
     n = scenario.num_manipulators
     gradient = SymbolicGradient(scenario)
-    midpoints = 0.5 * (x[1:] + x[:-1])
-    dU = np.array([gradient(row)[1] for row in midpoints]).reshape(len(midpoints), n, ARM_STATE_SIZE)
-    work = np.sum(dU * np.diff(x, axis=0), axis=2)
-    U = np.array([gradient(row)[0] for row in x])
     locals_ = [LocalFormation.from_scenario(scenario, i) for i in range(n)]
-    rate = np.array([[float(dissipation_rate(local, s)) for local, s in zip(locals_, row)] for row in x])
+
+    def grad_and_rate(rows):
+        g = np.array([gradient(row)[1] for row in rows]).reshape(len(rows), n, ARM_STATE_SIZE)
+        r = np.array([[float(dissipation_rate(local, s)) for local, s in zip(locals_, row)] for row in rows])
+        return g, r
+
+    g_end, r_end = grad_and_rate(x)
+    g_mid, r_mid = grad_and_rate(0.5 * (x[1:] + x[:-1]))
+    dx = np.diff(x, axis=0)
     dt = np.diff(np.asarray(times, dtype=float))[:, None]
-    return work + 0.5 * (rate[1:] + rate[:-1]) * dt, work.sum(axis=1) - np.diff(U)
+    mid = np.sum(g_mid * dx, axis=2) + r_mid * dt
+    trap = np.sum(0.5 * (g_end[1:] + g_end[:-1]) * dx, axis=2) + 0.5 * (r_end[1:] + r_end[:-1]) * dt
+    return (2.0 * mid + trap) / 3.0, np.abs(mid - trap)
 
 
 def _samples(result, start: int, stop: int):
@@ -82,16 +93,18 @@ class ArmExcess:
 
 def worst_arm(result, start: int, stop: int, tolerance: float) -> ArmExcess | None:
     """The ArmExcess over logged samples [start, stop], or None when no arm added energy beyond
-    ``tolerance`` plus the quadrature's own error over the interval."""
+    ``tolerance`` plus SAFETY times the quadrature's own error estimate for that arm over the interval."""
     if stop <= start:
         return None
     times, states = _samples(result, start, stop)
-    excess, closure = arm_energy_excess(times, states, result.scenario)
-    floor = tolerance + np.cumsum(np.abs(closure))
-    total = excess.sum(axis=0)
-    i = int(np.argmax(total))
-    if not total[i] > floor[-1]:
+    excess, error = arm_energy_excess(times, states, result.scenario)
+    floor = tolerance + SAFETY * np.cumsum(error, axis=0)
+    added = np.cumsum(excess, axis=0)
+    beyond = added[-1] - floor[-1]
+    i = int(np.argmax(beyond))
+    if not beyond[i] > 0:
         return None
-    k = int(np.flatnonzero(np.cumsum(excess[:, i]) > floor)[0])
+    k = int(np.flatnonzero(added[:, i] > floor[:, i])[0])
+    total = added[-1]
     positive = float(np.sum(total[total > 0]))
     return ArmExcess(manipulator=i, energy=float(total[i]), since=float(times[k + 1]), share=float(total[i]) / positive)
