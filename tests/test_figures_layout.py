@@ -57,6 +57,17 @@ def test_titles_false_draws_no_title(run):
         assert all(ax.get_title() == "" for ax in fig.axes), name
 
 
+def test_the_formation_drawing_is_readable(run):
+    import matplotlib.pyplot as plt
+
+    from flexform_drake.viz.drawing import draw_formation
+
+    for kwargs in ({}, {"result": run, "show_reachable": True}):
+        ax = draw_formation(run.scenario, **kwargs)
+        assert layout_problems(ax.figure) == [], kwargs
+        plt.close(ax.figure)
+
+
 # --- the S_W projections and the region of attraction -------------------------------------------------
 
 
