@@ -188,17 +188,28 @@ def test_a_python_system_in_the_loop_still_turns_the_twin_off_with_the_reason(ca
 
 
 class PeriodicProbe(LeafSystem):
-    """A plain Python sink with a periodic publish event (0.05 s): records its times."""
+    """A plain Python sink with a periodic publish event (1/16 s): records its times and U; with
+    ``state_period`` it says so in ``publish_period``, as FormationVisualizer does. (A period whose
+    multiples are exact binary fractions: no event time lands within rounding of a step's end.)"""
 
-    def __init__(self):
+    PERIOD = 0.0625
+
+    def __init__(self, state_period=False):
         LeafSystem.__init__(self)
         self.DeclareVectorInputPort("U", 1)
-        self.times = []
-        self.DeclarePeriodicPublishEvent(0.05, 0.0, lambda context: self.times.append(context.get_time()))
+        self.times, self.U = [], []
+        if state_period:
+            self.publish_period = self.PERIOD
+        self.DeclarePeriodicPublishEvent(self.PERIOD, 0.0, self._record)
+
+    def _record(self, context):
+        self.times.append(context.get_time())
+        self.U.append(self.get_input_port().Eval(context)[0])
 
 
-def test_a_periodic_python_sink_fires_at_its_own_times_beside_the_twin(case2):
-    probe = PeriodicProbe()
+@pytest.mark.parametrize("state_period", [False, True], ids=["period-unstated", "period-stated"])
+def test_a_periodic_python_sink_sees_exact_values_when_it_states_its_period(case2, state_period):
+    probe = PeriodicProbe(state_period)
 
     def build(scenario):
         builder = DiagramBuilder()
@@ -207,8 +218,15 @@ def test_a_periodic_python_sink_fires_at_its_own_times_beside_the_twin(case2):
         builder.Connect(handles.lyapunov.GetOutputPort("U"), probe.get_input_port())
         return handles.build(builder)
 
-    simulate(case2, duration=1.0, monitor=False, build=build)
-    np.testing.assert_allclose(probe.times, 0.05 * np.arange(21), atol=1e-12)
+    # The continuous twin (a Drake integrator): its steps are where the integrator puts them.
+    result = simulate(case2, duration=1.0, monitor=False, build=build, integrator="runge_kutta5")
+    np.testing.assert_array_equal(probe.times, PeriodicProbe.PERIOD * np.arange(17))
+    at = np.searchsorted(result.times, probe.times, side="right") - 1  # the last sample at or before each
+    exact = np.array_equal(result.times[at], probe.times) and np.allclose(
+        probe.U, result.U[at], rtol=1e-12, atol=0)
+    # Stated: the twin stops at the probe's times, and each U is the one there. Unstated: a probe
+    # time inside a step sees the U of the step's end.
+    assert exact == state_period
 
 
 def test_a_sink_reading_V_gets_a_copy_of_the_lyapunov_function(case2):
@@ -219,3 +237,24 @@ def test_a_sink_reading_V_gets_a_copy_of_the_lyapunov_function(case2):
     builder.Connect(handles.lyapunov.GetOutputPort("V"), probe.get_input_port())
     twin = compile_formation(handles.build(builder))
     assert sorted(k.clone.get_name() for k in twin.system.wiring.kept) == ["lyapunov", "probe"]
+
+
+def test_on_the_discrete_twin_a_periodic_sink_sees_a_value_of_the_twin_within_one_period(case2):
+    """The discrete twin's state changes once per period: a sink's event between two period
+    boundaries sees the twin's value at one of them, as every kept system does."""
+    probe = PeriodicProbe(state_period=True)
+
+    def build(scenario):
+        builder = DiagramBuilder()
+        handles = add_formation(builder, scenario)
+        builder.AddNamedSystem("probe", probe)
+        builder.Connect(handles.lyapunov.GetOutputPort("U"), probe.get_input_port())
+        return handles.build(builder)
+
+    result = simulate(case2, duration=1.0, monitor=False, build=build)
+    assert result.path == "discrete twin"
+    np.testing.assert_array_equal(probe.times, PeriodicProbe.PERIOD * np.arange(17))
+    period = float(np.min(np.diff(result.times)))
+    for t, u in zip(probe.times, probe.U, strict=True):
+        near = np.abs(result.times - t) <= period * (1 + 1e-9)
+        assert np.any(np.isclose(result.U[near], u, rtol=1e-12, atol=0)), t

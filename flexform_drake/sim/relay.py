@@ -10,11 +10,15 @@ sink's inputs are set to their values at the step's end and the sink's Simulator
 that time, so the sink's own events (initialization, per-step, periodic, publish or update) run
 in order, on the sink object the user holds.
 
-Timing: per-step events of the sink see exactly the values of every step; a periodic event of
-the sink that falls inside a step (between two steps of the twin's integrator) runs at its own
-time with the inputs of the step's end, at most one step (``max_step``) later. For samples at
-exact periodic times, give the sink scalar conversion (a ``TemplateSystem``: the twin copies it
-and simulates it with its events) or declare per-step events.
+Timing: per-step events of the sink see the values of every step of the simulation (the
+continuous twin: every integrator step; the discrete twin: every period, whose state changes once
+per period). On the continuous twin, a sink that states the period of its periodic events in an
+attribute ``publish_period`` (s, offset 0; as ``FormationVisualizer`` does) makes the simulation
+stop at those times too, so its periodic events see the values there; otherwise a periodic event
+that falls inside an integrator step runs at its own time with the values of the step's end, at
+most one step (``max_step``) later. For exact samples without that, give the sink scalar
+conversion (a ``TemplateSystem``: the twin copies it and simulates it with its events) or declare
+per-step events.
 
 Only sinks qualify: no output of the system is connected, it has no continuous state and only
 vector-valued inputs. Anything else that the twin can neither compile nor copy makes it fall back
@@ -53,6 +57,9 @@ class SinkRelay(LeafSystem):
         self._simulator = None
         self.DeclareInitializationPublishEvent(self._initialize)
         self.DeclarePerStepPublishEvent(self._advance)
+        period = getattr(sink, "publish_period", None)
+        if period:  # the twin's simulation stops where the sink's periodic events fall
+            self.DeclarePeriodicPublishEvent(float(period), 0.0, self._advance)
 
     def start_from(self, sink_context) -> None:
         """The sink's state at t = 0: a copy of ``sink_context`` (its context in the interpreted

@@ -135,6 +135,7 @@ class FormationVisualizer(LeafSystem):
         checks.positive("playback_speed", playback_speed)
         self.set_name("formation_visualizer")
         self._meshcat, self._scenario, self._speed = meshcat, scenario, float(playback_speed)
+        self.publish_period = publish_period  # read by the compiled twin's SinkRelay (sim/relay.py)
         n = scenario.num_manipulators
         self._state_ports = [self.DeclareVectorInputPort(state_port_name(i), 4) for i in range(n)]
         if publish_period is not None:
