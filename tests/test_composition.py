@@ -207,9 +207,8 @@ class PeriodicProbe(LeafSystem):
         self.U.append(self.get_input_port().Eval(context)[0])
 
 
-@pytest.mark.parametrize("state_period", [False, True], ids=["period-unstated", "period-stated"])
-def test_a_periodic_python_sink_sees_exact_values_when_it_states_its_period(case2, state_period):
-    probe = PeriodicProbe(state_period)
+def _reading_U(probe):
+    """A diagram factory: the formation and ``probe`` reading lyapunov.U."""
 
     def build(scenario):
         builder = DiagramBuilder()
@@ -218,8 +217,15 @@ def test_a_periodic_python_sink_sees_exact_values_when_it_states_its_period(case
         builder.Connect(handles.lyapunov.GetOutputPort("U"), probe.get_input_port())
         return handles.build(builder)
 
+    return build
+
+
+@pytest.mark.parametrize("state_period", [False, True], ids=["period-unstated", "period-stated"])
+def test_a_periodic_python_sink_sees_exact_values_when_it_states_its_period(case2, state_period):
+    probe = PeriodicProbe(state_period)
+
     # The continuous twin (a Drake integrator): its steps are where the integrator puts them.
-    result = simulate(case2, duration=1.0, monitor=False, build=build, integrator="runge_kutta5")
+    result = simulate(case2, duration=1.0, monitor=False, build=_reading_U(probe), integrator="runge_kutta5")
     np.testing.assert_array_equal(probe.times, PeriodicProbe.PERIOD * np.arange(17))
     at = np.searchsorted(result.times, probe.times, side="right") - 1  # the last sample at or before each
     exact = np.array_equal(result.times[at], probe.times) and np.allclose(
@@ -244,14 +250,7 @@ def test_on_the_discrete_twin_a_periodic_sink_sees_a_value_of_the_twin_within_on
     boundaries sees the twin's value at one of them, as every kept system does."""
     probe = PeriodicProbe(state_period=True)
 
-    def build(scenario):
-        builder = DiagramBuilder()
-        handles = add_formation(builder, scenario)
-        builder.AddNamedSystem("probe", probe)
-        builder.Connect(handles.lyapunov.GetOutputPort("U"), probe.get_input_port())
-        return handles.build(builder)
-
-    result = simulate(case2, duration=1.0, monitor=False, build=build)
+    result = simulate(case2, duration=1.0, monitor=False, build=_reading_U(probe))
     assert result.path == "discrete twin"
     np.testing.assert_array_equal(probe.times, PeriodicProbe.PERIOD * np.arange(17))
     period = float(np.min(np.diff(result.times)))
