@@ -6,7 +6,7 @@ import pandas as pd
 import pytest
 from layout import layout_problems
 
-from flexform_drake.analysis import attraction
+from flexform_drake.sweep import attraction
 
 matplotlib.use("Agg")
 

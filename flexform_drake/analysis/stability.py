@@ -1,4 +1,4 @@
-"""Local stability at the final equilibrium (Drake ``Linearize``) and the region of attraction.
+"""Local stability at the final equilibrium (Drake ``Linearize``); the region of attraction is ``sweep.attraction``.
 
 The local picture. At an equilibrium of the closed loop (q̇ = 0, passive joints at 0,
 x̂ in S_W) the linearization ẋ = A x has, in the state order of the diagram,
@@ -21,8 +21,6 @@ on q̈(q, q̇ = 0)), linearizes the diagram with ``pydrake.systems.primitives.Li
 implementations convert to AutoDiffXd: the Python systems are TemplateSystems, the symbolic ones
 SymbolicVectorSystems), cross-checks A against central finite differences of the closed-loop
 derivatives, and classifies the eigenvalues as above.
-
-The global picture, from a sweep over ``q0_perturbation``, is ``analysis.attraction``.
 """
 
 from __future__ import annotations

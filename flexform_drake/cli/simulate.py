@@ -43,7 +43,8 @@ def register(subparsers) -> None:
                     "integrator while a monitor checks Theorem 3.1 (U̇ = -Σ k_D |q̇^a|² of eq. (31) at every "
                     "check, U of eq. (29) never rising, no divergence), then reports whether "
                     "the desired formation was reached and writes <scenario>_trajectories.png, "
-                    "_distance_errors.png, _joints.png and _lyapunov.png. Before simulating, a short "
+                    "_distance_errors.png, _joints.png and _lyapunov.png (or .pdf, .svg: --figure-format), and with "
+                    "--trajectory the time series. Before simulating, a short "
                     "multistart looks for one point of S_W (Section 3.3); a scenario whose S_W is found "
                     "empty is refused unless --force.",
         epilog="exit codes: 0 formation reached; 1 not reached, monitor stopped the run (or it diverged), or "

@@ -12,11 +12,11 @@ import sys
 from pathlib import Path
 
 from flexform_drake import checks, executors, sweep
-from flexform_drake.analysis import attraction, stability
+from flexform_drake.analysis import stability
 from flexform_drake.cli import CommandError, disturbance_flags
 from flexform_drake.cli.common import add_scenario_argument, print_json, resolve_scenario
 from flexform_drake.cli.output import save_figure
-from flexform_drake.sweep import store
+from flexform_drake.sweep import attraction, store
 
 RANGE_HELP = ("FIELD=RANGE with RANGE lo:hi (uniform), lo:hi:log (log-uniform), a,b,c (list) or lo:hi:n[:log] "
               "(n evenly/log-spaced values); lists form a grid with --samples samples per grid point. "
