@@ -205,7 +205,7 @@ def test_cli_certificate_json_and_exit_code(capsys):
 
 def test_cli_bad_budget_exits_2(capsys):
     code = cli.main(["reachable", "case4", "--starts", "5", "--certify", "--budget-seconds", "0"])
-    assert code == 2 and "budget_seconds" in capsys.readouterr().err
+    assert code == 2 and "--budget-seconds: must be positive, got 0" in capsys.readouterr().err
 
 
 def test_displacement_certifies_a_spanning_tree():

@@ -15,6 +15,7 @@ from __future__ import annotations
 import ast
 import inspect
 import re
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -286,6 +287,34 @@ def test_no_validators_outside_checks():
     assert _validators_outside_checks() == []
 
 
+# The two checks written most often by hand, a type and a choice, are checks.instance and checks.choice:
+# outside checks/, no ``if not isinstance(x, T): raise ...`` and no ``if x not in C: raise ...("... expected
+# one of ...")``. (Other membership tests stay where they are: a table's columns, a scenario's keys.)
+
+
+def _hand_written_type_and_choice_checks() -> list[str]:
+    found = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        if path.is_relative_to(PACKAGE / "checks"):
+            continue
+        source = path.read_text(encoding="utf-8")
+        for node in ast.walk(ast.parse(source)):
+            if not (isinstance(node, ast.If) and len(node.body) == 1 and _raised_names(node) & ARGUMENT_ERRORS):
+                continue
+            test = node.test
+            by_type = (isinstance(test, ast.UnaryOp) and isinstance(test.op, ast.Not)
+                       and isinstance(test.operand, ast.Call) and getattr(test.operand.func, "id", "") == "isinstance")
+            by_choice = (isinstance(test, ast.Compare) and isinstance(test.ops[-1], ast.NotIn)
+                         and "expected one of" in ast.get_source_segment(source, node.body[0]))
+            if by_type or by_choice:
+                found.append(f"{path.relative_to(PACKAGE.parent)}:{node.lineno}")
+    return found
+
+
+def test_type_and_choice_checks_are_the_checks_ones():
+    assert _hand_written_type_and_choice_checks() == []
+
+
 def test_the_validator_rule_finds_a_validator(tmp_path, monkeypatch):
     """The rule can fail: a package holding a check_... that raises ValueError is reported."""
     package = tmp_path / "pkg"
@@ -296,8 +325,13 @@ def test_the_validator_rule_finds_a_validator(tmp_path, monkeypatch):
                                       "def _check_pair(a, b):\n    raise ValueError('a: conflicts with b')\n"
                                       "class Arm:\n    def check(self, x, text=False):\n"
                                       "        raise TypeError('x: bad')\n")
-    monkeypatch.setattr(__import__(__name__), "PACKAGE", package)
+    (package / "view.py").write_text("def draw(fig, fmt):\n    if not isinstance(fig, str):\n"
+                                     "        raise TypeError('fig: expected a str')\n"
+                                     "    if fmt not in ('png', 'pdf'):\n"
+                                     "        raise ValueError(f'fmt: expected one of png, pdf, got {fmt}')\n")
+    monkeypatch.setattr(sys.modules[__name__], "PACKAGE", package)
     assert _validators_outside_checks() == ["pkg/model.py:1 check_mass", "pkg/model.py:9 check"]
+    assert _hand_written_type_and_choice_checks() == ["pkg/view.py:2", "pkg/view.py:4"]
 
 
 def test_numbers_from_the_command_line_and_from_python_read_alike():

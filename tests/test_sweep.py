@@ -631,7 +631,7 @@ def test_executors_run_jobs_in_this_process_or_a_pool():
 
 
 @pytest.mark.parametrize("kwargs, message", [
-    ({"scenario": "case2"}, "scenario: expected a Scenario, got str"),
+    ({"scenario": "case2"}, "scenario: expected a Scenario, got 'case2'"),
     ({"vary": 3}, "vary: expected a list of 'FIELD=RANGE' texts or Variations, got 3"),
     ({"samples": True}, "samples: expected an integer, got True"),
     ({"seed": -1}, "seed: must be at least 0, got -1"),

@@ -153,8 +153,7 @@ def certify(scenario: Scenario, *, budget_seconds: float = DEFAULT_BUDGET_SECOND
     Returns:
         Certificate. Raises ValueError naming a bad argument; RuntimeError without python-flint.
     """
-    if not isinstance(scenario, Scenario):
-        raise ValueError(f"scenario: expected a Scenario, got {type(scenario).__name__}")
+    checks.instance("scenario", scenario, Scenario, "a Scenario")
     budget_seconds = checks.positive("budget_seconds", budget_seconds, high=MAX_BUDGET_SECONDS, unit="s")
     max_boxes = checks.positive_int("max_boxes", max_boxes, high=MAX_BOXES)
     min_width = checks.positive("min_width", min_width, unit="rad")
@@ -249,8 +248,7 @@ def certified_empty(scenario: Scenario, budget_seconds: float = DEFAULT_BUDGET_S
     has a point (a certified solution, or a certified slice point when m < n); the search stops at the
     first one, so a reachable scenario costs little. None: neither was shown within ``budget_seconds``.
     """
-    if not isinstance(scenario, Scenario):
-        raise ValueError(f"scenario: expected a Scenario, got {type(scenario).__name__}")
+    checks.instance("scenario", scenario, Scenario, "a Scenario")
     budget_seconds = checks.positive("budget_seconds", budget_seconds, high=MAX_BUDGET_SECONDS, unit="s")
     t0 = time.process_time()
     eqs = interval_equations(scenario)

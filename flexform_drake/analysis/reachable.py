@@ -156,8 +156,7 @@ def solve_reachable(scenario: Scenario, *, starts: int = DEFAULT_STARTS, seed: i
     Raises:
         ValueError: one line naming the bad argument.
     """
-    if not isinstance(scenario, Scenario):
-        raise ValueError(f"scenario: expected a Scenario, got {type(scenario).__name__}")
+    checks.instance("scenario", scenario, Scenario, "a Scenario")
     starts = checks.positive_int("starts", starts)
     workers = checks.positive_int("workers", workers)
     seed = checks.non_negative_int("seed", seed, high=None)
@@ -180,8 +179,7 @@ def solve_reachable(scenario: Scenario, *, starts: int = DEFAULT_STARTS, seed: i
 def _tolerances(value) -> Tolerances:
     if value is None:
         return Tolerances()
-    if not isinstance(value, Tolerances):
-        raise TypeError(f"tolerances: expected a Tolerances, got {type(value).__name__}")
+    checks.instance("tolerances", value, Tolerances, "a Tolerances")
     return value
 
 
@@ -189,8 +187,7 @@ def find_one(scenario: Scenario, *, starts: int = DEFAULT_FIND_STARTS, seed: int
              tolerances: Tolerances | None = None) -> Solution | None:
     """The first solution of S_W met in the start sequence of ``solve_reachable`` (same seed, same
     starts), or None after ``starts`` starts without one. Stops as soon as one is found."""
-    if not isinstance(scenario, Scenario):
-        raise ValueError(f"scenario: expected a Scenario, got {type(scenario).__name__}")
+    checks.instance("scenario", scenario, Scenario, "a Scenario")
     starts = checks.positive_int("starts", starts)
     seed = checks.non_negative_int("seed", seed, high=None)
     tol = _tolerances(tolerances)

@@ -399,10 +399,11 @@ def did_you_mean(word, options: Iterable, cutoff: float = 0.5) -> str:
 
 
 def instance(name: str, value, kind: type | tuple[type, ...], what: str):
-    """``value`` if it is an instance of ``kind``, else ``CheckTypeError``: ``<name>: expected <what>, got <value>``
-    (e.g. ``result: expected a SimulationResult, got 'x'``)."""
+    """``value`` if it is an instance of ``kind``, else ``CheckTypeError``: ``<name>: expected <what>, got <value>``,
+    the value shown when it is plain data (``got 'case2'``, ``got None``), else by its type (``got Scenario``)."""
     if not isinstance(value, kind):
-        raise CheckTypeError(f"{name}: expected {what}, got {show(value)}")
+        plain = value is None or isinstance(value, (str, bytes, bool, numbers.Number, list, tuple, dict))
+        raise CheckTypeError(f"{name}: expected {what}, got {show(value) if plain else type(value).__name__}")
     return value
 
 

@@ -155,8 +155,7 @@ class Manipulator:
                                                        high=checks.MAX_ANGLE, unit="rad"))
         object.__setattr__(self, "q0", checks.vector("q0", self.q0, 2, high=checks.MAX_ANGLE, unit="rad"))
         object.__setattr__(self, "v0", checks.vector("v0", self.v0, 2, high=checks.MAX_RATE, unit="rad/s"))
-        if not isinstance(self.params, LinkParameters):
-            raise ValueError(f"params: expected LinkParameters, got {type(self.params).__name__}")
+        checks.instance("params", self.params, LinkParameters, "LinkParameters")
         p = self.params
         if self.kind is Kind.PA and math.isclose(p.alpha2, p.alpha3, rel_tol=ALPHA_EQUALITY_RTOL):
             raise ValueError(

@@ -223,9 +223,7 @@ class Disturbances:
         prefix = f"{where}." if where else ""
         if data is None:
             return cls()
-        if not isinstance(data, dict):
-            raise ValueError(f"{where or 'disturbances'}: expected a mapping of {', '.join(FIELDS)}, "
-                             f"got {checks.show(data)}")
+        checks.instance(where or "disturbances", data, dict, f"a mapping of {', '.join(FIELDS)}")
         for key in data:
             if key not in FIELDS:
                 raise ValueError(f"{prefix}{checks.unknown_key(key, key, FIELDS)}")

@@ -262,8 +262,7 @@ def scenario_from_dict(data, source: str = "<scenario>", default_name: str = "sc
 
 def loads_scenario(text: str, source: str = "<text>", default_name: str = "scenario") -> Scenario:
     """A Scenario from YAML text (e.g. a notebook cell); errors name ``source``."""
-    if not isinstance(text, str):
-        raise checks.CheckTypeError(f"text: expected YAML text (a str), got {checks.show(text)}")
+    checks.instance("text", text, str, "YAML text (a str)")
     return scenario_from_dict(parse_yaml(text, source), source, default_name)
 
 
@@ -312,8 +311,7 @@ def dumps_scenario(scenario: Scenario, header: str | None = None) -> str:
 
 def save_scenario(scenario: Scenario, path: str | Path, header: str | None = None) -> Path:
     """Writes ``scenario`` as YAML; ``load_scenario(path)`` gives back an equal Scenario."""
-    if not isinstance(scenario, Scenario):
-        raise checks.CheckTypeError(f"scenario: expected a Scenario, got {checks.show(scenario)}")
+    checks.instance("scenario", scenario, Scenario, "a Scenario")
     path = _path(path)
     path.write_text(dumps_scenario(scenario, header), encoding="utf-8")
     return path

@@ -87,8 +87,7 @@ class Scenario:
             raise checks.CheckTypeError(f"name: expected a non-empty string (at most 200 characters), "
                                         f"got {checks.show(self.name)}")
         object.__setattr__(self, "manipulators", manipulators)
-        if not isinstance(self.graph, FormationGraph):
-            raise ValueError(f"graph: expected FormationGraph, got {type(self.graph).__name__}")
+        checks.instance("graph", self.graph, FormationGraph, "FormationGraph")
         n = len(manipulators)
         if self.graph.num_nodes != n:
             raise ValueError(f"graph: has {self.graph.num_nodes} nodes but there are {n} manipulators")

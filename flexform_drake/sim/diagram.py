@@ -9,6 +9,7 @@ import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, Saturation, VectorLogSink
 
+from flexform_drake import checks
 from flexform_drake.model import kinematics
 from flexform_drake.model.state import StateLayout
 from flexform_drake.names import (
@@ -160,12 +161,9 @@ def add_formation(builder: DiagramBuilder, scenario: Scenario, *, implementation
     Returns:
         FormationDiagram handles with ``diagram=None`` (build it with ``handles.build(builder)``).
     """
-    if not isinstance(builder, DiagramBuilder):
-        raise TypeError(f"builder: expected a pydrake DiagramBuilder, got {type(builder).__name__}")
-    if not isinstance(scenario, Scenario):
-        raise TypeError(f"scenario: expected a Scenario, got {type(scenario).__name__}")
-    if implementation not in IMPLEMENTATIONS:
-        raise ValueError(f"implementation: expected one of {IMPLEMENTATIONS}, got {implementation!r}")
+    checks.instance("builder", builder, DiagramBuilder, "a pydrake DiagramBuilder")
+    checks.instance("scenario", scenario, Scenario, "a Scenario")
+    checks.choice("implementation", implementation, IMPLEMENTATIONS)
     d = as_disturbances(scenario.disturbances if disturbances is None else disturbances)
     if d is not None and d.is_off:
         d = None

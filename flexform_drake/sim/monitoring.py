@@ -112,10 +112,8 @@ def attach_monitor(simulator: Simulator, handles, options: MonitorOptions | None
         ``monitor.stopped`` is the verdict that ended the run early (None if none did).
     """
     options = MonitorOptions() if options is None else options
-    if not isinstance(options, MonitorOptions):
-        raise checks.CheckTypeError(f"options: expected MonitorOptions or None, got {checks.show(options)}")
-    if not isinstance(simulator, Simulator):
-        raise checks.CheckTypeError(f"simulator: expected a pydrake Simulator, got {checks.show(simulator)}")
+    checks.instance("options", options, MonitorOptions, "MonitorOptions or None")
+    checks.instance("simulator", simulator, Simulator, "a pydrake Simulator")
     if not callable(getattr(handles, "lyapunov_rates", None)):
         raise checks.CheckTypeError(f"handles: the monitor needs handles with lyapunov_rates(root_context) (a "
                                     f"FormationDiagram from add_formation or build_formation_diagram), got "

@@ -176,8 +176,7 @@ def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: flo
         SimulationResult. When the monitor stops the run (status "stopped" or "diverged"), the
         result ends there and ``result.monitor`` says which check tripped, when and by how much.
     """
-    if not isinstance(scenario, Scenario):
-        raise checks.CheckTypeError(f"scenario: expected a Scenario, got {checks.show(scenario)}")
+    checks.instance("scenario", scenario, Scenario, "a Scenario")
     duration = checks.duration(scenario.duration if duration is None else duration)
     cfg = simulator_config(scenario, integrator=integrator, accuracy=accuracy, max_step=max_step, config=config)
     period = check_period(period, duration, cfg.integration_scheme)

@@ -121,8 +121,7 @@ _MALFORMED = "malformed range {!r} (expected lo:hi, lo:hi:log, lo:hi:n or lo:hi:
 
 def parse_variation(spec: str) -> Variation:
     """``FIELD=RANGE`` -> Variation; raises a one-line ValueError naming the problem."""
-    if not isinstance(spec, str):
-        raise ValueError(f"vary: expected 'FIELD=RANGE' text or a Variation, got {type(spec).__name__}")
+    checks.instance("vary", spec, str, "'FIELD=RANGE' text or a Variation")
     field, sep, text = spec.partition("=")
     field = field.strip()
     if not sep or not field:

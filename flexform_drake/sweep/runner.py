@@ -72,13 +72,12 @@ def run_sweep(spec: SweepSpec, output: str | Path, *, workers: int | None = None
         ValueError: a bad argument, a locked or foreign output (one line, before any work).
         ConnectionError: the scheduler could not be reached.
     """
-    if not isinstance(spec, SweepSpec):
-        raise ValueError(f"spec: expected a SweepSpec, got {type(spec).__name__}")
+    checks.instance("spec", spec, SweepSpec, "a SweepSpec")
     workers = None if workers is None else checks.positive_int("workers", workers, high=executors.MAX_WORKERS)
     scheduler = checks.scheduler_address("scheduler", scheduler)
     connect_timeout = checks.positive("connect_timeout", connect_timeout, high=executors.MAX_CONNECT_TIMEOUT, unit="s")
-    if executor is not None and not isinstance(executor, cf.Executor):
-        raise ValueError(f"executor: expected a concurrent.futures.Executor, got {type(executor).__name__}")
+    if executor is not None:
+        checks.instance("executor", executor, cf.Executor, "a concurrent.futures.Executor")
     spec.validate()
     run_id = uuid.uuid4().hex[:12]
     start = time.perf_counter()

@@ -56,13 +56,10 @@ class SweepSpec:
     source: str = ""
 
     def __post_init__(self):
-        if not isinstance(self.scenario, Scenario):
-            raise ValueError(f"scenario: expected a Scenario, got {type(self.scenario).__name__}")
+        checks.instance("scenario", self.scenario, Scenario, "a Scenario")
         if isinstance(self.vary, (str, Variation)):
             object.__setattr__(self, "vary", (self.vary,))
-        if not isinstance(self.vary, (list, tuple)):
-            raise checks.CheckTypeError(f"vary: expected a list of 'FIELD=RANGE' texts or Variations, got "
-                                        f"{checks.show(self.vary)}")
+        checks.instance("vary", self.vary, (list, tuple), "a list of 'FIELD=RANGE' texts or Variations")
         vary = tuple(v if isinstance(v, Variation) else parse_variation(v) for v in self.vary)
         fields = [v.field for v in vary]
         repeated = sorted({f for f in fields if fields.count(f) > 1})

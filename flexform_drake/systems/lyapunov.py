@@ -18,6 +18,7 @@ from pydrake.symbolic import Evaluate, Jacobian, MakeVectorVariable
 from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
+from flexform_drake import checks
 from flexform_drake.model import formation, kinematics
 from flexform_drake.model.dynamics import friction_torque, kinetic_energy
 from flexform_drake.model.state import StateLayout, positions, velocities
@@ -231,10 +232,9 @@ class MonitorVerdict:
     max_violation: float = 0.0
 
     def __post_init__(self):
-        if self.status not in VERDICT_STATUSES:
-            raise ValueError(f"status: expected one of {', '.join(VERDICT_STATUSES)}, got {self.status!r}")
-        if self.check is not None and self.check not in VERDICT_CHECKS:
-            raise ValueError(f"check: expected one of {', '.join(VERDICT_CHECKS)} or None, got {self.check!r}")
+        checks.choice("status", self.status, VERDICT_STATUSES)
+        if self.check is not None:
+            checks.choice("check", self.check, VERDICT_CHECKS)
 
     @property
     def ok(self) -> bool:

@@ -49,6 +49,7 @@ def _resolve_path(spec: str | Path, test_dir: Path | None) -> Path:
 
 def resolve(scenario, test_dir: Path | None = None):
     """(Scenario, cache key) for a Scenario, a paper case name or a scenario file path."""
+    from flexform_drake import checks
     from flexform_drake.scenario.paper import paper_case, paper_cases
     from flexform_drake.scenario.scenario import Scenario
 
@@ -59,9 +60,7 @@ def resolve(scenario, test_dir: Path | None = None):
             return scenario, ("text", dumps_scenario(scenario))
         except (TypeError, ValueError):
             return scenario, ("object", id(scenario))
-    if not isinstance(scenario, (str, Path)):
-        raise TypeError(f"scenario: expected a Scenario, a paper case name or a file path, "
-                        f"got {type(scenario).__name__}")
+    checks.instance("scenario", scenario, (str, Path), "a Scenario, a paper case name or a file path")
     if isinstance(scenario, str) and scenario.lower() in paper_cases():
         return paper_case(scenario), ("case", scenario.lower())
     from flexform_drake.scenario.files import load_scenario

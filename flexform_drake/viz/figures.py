@@ -341,8 +341,7 @@ def save_figures(result, out_dir, *, dpi: int = DPI, samples: int | str | None =
     Returns:
         The paths written, in FIGURES order.
     """
-    if format not in FIGURE_FORMATS:
-        raise ValueError(f"format: expected one of {', '.join(FIGURE_FORMATS)}, got {format!r}")
+    checks.choice("format", format, FIGURE_FORMATS)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise ValueError(f"out: {str(out)!r} exists and is not a directory")

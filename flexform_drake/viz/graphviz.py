@@ -119,8 +119,7 @@ def render(dot_text: str, fmt: str) -> bytes:
         GraphvizNotFoundError: ``dot`` is not on PATH (one line saying how to install it).
         RuntimeError: ``dot`` failed (its first error line).
     """
-    if fmt not in RENDERED:
-        raise ValueError(f"format: expected one of {', '.join(RENDERED)} for rendering, got {fmt!r}")
+    checks.choice("format", fmt, RENDERED)
     dot = dot_program()
     if dot is None:
         raise GraphvizNotFoundError(INSTALL_HINT)
@@ -135,8 +134,7 @@ def write_graphviz(dot_text: str, path: str | Path, fmt: str | None = None) -> P
     """Writes ``dot_text`` to ``path`` as dot, svg, png or pdf (default: ``format_of(path)``)."""
     path = Path(path)
     fmt = fmt or format_of(path)
-    if fmt not in FORMATS:
-        raise ValueError(f"format: expected one of {', '.join(FORMATS)}, got {fmt!r}")
+    checks.choice("format", fmt, FORMATS)
     if fmt == "dot":
         path.write_text(dot_text, encoding="utf-8")
     else:

@@ -126,8 +126,7 @@ def add_formation_geometry(builder, handles, scene_graph: SceneGraph) -> Formati
     Returns:
         FormationGeometry (source id, frame ids per manipulator, the FormationPoses system).
     """
-    if not isinstance(scene_graph, SceneGraph):
-        raise TypeError(f"scene_graph: expected a pydrake SceneGraph, got {type(scene_graph).__name__}")
+    checks.instance("scene_graph", scene_graph, SceneGraph, "a pydrake SceneGraph")
     checks.instance("handles", handles, FormationDiagram, "the handles of add_formation(builder, ...)")
     if getattr(handles, "diagram", None) is not None:
         raise ValueError("handles: the diagram is already built; add the geometry before handles.build(builder)")

@@ -129,8 +129,7 @@ class FormationVisualizer(LeafSystem):
     def __init__(self, meshcat: Meshcat, scenario, *, publish_period: float | None = DEFAULT_PUBLISH_PERIOD,
                  playback_speed: float = 1.0, duration: float | None = None):
         super().__init__()
-        if not isinstance(meshcat, Meshcat):
-            raise TypeError(f"meshcat: expected a pydrake.geometry.Meshcat, got {type(meshcat).__name__}")
+        checks.instance("meshcat", meshcat, Meshcat, "a pydrake.geometry.Meshcat")
         checks.optional_positive("publish_period", publish_period, unit="s")
         checks.positive("playback_speed", playback_speed)
         self.set_name("formation_visualizer")
