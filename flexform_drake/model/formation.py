@@ -69,8 +69,10 @@ def edge_force(method: Method, z, target_k, k_s):
 
 
 def formation_error(method: Method, x, edges, target) -> np.ndarray:
-    """e = f_G(x) - f_G(x*) (eq. (24)), size p |E|; ``target`` from ``edge_target``."""
-    return formation_function(method, x, edges) - np.asarray(target).reshape(-1)
+    """e = f_G(x) - f_G(x*) (eq. (24)), size p |E|; ``target`` from ``edge_target``. ``x`` may also
+    be (N, 2, T), T formations at once (e then (p |E|, T))."""
+    f = formation_function(method, x, edges)
+    return f - np.asarray(target).reshape((-1,) + (1,) * (np.ndim(f) - 1))
 
 
 def potential(method: Method, x, edges, target, k_s) -> object:

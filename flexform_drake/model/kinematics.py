@@ -29,8 +29,14 @@ def _array(values) -> np.ndarray:
 
 
 def _link_direction(angle, beta) -> np.ndarray:
-    """Unit vector along a link at absolute angle ``angle + beta``, measured from the local y-axis."""
-    return _array([-dm.sin(angle + beta), dm.cos(angle + beta)])
+    """Unit vector along a link at absolute angle ``angle + beta``, measured from the local y-axis.
+
+    ``angle`` a scalar (float, AutoDiff, Expression), or a float array of angles (then the result
+    is (2, *angle.shape): one vector per angle)."""
+    a = angle + beta
+    if isinstance(a, np.ndarray) and a.dtype.kind == "f":
+        return np.stack([-np.sin(a), np.cos(a)])
+    return _array([-dm.sin(a), dm.cos(a)])
 
 
 def h(manipulator: Manipulator, q1, q2) -> np.ndarray:
@@ -40,8 +46,9 @@ def h(manipulator: Manipulator, q1, q2) -> np.ndarray:
 
 
 def end_effector_position(manipulator: Manipulator, q) -> np.ndarray:
-    """x_i^end = h_i(q) + x_i^base, eq. (3) (m)."""
-    return h(manipulator, q[0], q[1]) + manipulator.base
+    """x_i^end = h_i(q) + x_i^base, eq. (3) (m). ``q``: (2,), or float (2, T) for T configurations
+    at once (result (2, T))."""
+    return h(manipulator, q[0], q[1]) + np.reshape(manipulator.base, (2,) + (1,) * (np.ndim(q) - 1))
 
 
 def mid_joint_position(manipulator: Manipulator, q) -> np.ndarray:

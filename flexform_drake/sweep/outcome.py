@@ -38,12 +38,11 @@ OUTCOME_DEFAULTS = {
 
 def max_formation_errors(scenario: Scenario, states: np.ndarray) -> np.ndarray:
     """max_k |e_k| of the actual end-effectors (eq. (24)) for states (T, N, 4)."""
-    ms, edges, target = scenario.manipulators, scenario.graph.edges, scenario.target
-    out = np.empty(len(states))
-    for t, row in enumerate(states):
-        x = np.array([kinematics.end_effector_position(m, positions(s)) for m, s in zip(ms, row)])
-        out[t] = np.max(np.abs(formation.formation_error(scenario.method, x, edges, target)))
-    return out
+    states = np.asarray(states, dtype=float)
+    x = np.stack([kinematics.end_effector_position(m, positions(states[:, i]).T)
+                  for i, m in enumerate(scenario.manipulators)])  # (N, 2, T): every sample at once
+    e = formation.formation_error(scenario.method, x, scenario.graph.edges, scenario.target)
+    return np.max(np.abs(e), axis=0)
 
 
 def settling_time(times: np.ndarray, errors: np.ndarray, threshold: float) -> float:
