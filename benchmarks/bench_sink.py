@@ -1,8 +1,9 @@
 """A Python sink beside the compiled twin: what a per-step U logger costs, twin against diagram.
 
-Paper Case 2, 20 s, ``simulate()`` with its defaults (monitor on), once on the compiled twin (the
-sink runs beside it through a ``SinkRelay``) and once on the interpreted diagram, interleaved,
---repeats times each; prints the wall seconds of each run and the median ratio.
+Paper Case 2, 20 s, ``simulate()`` with the monitor on, interleaved --repeats times: the default
+discrete twin, the continuous twin and the interpreted diagram (both with Drake's RK5 at the
+default accuracy: the same integrator), the sink beside each twin through a ``SinkRelay``; prints
+each run's wall seconds and the medians.
 
 Run:  .venv/bin/python benchmarks/bench_sink.py [--repeats 5]
 """
@@ -44,16 +45,18 @@ def main() -> None:
     args = parser.parse_args()
     scenario = paper_case(2)
     simulate(scenario, duration=1.0, build=lambda sc: _build(sc, ULog()))  # compile once (cached)
-    walls = {True: [], False: []}
+    runs = {"discrete twin": {}, "continuous twin": {"integrator": "runge_kutta5"},
+            "diagram": {"integrator": "runge_kutta5", "compiled": False}}
+    walls = {name: [] for name in runs}
     for _ in range(args.repeats):
-        for compiled in (True, False):
+        for name, options in runs.items():
             sink = ULog()
-            result = simulate(scenario, duration=20.0, compiled=compiled, build=lambda sc, s=sink: _build(sc, s))
-            walls[compiled].append(result.wall_seconds)
-            print(f"{'twin' if compiled else 'diagram':8s} {result.wall_seconds:.3f} s  {len(sink.samples)} samples")
-    ratio = statistics.median(walls[False]) / statistics.median(walls[True])
-    print(f"median: twin {statistics.median(walls[True]):.3f} s, diagram {statistics.median(walls[False]):.3f} s, "
-          f"diagram / twin = {ratio:.1f}")
+            result = simulate(scenario, duration=20.0, build=lambda sc, s=sink: _build(sc, s), **options)
+            walls[name].append(result.wall_seconds)
+            print(f"{name:16s} {result.wall_seconds:.3f} s  {len(sink.samples)} samples  ({result.path})")
+    medians = {name: statistics.median(w) for name, w in walls.items()}
+    print("median: " + ", ".join(f"{name} {m:.3f} s" for name, m in medians.items())
+          + f"; diagram / continuous twin = {medians['diagram'] / medians['continuous twin']:.1f}")
 
 
 if __name__ == "__main__":
