@@ -6,6 +6,7 @@ import colorsys
 import re
 import shutil
 import subprocess
+import warnings
 
 import msgpack
 import numpy as np
@@ -20,6 +21,7 @@ from flexform_drake.sim.diagram import build_formation_diagram
 from flexform_drake.sim.simulation import simulate
 from flexform_drake.viz import animation
 from flexform_drake.viz.visualizer import ARM_COLOURS, FormationVisualizer
+from flexform_drake.warning_categories import TwinFallbackWarning
 
 BROWSER = next((b for b in ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
                 if shutil.which(b)), None)
@@ -74,6 +76,26 @@ def test_publishes_the_arms_during_a_simulation(meshcat, case2):
         np.testing.assert_allclose(_scene_end_effectors(meshcat, 4), expected, atol=1e-12)
     assert not np.allclose(_scene_end_effectors(meshcat, 4),
                            [kinematics.end_effector_position(m, m.q0) for m in case2.manipulators], atol=1e-3)
+
+
+@pytest.mark.parametrize("integrator", [None, "runge_kutta5"], ids=["discrete-twin", "continuous-twin"])
+def test_simulate_keeps_the_twin_and_the_visualizer_draws_the_run(meshcat, case2, integrator):
+    """A FormationVisualizer in the diagram runs beside the compiled twin (it only reads the loop):
+    no fallback, and its last frame is the run's final state."""
+    vis = []
+
+    def build(scenario):
+        builder = DiagramBuilder()
+        handles = build_formation_diagram(scenario, builder=builder)
+        vis.append(FormationVisualizer.AddToBuilder(builder, handles, meshcat, publish_period=0.25))
+        return handles.build(builder)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", TwinFallbackWarning)
+        result = simulate(case2, duration=2.0, build=build, integrator=integrator)
+    assert result.path.endswith("twin")
+    expected = [kinematics.end_effector_position(m, q) for m, q in zip(case2.manipulators, result.states[-1, :, :2])]
+    np.testing.assert_allclose(_scene_end_effectors(meshcat, 4), expected, atol=1e-9)
 
 
 @pytest.mark.parametrize("kwargs, error", [({"publish_period": 0.0}, "^publish_period:"),
