@@ -163,8 +163,10 @@ def test_time_series_figures_end_at_the_window_and_the_trajectories_show_the_who
 
 def test_t_max_beyond_the_run_is_the_runs_end_and_a_bad_one_is_refused(short_run):
     assert plots.make_figures(short_run, t_max=50.0)["joints"].axes[0].get_xlim() == (0.0, 3.0)
-    with pytest.raises(ValueError, match=r"^t_max: expected a positive time"):
+    with pytest.raises(ValueError, match=r"^t_max: must be positive, got -1.0$"):
         plots.make_figures(short_run, t_max=-1.0)
+    with pytest.raises(TypeError, match=r"^t_max: expected a number, got 'soon'$"):
+        plots.make_figures(short_run, t_max="soon")
 
 
 # --- the CLI --------------------------------------------------------------------------------------------

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import time
 
+from flexform_drake.analysis import certify, reachable
 from flexform_drake.cli import CommandError
 
 
@@ -18,8 +19,6 @@ def check_reachable(scenario, starts: int, seed: int, force: bool) -> dict | Non
     """
     if starts == 0:
         return None
-    from flexform_drake.analysis import reachable
-
     t0 = time.perf_counter()
     solution = reachable.find_one(scenario, starts=starts, seed=seed)
     record = {"starts": starts, "seed": seed, "found": solution is not None,
@@ -49,8 +48,6 @@ CERTIFY_SECONDS = 10.0  # CPU budget of the emptiness certificate when the sampl
 def _certified_empty(scenario) -> bool | None:
     """True/False when the certifier proves S_W empty/non-empty within CERTIFY_SECONDS, else None
     (also when python-flint is missing: the refusal then rests on the sample alone)."""
-    from flexform_drake.analysis import certify
-
     try:
         return certify.certified_empty(scenario, CERTIFY_SECONDS)
     except RuntimeError:
@@ -65,8 +62,6 @@ def use_reference_shape(scenario, starts: int, seed: int):
     adds is a desired shape in absolute coordinates that the team can reach with A1-A3 holding,
     against which the final virtual end-effectors are compared.
     """
-    from flexform_drake.analysis import reachable
-
     if starts == 0:
         raise CommandError("starts: --reference-shape needs at least 1 start")
     result = reachable.solve_reachable(scenario, starts=starts, seed=seed)

@@ -297,9 +297,7 @@ def _t_max(result, t_max) -> float:
         return settling_window(result)
     if t_max is None:
         return float(result.times[-1])
-    if not (isinstance(t_max, (int, float, np.floating)) and not isinstance(t_max, bool) and t_max > 0):
-        raise ValueError(f"t_max: expected a positive time (s), 'auto' or None, got {t_max!r}")
-    return min(float(t_max), float(result.times[-1]))
+    return min(checks.positive("t_max", t_max, unit="s"), float(result.times[-1]))  # a time, "auto" or None
 
 
 def make_figures(result, *, samples: int | str | None = "auto", t_max: float | str | None = "auto",
