@@ -346,3 +346,12 @@ def test_numbers_from_the_command_line_and_from_python_read_alike():
         if value != "abc":  # a string is a type error in Python, a text to parse on the command line
             assert str(cli.value).split(": ", 1)[1].split(", got")[0] == str(python.value).split(": ", 1)[1].split(
                 ", got")[0]
+
+
+def test_a_solver_missing_from_this_drake_build_is_refused_naming_the_flag(work, capsys, monkeypatch):
+    from flexform_drake.analysis import program
+
+    monkeypatch.setattr(program, "available_solvers", lambda: ("ipopt",))
+    code, lines = _refusal(["reachable", "case2", "--solver", "snopt"], capsys)
+    assert code == 2 and lines == ["flexform reachable: error: --solver: 'snopt' is not available in this Drake "
+                                   "build (available: ipopt)"]

@@ -19,6 +19,9 @@ from flexform_drake.scenario.paper import paper_case, paper_cases
 from flexform_drake.viz import certified_figure, reachable_figure
 
 SOLVERS = ("auto",) + program.SOLVERS
+# The library's argument names and their flags (checks.flag_names): its messages name the flag.
+FLAGS = {"starts": "--starts", "seed": "--seed", "workers": "--workers", "solver": "--solver",
+         "budget_seconds": "--budget-seconds"}
 FIGURE_2_NAME = "fig2_reachable.png"
 FIGURE_2_CERTIFIED_NAME = "fig2_certified.png"  # with --all --certify
 
@@ -61,7 +64,8 @@ def _certify(scenario, args):
     if not args.certify:
         return None
     try:
-        return certify.certify(scenario, budget_seconds=args.budget_seconds)
+        with checks.flag_names(FLAGS):
+            return certify.certify(scenario, budget_seconds=args.budget_seconds)
     except RuntimeError as exc:  # python-flint missing
         raise CommandError(str(exc)) from None
 
@@ -83,8 +87,9 @@ def _exit_code(result, cert) -> int:
 
 
 def _solve(scenario, args, progress: bool):
-    return reachable.solve_reachable(scenario, starts=args.starts, seed=args.seed, workers=args.workers,
-                                     solver=args.solver, progress=progress)
+    with checks.flag_names(FLAGS):
+        return reachable.solve_reachable(scenario, starts=args.starts, seed=args.seed, workers=args.workers,
+                                         solver=args.solver, progress=progress)
 
 
 def _save(fig, path: Path) -> str:
@@ -136,6 +141,8 @@ def run(args) -> int:
     args.seed = checks.seed("--seed", args.seed, text=True)
     args.workers = checks.positive_int("--workers", args.workers, text=True)
     args.solver = checks.choice("--solver", args.solver, SOLVERS)
+    with checks.flag_names(FLAGS):  # a solver this Drake build has, before any work
+        program.resolve_solver(args.solver)
     if args.method is not None:
         checks.choice("--method", args.method, METHODS)
     args.budget_seconds = checks.positive("--budget-seconds", args.budget_seconds, high=certify.MAX_BUDGET_SECONDS,
