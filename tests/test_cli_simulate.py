@@ -154,29 +154,30 @@ def test_python_implementation_gives_the_symbolic_trajectory(capsys):
 
 @pytest.mark.parametrize("args, fragment", [
     (["case9"], "scenario: 'case9' is neither a paper case"),
-    (["case2", "--duration", "-1"], "duration: must be positive"),
-    (["case2", "--accuracy", "2"], "accuracy: must lie in (0, 1)"),
+    (["case2", "--duration", "-1"], "--duration: must be positive"),
+    (["case2", "--accuracy", "2"], "--accuracy: must lie in (0, 1)"),
 ], ids=["unknown-case", "negative-duration", "accuracy-2"])
 def test_installed_command_rejects_bad_input_with_one_line(args, fragment, tmp_path):
     proc = _run(*args, cwd=tmp_path)
     assert proc.returncode == 2
     assert proc.stdout == ""
     _one_line_error(proc.stderr, fragment)
+    assert proc.stderr.startswith(f"flexform simulate: error: {fragment}")
     assert not (tmp_path / "out").exists()
 
 
 @pytest.mark.parametrize("args, fragment", [
-    (["case2", "--duration", "abc"], "duration: expected a number, got 'abc'"),
-    (["case2", "--duration", "inf"], "duration: must be positive and finite"),
-    (["case2", "--accuracy", "0"], "accuracy: must lie in (0, 1)"),
-    (["case2", "--integrator", "explicit_euler"], "'explicit_euler' is fixed-step"),
-    (["case2", "--integrator", "cenic"], "'cenic' needs a MultibodyPlant"),
-    (["case2", "--integrator", "rk45"], "integrator: unknown choice 'rk45'"),
-    (["case2", "--duration", "1e308"], "duration: must be at most MAX_DURATION"),
-    (["case2", "--animate", "movie.mp4"], "animate: expected a .html"),
-    (["case2", "--no-figures", "--out", "figs"], "give either --out or --no-figures"),
-    (["case2", "--starts", "-1"], "starts: must be at least 0"),
-    (["case2", "--seed", "x"], "seed: expected an integer"),
+    (["case2", "--duration", "abc"], "--duration: expected a number, got 'abc'"),
+    (["case2", "--duration", "inf"], "--duration: must be positive and finite"),
+    (["case2", "--accuracy", "0"], "--accuracy: must lie in (0, 1)"),
+    (["case2", "--integrator", "explicit_euler"], "--integrator: 'explicit_euler' is fixed-step"),
+    (["case2", "--integrator", "cenic"], "--integrator: 'cenic' needs a MultibodyPlant"),
+    (["case2", "--integrator", "rk45"], "--integrator: unknown choice 'rk45'"),
+    (["case2", "--duration", "1e308"], "--duration: must be at most MAX_DURATION"),
+    (["case2", "--animate", "movie.mp4"], "--animate: expected a .html"),
+    (["case2", "--no-figures", "--out", "figs"], "--out: give either --out or --no-figures"),
+    (["case2", "--starts", "-1"], "--starts: must be at least 0"),
+    (["case2", "--seed", "x"], "--seed: expected an integer"),
     (["nowhere.yaml"], "nowhere.yaml"),
 ])
 def test_bad_options_exit_2_with_one_line(args, fragment, tmp_path, monkeypatch, capsys):
@@ -185,6 +186,7 @@ def test_bad_options_exit_2_with_one_line(args, fragment, tmp_path, monkeypatch,
     captured = capsys.readouterr()
     assert captured.out == ""
     _one_line_error(captured.err, fragment)
+    assert captured.err.startswith(f"flexform simulate: error: {fragment}")
 
 
 def test_out_that_is_a_file_is_refused(tmp_path, capsys):
