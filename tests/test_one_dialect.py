@@ -355,3 +355,21 @@ def test_a_solver_missing_from_this_drake_build_is_refused_naming_the_flag(work,
     code, lines = _refusal(["reachable", "case2", "--solver", "snopt"], capsys)
     assert code == 2 and lines == ["flexform reachable: error: --solver: 'snopt' is not available in this Drake "
                                    "build (available: ipopt)"]
+
+
+def test_the_flag_tables_name_real_flags_and_real_arguments():
+    """cli.sweep.FLAGS and cli.reachable.FLAGS map the library's argument names to the command's flags."""
+    from flexform_drake import sweep
+    from flexform_drake.analysis import certify, reachable
+    from flexform_drake.cli import reachable as cli_reachable_module
+    from flexform_drake.cli import sweep as cli_sweep
+
+    declared = {}
+    for command, flag in _value_flags():
+        declared.setdefault(command, set()).add(flag)
+    for command, table, functions in (
+            ("sweep", cli_sweep.FLAGS, (sweep.SweepSpec, sweep.run_sweep)),
+            ("reachable", cli_reachable_module.FLAGS, (reachable.solve_reachable, certify.certify))):
+        assert set(table.values()) <= declared[command], command
+        arguments = {name for f in functions for name in inspect.signature(f).parameters}
+        assert set(table) <= arguments, (command, set(table) - arguments)
