@@ -92,7 +92,7 @@ def library(compiled: bool | None, monitor: bool = True, integrator: str | None 
             result = simulate(scenario, accuracy=accuracy, **extra)
             status = getattr(result.monitor, "status", result.monitor)
             return {"wall": float(result.wall_seconds), "evals": int(result.derivative_evaluations),
-                    "q": reference.final_q(result), "setting": f"{result.integrator} {result.accuracy:.0e}",
+                    "q": reference.final_q(result), "setting": f"{result.integrator} {result.accuracy:.2g}",
                     "monitor": str(status)}
         return _timed(go)
     return run

@@ -26,8 +26,9 @@ from flexform_drake.scenario.scenario import Scenario
 __all__ = ["DEFAULT_ACCURACY", "DEFAULT_INTEGRATOR", "DEFAULT_MAX_STEP", "default_accuracy", "simulator_config"]
 
 DEFAULT_INTEGRATOR = checks.DISCRETE_SCHEME
-# Per scheme, the loosest accuracy that meets the fidelity limits of tests/test_fidelity.py.
-DEFAULT_ACCURACY = {checks.DISCRETE_SCHEME: 5e-7, "runge_kutta5": 5e-7, "runge_kutta3": 2.5e-7, "radau3": 1e-6}
+# Per scheme, the loosest accuracy that meets the fidelity limits of tests/test_fidelity.py and still does at
+# 2x and 4x looser accuracy (benchmarks/bench_defaults.py).
+DEFAULT_ACCURACY = {checks.DISCRETE_SCHEME: 2.5e-7, "runge_kutta5": 5e-7, "runge_kutta3": 2.5e-7, "radau3": 1e-6}
 FALLBACK_ACCURACY = 1e-6
 # Largest integrator step (s): below RK5's stability bound near rest on the paper's cases.
 DEFAULT_MAX_STEP = 0.1
