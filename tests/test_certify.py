@@ -1,35 +1,22 @@
-"""Certified S_W (analysis.certify): proofs checked against the multistart and against Newton."""
+"""Certified S_W in joint space (analysis.certify): proofs checked against the multistart and against Newton.
+
+Every budget here counts work (boxes), never seconds."""
 
 import json
 import math
 
 import numpy as np
 import pytest
+from sw_points import in_box, multistart_points
 
 from flexform_drake import cli
-from flexform_drake.analysis import boxsearch, certify, equations, intervals, program
+from flexform_drake.analysis import boxsearch, certify, equations, intervals
 from flexform_drake.model.graph import FormationGraph
 from flexform_drake.model.parameters import LinkParameters, Manipulator
 from flexform_drake.scenario.paper import paper_case
 from flexform_drake.scenario.scenario import Scenario
 
 TRIANGLE = [(0, 1), (1, 2), (0, 2)]
-
-
-def _in_box(q, box) -> bool:
-    """q (wrapped angles) lies in the box modulo 2 pi in each angle."""
-    return all(any(lo <= v + s <= hi for s in (-2 * math.pi, 0.0, 2 * math.pi)) for v, (lo, hi) in zip(q, box))
-
-
-def _multistart_points(scenario, starts=200, seed=0):
-    """Every converged start (wrapped), not only one per shape."""
-    prog = program.MultistartProgram(scenario)
-    out = []
-    for q0 in program.random_starts(scenario, starts, seed):
-        q, _ = prog.solve(q0)
-        if program.max_abs(equations.residual(scenario, q)) < 1e-9:
-            out.append(equations.wrap_angles(q))
-    return out
 
 
 def _newton(scenario, box, steps=30):
@@ -88,47 +75,45 @@ def test_square_is_tight_where_a_product_is_not():
 
 
 def test_case4_certified_empty():
-    cert = certify.certify(paper_case(4), budget_seconds=30)
+    cert = certify.certify(paper_case(4), max_boxes=20_000)
     assert cert.status == "empty"
     assert cert.num_joint_solutions == 0 and not cert.unresolved
     assert cert.summary().startswith("certified empty")
-    assert certify.certified_empty(paper_case(4), budget_seconds=30) is True
+    assert certify.certified_empty(paper_case(4), None, max_boxes=20_000) is True
 
 
 def test_case3_exactly_four_joint_solutions_two_shapes_matching_the_multistart():
     sc = paper_case(3)
-    cert = certify.certify(sc, budget_seconds=80)
+    cert = certify.certify(sc, max_boxes=100_000)
     assert cert.status == "finite"
     assert cert.num_joint_solutions == 4 and cert.num_shapes == 2
-    points = _multistart_points(sc, starts=120)
+    points = multistart_points(sc, starts=120)
     assert points
     for q in points:  # every multistart solution is inside a certified box
-        assert sum(_in_box(q, s.box) for s in cert.solutions) == 1
+        assert sum(in_box(q, s.box) for s in cert.solutions) == 1
     for s in cert.solutions:  # every certified box holds a multistart solution
-        assert any(_in_box(q, s.box) for q in points)
+        assert any(in_box(q, s.box) for q in points)
         assert all(a["holds"] is True for a in s.assumptions)
     x1 = sorted({tuple(np.round(s.x_hat[0].mean(axis=1), 5)) for s in cert.solutions})
     np.testing.assert_allclose(x1, [(0.21451, -0.15165), (0.42770, 0.55899)], atol=1e-5)
 
 
-def test_case2_certified_slice_points_and_curve_status_within_a_ci_budget():
+def test_case2_certified_slice_points_and_an_unresolved_remainder_within_a_box_budget():
     sc = paper_case(2)
-    cert = certify.certify(sc, budget_seconds=12)  # CPU s; the full curve certificate is in the benchmark
-    assert cert.status in ("curve", "unresolved")
+    cert = certify.certify(sc, max_boxes=30_000)  # the full curve certificate of the joint space needs millions
+    assert cert.status == "unresolved" and {r for _, r in cert.unresolved} == {"budget"}
     assert cert.slice_fixed == {0: -0.7}
     assert cert.slice_complete and len(cert.slice_points) == 4  # exactly 4 points on the slice q_11 = -0.7
     for s in cert.slice_points:  # nonsingular: the 5 x 5 Jacobian of the free angles is invertible
         q = s.enclosure.mean(axis=1)
         assert np.max(np.abs(equations.residual(sc, q))) < 1e-12
         assert np.linalg.cond(equations.residual_jacobian(sc, q)[:, 1:]) < 1e6
-    if cert.status == "unresolved":
-        assert cert.unresolved and 0 < cert.unresolved_fraction <= 1
-        assert "not certified" in cert.summary()
-    assert certify.certified_empty(sc, budget_seconds=30) is False  # stops at the first slice point
+    assert 0 < cert.unresolved_fraction <= 1 and "not certified" in cert.summary()
+    assert certify.certified_empty(sc, None, max_boxes=30_000) is False  # stops at the first slice point
 
 
 def test_certified_empty_is_none_when_nothing_is_shown():
-    assert certify.certified_empty(_tangent_team(), budget_seconds=30) is None
+    assert certify.certified_empty(_tangent_team(), None, max_boxes=20_000) is None
 
 
 def test_a_singular_root_is_unresolved_not_counted():
@@ -136,26 +121,26 @@ def test_a_singular_root_is_unresolved_not_counted():
     q = np.array([-math.pi / 2, math.pi / 2, math.atan2(-0.75, -1.0)])
     assert np.max(np.abs(equations.residual(sc, q))) < 1e-15  # the solution exists ...
     assert np.linalg.matrix_rank(equations.residual_jacobian(sc, q), tol=1e-9) < 3  # ... and is singular
-    cert = certify.certify(sc, budget_seconds=30)
+    cert = certify.certify(sc, max_boxes=50_000)
     assert cert.status == "unresolved"
     assert any(r.startswith("minimum width") for _, r in cert.unresolved)
-    assert any(_in_box(q, np.column_stack(b)) for b, _ in cert.unresolved)
+    assert any(in_box(q, np.column_stack(b)) for b, _ in cert.unresolved)
     assert "certified" not in cert.summary().replace("not certified", "")
 
 
 @pytest.mark.parametrize("seed", range(6))
 def test_random_teams_multistart_and_certificate_agree(seed):
     sc = _random_team(seed)
-    cert = certify.certify(sc, budget_seconds=30)
+    cert = certify.certify(sc, max_boxes=50_000)
     assert cert.status == "finite"
-    for q in _multistart_points(sc, starts=60, seed=seed):
-        assert any(_in_box(q, s.box) for s in cert.solutions)
+    for q in multistart_points(sc, starts=60, seed=seed):
+        assert any(in_box(q, s.box) for s in cert.solutions)
     for s in cert.solutions:  # no certified box is empty: Newton converges inside it, into the tight enclosure
         q = _newton(sc, s.box)
         assert q is not None
         assert np.all((s.enclosure[:, 0] - 1e-12 <= q) & (q <= s.enclosure[:, 1] + 1e-12))
         assert np.max(s.enclosure[:, 1] - s.enclosure[:, 0]) < 1e-9
-    assert certify.certified_empty(sc, budget_seconds=30) is False
+    assert certify.certified_empty(sc, None, max_boxes=50_000) is False
 
 
 def test_roots_across_the_seam_are_merged():
@@ -165,12 +150,12 @@ def test_roots_across_the_seam_are_merged():
     c = boxsearch.RootBox(np.array([[0.9, 1.1]]), np.array([[1.0, 1.0]]), True)
     assert boxsearch.same_root_on_torus(a, b) is True
     assert boxsearch.same_root_on_torus(a, c) is False
-    kept, ambiguous = certify._merge_roots([a, b, c])
+    kept, ambiguous = boxsearch.merge_roots([a, b, c])
     assert len(kept) == 2 and not ambiguous
 
 
 def test_budget_exhausted_answers_unresolved_with_the_boxes_left():
-    cert = certify.certify(paper_case(3), budget_seconds=30, max_boxes=200)
+    cert = certify.certify(paper_case(3), max_boxes=200)
     assert cert.status == "unresolved"
     assert cert.boxes_explored == 200 and cert.unresolved
     assert {r for _, r in cert.unresolved} == {"budget"}
@@ -178,12 +163,17 @@ def test_budget_exhausted_answers_unresolved_with_the_boxes_left():
 
 def test_bad_arguments_name_the_argument():
     with pytest.raises(ValueError, match="budget_seconds"):
-        certify.certify(paper_case(4), budget_seconds=-1)
+        certify.seconds_budget(-1)  # the validator the certifiers call
+    with pytest.raises(ValueError, match="max_boxes"):
+        certify.certify(paper_case(4), max_boxes=0)
     with pytest.raises(ValueError, match="scenario"):
         certify.certify("case4")
 
 
 def test_without_python_flint_one_line_reason(monkeypatch, capsys):
+    from flexform_drake.analysis import pose  # noqa: F401  (loaded with flint: only the guard sees it hidden)
+    from flexform_drake.cli import reachable as _  # noqa: F401
+
     monkeypatch.setattr(intervals, "arb", None)
     with pytest.raises(RuntimeError, match="python-flint"):
         certify.certify(paper_case(4))
@@ -193,14 +183,15 @@ def test_without_python_flint_one_line_reason(monkeypatch, capsys):
 
 
 def test_cli_certificate_json_and_exit_code(capsys):
-    code = cli.main(["reachable", "case4", "--starts", "20", "--certify", "--budget-seconds", "30", "--json"])
+    code = cli.main(["reachable", "case4", "--starts", "20", "--certify", "--json"])
     data = json.loads(capsys.readouterr().out)
     assert code == 1
     cert = data["certificate"]
     for key in ("status", "joint_solutions", "num_joint_solutions", "num_shapes", "boxes_explored",
-                "boxes_unresolved", "seconds", "method"):
+                "boxes_unresolved", "seconds", "method", "families", "diagnosis"):
         assert key in cert
-    assert cert["status"] == "empty" and cert["method"] == "krawczyk-arb"
+    assert cert["status"] == "empty" and cert["method"] == "krawczyk-arb" and cert["formulation"] == "pose"
+    assert data["num_starts"] == 0  # proved empty first: no multistart
 
 
 def test_cli_bad_budget_exits_2(capsys):
@@ -214,16 +205,16 @@ def test_displacement_certifies_a_spanning_tree():
     assert len(edges) == sc.num_manipulators - 1 and set(edges) <= set(sc.graph.edges)
     assert certify.certified_edges(paper_case(2)) == tuple(paper_case(2).graph.edges)
     for case in (3, 4):  # the multistart finds none either (best max|e| 0.03 m for Case 3)
-        assert certify.certify(paper_case(case, "displacement"), budget_seconds=30).status == "empty"
+        assert certify.certify(paper_case(case, "displacement"), max_boxes=50_000).status == "empty"
 
 
 @pytest.mark.slow
 def test_displacement_case2_exactly_eight_joint_solutions_two_shapes():
     sc = paper_case(2, "displacement")
-    cert = certify.certify(sc, budget_seconds=80)
+    cert = certify.certify(sc, max_boxes=300_000)
     assert cert.status == "finite" and cert.num_joint_solutions == 8 and cert.num_shapes == 2
-    points = _multistart_points(sc, starts=100)
-    assert points and all(any(_in_box(q, s.box) for s in cert.solutions) for q in points)
+    points = multistart_points(sc, starts=100)
+    assert points and all(any(in_box(q, s.box) for s in cert.solutions) for q in points)
     for s in cert.solutions:  # all 10 edge equations hold at the tree system's solutions
         assert np.max(np.abs(equations.residual(sc, _newton(sc, s.box)))) < 1e-12
 
@@ -236,7 +227,7 @@ def test_figure_draws_one_rectangle_per_certified_box():
     from flexform_drake.viz import certified_figure
 
     sc = _random_team(1)
-    cert = certify.certify(sc, budget_seconds=30)
+    cert = certify.certify(sc, max_boxes=50_000)
     fig = certified_figure.figure_2_certified([reachable.solve_reachable(sc, starts=20)], [cert])
     (ax,) = [a for a in fig.axes if a.get_visible()]
     assert sum(isinstance(p, Rectangle) for p in ax.patches) == cert.num_joint_solutions > 0
@@ -245,11 +236,9 @@ def test_figure_draws_one_rectangle_per_certified_box():
 
 
 def test_cli_all_certify_json_and_certified_figure(capsys, tmp_path):
-    code = cli.main(["reachable", "--all", "--starts", "10", "--certify", "--budget-seconds", "1", "--json",
-                     "--out", str(tmp_path)])
+    code = cli.main(["reachable", "--all", "--starts", "10", "--certify", "--json", "--out", str(tmp_path)])
     data = json.loads(capsys.readouterr().out)
     assert code == 0
     statuses = {c["scenario"]: c["certificate"]["status"] for c in data["cases"]}
-    assert statuses["case4"] == "empty"
-    assert statuses["case3"] == "unresolved"  # 1 s CPU is not enough for Case 3's ~4 s: not a guess
+    assert statuses == {"case1": "manifold", "case2": "curve", "case3": "finite", "case4": "empty"}
     assert data["figure"].endswith("fig2_certified.png") and (tmp_path / "fig2_certified.png").stat().st_size > 0

@@ -63,10 +63,14 @@ def test_method_option_switches_to_displacement(capsys):
     assert all(s["assumptions_hold"] == (s["failing"] == []) for s in data["solutions"])
 
 
-def test_empty_set_exits_1(capsys):
+def test_empty_set_exits_1_before_any_multistart_naming_the_arm(capsys, monkeypatch):
+    def no_sampling(*args, **kwargs):
+        raise AssertionError("the multistart ran although S_W is certified empty")
+
+    monkeypatch.setattr(reachable, "solve_reachable", no_sampling)
     code, out, _ = _run(capsys, "case4", "--starts", "40", "--quiet")
     assert code == 1
-    assert "empty (none found in 40 starts)" in out
+    assert out.startswith("S_W is certified empty") and "arm 4" in out
 
 
 def test_out_writes_the_scatter_png(capsys, tmp_path):

@@ -210,7 +210,9 @@ def test_case4_distance_is_refused_because_S_W_is_empty(capsys):
 def test_an_uncertified_empty_sample_says_it_is_not_a_proof(capsys, monkeypatch):
     """Without a certificate (budget spent, no python-flint) the refusal rests on the sample and says so."""
     from flexform_drake.analysis import certify
+    from flexform_drake.cli import sw_check
 
+    monkeypatch.setattr(sw_check, "precheck", lambda scenario: None)
     monkeypatch.setattr(certify, "certified_empty", lambda scenario, budget: None)
     assert main(["simulate", "case4", "--json"]) == 1
     _one_line_error(capsys.readouterr().err, "S_W is empty as far as 500 starts show (not certified")
@@ -261,7 +263,7 @@ def test_case3_converges_onto_its_reference_shape(capsys):
 
 def test_reference_shape_of_an_empty_S_W_is_refused(capsys):
     assert main(["simulate", "case4", "--reference-shape", "--starts", "50", "--no-figures"]) == 1
-    _one_line_error(capsys.readouterr().err, "S_W is empty")
+    _one_line_error(capsys.readouterr().err, "S_W is certified empty")
 
 
 # --- a failing monitor is reported, not hidden ------------------------------------------------

@@ -33,6 +33,7 @@ from flexform_drake.analysis.intervals import ball, lower, matrix_norm_upper, to
 INFLATE = 0.05  # Krawczyk runs on X widened by this fraction of its width: roots on a face are caught
 CONTRACT = 0.8  # a Krawczyk contraction to below this fraction of the widest side is kept instead of a bisection
 TIGHTEN_STEPS = 30
+DOMAIN = math.pi + 1e-3  # > pi for sure: [-DOMAIN, DOMAIN] covers the torus
 
 
 @dataclasses.dataclass
@@ -294,3 +295,19 @@ def same_root_on_torus(a: RootBox, b: RootBox) -> bool | None:
     if contained_all:
         return True
     return False if some_apart else None
+
+
+def merge_roots(roots: list[RootBox]) -> tuple[list[RootBox], list]:
+    """Distinct roots (torus seam and shared faces merged); roots that can be neither merged nor
+    separated come back as unresolved boxes."""
+    kept: list[RootBox] = []
+    ambiguous = []
+    for r in roots:
+        verdicts = [same_root_on_torus(k, r) for k in kept] + [same_root_on_torus(r, k) for k in kept]
+        if any(v is True for v in verdicts):
+            continue
+        if any(v is None for v in verdicts[:len(kept)]):
+            ambiguous.append(((r.box[:, 0], r.box[:, 1]), "a root that cannot be told apart from another"))
+            continue
+        kept.append(r)
+    return kept, ambiguous

@@ -10,7 +10,8 @@ import math
 
 import numpy as np
 
-MAX_LISTED_BOXES = 200  # unresolved boxes listed in the JSON (all are counted)
+MAX_LISTED_BOXES = 200  # unresolved boxes, shapes, families listed in the JSON (all are counted)
+MAX_LISTED_SOLUTIONS = 64  # joint solutions enumerated in ``Certificate.solutions`` (all are counted)
 METHOD = "krawczyk-arb"
 
 
@@ -31,10 +32,70 @@ class CertifiedSolution:
     x_hat_box: np.ndarray
     shape: int
     assumptions: tuple
+    family: str = "S"
 
     def to_dict(self) -> dict:
         return {"box": self.box.tolist(), "enclosure": self.enclosure.tolist(), "x_hat": self.x_hat.tolist(),
-                "x_hat_box": self.x_hat_box.tolist(), "shape": self.shape, "assumptions": list(self.assumptions)}
+                "x_hat_box": self.x_hat_box.tolist(), "shape": self.shape, "family": self.family,
+                "assumptions": list(self.assumptions)}
+
+
+@dataclasses.dataclass(frozen=True)
+class CertifiedShape:
+    """One certified shape of a finite S_W, found in pose space (``analysis.pose``).
+
+    family: "S", "mirror" or "flip k". pose: (3, 2) enclosure [lo, hi] of (theta (rad), c_X, c_Y (m)) with
+    x̂_i = R(theta) y_i + c, y the family's template. pose_box: (k, 2) the box of the pose unknowns
+    (theta, phi) or (phi,) in which it is the only solution. x_hat: (N, 2, 2) enclosure of x̂ (m).
+    joint_options: per manipulator, its joint-angle solutions as (num_active, 2) enclosures (rad): two for a
+    fully actuated arm strictly inside its annulus (elbow up / down), one for an AP or PA arm.
+    num_joint_solutions: the product of the option counts.
+    """
+
+    family: str
+    pose: np.ndarray
+    pose_box: np.ndarray
+    x_hat: np.ndarray
+    joint_options: tuple
+    num_joint_solutions: int
+
+    def to_dict(self, boxes: bool = False) -> dict:
+        out = {"family": self.family, "pose": self.pose.tolist(), "x_hat_1": self.x_hat[0].tolist(),
+               "num_joint_solutions": self.num_joint_solutions}
+        if boxes:
+            out.update(pose_box=self.pose_box.tolist(), x_hat=self.x_hat.tolist(),
+                       joint_options=[[o.tolist() for o in opts] for opts in self.joint_options])
+        return out
+
+
+@dataclasses.dataclass(frozen=True)
+class CertifiedFamily:
+    """What the pose certifier proved about one family of shapes (``analysis.pose``).
+
+    label: "S", "mirror", "flip k". flipped: 1-based vertices placed on the other side of their parents'
+    line than in x* (flips). status: "empty", "finite", "curve", "manifold", "unresolved", or "pruned"
+    (shown empty by one pair of arms before any search: ``reason`` names it). num_shapes: certified shapes.
+    branches: for a curve or a region, ((lo, hi), count) per interval of the sweep angle (theta; phi, the
+    anchor arm's angle on its circle, for the displacement method): over the open interval S_W of the family
+    has ``count`` branches (a curve) or arcs of c (a region); lo and hi are [lo, hi] enclosures of the
+    certified ends. boxes_explored: boxes of its searches.
+    """
+
+    label: str
+    flipped: tuple
+    status: str
+    num_shapes: int = 0
+    num_joint_solutions: int = 0
+    reason: str = ""
+    branches: tuple = ()
+    boxes_explored: int = 0
+    sweep_variable: str = "theta"  # "phi" for the displacement method (theta = 0): arcs of the anchor's angle
+
+    def to_dict(self) -> dict:
+        return {"label": self.label, "flipped": list(self.flipped), "status": self.status,
+                "num_shapes": self.num_shapes, "num_joint_solutions": self.num_joint_solutions,
+                "reason": self.reason, "boxes_explored": self.boxes_explored,
+                "branches": [{self.sweep_variable: [list(lo), list(hi)], "count": c} for (lo, hi), c in self.branches]}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,10 +121,18 @@ class Certificate:
     notes: tuple
     wall_seconds: float = math.nan
     edges: tuple = ()  # the (0-based) edges whose equations were certified
+    formulation: str = "joint"  # "joint": q^a torus (analysis.certify); "pose": (theta, c) (analysis.pose)
+    families: tuple = ()  # CertifiedFamily entries (pose)
+    coverage: str = ""  # which families the pose certificate covers
+    flips_searched: int = 0
+    flips_pruned: int = 0
+    joint_count: int | None = None  # the exact joint-solution count when ``solutions`` does not list them all
+    shapes: tuple = ()  # CertifiedShape entries (pose)
+    diagnosis: tuple = ()  # why S_W is empty: one line per arm or edge that cannot be met
 
     @property
     def num_joint_solutions(self) -> int:
-        return len(self.solutions)
+        return self.joint_count if self.joint_count is not None else len(self.solutions)
 
     @property
     def certified(self) -> bool:
@@ -71,30 +140,40 @@ class Certificate:
 
     @property
     def unresolved_fraction(self) -> float:
-        """Share of the torus volume (2 pi)^n that the unresolved boxes cover (0 when certified)."""
+        """Share of the searched torus that the unresolved boxes cover (0 when certified): each box's
+        volume over (2 pi)^k, k its own number of sides, as a product of ratios (no overflow for any k)."""
         total = 0.0
         for (lo, hi), _ in self.unresolved:
-            total += float(np.prod(np.minimum(hi - lo, 2 * math.pi)))
-        return min(1.0, total / (2 * math.pi) ** self.num_variables)
+            total += float(np.prod(np.minimum(np.asarray(hi) - np.asarray(lo), 2 * math.pi) / (2 * math.pi)))
+        return min(1.0, total)
 
-    def to_dict(self) -> dict:
+    def to_dict(self, boxes: bool = False) -> dict:
+        """JSON-ready; counts only unless ``boxes`` (then every box and joint enclosure is listed)."""
         reasons: dict[str, int] = {}
         for _, reason in self.unresolved:
             reasons[reason] = reasons.get(reason, 0) + 1
+        listed = self.solutions if boxes else ()
         return {
-            "status": self.status, "dimension": self.dimension, "method": METHOD,
+            "status": self.status, "dimension": self.dimension, "method": METHOD, "formulation": self.formulation,
             "num_variables": self.num_variables, "num_equations": self.num_equations,
             "edges": [list(e) for e in self.edges],
-            "joint_solutions": [s.box.tolist() for s in self.solutions],
+            "joint_solutions": [s.box.tolist() for s in listed],
             "num_joint_solutions": self.num_joint_solutions, "num_shapes": self.num_shapes,
-            "solutions": [s.to_dict() for s in self.solutions],
+            "solutions": [s.to_dict() for s in listed],
+            "shapes": [s.to_dict(boxes) for s in self.shapes[:MAX_LISTED_BOXES]],
+            "families": [f.to_dict() for f in self.families[:MAX_LISTED_BOXES]], "coverage": self.coverage,
+            "flips_searched": self.flips_searched, "flips_pruned": self.flips_pruned,
+            "diagnosis": list(self.diagnosis),
             "slice": {"fixed": {str(k): v for k, v in self.slice_fixed.items()},
-                      "points": [s.to_dict() for s in self.slice_points], "complete": self.slice_complete},
+                      "points": [s.to_dict() for s in self.slice_points] if boxes else [],
+                      "num_points": len(self.slice_points), "complete": self.slice_complete},
             "boxes_explored": self.boxes_explored, "boxes_excluded": self.boxes_excluded,
             "boxes_regular": self.boxes_regular, "boxes_unresolved": len(self.unresolved),
             "unresolved_reasons": reasons, "unresolved_fraction": self.unresolved_fraction,
-            "unresolved_boxes": [np.column_stack(b).tolist() for b, _ in self.unresolved[:MAX_LISTED_BOXES]],
-            "seconds": self.seconds, "wall_seconds": self.wall_seconds, "budget_seconds": self.budget_seconds,
+            "unresolved_boxes": ([np.column_stack(b).tolist() for b, _ in self.unresolved[:MAX_LISTED_BOXES]]
+                                 if boxes else []),
+            "seconds": self.seconds, "wall_seconds": self.wall_seconds,
+            "budget_seconds": self.budget_seconds if math.isfinite(self.budget_seconds) else None,
             "notes": list(self.notes),
         }
 
@@ -102,12 +181,12 @@ class Certificate:
         """One line; says "certified" only for a certified status."""
         left = (f"{len(self.unresolved)} boxes unresolved ({100 * self.unresolved_fraction:.3g} % of the torus) "
                 f"after {self.boxes_explored} boxes, {self.seconds:.1f} s")
+        if self.formulation == "pose" and self.status != "unresolved":
+            return self._pose_summary()
         if self.status == "empty":
             return f"certified empty ({self.boxes_explored} boxes excluded, {self.seconds:.1f} s)"
         if self.status == "finite":
-            return (f"certified finite: exactly {self.num_joint_solutions} joint-angle solution"
-                    f"{'s' if self.num_joint_solutions != 1 else ''}, {self.num_shapes} shape"
-                    f"{'s' if self.num_shapes != 1 else ''} ({self.boxes_explored} boxes, {self.seconds:.1f} s)")
+            return self._finite_text(f"{self.boxes_explored} boxes, {self.seconds:.1f} s")
         if self.status in ("curve", "manifold"):
             return (f"certified {self.status} (dimension {self.dimension}, smooth and compact, "
                     f"{len(self.slice_points)} certified slice points; {self.boxes_explored} boxes, "
@@ -118,7 +197,29 @@ class Certificate:
         if self.slice_points:
             found.append(f"{len(self.slice_points)} certified slice points"
                          f"{' (all of the slice)' if self.slice_complete else ''}: S_W is not empty")
+        if self.formulation == "pose":
+            reasons = sorted({r for _, r in self.unresolved} | {f.reason for f in self.families
+                                                                if f.status == "unresolved" and f.reason})
+            found.append("; ".join(reasons[:3]) or "the families do not cover S_W")
+            return (f"not certified (unresolved: {'; '.join(found)}; {len(self.unresolved)} boxes left after "
+                    f"{self.boxes_explored}, {self.seconds:.2f} s)")
         return "not certified (unresolved: " + "; ".join(found + [left]) + ")"
 
+    def _finite_text(self, work: str) -> str:
+        return (f"certified finite: exactly {self.num_joint_solutions} joint-angle solution"
+                f"{'s' if self.num_joint_solutions != 1 else ''}, {self.num_shapes} shape"
+                f"{'s' if self.num_shapes != 1 else ''} ({work})")
 
-__all__ = ["METHOD", "Certificate", "CertifiedSolution"]
+    def _pose_summary(self) -> str:
+        work = f"{self.boxes_explored} boxes, {len(self.families)} families, {self.seconds:.2f} s"
+        if self.status == "empty":
+            return f"certified empty ({work})"
+        if self.status == "finite":
+            return self._finite_text(work)
+        intervals = sum(len(f.branches) for f in self.families)
+        kind = "branches" if self.dimension == 1 else "arcs of c"
+        return (f"certified {self.status} (dimension {self.dimension}): {kind} over {intervals} certified angle "
+                f"interval{'s' if intervals != 1 else ''} ({work})")
+
+
+__all__ = ["MAX_LISTED_SOLUTIONS", "METHOD", "Certificate", "CertifiedFamily", "CertifiedShape", "CertifiedSolution"]

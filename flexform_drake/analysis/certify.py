@@ -37,14 +37,13 @@ import numpy as np
 
 from flexform_drake import checks
 from flexform_drake.analysis import equations
-from flexform_drake.analysis.boxsearch import Budget, RootBox, System, same_root_on_torus, search
+from flexform_drake.analysis.boxsearch import DOMAIN, Budget, RootBox, System, merge_roots, search
 from flexform_drake.analysis.certificate import METHOD, Certificate, CertifiedSolution
 from flexform_drake.analysis.interval_equations import IntervalEquations, certified_edges, interval_equations
 from flexform_drake.analysis.intervals import arb, ball, lower, upper
 from flexform_drake.model.parameters import Kind
 from flexform_drake.scenario.scenario import Scenario
 
-DOMAIN = math.pi + 1e-3  # > pi for sure: [-DOMAIN, DOMAIN] covers the torus
 MIN_WIDTH = 1e-7  # rad: undecided boxes narrower than this are reported unresolved
 DEFAULT_BUDGET_SECONDS = 60.0
 DEFAULT_MAX_BOXES = 5_000_000
@@ -54,38 +53,28 @@ SLICE_VALUES = (-0.7, 0.7, -2.1, 2.1, 0.0)  # rad: values tried in turn for the 
 SLICE_SHARE = 0.3  # fraction of the time budget the slice points may use
 
 
+def assumption_check(i: int, manipulator, arm_enclosure, singular_tol: float) -> dict:
+    """A1-A3 of Assumption 3.1 for manipulator i (0-based) with interval bounds: the distance of its angle
+    to the nearest multiple. ``arm_enclosure``: (num_active, 2) [lo, hi] of its active angles (rad)."""
+    m = manipulator
+    joint, name, spacing = {Kind.FULLY_ACTUATED: (1, "A1", arb.pi()), Kind.AP: (0, "A2", arb.pi() / 2),
+                            Kind.PA: (1, "A3", arb.pi() / 2)}[m.kind]
+    lo, hi = arm_enclosure[m.active_joints.index(joint)]
+    angle = ball(lo, hi) + ball(m.beta, m.beta)
+    k0 = round(float(angle.mid()) / float(spacing.mid()))
+    margin = abs(angle - k0 * spacing)
+    for k in (k0 - 1, k0 + 1):
+        margin = margin.min(abs(angle - k * spacing))
+    mlo, mhi = max(0.0, lower(margin)), upper(margin)
+    holds = True if mlo > singular_tol else (False if mhi <= singular_tol else None)
+    return {"manipulator": i + 1, "assumption": name, "margin": [mlo, mhi], "holds": holds}
+
+
 def _assumption_checks(scenario: Scenario, enclosure: np.ndarray, singular_tol: float) -> tuple:
-    """A1-A3 of Assumption 3.1 with interval bounds: the angle's distance to the nearest multiple."""
-    out = []
-    for i, (m, s) in enumerate(zip(scenario.manipulators, equations.active_slices(scenario), strict=True)):
-        joint, name, spacing = {Kind.FULLY_ACTUATED: (1, "A1", arb.pi()), Kind.AP: (0, "A2", arb.pi() / 2),
-                                Kind.PA: (1, "A3", arb.pi() / 2)}[m.kind]
-        lo, hi = enclosure[s.start + m.active_joints.index(joint)]
-        angle = ball(lo, hi) + ball(m.beta, m.beta)
-        k0 = round(float(angle.mid()) / float(spacing.mid()))
-        margin = abs(angle - k0 * spacing)
-        for k in (k0 - 1, k0 + 1):
-            margin = margin.min(abs(angle - k * spacing))
-        mlo, mhi = max(0.0, lower(margin)), upper(margin)
-        holds = True if mlo > singular_tol else (False if mhi <= singular_tol else None)
-        out.append({"manipulator": i + 1, "assumption": name, "margin": [mlo, mhi], "holds": holds})
-    return tuple(out)
-
-
-def _merge_roots(roots: list[RootBox]) -> tuple[list[RootBox], list]:
-    """Distinct roots (torus seam and shared faces merged); roots that can be neither merged nor
-    separated come back as unresolved boxes."""
-    kept: list[RootBox] = []
-    ambiguous = []
-    for r in roots:
-        verdicts = [same_root_on_torus(k, r) for k in kept] + [same_root_on_torus(r, k) for k in kept]
-        if any(v is True for v in verdicts):
-            continue
-        if any(v is None for v in verdicts[:len(kept)]):
-            ambiguous.append(((r.box[:, 0], r.box[:, 1]), "a root that cannot be told apart from another"))
-            continue
-        kept.append(r)
-    return kept, ambiguous
+    """A1-A3 for every manipulator at the (n, 2) enclosure of q^a."""
+    return tuple(assumption_check(i, m, enclosure[s], singular_tol)
+                 for i, (m, s) in enumerate(zip(scenario.manipulators, equations.active_slices(scenario),
+                                                 strict=True)))
 
 
 def _solutions(eqs: IntervalEquations, system: System, roots: list[RootBox], singular_tol: float) -> tuple:
@@ -137,15 +126,15 @@ def _unresolved(system: System, boxes) -> list:
     return out
 
 
-def certify(scenario: Scenario, *, budget_seconds: float = DEFAULT_BUDGET_SECONDS,
+def certify(scenario: Scenario, *, budget_seconds: float | None = None,
             max_boxes: int = DEFAULT_MAX_BOXES, min_width: float = MIN_WIDTH,
             singular_tol: float = equations.SINGULAR_TOL, slice_values=SLICE_VALUES) -> Certificate:
     """Certifies S_W of ``scenario`` within a budget.
 
     Args:
         scenario: the team, graph, method and desired shape.
-        budget_seconds: budget in CPU seconds of this process (s; on a busy machine the wall time is
-            longer, and the result does not depend on the load); max_boxes: budget in processed boxes.
+        budget_seconds: budget in CPU seconds of this process (s; None: no time limit, only ``max_boxes``);
+            max_boxes: budget in processed boxes (a work budget: the same answer on any machine).
         min_width: boxes narrower than this (rad) that no test decides are reported unresolved.
         singular_tol: A1-A3 margin (rad) below which an assumption is reported as failing.
         slice_values: for m < n, the values (rad) tried in turn for the n - m fixed angles of the slice.
@@ -154,7 +143,7 @@ def certify(scenario: Scenario, *, budget_seconds: float = DEFAULT_BUDGET_SECOND
         Certificate. Raises ValueError naming a bad argument; RuntimeError without python-flint.
     """
     checks.instance("scenario", scenario, Scenario, "a Scenario")
-    budget_seconds = checks.positive("budget_seconds", budget_seconds, high=MAX_BUDGET_SECONDS, unit="s")
+    budget_seconds = seconds_budget(budget_seconds)
     max_boxes = checks.positive_int("max_boxes", max_boxes, high=MAX_BOXES)
     min_width = checks.positive("min_width", min_width, unit="rad")
     singular_tol = checks.positive("singular_tol", singular_tol, unit="rad")
@@ -180,7 +169,7 @@ def _certify_isolated(eqs, budget_seconds, max_boxes, min_width, singular_tol, t
     system = System(eqs, n)
     res = search(system, np.full(n, -DOMAIN), np.full(n, DOMAIN), Budget(budget_seconds, max_boxes),
                  min_width=min_width, mode="roots")
-    roots, ambiguous = _merge_roots(res.roots)
+    roots, ambiguous = merge_roots(res.roots)
     unresolved = _unresolved(system, res.unresolved) + ambiguous
     solutions, num_shapes = _solutions(eqs, system, roots, singular_tol)
     if m > n:
@@ -209,7 +198,7 @@ def _certify_manifold(eqs, budget_seconds, max_boxes, min_width, singular_tol, s
         res = search(system, np.full(m, -DOMAIN), np.full(m, DOMAIN), Budget(remaining, max_boxes),
                      min_width=min_width, mode="roots")
         explored += res.explored
-        roots, ambiguous = _merge_roots(res.roots)
+        roots, ambiguous = merge_roots(res.roots)
         if roots:
             slice_fixed = dict(system.fixed)
             points, _ = _solutions(eqs, system, roots, singular_tol)
@@ -241,15 +230,25 @@ def _certify_manifold(eqs, budget_seconds, max_boxes, min_width, singular_tol, s
                        budget_seconds=budget_seconds, notes=tuple(notes))
 
 
-def certified_empty(scenario: Scenario, budget_seconds: float = DEFAULT_BUDGET_SECONDS) -> bool | None:
+def seconds_budget(value) -> float:
+    """A CPU-seconds budget: None is no limit (the box budget alone decides)."""
+    if value is None:
+        return math.inf
+    return checks.positive("budget_seconds", value, high=MAX_BUDGET_SECONDS, unit="s")
+
+
+def certified_empty(scenario: Scenario, budget_seconds: float | None = DEFAULT_BUDGET_SECONDS,
+                    max_boxes: int = DEFAULT_MAX_BOXES) -> bool | None:
     """Is S_W certified empty? For ``flexform simulate``'s refusal.
 
     True: every box of the torus is excluded (``certify`` would say "empty"). False: S_W certifiably
     has a point (a certified solution, or a certified slice point when m < n); the search stops at the
-    first one, so a reachable scenario costs little. None: neither was shown within ``budget_seconds``.
+    first one, so a reachable scenario costs little. None: neither was shown within ``budget_seconds``
+    (None: no time limit) and ``max_boxes`` per search.
     """
     checks.instance("scenario", scenario, Scenario, "a Scenario")
-    budget_seconds = checks.positive("budget_seconds", budget_seconds, high=MAX_BUDGET_SECONDS, unit="s")
+    budget_seconds = seconds_budget(budget_seconds)
+    max_boxes = checks.positive_int("max_boxes", max_boxes, high=MAX_BOXES)
     t0 = time.process_time()
     eqs = interval_equations(scenario)
     n, m = eqs.num_variables, eqs.num_equations
@@ -260,7 +259,7 @@ def certified_empty(scenario: Scenario, budget_seconds: float = DEFAULT_BUDGET_S
                 break
             system = System(eqs, n, free=range(n - m, n),
                             fixed={i: float(value) for i in range(n - m)})
-            res = search(system, np.full(m, -DOMAIN), np.full(m, DOMAIN), Budget(remaining, DEFAULT_MAX_BOXES),
+            res = search(system, np.full(m, -DOMAIN), np.full(m, DOMAIN), Budget(remaining, max_boxes),
                          min_width=MIN_WIDTH, mode="roots", stop_at_root=True)
             if res.roots:
                 return False
@@ -268,7 +267,7 @@ def certified_empty(scenario: Scenario, budget_seconds: float = DEFAULT_BUDGET_S
     else:
         mode, system = "roots", System(eqs, n)
     remaining = max(budget_seconds - (time.process_time() - t0), 1e-3)
-    res = search(system, np.full(n, -DOMAIN), np.full(n, DOMAIN), Budget(remaining, DEFAULT_MAX_BOXES),
+    res = search(system, np.full(n, -DOMAIN), np.full(n, DOMAIN), Budget(remaining, max_boxes),
                  min_width=MIN_WIDTH, mode=mode, stop_at_root=True)
     if res.roots:
         return False

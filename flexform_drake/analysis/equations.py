@@ -104,7 +104,7 @@ class AssumptionCheck:
     Attributes:
         manipulator: 1-based index i. assumption: "A1" (fully actuated), "A2" (AP), "A3" (PA).
         angle_name: the angle that must avoid multiples, e.g. "q_2,1 + beta_2".
-        angle: its value (rad). spacing: pi (A1) or pi/2 (A2, A3).
+        angle: its value (rad), wrapped to (-pi, pi]. spacing: pi (A1) or pi/2 (A2, A3).
         margin: distance of ``angle`` to the nearest multiple of ``spacing`` (rad).
         holds: margin > SINGULAR_TOL (or the tolerance given).
     """
@@ -132,7 +132,7 @@ def check_assumptions(scenario: Scenario, q_active, singular_tol: float = SINGUL
             name, joint, spacing = "A2", 0, math.pi / 2
         else:
             name, joint, spacing = "A3", 1, math.pi / 2
-        angle = float(q[i, joint] + m.beta)
+        angle = float(wrap_angles(q[i, joint] + m.beta))  # reported in (-pi, pi]; the margin is mod spacing
         margin = abs(angle - spacing * round(angle / spacing))
         checks.append(AssumptionCheck(manipulator=i + 1, assumption=name,
                                       angle_name=f"q_{i + 1},{joint + 1} + beta_{i + 1}", angle=angle,

@@ -17,15 +17,16 @@ The powers x^2 (and any even power) are evaluated as tight squares: a ball conta
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Sequence
 
 import numpy as np
 
 try:  # python-flint is a compiled wheel; without it certification reports why instead of failing deep inside
-    from flint import arb, arb_mat
+    from flint import arb, arb_mat, ctx
 except ImportError:  # pragma: no cover - exercised by a test that hides the module
-    arb = arb_mat = None
+    arb = arb_mat = ctx = None
 
 from pydrake.symbolic import Expression, ExpressionKind, Variable
 
@@ -36,6 +37,17 @@ def require_flint() -> None:
     """Raises RuntimeError with a one-line reason when python-flint is not importable."""
     if arb is None:
         raise RuntimeError(FLINT_MISSING)
+
+
+@contextlib.contextmanager
+def precision(bits: int):
+    """Run a block with arb's working precision at ``bits`` (sums and products of doubles stay exact)."""
+    saved = ctx.prec
+    ctx.prec = max(saved, int(bits))
+    try:
+        yield
+    finally:
+        ctx.prec = saved
 
 
 def ball(lo: float, hi: float):
@@ -205,5 +217,6 @@ def matrix_norm_upper(M) -> float:
     return worst
 
 
-__all__ = ["FLINT_MISSING", "IntervalTape", "ball", "integer_power", "lower", "matrix_norm_upper", "require_flint",
+__all__ = ["FLINT_MISSING", "IntervalTape", "arb", "ball", "ctx", "integer_power", "lower", "matrix_norm_upper",
+           "precision", "require_flint",
            "square", "to_arb_matrix", "upper"]

@@ -1,8 +1,11 @@
 """``flexform reachable``: the set S_W of desired and reachable shapes (paper Section 3.3, Fig. 2).
 
-Exit codes: 0 S_W sampled (or ``--all``), 1 S_W found empty for the scenario, 2 bad input. With
-``--certify`` a certified status decides: 1 for "empty", 0 for "finite"/"curve"/"manifold"; an
-"unresolved" certificate leaves the multistart's verdict.
+The pose-space certifier (``analysis.pose``) runs first, before any multistart: when it proves S_W
+empty the command says what cannot be met and exits 1 without sampling.
+
+Exit codes: 0 S_W sampled (or ``--all``), 1 S_W found empty for the scenario, 2 bad input. A certified
+status decides: 1 for "empty", 0 for "finite"/"curve"/"manifold"; an "unresolved" certificate leaves the
+multistart's verdict.
 """
 
 from __future__ import annotations
@@ -11,10 +14,11 @@ import time
 from pathlib import Path
 
 from flexform_drake import checks
-from flexform_drake.analysis import certify, equations, program, reachable
+from flexform_drake.analysis import certify, equations, pose, program, reachable
 from flexform_drake.cli import CommandError
 from flexform_drake.cli.common import METHODS, add_method_argument, one_of, print_json, resolve_scenario
 from flexform_drake.cli.output import save_figure
+from flexform_drake.cli.sw_check import precheck, refusal
 from flexform_drake.scenario.paper import paper_case, paper_cases
 from flexform_drake.viz import certified_figure, reachable_figure
 
@@ -49,34 +53,50 @@ def register(subparsers) -> None:
     parser.add_argument("--out", metavar="DIR", default=None,
                         help="write the Fig. 2-style scatter of x̂_1 as DIR/reachable_<scenario>.png")
     parser.add_argument("--certify", action="store_true",
-                        help="also prove what S_W is (interval branch-and-bound with Krawczyk tests in arb balls): "
-                             "certified empty, exactly M solutions, a smooth curve, or unresolved within the budget")
-    parser.add_argument("--budget-seconds", default=certify.DEFAULT_BUDGET_SECONDS, metavar="S",
-                        help="CPU-time budget of --certify per scenario "
-                             f"(default {certify.DEFAULT_BUDGET_SECONDS:g} s)")
+                        help="also print the proof of what S_W is (interval branch-and-bound with Krawczyk tests in "
+                             "arb balls, in the pose space of the desired shape): certified empty, exactly M "
+                             "solutions, a curve or a region over certified angle intervals, or unresolved")
+    parser.add_argument("--budget-seconds", default=pose.DEFAULT_BUDGET_SECONDS, metavar="S",
+                        help="CPU-time budget of --certify per search "
+                             f"(default {pose.DEFAULT_BUDGET_SECONDS:g} s)")
+    parser.add_argument("--boxes", action="store_true",
+                        help="with --certify --json: list every certified box and joint enclosure (default: counts)")
     parser.add_argument("--json", action="store_true", help="print one JSON object (no progress bar)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)
 
 
 def _certify(scenario, args):
-    """The certificate of ``scenario`` (None without --certify)."""
+    """The pose-space certificate of ``scenario``: with the --budget-seconds budget under --certify, else the
+    quick pre-check of ``sw_check.precheck`` (None without python-flint)."""
     if not args.certify:
-        return None
+        return precheck(scenario)
     try:
         with checks.flag_names(FLAGS):
-            return certify.certify(scenario, budget_seconds=args.budget_seconds)
+            return pose.certify_pose(scenario, budget_seconds=args.budget_seconds)
     except RuntimeError as exc:  # python-flint missing
         raise CommandError(str(exc)) from None
 
 
 def _describe_certificate(cert: certify.Certificate) -> list[str]:
-    lines = [f"certificate ({certify.METHOD}): {cert.summary()}"]
+    lines = [f"certificate ({certify.METHOD}, {cert.formulation} space): {cert.summary()}"]
+    for f in cert.families[:12]:
+        text = f"  family {f.label}: {f.status}"
+        if f.num_shapes:
+            text += f", {f.num_shapes} shape{'s' if f.num_shapes != 1 else ''}"
+        for (lo, hi), count in f.branches[:6]:  # the open interval between the two end enclosures
+            text += f"; {f.sweep_variable} in ({lo[1]:.6g}, {hi[0]:.6g}): {count}"
+        lines.append(text + (f" ({f.reason})" if f.reason else ""))
+    if len(cert.families) > 12:
+        lines.append(f"  ... {len(cert.families) - 12} more families (--json lists them)")
+    for k, s in enumerate(cert.shapes[:8], 1):
+        x = 0.5 * (s.x_hat[0, :, 0] + s.x_hat[0, :, 1])
+        lines.append(f"  shape {k} ({s.family}): theta = {0.5 * (s.pose[0, 0] + s.pose[0, 1]):.6f} rad, "
+                     f"x̂_1 = ({x[0]:.6f}, {x[1]:.6f}), {s.num_joint_solutions} joint solutions")
     for k, s in enumerate(cert.solutions, 1):
-        x = ", ".join(f"({0.5 * (p[0, 0] + p[0, 1]):.6f}, {0.5 * (p[1, 0] + p[1, 1]):.6f})" for p in s.x_hat)
         edge = [f"{a['assumption']} (manipulator {a['manipulator']})" for a in s.assumptions if a["holds"] is not True]
         verdict = "A1-A3 hold (interval bounds)" if not edge else f"A1-A3 not proved: {', '.join(edge)}"
-        lines.append(f"  #{k} shape {s.shape + 1}: x̂ = [{x}]; {verdict}")
+        lines.append(f"  joint solution #{k} (shape {s.shape + 1}): {verdict}")
     return lines
 
 
@@ -155,8 +175,9 @@ def run(args) -> int:
     matplotlib.use("Agg")
     t0 = time.perf_counter()
     if args.all:
-        results = [_solve(paper_case(name, args.method or "distance"), args, progress) for name in paper_cases()]
-        certificates = [_certify(r.scenario, args) for r in results]
+        scenarios = [paper_case(name, args.method or "distance") for name in paper_cases()]
+        certificates = [_certify(sc, args) for sc in scenarios]
+        results = [_solve(sc, args, progress) for sc in scenarios]
         if args.certify:
             figure = _save(certified_figure.figure_2_certified(results, certificates),
                            Path(args.out or ".") / FIGURE_2_CERTIFIED_NAME)
@@ -165,30 +186,44 @@ def run(args) -> int:
         if args.json:
             cases = [r.to_dict() for r in results]
             for case, cert in zip(cases, certificates):
-                if cert is not None:
-                    case["certificate"] = cert.to_dict()
+                if cert is not None and args.certify:
+                    case["certificate"] = cert.to_dict(args.boxes)
             print_json({"cases": cases, "figure": figure, "wall_seconds": time.perf_counter() - t0})
         else:
             for r, cert in zip(results, certificates):
-                print("\n".join(_describe(r) + (_describe_certificate(cert) if cert is not None else [])))
+                shown = cert is not None and args.certify
+                print("\n".join(_describe(r) + (_describe_certificate(cert) if shown else [])))
                 print()
             print(f"wrote {figure}")
         return 0
     scenario = resolve_scenario(args.scenario, args.method)
-    result = _solve(scenario, args, progress)
     cert = _certify(scenario, args)
+    if cert is not None and cert.status == "empty":  # proved: no multistart
+        if args.json:
+            print_json({"scenario": scenario.name, "method": scenario.method.value, "num_starts": 0,
+                        "classification": {"kind": "empty", "dimension": None, "num_solutions": 0,
+                                           "text": "certified empty"},
+                        "num_solutions": 0, "solutions": [], "x1_projection": [], "figure": None,
+                        "certificate": cert.to_dict(args.boxes), "wall_seconds": time.perf_counter() - t0})
+        else:
+            print(refusal(cert))
+            if args.certify:
+                print("\n".join(_describe_certificate(cert)))
+        return 1
+    result = _solve(scenario, args, progress)
     figure = None
     if args.out is not None:
         figure = _save(reachable_figure.plot_projection(result).figure,
                        Path(args.out) / f"reachable_{scenario.name}.png")
+    shown = cert if args.certify else None
     if args.json:
         out = result.to_dict()
         out["figure"] = figure
-        if cert is not None:
-            out["certificate"] = cert.to_dict()
+        if shown is not None:
+            out["certificate"] = shown.to_dict(args.boxes)
         print_json(out)
     else:
-        print("\n".join(_describe(result) + (_describe_certificate(cert) if cert is not None else [])))
+        print("\n".join(_describe(result) + (_describe_certificate(shown) if shown is not None else [])))
         if figure:
             print(f"wrote {figure}")
     return _exit_code(result, cert)

@@ -1,31 +1,60 @@
 """What ``flexform simulate`` asks of S_W before it runs: one reachable point, or a reference shape.
 
-A sample that finds no point of S_W is handed to the interval certifier (``analysis.certify``), so a
-refusal says "certified empty" only when that is proved.
+The pose-space certifier (``analysis.pose``) runs first, before any multistart: it answers in well under
+a second for any team size, and when it proves S_W empty the refusal names what cannot be met (the arm
+whose W_i the shape cannot reach and by how much, or the pair of arms that cannot hold their distance).
+Otherwise a sample looks for one point of S_W; a sample that finds nothing is handed to the joint-space
+certifier, so a refusal says "certified empty" only when that is proved.
 """
 
 from __future__ import annotations
 
 import time
 
-from flexform_drake.analysis import certify, reachable
+from flexform_drake.analysis import certify, pose, reachable
 from flexform_drake.cli import CommandError
+
+PRECHECK_BOXES = 50_000  # box budget per family of the pose certificate run before the sample
+
+
+def precheck(scenario):
+    """The pose-space certificate of S_W within PRECHECK_BOXES, or None without python-flint."""
+    try:
+        return pose.certify_pose(scenario, max_boxes=PRECHECK_BOXES)
+    except RuntimeError:  # python-flint missing: the sample alone decides
+        return None
+
+
+def refusal(cert) -> str:
+    """The refusal of a certified-empty S_W: what cannot be met, on one line."""
+    why = "; ".join(dict.fromkeys(cert.diagnosis)) or "every family of shapes is excluded by the interval search"
+    return f"S_W is certified empty (interval branch-and-bound in pose space, flexform reachable --certify): {why}"
 
 
 def check_reachable(scenario, starts: int, seed: int, force: bool) -> dict | None:
-    """One point of S_W (``reachable.find_one``); refuses (exit 1) when none is found, unless ``force``.
+    """The pose certificate, then one point of S_W (``reachable.find_one``); refuses (exit 1) when S_W is
+    certified empty or no point is found, unless ``force``.
 
     Returns a JSON-ready record of the check, or None when ``starts`` is 0 (not checked).
     """
     if starts == 0:
         return None
     t0 = time.perf_counter()
+    cert = precheck(scenario)
+    record = {"starts": starts, "seed": seed}
+    if cert is not None:
+        record["certificate"] = {"status": cert.status, "summary": cert.summary(), "diagnosis": list(cert.diagnosis)}
+        if cert.status == "empty":
+            record.update(found=False, certified_empty=True, wall_seconds=time.perf_counter() - t0)
+            if not force:
+                raise CommandError(f"{refusal(cert)} (paper Section 3.3); use --force to simulate anyway", 1)
+            return record
     solution = reachable.find_one(scenario, starts=starts, seed=seed)
-    record = {"starts": starts, "seed": seed, "found": solution is not None,
-              "wall_seconds": time.perf_counter() - t0}
+    record.update(found=solution is not None, wall_seconds=time.perf_counter() - t0)
     if solution is None:
-        # The sample found nothing; the interval certifier decides whether that is a proof.
-        record["certified_empty"] = empty = _certified_empty(scenario)
+        nonempty = cert is not None and cert.certified
+        # The sample found nothing; a certifier decides whether that is a proof.
+        record["certified_empty"] = empty = False if nonempty else _certified_empty(scenario)
         if not force:
             if empty:
                 why = "S_W is certified empty (interval branch-and-bound, flexform reachable --certify)"
@@ -42,12 +71,12 @@ def check_reachable(scenario, starts: int, seed: int, force: bool) -> dict | Non
     return record
 
 
-CERTIFY_SECONDS = 10.0  # CPU budget of the emptiness certificate when the sample finds nothing
+CERTIFY_SECONDS = 10.0  # CPU budget of the joint-space emptiness certificate when the sample finds nothing
 
 
 def _certified_empty(scenario) -> bool | None:
-    """True/False when the certifier proves S_W empty/non-empty within CERTIFY_SECONDS, else None
-    (also when python-flint is missing: the refusal then rests on the sample alone)."""
+    """True/False when the joint-space certifier proves S_W empty/non-empty within CERTIFY_SECONDS, else
+    None (also when python-flint is missing: the refusal then rests on the sample alone)."""
     try:
         return certify.certified_empty(scenario, CERTIFY_SECONDS)
     except RuntimeError:
@@ -60,10 +89,13 @@ def use_reference_shape(scenario, starts: int, seed: int):
 
     f_G(x_ref) = f_G(x*) on S_W, so the controllers' targets are unchanged; what the reference
     adds is a desired shape in absolute coordinates that the team can reach with A1-A3 holding,
-    against which the final virtual end-effectors are compared.
+    against which the final virtual end-effectors are compared. A certified-empty S_W is refused first.
     """
     if starts == 0:
         raise CommandError("starts: --reference-shape needs at least 1 start")
+    cert = precheck(scenario)
+    if cert is not None and cert.status == "empty":
+        raise CommandError(f"{refusal(cert)} (paper Section 3.3); no reference shape", 1)
     result = reachable.solve_reachable(scenario, starts=starts, seed=seed)
     ref = reachable.reference_shape(result)
     if ref is None:

@@ -1,0 +1,232 @@
+"""S_W of one family when it is a curve or a region: certified intervals of the sweep angle.
+
+With fewer equations than pose unknowns (``pose_equations``), a family's S_W is swept by one angle:
+theta for the distance method, phi for the displacement method (theta = 0). Its structure changes only
+at *critical* values of that angle, each a nonsingular root of a square system, isolated and proved
+unique with the Krawczyk test (``boxsearch``):
+
+- displacement, one underactuated arm (arcs of phi): the limits q_j(phi) = inner_j^2 or outer_j^2 of
+  every fully actuated arm j;
+- distance, two underactuated arms (a curve g(theta, phi) = 0): its folds {g = 0, dg/dphi = 0} and its
+  crossings of an annulus limit {g = 0, q_j = inner_j^2 or outer_j^2};
+- distance, one underactuated arm (a region of (theta, phi)): the folds of each annulus limit
+  {q_j = b, dq_j/dphi = 0} and the crossings of two limits {q_j = b, q_k = b'}.
+
+Between two consecutive critical values nothing changes, so one interior value decides the whole open
+interval: there the phi-roots (the curve's branches) or the phi-arcs (the region's sections) are found
+and counted exactly, with every fully actuated arm checked in arb. The answer is the list of intervals,
+each end an enclosure of a certified critical value, with the count over it; a critical system that
+cannot be decided (a tangency: a singular root) makes the family "unresolved", with the reason.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+
+from flexform_drake.analysis.boxsearch import DOMAIN, System, merge_roots, search
+from flexform_drake.analysis.intervals import arb, ball, lower, precision, upper
+from flexform_drake.analysis.pose_equations import (
+    ArmTerm,
+    PoseEquations,
+    Row,
+    arm_terms,
+    concentric,
+    positions,
+    target_squares,
+)
+
+TWO_PI = 2 * math.pi
+CLUSTER_WIDTH = 1e-5  # rad: an undecided box narrower in theta than this joins the critical clusters
+
+
+def _roots(rows, budget, min_width, theta=None):
+    """Roots of the square system ``rows``: in (theta, phi), or in phi at the float ``theta``.
+    Returns (enclosures (k, 2) of the unknowns searched, unresolved, explored, excluded)."""
+    if theta is None:
+        system = System(PoseEquations(rows), 2)
+    else:
+        system = System(PoseEquations(rows), 2, free=(1,), fixed={0: float(theta)})
+    k = system.k
+    res = search(system, np.full(k, -DOMAIN), np.full(k, DOMAIN), budget, min_width=min_width, mode="roots")
+    roots, ambiguous = merge_roots(res.roots)
+    unresolved = [((lo, hi), reason) for lo, hi, reason in res.unresolved] + ambiguous
+    return [r.enclosure for r in roots], unresolved, res.explored, res.excluded
+
+
+def _on_circle(intervals):
+    """(lo, hi) intervals moved into [-pi, pi) by their midpoints, sorted."""
+    out = []
+    for lo, hi in intervals:
+        shift = TWO_PI * math.floor((0.5 * (lo + hi) + math.pi) / TWO_PI)
+        out.append((lo - shift, hi - shift))
+    return sorted(out)
+
+
+def _clusters(intervals):
+    """Critical enclosures on the circle, overlapping ones merged into one (lo, hi): a cluster may hold
+    several critical values (e.g. two crossings at the same theta); the open gaps between clusters hold none."""
+    out = []
+    for lo, hi in _on_circle(intervals):
+        if out and lo <= out[-1][1]:
+            out[-1] = (out[-1][0], max(out[-1][1], hi))
+        else:
+            out.append((lo, hi))
+    if len(out) > 1 and out[-1][1] >= out[0][0] + TWO_PI:  # the last one wraps onto the first
+        first = out.pop(0)
+        out[-1] = (out[-1][0], max(out[-1][1], first[1] + TWO_PI))
+    return out
+
+
+def _gaps(critical):
+    """The open intervals between consecutive critical clusters on the circle, as
+    ((lo enclosure), (hi enclosure), interior value)."""
+    pts = _clusters(critical)
+    if not pts:
+        return [((-math.pi, -math.pi), (math.pi, math.pi), 0.0)]
+    gaps = []
+    for k, a in enumerate(pts):
+        b = pts[(k + 1) % len(pts)]
+        if k + 1 == len(pts):
+            b = (b[0] + TWO_PI, b[1] + TWO_PI)
+        if b[0] - a[1] <= 0:
+            continue  # one cluster covering the whole circle: no gap
+        gaps.append((a, b, 0.5 * (a[1] + b[0])))
+    return gaps
+
+
+class _Work:
+    def __init__(self, budget, min_width):
+        self.budget, self.min_width = budget, min_width
+        self.unresolved, self.explored, self.excluded = [], 0, 0
+        self.singular = []  # theta-enclosures of undecided (singular) critical points
+
+    def roots(self, rows, theta=None, critical=None):
+        """Roots of ``rows``; for a critical system (``critical`` given, theta free) the theta-range of a
+        narrow undecided box joins ``critical``: whatever it holds, it is within a critical cluster."""
+        enc, unresolved, explored, excluded = _roots(rows, self.budget, self.min_width, theta)
+        for (lo, hi), reason in unresolved:
+            if critical is not None and reason.startswith("minimum width") and hi[0] - lo[0] < CLUSTER_WIDTH:
+                critical.append((lo[0], hi[0]))
+                self.singular.append((lo[0], hi[0]))
+            else:
+                self.unresolved.append(((lo, hi), reason))
+        self.explored += explored
+        self.excluded += excluded
+        if critical is not None:
+            critical.extend(tuple(e[0]) for e in enc)
+        return enc
+
+
+def _verdict(template, sets, anchor, fa, theta, phi):
+    from flexform_drake.analysis.pose import fa_verdict
+
+    x = positions(template.points, sets, anchor, theta, phi)
+    return fa_verdict(x, sets, fa)[0]
+
+
+def _limits(terms, sets, fa):
+    with precision(128):
+        return [Row(terms[j], "level", b) for j in fa for b in target_squares(sets[j])]
+
+
+def _critical_rows(row, r_anchor, critical):
+    """The row to use in the critical systems: its reduced form when its zero set holds a whole line
+    theta = theta0 (``pose_equations.concentric``; theta0 then joins the critical values)."""
+    reduced = concentric(row.term, row.target, r_anchor) if isinstance(row.term, ArmTerm) else None
+    if reduced is None:
+        return row
+    critical.append((lower(reduced.theta0), upper(reduced.theta0)))
+    return Row(reduced, "level", arb(0))
+
+
+def _arcs(work, template, sets, anchor, fa, limits, theta: float) -> int | None:
+    """Number of arcs of phi at the float ``theta`` on which every fully actuated arm is inside (None:
+    undecided)."""
+    cuts = [enc[0] for row in limits for enc in work.roots([row], theta)]
+    if work.unresolved:
+        return None
+    pieces = _gaps([tuple(c) for c in cuts])
+    count = 0
+    for _, _, mid in pieces:
+        verdict = _verdict(template, sets, anchor, fa, arb(theta), arb(mid))
+        if verdict == "boundary":
+            return None
+        count += verdict == "inside"
+    return count
+
+
+def sweep_family(sets, template, anchor, under, fa, distance, budget, min_width):
+    """A family's S_W as sweep intervals (module docstring); a ``pose.FamilyOutcome``."""
+    from flexform_drake.analysis.pose import FamilyOutcome
+
+    work = _Work(budget, min_width)
+    terms = arm_terms(template.points, sets, anchor)
+    limits = _limits(terms, sets, fa)
+    if not distance:  # arcs of phi at theta = 0
+        cuts = [tuple(enc[0]) for row in limits for enc in work.roots([row], 0.0)]
+        gaps = _gaps(cuts) if not work.unresolved else None
+        branches = []
+        for lo, hi, mid in gaps or []:
+            verdict = _verdict(template, sets, anchor, fa, arb(0), arb(mid))
+            if verdict == "boundary":
+                work.unresolved.append(((np.array([mid]), np.array([mid])), "an arc on an annulus limit"))
+            elif verdict == "inside":
+                branches.append(((lo, hi), 1))
+        return _outcome(FamilyOutcome, work, branches, 1, "phi")
+    r_anchor = sets[anchor].outer
+    critical = []
+    if len(under) == 2:  # a curve g(theta, phi) = 0
+        with precision(128):
+            g = Row(terms[under[1]], "level", sets[under[1]].outer * sets[under[1]].outer)
+        if concentric(g.term, g.target, r_anchor) is not None:
+            work.unresolved.append(((np.array([-DOMAIN]), np.array([DOMAIN])),
+                                    f"the circles of arms {anchor + 1} and {under[1] + 1} coincide on a line of "
+                                    "theta: S_W holds a whole circle of shapes there, not described"))
+            return _outcome(FamilyOutcome, work, [], 1, "theta")
+        work.roots([g, Row(g.term, "fold")], critical=critical)
+        for row in limits:
+            work.roots([g, _critical_rows(row, r_anchor, critical)], critical=critical)
+        branches = []
+        for lo, hi, mid in (_gaps(critical) if not work.unresolved else []):
+            verdicts = [_verdict(template, sets, anchor, fa, arb(mid), ball(*enc[0]))
+                        for enc in work.roots([g], mid)]
+            if "boundary" in verdicts:
+                work.unresolved.append(((np.array([mid]), np.array([mid])), "a branch on an annulus limit"))
+            count = verdicts.count("inside")
+            if count:
+                branches.append(((lo, hi), count))
+        return _outcome(FamilyOutcome, work, branches, 1, "theta")
+    rows = [_critical_rows(row, r_anchor, critical) for row in limits]  # a region: folds and crossings of limits
+    for row in rows:
+        work.roots([row, Row(row.term, "fold")], critical=critical)
+    for (a, ra), (b, rb) in itertools.combinations(zip(limits, rows), 2):
+        if a.term is not b.term:
+            work.roots([ra, rb], critical=critical)
+    branches = []
+    for lo, hi, mid in (_gaps(critical) if not work.unresolved else []):
+        count = _arcs(work, template, sets, anchor, fa, limits, mid)
+        if count:
+            branches.append(((lo, hi), count))
+    return _outcome(FamilyOutcome, work, branches, 2, "theta")
+
+
+def _outcome(FamilyOutcome, work, branches, dimension, variable):
+    if work.unresolved:
+        status, dim = "unresolved", None
+    elif branches:
+        status, dim = ("curve" if dimension == 1 else "manifold"), dimension
+    else:
+        status, dim = "empty", None
+    reason = work.unresolved[0][1] if status == "unresolved" else ""
+    if work.singular and status != "unresolved":
+        width = max(hi - lo for lo, hi in work.singular)
+        reason = (f"{len(work.singular)} singular critical point(s) (e.g. an arm exactly folded where the limits "
+                  f"meet) are enclosed in theta-intervals of width <= {width:.2g} rad, inside the interval ends")
+    return FamilyOutcome(status, [], work.unresolved, work.explored, work.excluded, branches=tuple(branches),
+                         dimension=dim, reason=reason, sweep_variable=variable)
+
+
+__all__ = ["sweep_family"]
