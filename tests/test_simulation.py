@@ -205,7 +205,7 @@ def test_simulate_refuses_a_non_scenario():
 
 
 def test_every_drake_scheme_is_either_usable_or_refused_with_its_reason():
-    """The table of checks.py against Drake: error-controlled schemes run with error control."""
+    """The scheme tables of flexform_drake.checks against Drake: error-controlled schemes run with error control."""
     from pydrake.systems.analysis import GetIntegrationSchemes
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantVectorSource, Integrator

@@ -1,6 +1,8 @@
 """Argument checks: the one home of "a finite positive number", "a positive integer", "one of these",
 "a place where a file can be written" (``checks.paths``), "a scheduler address" (``checks.network``),
-and of how the command line renames an argument to its flag (``checks.flags``).
+and of how the command line renames an argument to its flag (``checks.flags``). Modules: this one (numbers,
+arrays, the simulation settings), ``display`` (``show``, ``CheckTypeError``), ``names`` (switches, types,
+choices, keys), ``paths``, ``network``, ``flags``; every name is used as ``checks.<name>``.
 
 Used by the model, scenario, sim, sweep and CLI layers alike (plain Python: no Drake, no argparse),
 so that a notebook user and a command-line user get the same one-line message for the same mistake::
@@ -73,15 +75,14 @@ both tables against Drake):
 
 from __future__ import annotations
 
-import difflib
 import math
 import numbers
-import reprlib
-from collections.abc import Iterable
 
 import numpy as np
 
+from flexform_drake.checks.display import CheckTypeError, show
 from flexform_drake.checks.flags import flag_names
+from flexform_drake.checks.names import choice, did_you_mean, flag, instance, run, unknown_key
 from flexform_drake.checks.network import SCHEDULER_SCHEMES, scheduler_address
 from flexform_drake.checks.paths import OutputError, output_dir, output_file
 
@@ -119,35 +120,6 @@ __all__ = [
     "OutputError", "SCHEDULER_SCHEMES", "flag_names", "instance", "output_dir", "output_file", "run",
     "scheduler_address",
 ]
-
-
-class CheckTypeError(TypeError, ValueError):
-    """A value of the wrong type (a TypeError that is also a ValueError, so one ``except ValueError``
-    catches every check)."""
-
-
-# ---------------------------------------------------------------------------------------------
-# Showing a value: bounded whatever it is (a YAML alias bomb or a 10^5-digit integer included).
-
-_REPR = reprlib.Repr()
-_REPR.maxlevel, _REPR.maxlist, _REPR.maxtuple, _REPR.maxdict = 3, 6, 6, 4
-_REPR.maxstring, _REPR.maxother, _REPR.maxlong = 40, 40, 30
-
-
-def show(value, limit: int = 60) -> str:
-    """``repr(value)`` cut to at most ``limit`` characters, computed in bounded time and memory.
-
-    Containers are shown to a depth of 3 and 6 items per level (``reprlib``); an integer too long to
-    print is shown as ``<integer of N digits>``.
-    """
-    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 100:
-        text = f"<integer of about {int(value.bit_length() * math.log10(2)) + 1} digits>"
-    else:
-        try:
-            text = _REPR.repr(value)
-        except Exception:  # noqa: BLE001 - a value whose repr fails must still be named
-            text = f"<{type(value).__name__}>"
-    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 def _fmt(x: float) -> str:
@@ -374,70 +346,3 @@ def integrator(name: str, value) -> str | None:
         raise ValueError(f"{name}: {show(value)} {REFUSED_SCHEMES[value]}; use one of "
                          f"{', '.join((DISCRETE_SCHEME, *ERROR_CONTROLLED_SCHEMES))}")
     return choice(name, value, (DISCRETE_SCHEME, *ERROR_CONTROLLED_SCHEMES))
-
-
-# ---------------------------------------------------------------------------------------------
-# Switches, names: choices and mapping keys, with "did you mean".
-
-
-def flag(name: str, value) -> bool:
-    """``value`` as a ``bool`` if it is True or False (a numpy bool too; never 0, 1 or a string).
-
-    Raises:
-        CheckTypeError: ``<name>: expected True or False, got <value>``.
-    """
-    if not isinstance(value, (bool, np.bool_)):
-        raise CheckTypeError(f"{name}: expected True or False, got {show(value)}")
-    return bool(value)
-
-
-def did_you_mean(word, options: Iterable, cutoff: float = 0.5) -> str:
-    """``" (did you mean 'x'?)"`` for the closest of ``options`` (difflib similarity >= ``cutoff``), else ``""``."""
-    word = str(word)[:100]
-    close = difflib.get_close_matches(word, [str(o) for o in options], n=1, cutoff=cutoff)
-    return f" (did you mean {close[0]!r}?)" if close else ""
-
-
-def instance(name: str, value, kind: type | tuple[type, ...], what: str):
-    """``value`` if it is an instance of ``kind``, else ``CheckTypeError``: ``<name>: expected <what>, got <value>``,
-    the value shown when it is plain data (``got 'case2'``, ``got None``), else by its type (``got Scenario``)."""
-    if not isinstance(value, kind):
-        plain = value is None or isinstance(value, (str, bytes, bool, numbers.Number, list, tuple, dict))
-        raise CheckTypeError(f"{name}: expected {what}, got {show(value) if plain else type(value).__name__}")
-    return value
-
-
-def run(name: str, value):
-    """``value`` if it reads as a simulation run: it has ``scenario``, ``times`` and ``states`` (a SimulationResult,
-    or any object with those, as the test assertions take) and holds at least one sample."""
-    if not all(hasattr(value, attribute) for attribute in ("scenario", "times", "states")):
-        raise CheckTypeError(f"{name}: expected a SimulationResult (with scenario, times, states), "
-                             f"got {type(value).__name__}")
-    if len(value.times) == 0:
-        raise ValueError(f"{name}: the run holds no samples")
-    return value
-
-
-def choice(name: str, value, choices: Iterable[str]) -> str:
-    """``value`` if it is one of ``choices`` (strings), else a ValueError with the closest match.
-
-    Raises:
-        CheckTypeError: ``value`` is not a string.
-        ValueError: ``<name>: unknown choice 'x' (did you mean 'y'?); expected one of a, b, c``.
-    """
-    options = tuple(choices)
-    if not isinstance(value, str):
-        raise CheckTypeError(f"{name}: expected one of {', '.join(options)}, got {show(value)}")
-    if value not in options:
-        raise ValueError(f"{name}: unknown choice {show(value)}{did_you_mean(value, options)}; "
-                         f"expected one of {', '.join(options)}")
-    return value
-
-
-def unknown_key(name: str, key, allowed: Iterable[str]) -> ValueError:
-    """The error for a key not in ``allowed``: ``<name>: unknown key 'x' (did you mean 'y'?); allowed: ...``.
-
-    Returned, not raised, so that the caller can wrap it (``raise unknown_key(...)``).
-    """
-    allowed = tuple(allowed)
-    return ValueError(f"{name}: unknown key {show(key)}{did_you_mean(key, allowed)}; allowed: {', '.join(allowed)}")
