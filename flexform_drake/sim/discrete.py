@@ -177,8 +177,9 @@ class DiscreteFormationSystem(TwinSystem):
         p.monitor = 0
         self.settings = settings
         self._advance = library.advance_function
-        self._addresses = (ctypes.addressof(p), self._x_address, self._e_address, self._memory.ctypes.data,
-                           self._work.ctypes.data, self._dense.ctypes.data)
+        p.x, p.e, p.memory = self._x_address, self._e_address, self._memory.ctypes.data
+        p.work, p.dense = self._work.ctypes.data, self._dense.ctypes.data
+        self._parameters_address = ctypes.addressof(p)
 
     def _declare_state(self, size: int):
         index = self.DeclareDiscreteState(size)
@@ -221,7 +222,7 @@ class DiscreteFormationSystem(TwinSystem):
         if self._inputs:
             self._e[:self.wiring.external_size] = self.external_input(context)
         t0 = round((context.get_time() - self.offset) / self.period) * self.period
-        code = self._advance(self._addresses[0], t0, t0 + self.period, *self._addresses[1:])
+        code = self._advance(self._parameters_address, t0, t0 + self.period)
         if code == integrator_c.STEP_UNDERFLOW:
             raise RuntimeError(f"discrete twin: the step size fell below 1e-14 s of t in [{t0:g}, "
                                f"{t0 + self.period:g}] s (the error control cannot proceed)")

@@ -1,10 +1,11 @@
 """The C text of the discrete twin's period step: an embedded Dormand–Prince 5(4) integrator over
 ``flexform_eval`` with the Lyapunov monitor's checks at every accepted step.
 
-``flexform_advance(params, t0, t1, x, e, memory, work, dense)`` integrates ẋ = f(x, e) from t0 to t1
-with ``e`` held and writes x(t1) in place of x(t0), with the error control of Dormand and Prince's pair
-(max norm of the local error weighted by atol + rtol max(|x|, |x_new|), safety 0.9, step factors in
-[0.2, 10], no growth right after a rejection; first step by Hairer, Nørsett and Wanner's rule) and
+``flexform_advance(params, t0, t1)`` (the buffers x, e, memory, work, dense in ``params``)
+integrates ẋ = f(x, e) from t0 to t1 with ``e`` held and writes x(t1) in place of x(t0), with the
+error control of Dormand and Prince's pair (max norm of the local error weighted by
+atol + rtol max(|x|, |x_new|), safety 0.9, step factors in [0.2, 10], no growth right after a
+rejection; first step by Hairer, Nørsett and Wanner's rule) and
 steps of at most ``max_step``. Two modes:
 
 - clip (``free`` 0, needed when e changes at the period boundaries): x is the integrator's state;
@@ -66,6 +67,8 @@ PARAMETERS = (
     ("identity_rtol", "double"), ("drift_factor", "double"), ("rounding", "double"),
     ("divergence_factor", "double"), ("max_speed", "double"), ("reference_energy", "double"),
     ("rise_tolerance", "double"),  # NaN: the measured tolerance
+    # The buffers of a call (one ctypes argument is cheaper than five).
+    ("x", "double *"), ("e", "const double *"), ("memory", "double *"), ("work", "double *"), ("dense", "double *"),
 )
 
 
@@ -189,8 +192,9 @@ static void interpolate(int n, const double *r, double theta, double *x) {
   for (int k = 0; k < n; ++k) x[k] = r1[k] + theta * (r2[k] + eta * (r3[k] + theta * (r4[k] + eta * r5[k])));
 }
 
-int flexform_advance(const struct flexform_params *restrict p, double t0, double t1, double *restrict x,
-                     const double *restrict e, double *restrict m, double *restrict work, double *restrict dense) {
+int flexform_advance(const struct flexform_params *restrict p, double t0, double t1) {
+  double *restrict x = p->x, *restrict m = p->memory, *restrict work = p->work, *restrict dense = p->dense;
+  const double *restrict e = p->e;
   const int n = p->n, ne = p->ne;
   if (m[M_stop_status] != 0.0) return 1;  /* stopped before: the state stays where the checks ended it */
   double *valid = work, *k2 = work + 2 + n, *k3 = k2 + n, *k4 = k3 + n, *k5 = k4 + n, *k6 = k5 + n,

@@ -17,7 +17,7 @@ class CompiledLibrary:
     The raw C functions, for callers that keep their own buffers (addresses as ints):
     ``rhs_function(x, xdot)``, ``eval_function(x, e, xdot, sig)`` (e, xdot, sig may be None),
     ``energy_function(x, e, out)`` (out: 5 doubles, the rates then the friction power) and
-    ``advance_function(params, t0, t1, x, e, memory, work, dense)`` (``sim/integrator_c.py``).
+    ``advance_function(params, t0, t1)`` (``sim/integrator_c.py``).
     """
 
     def __init__(self, path, num_states: int, external_size: int = 0, signal_size: int = 0):
@@ -36,7 +36,7 @@ class CompiledLibrary:
             f.restype = None
         self._advance = getattr(self._lib, "flexform_advance", None)
         if self._advance is not None:
-            self._advance.argtypes = (ctypes.c_void_p, ctypes.c_double, ctypes.c_double, *(ctypes.c_void_p,) * 5)
+            self._advance.argtypes = (ctypes.c_void_p, ctypes.c_double, ctypes.c_double)
             self._advance.restype = ctypes.c_int
         self._xdot = np.zeros(num_states)
         self._xdot_address = self._xdot.ctypes.data
