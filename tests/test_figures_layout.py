@@ -122,7 +122,7 @@ def test_svg_figures_parse_as_svg(short_run, tmp_path):
 
 
 def test_save_figures_refuses_an_unknown_format(short_run, tmp_path):
-    with pytest.raises(ValueError, match=r"^format: expected one of png, pdf, svg, got 'jpg'"):
+    with pytest.raises(ValueError, match=r"^format: unknown choice 'jpg' .*; expected one of png, pdf, svg$"):
         plots.save_figures(short_run, tmp_path, format="jpg")
 
 
