@@ -161,7 +161,8 @@ class Certificate:
             "num_joint_solutions": self.num_joint_solutions, "num_shapes": self.num_shapes,
             "solutions": [s.to_dict() for s in listed],
             "shapes": [s.to_dict(boxes) for s in self.shapes[:MAX_LISTED_BOXES]],
-            "families": [f.to_dict() for f in self.families[:MAX_LISTED_BOXES]], "coverage": self.coverage,
+            "families": [f.to_dict() for f in self._listed_families(boxes)], "num_families": len(self.families),
+            "coverage": self.coverage,
             "flips_searched": self.flips_searched, "flips_pruned": self.flips_pruned,
             "diagnosis": list(self.diagnosis),
             "slice": {"fixed": {str(k): v for k, v in self.slice_fixed.items()},
@@ -176,6 +177,11 @@ class Certificate:
             "budget_seconds": self.budget_seconds if math.isfinite(self.budget_seconds) else None,
             "notes": list(self.notes),
         }
+
+    def _listed_families(self, boxes: bool) -> list:
+        """S, the mirror and every family not pruned; with ``boxes`` the pruned ones too (up to MAX_LISTED_BOXES)."""
+        keep = [f for f in self.families if boxes or f.status != "pruned" or f.label in ("S", "mirror")]
+        return keep[:MAX_LISTED_BOXES]
 
     def summary(self) -> str:
         """One line; says "certified" only for a certified status."""

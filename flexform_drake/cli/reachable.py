@@ -44,7 +44,8 @@ def register(subparsers) -> None:
                              + " (DIR defaults to the current directory; with --certify DIR/"
                              + FIGURE_2_CERTIFIED_NAME + ", the certified boxes drawn over the samples)")
     parser.add_argument("--starts", default=reachable.DEFAULT_STARTS, metavar="N",
-                        help=f"random starts per scenario (default {reachable.DEFAULT_STARTS})")
+                        help=f"random starts per scenario (default {reachable.DEFAULT_STARTS}; 0 with --certify: "
+                             "the certificate alone)")
     parser.add_argument("--seed", default=0, metavar="N", help="seed of the random starts (default 0)")
     parser.add_argument("--workers", default=1, metavar="W",
                         help="processes to spread the starts over (default 1; the result does not depend on it)")
@@ -157,7 +158,8 @@ def run(args) -> int:
         raise CommandError("--all: give either a scenario or --all, not both")
     if not args.all and args.scenario is None:
         raise CommandError(f"scenario: missing (a paper case {', '.join(paper_cases())} or a YAML file), or --all")
-    args.starts = checks.positive_int("--starts", args.starts, text=True)
+    count = checks.non_negative_int if args.certify and not args.all else checks.positive_int  # 0: certificate only
+    args.starts = count("--starts", args.starts, text=True)
     args.seed = checks.seed("--seed", args.seed, text=True)
     args.workers = checks.positive_int("--workers", args.workers, text=True)
     args.solver = checks.choice("--solver", args.solver, SOLVERS)
@@ -210,6 +212,13 @@ def run(args) -> int:
             if args.certify:
                 print("\n".join(_describe_certificate(cert)))
         return 1
+    if args.starts == 0:  # --certify --starts 0: the certificate alone (a team too large to sample quickly)
+        if args.json:
+            print_json({"scenario": scenario.name, "method": scenario.method.value, "num_starts": 0,
+                        "certificate": cert.to_dict(args.boxes), "wall_seconds": time.perf_counter() - t0})
+        else:
+            print("\n".join(_describe_certificate(cert)))
+        return 0  # "empty" returned above
     result = _solve(scenario, args, progress)
     figure = None
     if args.out is not None:

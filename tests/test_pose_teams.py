@@ -1,0 +1,121 @@
+"""The pose certifier on generated teams, a curve and a region, and from the CLI: unreachable shapes refused
+first, large teams answered with a small certificate. Budgets count work, never seconds."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from sw_points import multistart_points
+
+from flexform_drake import cli
+from flexform_drake.analysis import equations, pose, reachable
+from flexform_drake.model.graph import FormationGraph
+from flexform_drake.model.parameters import Manipulator
+from flexform_drake.scenario.files import save_scenario
+from flexform_drake.scenario.paper import paper_case
+from flexform_drake.scenario.scenario import Scenario
+from flexform_drake.scenario.teams import triangulated_strip
+
+BOXES = 50_000
+
+
+def _theta(scenario, x_hat) -> float:
+    """The rotation that carries x*_2 - x*_1 onto x̂_2 - x̂_1."""
+    a, b = np.asarray(scenario.x_star[1]) - scenario.x_star[0], x_hat[1] - x_hat[0]
+    return math.remainder(math.atan2(b[1], b[0]) - math.atan2(a[1], a[0]), 2 * math.pi)
+
+
+def _within(theta, branches, pad=1e-9) -> bool:
+    """theta lies in the closure of one of the branch intervals (mod 2 pi)."""
+    for (lo, hi), _ in branches:
+        for shift in (-2 * math.pi, 0.0, 2 * math.pi):
+            if lo[0] - pad <= theta + shift <= hi[1] + pad:
+                return True
+    return False
+
+
+@pytest.mark.parametrize("n, seed", [(4, 0), (5, 1), (6, 2), (7, 3)])
+def test_random_mixed_teams_every_multistart_solution_is_a_certified_shape(n, seed):
+    sc = triangulated_strip(n, num_underactuated=3, seed=seed)
+    cert = pose.certify_pose(sc, max_boxes=BOXES)
+    assert cert.status == "finite" and cert.num_shapes >= 1  # x* itself is reachable by construction
+    points = multistart_points(sc, starts=40, seed=seed)
+    assert points
+    for q in points:
+        x = equations.active_end_effectors(sc, q)
+        assert min(np.max(np.abs(x - s.x_hat.mean(axis=2))) for s in cert.shapes) < 1e-8
+
+
+def test_case2_curve_every_multistart_sample_lies_over_a_certified_branch():
+    sc = paper_case(2)
+    cert = pose.certify_pose(sc, max_boxes=BOXES)
+    assert cert.status == "curve" and cert.dimension == 1
+    (family,) = [f for f in cert.families if f.branches]
+    assert family.label == "S" and [c for _, c in family.branches] == [2, 1]
+    result = reachable.solve_reachable(sc, starts=60, seed=1)
+    assert result.num_solutions > 10
+    for s in result.solutions:
+        assert _within(_theta(sc, s.x_hat), family.branches)
+
+
+def test_case1_region_every_multistart_sample_lies_over_a_certified_interval():
+    sc = paper_case(1)
+    cert = pose.certify_pose(sc, max_boxes=BOXES)
+    assert cert.status == "manifold" and cert.dimension == 2
+    (family,) = [f for f in cert.families if f.branches]
+    result = reachable.solve_reachable(sc, starts=40, seed=1)
+    assert result.num_solutions > 10
+    for s in result.solutions:
+        assert _within(_theta(sc, s.x_hat), family.branches)
+
+
+def _hexbig(scale: float = 2.6) -> Scenario:
+    """Six arms on a hexagon of radius 1.2 m; the desired hexagon (radius ``scale``) is rigid (a fan of
+    diagonals from arm 1)."""
+    angles = np.arange(6) * math.pi / 3
+    ring = np.column_stack([np.cos(angles), np.sin(angles)])
+    kinds = ("fa", "ap", "fa", "pa", "fa", "ap")
+    edges = [(i, (i + 1) % 6) for i in range(6)] + [(0, 2), (0, 3), (0, 4)]
+    return Scenario(manipulators=tuple(Manipulator(kind=k, base=1.2 * p) for k, p in zip(kinds, ring)),
+                    graph=FormationGraph(6, edges), x_star=scale * ring, name="hexbig")
+
+
+def test_an_unreachable_hexagon_is_refused_before_any_multistart_naming_the_arm(tmp_path, capsys, monkeypatch):
+    path = save_scenario(_hexbig(), tmp_path / "hexbig.yaml")
+
+    def no_sampling(*args, **kwargs):
+        raise AssertionError("the multistart ran although S_W is certified empty")
+
+    monkeypatch.setattr(reachable, "find_one", no_sampling)
+    monkeypatch.setattr(reachable, "solve_reachable", no_sampling)
+    assert cli.main(["simulate", str(path), "--no-figures"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "S_W is certified empty" in err
+    assert "arm" in err and "misses W_" in err or "apart" in err
+    assert cli.main(["reachable", str(path)]) == 1
+    out = capsys.readouterr().out
+    assert out.startswith("S_W is certified empty") and "arm" in out
+
+
+def test_the_hexagon_diagnosis_names_the_arm_and_the_distance_it_misses_by():
+    cert = pose.certify_pose(_hexbig(), max_boxes=BOXES)
+    assert cert.status == "empty"
+    assert cert.boxes_explored < 5_000  # the work it took, counted
+    (s_reason,) = [f.reason for f in cert.families if f.label == "S"]
+    assert s_reason.startswith("arm") and " m" in s_reason
+    assert pose.certify_pose(_hexbig(scale=1.2), max_boxes=BOXES).status != "empty"  # the right size is reachable
+
+
+@pytest.mark.parametrize("underactuated", [3, 4])
+def test_a_256_arm_strip_answers_with_a_small_certificate(tmp_path, capsys, underactuated):
+    path = save_scenario(triangulated_strip(256, num_underactuated=underactuated), tmp_path / "strip.yaml")
+    code = cli.main(["reachable", str(path), "--certify", "--json", "--starts", "0"])  # the certificate alone
+    out = capsys.readouterr().out
+    assert code == 0
+    cert = json.loads(out)["certificate"]
+    assert cert["status"] == ("finite" if underactuated == 3 else "unresolved")
+    assert len(json.dumps(cert)) < 20_000  # counts, not boxes
+    assert cert["flips_pruned"] > 0 and cert["flips_searched"] > 0
+    if underactuated == 4:  # over-determined: at most one shape per box, which floating point cannot prove
+        assert cert["unresolved_reasons"] == {"at most one solution (over-determined)": cert["boxes_unresolved"]}
