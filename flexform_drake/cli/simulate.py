@@ -56,9 +56,10 @@ def register(subparsers) -> None:
     p.add_argument("--accuracy", metavar="A", default=None,
                    help="integrator target accuracy in (0, 1) (default: the scenario's, else the integrator's)")
     p.add_argument("--integrator", metavar="NAME", default=None,
-                   help="a Drake error-controlled scheme: runge_kutta5 (default, chosen by fidelity: "
-                        "docs/performance.md), radau3, runge_kutta3, bogacki_shampine3, radau1, implicit_euler, "
-                        "velocity_implicit_euler (the last two are very slow at tight accuracy)")
+                   help="discrete_dopri5 (default, chosen by fidelity: docs/performance.md; the discrete twin, "
+                        "its compiled library integrating each period) or a Drake error-controlled scheme on the "
+                        "continuous twin: runge_kutta5, radau3, runge_kutta3, bogacki_shampine3, radau1, "
+                        "implicit_euler, velocity_implicit_euler (the last two are very slow at tight accuracy)")
     p.add_argument("--implementation", metavar=one_of(IMPLEMENTATIONS), default="symbolic",
                    help="symbolic (default: the equations as Drake symbolic systems, C++ evaluation) or python "
                         "(the reference LeafSystems; same trajectories, much slower)")
