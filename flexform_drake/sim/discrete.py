@@ -166,8 +166,9 @@ class DiscreteFormationSystem(TwinSystem):
         self._memory = np.zeros(len(integrator_c.MEMORY))
         self._dense = np.zeros(integrator_c.dense_size(n) if self.free else 1)
         self._work = np.zeros(integrator_c.work_size(n, ne))
-        self._indices = {"v": np.array([i + k for i, _ in layout.state_slices for k in (2, 3)], dtype=np.int32),
-                         "w": np.array([w for _, w in layout.state_slices], dtype=np.int32)}
+        slots = layout.state_slices  # a StateLayout
+        self._indices = {"v": np.ascontiguousarray(slots.velocity_indices, dtype=np.int32),
+                         "w": np.ascontiguousarray(slots.dissipation_indices, dtype=np.int32)}
         p = self.parameters = _Parameters()
         p.n, p.ne = n, ne
         p.free, p.t_end = int(self.free), float(end_time)
