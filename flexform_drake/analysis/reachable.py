@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 
-from flexform_drake import checks
+from flexform_drake import checks, executors
 from flexform_drake.analysis.dimension import dimension_at
 from flexform_drake.analysis.equations import (
     active_end_effectors,
@@ -158,7 +158,7 @@ def solve_reachable(scenario: Scenario, *, starts: int = DEFAULT_STARTS, seed: i
     """
     checks.instance("scenario", scenario, Scenario, "a Scenario")
     starts = checks.positive_int("starts", starts)
-    workers = checks.positive_int("workers", workers)
+    workers = checks.positive_int("workers", workers, high=executors.MAX_WORKERS)
     seed = checks.non_negative_int("seed", seed, high=None)
     tol = _tolerances(tolerances)
     max_probes = checks.non_negative_int("max_probes", max_probes)
