@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 from broken_controllers import factory
-from pydrake.systems.analysis import Simulator
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
 import flexform_drake as ff
+from flexform_drake.sim.config import simulator_config
 from flexform_drake.sim.simulation import monitor_options
 
 
@@ -13,7 +14,7 @@ def _hand_driven(scenario, **build_kwargs):
     handles = ff.build_formation_diagram(scenario, **build_kwargs)
     simulator = Simulator(handles.diagram)
     handles.set_initial_state(simulator.get_mutable_context())
-    simulator.get_mutable_integrator().set_target_accuracy(1e-8)
+    simulator.get_mutable_integrator().set_target_accuracy(1e-6)
     return handles, simulator
 
 
@@ -31,14 +32,26 @@ def test_attach_monitor_stops_a_broken_controller_in_a_hand_driven_simulator():
 
 def test_collect_result_of_a_hand_driven_run_matches_simulate():
     sc = ff.paper_case(2)
-    handles, simulator = _hand_driven(sc)
-    monitor = ff.attach_monitor(simulator, handles, duration=2.0)
-    simulator.AdvanceTo(2.0)
-    by_hand = ff.collect_result(simulator, handles, monitor)
+    config = simulator_config(sc, integrator="runge_kutta3", accuracy=1e-6)
+    handles = ff.build_formation_diagram(sc)
+    simulator = Simulator(handles.diagram)
+    ApplySimulatorConfig(config, simulator)
+    handles.set_initial_state(simulator.get_mutable_context())
+    monitor = ff.attach_monitor(simulator, handles, duration=1.0)
+    simulator.AdvanceTo(1.0)
+    by_hand = ff.collect_result(simulator, handles, monitor, config=config)
     assert by_hand.monitor.status == "ok" and by_hand.monitor.message.startswith("eq. (31) held")
-    assert by_hand.accuracy == 1e-8 and by_hand.integrator == "unknown"
-    ours = ff.simulate(sc, duration=2.0, accuracy=1e-8, integrator="runge_kutta3", compiled=False)
-    np.testing.assert_allclose(by_hand.states[-1], ours.states[-1], atol=1e-6)
+    assert (by_hand.integrator, by_hand.accuracy) == ("runge_kutta3", 1e-6)
+    ours = ff.simulate(sc, duration=1.0, config=config, compiled=False)
+    np.testing.assert_array_equal(by_hand.times, ours.times)  # the same integrator on the same diagram
+    np.testing.assert_array_equal(by_hand.states, ours.states)
+
+
+def test_collect_result_without_a_config_reads_the_integrators_accuracy():
+    handles, simulator = _hand_driven(ff.paper_case(2))
+    simulator.AdvanceTo(0.2)
+    result = ff.collect_result(simulator, handles)
+    assert (result.integrator, result.accuracy) == ("unknown", 1e-6)
 
 
 def test_collect_result_without_a_monitor_says_not_monitored():
