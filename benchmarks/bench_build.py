@@ -10,14 +10,26 @@ compiler included; imports and the scenario not). Also: validating the scenario 
 cost per arm per simulated second of the whole call. Writes build.md/.json under ``--out`` and the plot
 docs/img/build_scaling.png.
 
-Run:  .venv/bin/python benchmarks/bench_build.py [--sizes 16 64 256 1024] [--repeats 3]
+With ``--baseline DIR`` (a source tree of another revision: ``git archive REV | tar -x -C DIR``) the two
+trees are also run side by side, each N in a fresh process per tree and repeat, interleaved (tree A, tree B,
+tree A, ...): the scenario, the first call in the process (the twin's library cached from earlier runs) and
+the second (warm) call. Writes build_baseline.md/.json.
+
+With ``--profile N`` it writes the cProfile of one warm call at N (build_profile_<N>.txt): where the
+time of the whole call goes.
+
+Run:  .venv/bin/python benchmarks/bench_build.py [--sizes 16 64 256 1024] [--repeats 3] [--baseline DIR]
+      .venv/bin/python benchmarks/bench_build.py --profile 256
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
+import io
 import json
 import os
+import pstats
 import statistics
 import subprocess
 import sys
@@ -35,6 +47,21 @@ from flexform_drake.sim.diagram import build_formation_diagram  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DURATION = 10.0
+IN_PROCESS = """
+import json, sys, time
+import flexform_drake as ff
+from flexform_drake.scenario.teams import triangulated_strip
+start = time.perf_counter()
+scenario = triangulated_strip({n}, num_underactuated=3)
+made = time.perf_counter() - start
+start = time.perf_counter()
+ff.simulate(scenario, duration={duration})
+first = time.perf_counter() - start
+start = time.perf_counter()
+result = ff.simulate(scenario, duration={duration})
+print(json.dumps({{"scenario": made, "first": first, "warm": time.perf_counter() - start,
+                  "wall": result.wall_seconds}}))
+"""
 FIRST_CALL = """
 import json, sys, time
 import flexform_drake as ff
@@ -44,6 +71,39 @@ start = time.perf_counter()
 result = ff.simulate(scenario, duration={duration})
 print(json.dumps({{"call": time.perf_counter() - start, "wall": result.wall_seconds}}))
 """
+
+
+def side_by_side(sizes, repeats, baseline: Path) -> dict:
+    """Each tree's scenario, first and warm call per N, fresh processes interleaved over trees and sizes."""
+    trees = {"baseline": baseline.resolve(), "this tree": ROOT}
+    out = {tree: {n: [] for n in sizes} for tree in trees}
+    with tempfile.TemporaryDirectory() as caches:
+        for _ in range(repeats):
+            for n in sizes:
+                for tree, path in trees.items():
+                    env = dict(os.environ, PYTHONPATH=str(path),
+                               FLEXFORM_CACHE_DIR=str(Path(caches) / tree.replace(" ", "_")))
+                    run = subprocess.run([sys.executable, "-W", "ignore", "-c",
+                                          IN_PROCESS.format(n=n, duration=DURATION)],
+                                         env=env, cwd=path, capture_output=True, text=True, check=True)
+                    out[tree][n].append(json.loads(run.stdout.strip().splitlines()[-1]))
+    return out
+
+
+def baseline_markdown(runs: dict, baseline: Path) -> str:
+    keys = ("scenario", "first", "warm", "wall")
+    lines = [f"Side by side: this tree and the baseline tree {baseline} (each N in a fresh process per tree and "
+             f"repeat, interleaved; medians of {len(next(iter(runs['this tree'].values())))}; the twin's library "
+             f"compiled in the first repeat and cached after). Machine: {machine()}, shared (noisy); "
+             f"{time.strftime('%Y-%m-%d %H:%M')} UTC.", "",
+             "| N | tree | scenario (s) | first call in process (s) | warm call (s) | integration (s) |",
+             "|---:|---|---:|---:|---:|---:|"]
+    for n in runs["this tree"]:
+        for tree in ("baseline", "this tree"):
+            m = {k: statistics.median(r[k] for r in runs[tree][n]) for k in keys}
+            lines.append(f"| {n} | {tree} | {m['scenario']:.3f} | {m['first']:.2f} | {m['warm']:.3f} | "
+                         f"{m['wall']:.3f} |")
+    return "\n".join(lines) + "\n"
 
 
 def scenario_of(n: int):
@@ -78,6 +138,25 @@ def parts(scenario) -> dict:
     validate = time.perf_counter() - start_validate
     return {"diagram": built - start, "twin": done - built, "twin_cached": bool(twin is not None and twin.cached),
             "rigidity": validate}
+
+
+def profile(n: int, out: Path) -> None:
+    """The cProfile of one warm whole call at ``n`` (cumulative and own time, the top 40 each)."""
+    scenario = scenario_of(n)
+    warm_call(scenario)
+    profiler = cProfile.Profile()
+    profiler.enable()
+    row = warm_call(scenario)
+    profiler.disable()
+    text = io.StringIO()
+    text.write(f"Warm whole call at N = {n}: {row['call']:.3f} s, integration {row['wall']:.3f} s (under cProfile). "
+               f"Machine: {machine()}, shared, 1-minute load {os.getloadavg()[0]:.1f}; "
+               f"{time.strftime('%Y-%m-%d %H:%M')} UTC.\n\n")
+    for order in ("cumulative", "tottime"):
+        pstats.Stats(profiler, stream=text).strip_dirs().sort_stats(order).print_stats(40)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"build_profile_{n}.txt").write_text(text.getvalue())
+    print(text.getvalue())
 
 
 def measure(sizes, repeats) -> list[dict]:
@@ -156,7 +235,22 @@ def main(argv=None):
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
     parser.add_argument("--plot", type=Path, default=ROOT / "docs" / "img" / "build_scaling.png")
+    parser.add_argument("--baseline", type=Path, default=None, metavar="DIR",
+                        help="also run this source tree of another revision side by side (only that)")
+    parser.add_argument("--profile", type=int, default=None, metavar="N",
+                        help="only write the cProfile of one warm call at N")
     args = parser.parse_args(argv)
+    if args.profile is not None:
+        profile(args.profile, args.out)
+        return
+    if args.baseline is not None:
+        runs = side_by_side(args.sizes, args.repeats, args.baseline)
+        text = baseline_markdown(runs, args.baseline)
+        print(text)
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "build_baseline.md").write_text(text)
+        (args.out / "build_baseline.json").write_text(json.dumps(runs, indent=1))
+        return
     rows = measure(args.sizes, args.repeats)
     text = markdown(rows, args.repeats)
     print(text)

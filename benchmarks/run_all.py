@@ -19,9 +19,11 @@ BENCHMARKS = {
     "fidelity": ["bench_fidelity.py"],  # Case 2 at equal fidelity, every path
     "scaling": ["bench_fidelity_scaling.py"],  # N = 4 ... 256 at equal fidelity, twin build
     "twin": ["bench_twin.py"],  # the compiled twin's build, run and per-evaluation costs
+    "build": ["bench_build.py"],  # the whole call, scenario -> SimulationResult, N = 16 ... 1024
     "nesting": ["bench_nesting.py"],  # where the per-arm growth comes from
     "reachable": ["bench_reachable.py"],  # the reachable-shape search
     "sweep": ["bench_sweep.py"],  # Dask sweeps
+    "sample": ["bench_sweep.py", "--overhead", "100", "--sweep", "1000", "--duration", "100"],  # cost per sample
     "certify": ["bench_certify.py"],  # interval certificates of S_W (Case 2's curve alone takes minutes of CPU)
 }
 
