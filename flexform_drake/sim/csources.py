@@ -168,8 +168,8 @@ def rhs_source(leaves, num_states: int, num_external: int = 0) -> tuple[str, dic
 
 def _run_calls(calls, table) -> str:
     """The body that runs ``calls`` (lists of struct call's fields): written out one call per line for
-    at most STRAIGHT_CALLS calls (direct calls, inputs gathered by constant indices: a quarter
-    faster per evaluation of a small team), else a loop over the CALLS table (the compiler's time
+    at most STRAIGHT_CALLS calls (direct calls, inputs gathered by constant indices: Case 2's
+    compiled integration over 100 s takes a fifth less time), else a loop over the CALLS table (the compiler's time
     then grows with the distinct kernels, not with the team)."""
     if len(calls) > STRAIGHT_CALLS:
         return (f"  for (int i = 0; i < {len(calls)}; ++i) {{\n"
