@@ -145,6 +145,7 @@ class Reader:
         self._contexts = []
         self._ignore = {id(s) for s in ignore}
         self._conversions = {}
+        self._resolved, self._resolved_with = {}, 0  # (id(system), port) -> signals, for len(kept) kept systems
         self._walk(root)
 
     def _routing(self, system) -> bool:
@@ -210,6 +211,17 @@ class Reader:
         return any(system is k for k in self.kept)
 
     def output_atoms(self, system, port: int) -> list:
+        """The ``signals.Signal`` of each element of output ``port`` of ``system`` (a shared list:
+        resolved once per port while the kept systems stay the same)."""
+        if len(self.kept) != self._resolved_with:
+            self._resolved.clear()
+            self._resolved_with = len(self.kept)
+        key = (id(system), port)
+        if key not in self._resolved:
+            self._resolved[key] = self._resolve_output(system, port)
+        return self._resolved[key]
+
+    def _resolve_output(self, system, port: int) -> list:
         if self.is_kept(system):
             key = (id(system), port)
             if key not in self._external:
