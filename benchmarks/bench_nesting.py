@@ -1,8 +1,8 @@
-"""Why the per-arm cost grows with N (issue 5, target 2): one closed-loop derivative evaluation,
+"""Why the per-arm cost grows with N: one closed-loop derivative evaluation,
 CPU µs per arm, for three layouts of about the same work:
 
 - ``library``: ``build_formation_diagram`` as shipped: each arm's plant and controller a
-  sub-Diagram with named ports (the issue's shape), expression trees shared between arms of one
+  sub-Diagram with named ports (one sub-Diagram per arm), expression trees shared between arms of one
   shape (``symbolic_systems``).
 - ``flat``: the same SymbolicVectorSystems, shared the same way, added straight to one builder
   (plant + Demultiplexer, Multiplexer + constants + law per arm): what the shape constraint

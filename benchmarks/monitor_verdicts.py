@@ -1,4 +1,4 @@
-"""Issue 10, item 4: the Lyapunov monitor's verdicts at the default settings (the table of docs/simulate.md).
+"""The Lyapunov monitor's verdicts at the default settings (the table of docs/simulate.md).
 
 The correct law in every paper case (100 s), friction, three deliberately wrong controllers (the
 test controllers of tests/test_lyapunov.py: 1 % short spring compensation on arm 3, the sign of k_D
