@@ -31,7 +31,7 @@ import numpy as np
 
 from flexform_drake import checks
 from flexform_drake.analysis import pose_sweep
-from flexform_drake.analysis.boxsearch import DOMAIN, Budget, System, merge_roots, search
+from flexform_drake.analysis.boxsearch import Budget
 from flexform_drake.analysis.certificate import (
     MAX_LISTED_SOLUTIONS,
     Certificate,
@@ -42,8 +42,8 @@ from flexform_drake.analysis.certificate import (
 from flexform_drake.analysis.certify import MAX_BOXES, MIN_WIDTH, assumption_check, seconds_budget
 from flexform_drake.analysis.equations import SINGULAR_TOL, active_slices, num_variables
 from flexform_drake.analysis.intervals import arb, ball, lower, precision, require_flint, upper
-from flexform_drake.analysis.pose_equations import PoseEquations, Row, arm_terms, positions, target_squares
-from flexform_drake.analysis.pose_families import MAX_NODES, enumerate_families
+from flexform_drake.analysis.pose_equations import positions, target_squares
+from flexform_drake.analysis.pose_families import MAX_NODES, circle_roots, enumerate_families
 from flexform_drake.analysis.pose_geometry import reachable_sets
 from flexform_drake.analysis.pose_joints import joint_options
 from flexform_drake.model.formation import Method
@@ -93,14 +93,10 @@ def fa_verdict(x, sets, indices) -> tuple[str, int | None]:
     return worst
 
 
-def _finite_family(sets, template, anchor, under, fa, distance, budget, min_width) -> FamilyOutcome:
-    terms = arm_terms(template.points, sets, anchor)
-    rows = [Row(terms[i], "level", sets[i].outer * sets[i].outer) for i in under if i != anchor]
-    k = 2 if distance else 1
-    system = System(PoseEquations(rows), 2, free=(0, 1) if distance else (1,), fixed={} if distance else {0: 0.0})
-    res = search(system, np.full(k, -DOMAIN), np.full(k, DOMAIN), budget, min_width=min_width, mode="roots")
-    roots, ambiguous = merge_roots(res.roots)
-    unresolved = [((lo, hi), reason) for lo, hi, reason in res.unresolved] + ambiguous
+def _finite_family(sets, template, anchor, under, fa, distance, budget, min_width, cache) -> FamilyOutcome:
+    roots, unresolved, explored, excluded = circle_roots(sets, template.points, under, budget, min_width,
+                                                         distance, cache)
+    unresolved = list(unresolved)
     kept = []
     for r in roots:
         x = positions(template.points, sets, anchor, *_pose_inputs(r.enclosure, distance))
@@ -113,11 +109,11 @@ def _finite_family(sets, template, anchor, under, fa, distance, budget, min_widt
             continue
         kept.append((r.box, r.enclosure, x, positions(template.points, sets, anchor, *_pose_inputs(r.box, distance))))
     status = "unresolved" if unresolved else ("finite" if kept else "empty")
-    return FamilyOutcome(status, kept, unresolved, res.explored, res.excluded, dimension=0 if kept else None)
+    return FamilyOutcome(status, kept, unresolved, explored, excluded, dimension=0 if kept else None)
 
 
-def certify_family(scenario, sets, template, budget: Budget, min_width: float = MIN_WIDTH) -> FamilyOutcome:
-    """S_W of one family (a ``pose_families.Template``)."""
+def certify_family(scenario, sets, template, budget: Budget, min_width: float = MIN_WIDTH, cache=None) -> FamilyOutcome:
+    """S_W of one family (a ``pose_families.Template``); ``cache``: see ``pose_families.circle_roots``."""
     distance = scenario.method is Method.DISTANCE
     under = [i for i, s in enumerate(sets) if s.is_circle]
     fa = [i for i, s in enumerate(sets) if not s.is_circle]
@@ -126,7 +122,7 @@ def certify_family(scenario, sets, template, budget: Budget, min_width: float = 
                              f"{3 if distance else 2} in (theta, c), which the pose certifier does not describe")
     d = 2 if distance else 1
     if len(under) - 1 >= d:
-        return _finite_family(sets, template, under[0], under, fa, distance, budget, min_width)
+        return _finite_family(sets, template, under[0], under, fa, distance, budget, min_width, cache)
     return pose_sweep.sweep_family(sets, template, under[0], under, fa, distance, budget, min_width)
 
 
@@ -200,14 +196,16 @@ def certify_pose(scenario: Scenario, *, max_boxes: int = DEFAULT_MAX_BOXES,
     with precision(128):  # centres and radii exact where the doubles allow (pose_equations.concentric)
         sets = reachable_sets(scenario)
     distance = scenario.method is Method.DISTANCE
-    search_ = enumerate_families(scenario.x_star, scenario.graph.edges, sets, distance=distance, max_nodes=max_nodes)
+    cache: dict = {}
+    search_ = enumerate_families(scenario.x_star, scenario.graph.edges, sets, distance=distance, max_nodes=max_nodes,
+                                 cache=cache)
     under = [i for i, s in enumerate(sets) if s.is_circle]
     families, shapes, solutions, unresolved, outcomes = [], [], [], [], []
     explored = excluded = regular = 0
     for p in search_.pruned:
         families.append(CertifiedFamily(p.label, (), "pruned", reason=pair_reason(p)))
     for t in search_.templates:
-        out = certify_family(scenario, sets, t, Budget(budget_seconds, max_boxes), min_width)
+        out = certify_family(scenario, sets, t, Budget(budget_seconds, max_boxes), min_width, cache)
         outcomes.append((t, out))
         explored, excluded, regular = explored + out.explored, excluded + out.excluded, regular + out.regular
         unresolved.extend(out.unresolved)

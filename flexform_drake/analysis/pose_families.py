@@ -25,11 +25,14 @@ from collections import deque
 
 import numpy as np
 
-from flexform_drake.analysis.intervals import arb, precision
-from flexform_drake.analysis.pose_geometry import distance_range, distance_range_float
+from flexform_drake.analysis.boxsearch import DOMAIN, Budget, System, merge_roots, search
+from flexform_drake.analysis.intervals import arb, ball, precision
+from flexform_drake.analysis.pose_equations import PoseEquations, Row, arm_terms
+from flexform_drake.analysis.pose_geometry import distance_range, distance_range_float, float_sets
 
 PIN_ARMS = 3  # underactuated arms that pin the pose of the distance method to a finite set
 PIN_BOXES = 20_000  # box budget of each pinning search
+MIN_WIDTH = 1e-7  # rad: the pose searches' narrowest undecided box (as analysis.certify)
 PRUNE_SCREEN = 1e-9  # m: a float distance outside the range by more than this is confirmed in arb
 MAX_NODES = 200_000  # placements of the pattern search (a work budget)
 
@@ -154,7 +157,8 @@ def exact_templates(x_star) -> tuple[Template, Template]:
     return Template("S", (), tuple(pts)), Template("mirror", (), tuple((x, -y) for x, y in pts))
 
 
-def enumerate_families(x_star, edges, sets, *, distance: bool, max_nodes: int = MAX_NODES) -> FamilySearch:
+def enumerate_families(x_star, edges, sets, *, distance: bool, max_nodes: int = MAX_NODES,
+                       cache=None) -> FamilySearch:
     """The families of the distance (``distance``) or displacement method, with pruning.
 
     Displacement: S only (x̂_i - x̂_j = x*_i - x*_j on a connected graph is a translate of x*).
@@ -177,7 +181,7 @@ def enumerate_families(x_star, edges, sets, *, distance: bool, max_nodes: int = 
         return FamilySearch(tuple(kept), tuple(pruned), None, 0, False,
                             "S and mirror only: the graph is not built by Henneberg type-1 steps, so realizations "
                             "of its edge lengths that are not congruent to x* are not covered")
-    return _search_patterns(x_star, order, sets, s_template, mirror, max_nodes)
+    return _search_patterns(x_star, order, sets, s_template, mirror, max_nodes, cache)
 
 
 def _prune_exact(t: Template, sets) -> Pruned | None:
@@ -189,13 +193,14 @@ def _prune_exact(t: Template, sets) -> Pruned | None:
     return None
 
 
-def _pair_violation(v, y, arb_points, sets, others) -> Pruned | None:
-    """The first pair (v, u) whose template distance is provably outside the W_v x W_u range."""
+def _pair_violation(v, y, arb_points, sets, others, floats=None) -> Pruned | None:
+    """The first pair (v, u) whose template distance is provably outside the W_v x W_u range (``floats``:
+    ``float_sets(sets)``, computed once by the caller)."""
     others = np.asarray(list(others), dtype=int)
     if not len(others):
         return None
     d = np.linalg.norm(y[others] - y[v], axis=1)
-    lo, hi = distance_range_float(sets, v, others)
+    lo, hi = distance_range_float(floats if floats is not None else float_sets(sets), v, others)
     for k in np.flatnonzero((d < lo - PRUNE_SCREEN) | (d > hi + PRUNE_SCREEN)):
         u = int(others[k])
         dx, dy = arb_points[v][0] - arb_points[u][0], arb_points[v][1] - arb_points[u][1]
@@ -235,21 +240,35 @@ def circles_anchor(sets, pts, placed_order, v) -> int:
     return next(u for u in list(placed_order) + [v] if sets[u].is_circle)
 
 
-def pin_poses(sets, pts, circles) -> list | None:
+def circle_roots(sets, points, circles, budget, min_width: float, distance: bool = True, cache=None):
+    """(roots, unresolved, explored, excluded) of the equations q_i = r_i^2 of the underactuated arms
+    ``circles`` (the first one is the anchor) in (theta, phi), or in phi at theta = 0 (not ``distance``):
+    ``boxsearch.search`` with the Krawczyk test, roots merged across the torus seam. ``cache`` (a dict)
+    keeps each complete answer for the same arms and points, so the pattern search and the family's
+    certificate do not solve one system twice."""
+    key = (tuple(circles), tuple(id(points[i]) for i in circles), distance, min_width)
+    if cache is not None and key in cache and not any(r == "budget" for _, r in cache[key][0][1]):
+        return cache[key][0]  # a complete answer holds for any budget
+    sub_sets = [sets[i] for i in circles]
+    terms = arm_terms([points[i] for i in circles], sub_sets, 0)
+    rows = [Row(terms[k], "level", sub_sets[k].outer * sub_sets[k].outer) for k in range(1, len(circles))]
+    k = 2 if distance else 1
+    system = System(PoseEquations(rows), 2, free=(0, 1) if distance else (1,), fixed={} if distance else {0: 0.0})
+    res = search(system, np.full(k, -DOMAIN), np.full(k, DOMAIN), budget, min_width=min_width, mode="roots")
+    roots, ambiguous = merge_roots(res.roots)
+    answer = (roots, [((lo, hi), reason) for lo, hi, reason in res.unresolved] + ambiguous, res.explored,
+              res.excluded)
+    if cache is not None:
+        cache[key] = (answer, [points[i] for i in circles])  # the points kept alive: their ids stay theirs
+    return answer
+
+
+def pin_poses(sets, pts, circles, cache=None) -> list | None:
     """The poses (theta, phi) (arb balls, phi the first arm's angle on its circle) at which the
     underactuated arms ``circles`` (PIN_ARMS of them) all reach their points: a finite set, each proved
-    unique in its box (``boxsearch``). None when the search leaves a box undecided."""
-    from flexform_drake.analysis.boxsearch import DOMAIN, Budget, System, merge_roots, search
-    from flexform_drake.analysis.intervals import ball
-    from flexform_drake.analysis.pose_equations import PoseEquations, Row, arm_terms
-
-    sub_sets = [sets[i] for i in circles]
-    terms = arm_terms([pts[i] for i in circles], sub_sets, 0)
-    rows = [Row(terms[k], "level", sub_sets[k].outer * sub_sets[k].outer) for k in range(1, len(circles))]
-    res = search(System(PoseEquations(rows), 2), np.full(2, -DOMAIN), np.full(2, DOMAIN), Budget(60.0, PIN_BOXES),
-                 min_width=1e-9, mode="roots")
-    roots, ambiguous = merge_roots(res.roots)
-    if res.unresolved or ambiguous:
+    unique in its box. None when the search leaves a box undecided."""
+    roots, unresolved, _, _ = circle_roots(sets, pts, circles, Budget(math.inf, PIN_BOXES), MIN_WIDTH, cache=cache)
+    if unresolved:
         return None
     return [(ball(*r.enclosure[0]), ball(*r.enclosure[1])) for r in roots]
 
@@ -273,7 +292,7 @@ def _filter_poses(poses, sets, pts, anchor, v):
     return kept, Pruned("", (v, v), miss, math.nan, math.nan, 1, arm=v, poses=len(poses))
 
 
-def _search_patterns(x_star, order, sets, s_template, mirror, max_nodes) -> FamilySearch:
+def _search_patterns(x_star, order, sets, s_template, mirror, max_nodes, cache) -> FamilySearch:
     steps = order.steps
     targets = []  # exact squared parent distances and the side of x*
     with precision(256):  # sums of squares of differences of doubles: exact
@@ -282,7 +301,7 @@ def _search_patterns(x_star, order, sets, s_template, mirror, max_nodes) -> Fami
             dq2 = sum((arb(float(x_star[v, c])) - arb(float(x_star[q, c]))) ** 2 for c in range(2))
             targets.append((dp2, dq2, _side(x_star[p], x_star[q], x_star[v])))
         mirrored = _mirror_points(x_star, *order.first)
-    return _dfs(x_star, order, sets, s_template, mirror, targets, mirrored, max_nodes)
+    return _dfs(x_star, order, sets, s_template, mirror, targets, mirrored, max_nodes, cache)
 
 
 def _mirror_points(x_star, a, b) -> list:
@@ -299,7 +318,7 @@ def _mirror_points(x_star, a, b) -> list:
     return out
 
 
-def _dfs(x_star, order, sets, s_template, mirror, targets, mirrored, max_nodes) -> FamilySearch:
+def _dfs(x_star, order, sets, s_template, mirror, targets, mirrored, max_nodes, cache) -> FamilySearch:
     n, steps = len(x_star), order.steps
     a, b = order.first
     y = np.zeros((n, 2))
@@ -309,6 +328,7 @@ def _dfs(x_star, order, sets, s_template, mirror, targets, mirrored, max_nodes) 
         pts[u] = (arb(float(x_star[u, 0])), arb(float(x_star[u, 1])))
     placed_order = [a, b]
     kept, pruned, nodes, flip_no = [], [], 0, 0
+    floats = float_sets(sets)
     exhausted = False
     # Stack of (depth, bit, bits so far); depth = index into steps. inherited[depth]: the poses pinned
     # by the parent node (None: not pinned yet); siblings share it, and a deeper write never outlives
@@ -338,11 +358,11 @@ def _dfs(x_star, order, sets, s_template, mirror, targets, mirrored, max_nodes) 
         y[v] = [float(pts[v][0].mid()), float(pts[v][1].mid())]
         remaining = len(steps) - depth - 1
         poses = inherited[depth]
-        hit = _pair_violation(v, y, pts, sets, placed_order) if poses is None else None
+        hit = _pair_violation(v, y, pts, sets, placed_order, floats) if poses is None else None
         if hit is None and poses is None and sets[v].is_circle:
             circles = [u for u in placed_order if sets[u].is_circle] + [v]
             if len(circles) == PIN_ARMS:  # the underactuated arms placed so far pin the pose: a finite set
-                poses = pin_poses(sets, pts, circles)
+                poses = pin_poses(sets, pts, circles, cache)
                 if poses is not None:
                     for u in placed_order:
                         poses, hit = _filter_poses(poses, sets, pts, circles[0], u)

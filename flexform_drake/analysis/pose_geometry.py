@@ -89,10 +89,15 @@ def distance_range(a: ReachableSet, b: ReachableSet) -> tuple:
     return arb(0).max(D - outer).max(inner - D), D + outer
 
 
-def distance_range_float(sets, i: int, others) -> tuple[np.ndarray, np.ndarray]:
-    """``distance_range`` of W_i and each W_j, j in ``others``, as float arrays (a screen: confirm in arb)."""
-    c = np.array([s.centre_float for s in sets])
-    r = np.array([s.radii_float for s in sets])
+def float_sets(sets) -> tuple[np.ndarray, np.ndarray]:
+    """(centres (N, 2), radii (N, 2) [inner, outer]) as floats, for screening many pairs at once."""
+    return np.array([s.centre_float for s in sets]), np.array([s.radii_float for s in sets])
+
+
+def distance_range_float(floats, i: int, others) -> tuple[np.ndarray, np.ndarray]:
+    """``distance_range`` of W_i and each W_j, j in ``others``, as float arrays from ``float_sets`` (a screen:
+    confirm in arb)."""
+    c, r = floats
     others = np.asarray(others, dtype=int)
     D = np.linalg.norm(c[others] - c[i], axis=1)
     outer = r[i, 1] + r[others, 1]
@@ -100,5 +105,5 @@ def distance_range_float(sets, i: int, others) -> tuple[np.ndarray, np.ndarray]:
     return np.maximum(0.0, np.maximum(D - outer, inner - D)), D + outer
 
 
-__all__ = ["ReachableSet", "distance_range", "distance_range_float", "reachable_set",
+__all__ = ["ReachableSet", "distance_range", "distance_range_float", "float_sets", "reachable_set",
            "reachable_sets"]
