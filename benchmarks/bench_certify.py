@@ -1,105 +1,142 @@
-"""Benchmark: certifying S_W (``analysis.certify``) for the paper's Cases 2-4 and random 4-6 arm teams.
+"""Benchmark: certifying S_W in pose space (``analysis.pose``) for the paper's cases and for strips up to 1024 arms.
 
-Each row runs ``certify.certify`` once with a CPU-time budget and reports the status, the number
-of certified joint-angle solutions and shapes, the boxes processed (explored / excluded / regular
-/ unresolved), the share of the torus left unresolved, and wall and process-CPU seconds (the CPU
-column is less sensitive to a shared machine). Rows:
+Rows, each run ``--repeats`` times, the rows interleaved (row 1, row 2, ..., row 1, row 2, ...), median CPU
+seconds reported (process time; wall time too):
 
-- ``case4``, ``case3``: the paper's over-determined and square cases (expected: empty; 4 / 2).
-- ``case2-displacement``: Case 2 with the displacement method (spanning-tree equations, square).
-- ``case2``: the 1-dimensional case: slice points, then the rank certificate over the whole torus
-  (``--case2-budget``, default 1800 s: the full curve certificate needs a few minutes of CPU).
-- ``strip<n> seed s``: ``teams.triangulated_strip(n, num_underactuated=3, seed=s)`` for n = 4, 5, 6:
-  rigid strips with 2n - 3 edges and 2n - 3 active joints (a square system of 5, 7, 9 unknowns).
-- ``random3 seed s``: three AP/PA arms on a triangle with x* = x̂(q) for a random q (3 unknowns).
+- ``caseK`` / ``caseK-displacement``: the paper's Cases 1-4 with both methods (target: certified, <= 0.1 s each);
+- ``stripN-3u``: ``teams.triangulated_strip(N, num_underactuated=3)``, N = 16, 64, 256, 1024 (a finite S_W;
+  target <= 1 s at N = 1024, the cost linear in N); ``stripN-4u``: with 4 underactuated arms, placed by
+  construction so that x* is reachable (an over-determined system with a solution to rounding: at most one
+  shape per box, which floating point cannot prove); ``stripN-4u-moved``: the same with the base of one
+  underactuated arm moved by 5 cm (S_W typically empty: certified);
+- ``--joint``: the joint-space certifier (``analysis.certify``) on Cases 4, 3 and 2-displacement, the
+  independent cross-check, run once each within the same session (the ratio is at equal answers).
 
-Run:  python benchmarks/bench_certify.py [--budget 120] [--case2-budget 1800] [--seeds 2] [--json]
+The flips searched (vertex placements) and pruned (patterns) are counted per row, and the exponent of
+seconds ~ N^k is fitted over the strips.
+
+Run:  python benchmarks/bench_certify.py [--repeats 3] [--sizes 16 64 256 1024] [--joint] [--json]
 Writes benchmarks/results/certify.json and certify.md.
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
 import math
+import os
+import platform
+import statistics
 import time
 from pathlib import Path
 
 import numpy as np
 
-from flexform_drake.analysis import certify, equations
-from flexform_drake.model.graph import FormationGraph
-from flexform_drake.model.parameters import Manipulator
+from flexform_drake.analysis import certify, pose
 from flexform_drake.scenario.paper import paper_case
-from flexform_drake.scenario.scenario import Scenario
 from flexform_drake.scenario.teams import triangulated_strip
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
-def random_triangle_team(seed: int) -> Scenario:
-    """Three AP/PA arms around a triangle, x* = x̂(q) for a random q (the test suite's property-test team)."""
-    rng = np.random.default_rng(seed)
-    angles = np.arange(3) * 2 * math.pi / 3 + rng.uniform(-0.3, 0.3, 3)
-    manipulators = tuple(Manipulator(kind=str(k), base=1.6 * np.array([math.cos(a), math.sin(a)]))
-                         for k, a in zip(rng.choice(["ap", "pa"], size=3), angles))
-    probe = Scenario(manipulators=manipulators, graph=FormationGraph(3, [(0, 1), (1, 2), (0, 2)]),
-                     x_star=[[0, 0], [1, 0], [0, 1]])
-    q = rng.uniform(-math.pi, math.pi, equations.num_variables(probe))
-    return probe.replace(x_star=equations.active_end_effectors(probe, q), name=f"random3-{seed}")
+def _moved(scenario, shift=0.05):
+    """The scenario with the base of its second underactuated arm moved by ``shift`` m along x."""
+    k = [i for i, m in enumerate(scenario.manipulators) if m.kind.value != "fa"][1]
+    arms = list(scenario.manipulators)
+    arms[k] = arms[k].replace(base=np.asarray(arms[k].base) + [shift, 0.0])
+    return scenario.replace(manipulators=tuple(arms), name=scenario.name + "-moved")
 
 
-def run_row(label: str, scenario: Scenario, budget: float) -> dict:
+def rows_to_run(sizes) -> list:
+    rows = [(f"case{k}{'' if m == 'distance' else '-displacement'}", paper_case(k, m))
+            for m in ("distance", "displacement") for k in (1, 2, 3, 4)]
+    for n in sizes:
+        rows.append((f"strip{n}-3u", triangulated_strip(n, num_underactuated=3)))
+        rows.append((f"strip{n}-4u", triangulated_strip(n, num_underactuated=4)))
+        rows.append((f"strip{n}-4u-moved", _moved(triangulated_strip(n, num_underactuated=4))))
+    return rows
+
+
+def measure(label, scenario, certifier) -> dict:
     cpu, wall = time.process_time(), time.perf_counter()
-    cert = certify.certify(scenario, budget_seconds=budget)
-    d = cert.to_dict()
-    row = {"row": label, "kinds": "".join(m.kind.value[0] if m.kind.value != "fa" else "F"
-                                          for m in scenario.manipulators),
-           "unknowns": cert.num_variables, "equations": cert.num_equations, "status": cert.status,
-           "solutions": cert.num_joint_solutions, "shapes": cert.num_shapes, "slice_points": len(cert.slice_points),
-           "explored": cert.boxes_explored, "excluded": cert.boxes_excluded, "regular": cert.boxes_regular,
-           "unresolved": len(cert.unresolved), "unresolved_fraction": cert.unresolved_fraction,
-           "unresolved_reasons": d["unresolved_reasons"], "budget_s": budget,
-           "wall_s": time.perf_counter() - wall, "cpu_s": time.process_time() - cpu}
-    print(f"{label:18s} {row['kinds']:7s} n={row['unknowns']} m={row['equations']} {cert.summary()}  "
-          f"[cpu {row['cpu_s']:.1f} s]", flush=True)
-    return row
+    cert = certifier(scenario)
+    cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
+    joint = cert.num_joint_solutions
+    return {"row": label, "N": scenario.num_manipulators, "status": cert.status, "shapes": cert.num_shapes,
+            "joint_solutions": joint if joint < 10**6 else f"2^{joint.bit_length() - 1}",
+            "boxes": cert.boxes_explored, "flips_searched": cert.flips_searched,
+            "flips_pruned": (cert.flips_pruned if cert.flips_pruned < 10**6
+                             else f"~2^{cert.flips_pruned.bit_length() - 1}"),
+            "families": len(cert.families), "cpu_s": cpu, "wall_s": wall, "summary": cert.summary()}
 
 
-def markdown(rows: list[dict]) -> str:
-    head = ("| row | kinds | n | m | status | solutions / shapes | slice pts | boxes explored | regular | "
-            "unresolved (share of torus) | wall s | CPU s |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n")
-    body = "".join(
-        f"| {r['row']} | {r['kinds']} | {r['unknowns']} | {r['equations']} | {r['status']} | "
-        f"{r['solutions']} / {r['shapes']} | {r['slice_points']} | {r['explored']} | {r['regular']} | "
-        f"{r['unresolved']} ({r['unresolved_fraction']:.2g}) | {r['wall_s']:.1f} | {r['cpu_s']:.1f} |\n"
-        for r in rows)
-    return ("# Certified S_W (`benchmarks/bench_certify.py`)\n\nkinds: F fully actuated, a AP, p PA. "
-            "Budget per row in CPU seconds; a row that hits it answers `unresolved`.\n\n" + head + body)
+def markdown(rows, joint, exponent, meta) -> str:
+    out = [f"# Certified S_W (`benchmarks/bench_certify.py`)\n\n{meta['date']}, {meta['machine']}; median of "
+           f"{meta['repeats']} interleaved runs per row (CPU seconds of the process; wall in the JSON).\n",
+           "| row | N | status | shapes | joint solutions | boxes | flips searched / pruned | CPU s |",
+           "|---|---:|---|---:|---:|---:|---|---:|"]
+    for r in rows:
+        out.append(f"| {r['row']} | {r['N']} | {r['status']} | {r['shapes']} | {r['joint_solutions']} | {r['boxes']} | "
+                   f"{r['flips_searched']} / {r['flips_pruned']} | {r['cpu_s']:.3f} |")
+    if exponent:
+        out.append("\nStrips, CPU seconds ~ N^k over N = " + ", ".join(str(n) for n in exponent["sizes"]) + ": "
+                   + "; ".join(f"{k}: k = {v:.2f}" for k, v in exponent["k"].items()) + ".")
+    if joint:
+        out += ["\nJoint-space certifier (`analysis.certify`, the cross-check), same session:\n",
+                "| row | status | joint solutions / shapes | boxes | CPU s | pose-space CPU s |",
+                "|---|---|---|---:|---:|---:|"]
+        for r in joint:
+            out.append(f"| {r['row']} | {r['status']} | {r['joint_solutions']} / {r['shapes']} | {r['boxes']} | "
+                       f"{r['cpu_s']:.2f} | {r['pose_cpu_s']:.3f} |")
+    return "\n".join(out) + "\n"
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--budget", type=float, default=120.0, help="CPU-time budget per row (s)")
-    parser.add_argument("--case2-budget", type=float, default=1800.0, help="budget of the Case 2 row (s)")
-    parser.add_argument("--seeds", type=int, default=2, help="seeds per random team size")
-    parser.add_argument("--sizes", type=int, nargs="*", default=[4, 5, 6], help="strip team sizes")
+    parser.add_argument("--repeats", type=int, default=3, help="runs per row, interleaved (median reported)")
+    parser.add_argument("--sizes", type=int, nargs="*", default=[16, 64, 256, 1024], help="strip team sizes")
+    parser.add_argument("--joint", action="store_true", help="also the joint-space certifier on Cases 4, 3, 2-disp.")
     parser.add_argument("--json", action="store_true", help="print the rows as JSON too")
     args = parser.parse_args(argv)
-    rows = [run_row("case4", paper_case(4), args.budget), run_row("case3", paper_case(3), args.budget),
-            run_row("case2-displacement", paper_case(2, "displacement"), args.budget),
-            run_row("case2", paper_case(2), args.case2_budget)]
-    for seed in range(args.seeds):
-        rows.append(run_row(f"random3 seed {seed}", random_triangle_team(seed), args.budget))
-    for n in args.sizes:
-        for seed in range(args.seeds):
-            rows.append(run_row(f"strip{n} seed {seed}", triangulated_strip(n, num_underactuated=3, seed=seed),
-                                args.budget))
+    rows = rows_to_run(args.sizes)
+    runs: dict = {label: [] for label, _ in rows}
+    for _ in range(args.repeats):
+        for label, sc in rows:
+            runs[label].append(measure(label, sc, pose.certify_pose))
+    table = []
+    for label, _ in rows:
+        r = dict(runs[label][0])
+        r["cpu_s"] = statistics.median(x["cpu_s"] for x in runs[label])
+        r["wall_s"] = statistics.median(x["wall_s"] for x in runs[label])
+        table.append(r)
+        print(f"{label:22s} {r['status']:10s} shapes {r['shapes']:<3} boxes {r['boxes']:<6} "
+              f"flips {r['flips_searched']}/{r['flips_pruned']}  cpu {r['cpu_s']:.3f} s", flush=True)
+    exponent = {}
+    if len(args.sizes) > 1:
+        exponent = {"sizes": args.sizes, "k": {}}
+        for suffix in ("3u", "4u", "4u-moved"):
+            xs = [math.log(n) for n in args.sizes]
+            ys = [math.log(next(r["cpu_s"] for r in table if r["row"] == f"strip{n}-{suffix}")) for n in args.sizes]
+            exponent["k"][suffix] = float(np.polyfit(xs, ys, 1)[0])
+    joint = []
+    if args.joint:
+        pose_cpu = {r["row"]: r["cpu_s"] for r in table}
+        for label, sc in (("case4", paper_case(4)), ("case3", paper_case(3)),
+                          ("case2-displacement", paper_case(2, "displacement"))):
+            r = measure(label, sc, lambda s: certify.certify(s, max_boxes=2_000_000))
+            r["pose_cpu_s"] = pose_cpu[label]
+            joint.append(r)
+            print(f"joint {label:18s} {r['summary']}  cpu {r['cpu_s']:.2f} s", flush=True)
+    meta = {"date": datetime.date.today().isoformat(),
+            "machine": f"{os.cpu_count()}-core {platform.machine()} ({platform.processor() or platform.system()}), "
+                       "shared", "repeats": args.repeats}
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "certify.json").write_text(json.dumps(rows, indent=1) + "\n")
-    (RESULTS / "certify.md").write_text(markdown(rows))
+    (RESULTS / "certify.json").write_text(json.dumps({"meta": meta, "rows": table, "exponent": exponent,
+                                                      "joint": joint}, indent=1, default=str) + "\n")
+    (RESULTS / "certify.md").write_text(markdown(table, joint, exponent, meta))
     if args.json:
-        print(json.dumps(rows))
+        print(json.dumps(table, default=str))
     return 0
 
 

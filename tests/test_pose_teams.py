@@ -119,3 +119,26 @@ def test_a_256_arm_strip_answers_with_a_small_certificate(tmp_path, capsys, unde
     assert cert["flips_pruned"] > 0 and cert["flips_searched"] > 0
     if underactuated == 4:  # over-determined: at most one shape per box, which floating point cannot prove
         assert cert["unresolved_reasons"] == {"at most one solution (over-determined)": cert["boxes_unresolved"]}
+
+
+def test_fig2_from_the_certificate_points_curves_region_and_nothing():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import PathCollection
+
+    from flexform_drake.viz import certified_figure
+
+    cases = [paper_case(k) for k in (1, 2, 3, 4)]
+    results = [reachable.solve_reachable(sc, starts=20, seed=0) for sc in cases]
+    certs = [pose.certify_pose(sc, max_boxes=BOXES) for sc in cases]
+    fig = certified_figure.figure_2_certified(results, certs)
+    region, curve, points, empty = [a for a in fig.axes if a.get_visible()]
+    red = [ln for ln in curve.lines if ln.get_color() == certified_figure.RED]
+    assert len(red) == 3  # Case 2: two branches over the first interval, one over the second
+    assert len([ln for ln in points.lines if ln.get_marker() == "o"]) == 2  # Case 3: the two shapes
+    assert any(isinstance(c, PathCollection) and len(c.get_offsets()) > 1000 for c in region.collections)
+    assert not [ln for ln in empty.lines if ln.get_color() == certified_figure.RED]
+    assert "certified empty" in empty.get_title()
+    plt.close(fig)

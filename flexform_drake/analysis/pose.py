@@ -43,9 +43,10 @@ from flexform_drake.analysis.certify import MAX_BOXES, MIN_WIDTH, assumption_che
 from flexform_drake.analysis.equations import SINGULAR_TOL, active_slices, num_variables
 from flexform_drake.analysis.intervals import arb, ball, lower, precision, require_flint, upper
 from flexform_drake.analysis.pose_equations import positions, target_squares
-from flexform_drake.analysis.pose_families import MAX_NODES, circle_roots, enumerate_families
+from flexform_drake.analysis.pose_families import MAX_NODES, enumerate_families
 from flexform_drake.analysis.pose_geometry import reachable_sets
 from flexform_drake.analysis.pose_joints import joint_options
+from flexform_drake.analysis.pose_pinning import SearchCache, circle_roots
 from flexform_drake.model.formation import Method
 from flexform_drake.scenario.scenario import Scenario
 
@@ -67,6 +68,7 @@ class FamilyOutcome:
     reason: str = ""
     dimension: int | None = None
     sweep_variable: str = "theta"
+    swept: bool = False  # its boxes are the sweep's own (the finite path's are counted in the SearchCache)
 
 
 def _balls(box) -> list:
@@ -196,7 +198,7 @@ def certify_pose(scenario: Scenario, *, max_boxes: int = DEFAULT_MAX_BOXES,
     with precision(128):  # centres and radii exact where the doubles allow (pose_equations.concentric)
         sets = reachable_sets(scenario)
     distance = scenario.method is Method.DISTANCE
-    cache: dict = {}
+    cache = SearchCache()
     search_ = enumerate_families(scenario.x_star, scenario.graph.edges, sets, distance=distance, max_nodes=max_nodes,
                                  cache=cache)
     under = [i for i, s in enumerate(sets) if s.is_circle]
@@ -224,6 +226,8 @@ def certify_pose(scenario: Scenario, *, max_boxes: int = DEFAULT_MAX_BOXES,
         for k, (shape, box_options, x_hat_box) in enumerate(shapes):
             solutions.extend(_joint_solutions(scenario, shape, box_options, x_hat_box, k, singular_tol))
     status, dimension, notes = _combine(families, search_, outcomes)
+    # Every box searched once: the circle systems (shared by the pattern search and the families) and the sweeps.
+    explored = cache.boxes + sum(o.explored for _, o in outcomes if o.swept)
     m = scenario.method.p * scenario.graph.num_edges
     return Certificate(
         scenario=scenario.name, status=status, dimension=dimension, num_variables=num_variables(scenario),

@@ -20,19 +20,20 @@ per step after the first flipped vertex (the balls widen a few times per step).
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections import deque
 
 import numpy as np
 
-from flexform_drake.analysis.boxsearch import DOMAIN, Budget, System, merge_roots, search
-from flexform_drake.analysis.intervals import arb, ball, precision
-from flexform_drake.analysis.pose_equations import PoseEquations, Row, arm_terms
+from flexform_drake.analysis.intervals import arb, precision
 from flexform_drake.analysis.pose_geometry import distance_range, distance_range_float, float_sets
+from flexform_drake.analysis.pose_pinning import (
+    PIN_ARMS,
+    Pruned,
+    circles_anchor,
+    filter_poses,
+    pin_poses,
+)
 
-PIN_ARMS = 3  # underactuated arms that pin the pose of the distance method to a finite set
-PIN_BOXES = 20_000  # box budget of each pinning search
-MIN_WIDTH = 1e-7  # rad: the pose searches' narrowest undecided box (as analysis.certify)
 PRUNE_SCREEN = 1e-9  # m: a float distance outside the range by more than this is confirmed in arb
 MAX_NODES = 200_000  # placements of the pattern search (a work budget)
 
@@ -65,20 +66,6 @@ class Template:
     @property
     def points_float(self) -> np.ndarray:
         return np.array([[float(x.mid()), float(y.mid())] for x, y in self.points])
-
-
-@dataclasses.dataclass(frozen=True)
-class Pruned:
-    """A family (or a whole subtree of patterns) shown empty by one pair of arms."""
-
-    label: str
-    pair: tuple  # (i, j), 0-based
-    distance: float  # |y_i - y_j| in the template (m)
-    low: float  # the range of |x_i - x_j| over W_i x W_j (m)
-    high: float
-    patterns: int  # how many complete patterns the pruned subtree held (a Python int: 2^k)
-    arm: int | None = None  # an arm outside its W_i at every pose the underactuated arms allow (pair unused)
-    poses: int = 0  # how many such poses there were
 
 
 @dataclasses.dataclass(frozen=True)
@@ -235,63 +222,6 @@ def _first_deviation(bits) -> int:
     return len(bits)
 
 
-def circles_anchor(sets, pts, placed_order, v) -> int:
-    """The anchor of the pinned poses: the first placed underactuated arm."""
-    return next(u for u in list(placed_order) + [v] if sets[u].is_circle)
-
-
-def circle_roots(sets, points, circles, budget, min_width: float, distance: bool = True, cache=None):
-    """(roots, unresolved, explored, excluded) of the equations q_i = r_i^2 of the underactuated arms
-    ``circles`` (the first one is the anchor) in (theta, phi), or in phi at theta = 0 (not ``distance``):
-    ``boxsearch.search`` with the Krawczyk test, roots merged across the torus seam. ``cache`` (a dict)
-    keeps each complete answer for the same arms and points, so the pattern search and the family's
-    certificate do not solve one system twice."""
-    key = (tuple(circles), tuple(id(points[i]) for i in circles), distance, min_width)
-    if cache is not None and key in cache and not any(r == "budget" for _, r in cache[key][0][1]):
-        return cache[key][0]  # a complete answer holds for any budget
-    sub_sets = [sets[i] for i in circles]
-    terms = arm_terms([points[i] for i in circles], sub_sets, 0)
-    rows = [Row(terms[k], "level", sub_sets[k].outer * sub_sets[k].outer) for k in range(1, len(circles))]
-    k = 2 if distance else 1
-    system = System(PoseEquations(rows), 2, free=(0, 1) if distance else (1,), fixed={} if distance else {0: 0.0})
-    res = search(system, np.full(k, -DOMAIN), np.full(k, DOMAIN), budget, min_width=min_width, mode="roots")
-    roots, ambiguous = merge_roots(res.roots)
-    answer = (roots, [((lo, hi), reason) for lo, hi, reason in res.unresolved] + ambiguous, res.explored,
-              res.excluded)
-    if cache is not None:
-        cache[key] = (answer, [points[i] for i in circles])  # the points kept alive: their ids stay theirs
-    return answer
-
-
-def pin_poses(sets, pts, circles, cache=None) -> list | None:
-    """The poses (theta, phi) (arb balls, phi the first arm's angle on its circle) at which the
-    underactuated arms ``circles`` (PIN_ARMS of them) all reach their points: a finite set, each proved
-    unique in its box. None when the search leaves a box undecided."""
-    roots, unresolved, _, _ = circle_roots(sets, pts, circles, Budget(math.inf, PIN_BOXES), MIN_WIDTH, cache=cache)
-    if unresolved:
-        return None
-    return [(ball(*r.enclosure[0]), ball(*r.enclosure[1])) for r in roots]
-
-
-def _filter_poses(poses, sets, pts, anchor, v):
-    """The poses at which arm v's point is not provably outside W_v, and a Pruned entry when none is left."""
-    sa, ya = sets[anchor], pts[anchor]
-    kept, miss = [], math.inf
-    for theta, phi in poses:
-        ct, st = theta.cos(), theta.sin()
-        dx, dy = pts[v][0] - ya[0], pts[v][1] - ya[1]
-        x = (ct * dx - st * dy + sa.centre[0] + sa.outer * phi.cos() - sets[v].centre[0],
-             st * dx + ct * dy + sa.centre[1] + sa.outer * phi.sin() - sets[v].centre[1])
-        rho = (x[0] * x[0] + x[1] * x[1]).sqrt()
-        if rho < sets[v].inner or rho > sets[v].outer:
-            miss = min(miss, float(max(rho - sets[v].outer, sets[v].inner - rho).mid()))
-        else:
-            kept.append((theta, phi))
-    if kept or not poses:
-        return kept, None if kept else Pruned("", (v, v), math.nan, math.nan, math.nan, 1, arm=v, poses=0)
-    return kept, Pruned("", (v, v), miss, math.nan, math.nan, 1, arm=v, poses=len(poses))
-
-
 def _search_patterns(x_star, order, sets, s_template, mirror, max_nodes, cache) -> FamilySearch:
     steps = order.steps
     targets = []  # exact squared parent distances and the side of x*
@@ -365,11 +295,11 @@ def _dfs(x_star, order, sets, s_template, mirror, targets, mirrored, max_nodes, 
                 poses = pin_poses(sets, pts, circles, cache)
                 if poses is not None:
                     for u in placed_order:
-                        poses, hit = _filter_poses(poses, sets, pts, circles[0], u)
+                        poses, hit = filter_poses(poses, sets, pts, circles[0], u)
                         if hit is not None:
                             break
         if hit is None and poses is not None:
-            poses, hit = _filter_poses(poses, sets, pts, circles_anchor(sets, pts, placed_order, v), v)
+            poses, hit = filter_poses(poses, sets, pts, circles_anchor(sets, pts, placed_order, v), v)
         if hit is None:
             for u in order.extra.get(v, ()):
                 dx, dy = pts[v][0] - pts[u][0], pts[v][1] - pts[u][1]
@@ -406,5 +336,4 @@ def _dfs(x_star, order, sets, s_template, mirror, targets, mirrored, max_nodes, 
     return FamilySearch(tuple(kept), tuple(pruned), order, nodes, exhausted, coverage)
 
 
-__all__ = ["FamilySearch", "HennebergOrder", "Pruned", "Template", "enumerate_families", "exact_templates",
-           "henneberg_order"]
+__all__ = ["FamilySearch", "HennebergOrder", "Template", "enumerate_families", "exact_templates", "henneberg_order"]

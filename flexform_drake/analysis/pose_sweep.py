@@ -39,18 +39,24 @@ from flexform_drake.analysis.pose_equations import (
 )
 
 TWO_PI = 2 * math.pi
+FEASIBLE_WIDTH = 2 * math.pi / 128  # rad: the pre-pass that bounds the theta of S_W stops here
+FEASIBLE_BOXES = 20_000
 CLUSTER_WIDTH = 1e-5  # rad: an undecided box narrower in theta than this joins the critical clusters
 
 
-def _roots(rows, budget, min_width, theta=None):
-    """Roots of the square system ``rows``: in (theta, phi), or in phi at the float ``theta``.
-    Returns (enclosures (k, 2) of the unknowns searched, unresolved, explored, excluded)."""
+def _roots(rows, budget, min_width, theta=None, domain=None):
+    """Roots of the square system ``rows``: in (theta, phi) (theta in ``domain`` = (lo, hi) if given), or in
+    phi at the float ``theta``. Returns (enclosures (k, 2) of the unknowns searched, unresolved, explored,
+    excluded)."""
     if theta is None:
         system = System(PoseEquations(rows), 2)
     else:
         system = System(PoseEquations(rows), 2, free=(1,), fixed={0: float(theta)})
     k = system.k
-    res = search(system, np.full(k, -DOMAIN), np.full(k, DOMAIN), budget, min_width=min_width, mode="roots")
+    lo, hi = np.full(k, -DOMAIN), np.full(k, DOMAIN)
+    if domain is not None:
+        lo[0], hi[0] = domain
+    res = search(system, lo, hi, budget, min_width=min_width, mode="roots")
     roots, ambiguous = merge_roots(res.roots)
     unresolved = [((lo, hi), reason) for lo, hi, reason in res.unresolved] + ambiguous
     return [r.enclosure for r in roots], unresolved, res.explored, res.excluded
@@ -65,15 +71,21 @@ def _on_circle(intervals):
     return sorted(out)
 
 
-def _clusters(intervals):
-    """Critical enclosures on the circle, overlapping ones merged into one (lo, hi): a cluster may hold
-    several critical values (e.g. two crossings at the same theta); the open gaps between clusters hold none."""
+def _merge(intervals) -> list:
+    """Sorted (lo, hi) intervals with the overlapping ones merged."""
     out = []
-    for lo, hi in _on_circle(intervals):
+    for lo, hi in sorted(intervals):
         if out and lo <= out[-1][1]:
             out[-1] = (out[-1][0], max(out[-1][1], hi))
         else:
             out.append((lo, hi))
+    return out
+
+
+def _clusters(intervals):
+    """Critical enclosures on the circle, overlapping ones merged into one (lo, hi): a cluster may hold
+    several critical values (e.g. two crossings at the same theta); the open gaps between clusters hold none."""
+    out = _merge(_on_circle(intervals))
     if len(out) > 1 and out[-1][1] >= out[0][0] + TWO_PI:  # the last one wraps onto the first
         first = out.pop(0)
         out[-1] = (out[-1][0], max(out[-1][1], first[1] + TWO_PI))
@@ -97,16 +109,79 @@ def _gaps(critical):
     return gaps
 
 
+def _gaps_within(critical, domains):
+    """The open intervals between the critical clusters inside each theta-interval of ``domains`` (whose ends
+    bound S_W: outside them it is proved empty), as in ``_gaps``."""
+    out = []
+    for a, b in domains:
+        ends = [(a, a)] + _merge(c for c in critical if c[1] >= a and c[0] <= b) + [(b, b)]
+        for left, right in zip(ends, ends[1:]):
+            if right[0] > left[1]:
+                out.append((left, right, 0.5 * (left[1] + right[0])))
+    return out
+
+
+def _feasible_theta(work, checks, max_boxes: int = FEASIBLE_BOXES):
+    """theta-intervals outside which no (theta, phi) passes ``checks`` (each a function of the (theta, phi)
+    balls that is True when the box provably holds no point of S_W), or None when they would cover the
+    circle or the work budget ends first. Boxes are split down to FEASIBLE_WIDTH."""
+    stack, kept, explored = [(np.array([-DOMAIN, -DOMAIN]), np.array([DOMAIN, DOMAIN]))], [], 0
+    while stack:
+        if explored >= max_boxes:
+            return None
+        lo, hi = stack.pop()
+        explored += 1
+        X = [ball(lo[0], hi[0]), ball(lo[1], hi[1])]
+        if any(check(*X) for check in checks):
+            continue
+        width = hi - lo
+        if max(width) <= FEASIBLE_WIDTH:
+            kept.append((lo[0], hi[0]))
+            continue
+        j = int(np.argmax(width))
+        mid = 0.5 * (lo[j] + hi[j])
+        left_hi, right_lo = hi.copy(), lo.copy()
+        left_hi[j], right_lo[j] = mid, mid
+        stack.extend([(right_lo, hi), (lo, left_hi)])
+    work.explored += explored
+    merged = _merge(kept)
+    if merged and (merged[0][0] <= -math.pi or merged[-1][1] >= math.pi):
+        return None  # touches the seam: the whole-circle path handles the wrap
+    return merged
+
+
+def _outside(term, lo, hi):
+    """A check: q_i provably outside [lo, hi] on the box."""
+    def check(theta, phi):
+        q = term.parts(theta, phi)[0]
+        return bool(q < lo or q > hi)
+    return check
+
+
+def _off(row):
+    """A check: the equation of ``row`` provably non-zero on the box."""
+    def check(theta, phi):
+        return not (row.term.parts(theta, phi)[0] - row.target).contains(0)
+    return check
+
+
 class _Work:
     def __init__(self, budget, min_width):
         self.budget, self.min_width = budget, min_width
         self.unresolved, self.explored, self.excluded = [], 0, 0
         self.singular = []  # theta-enclosures of undecided (singular) critical points
+        self.domains = None  # theta-intervals outside which S_W is proved empty (None: the whole circle)
 
     def roots(self, rows, theta=None, critical=None):
-        """Roots of ``rows``; for a critical system (``critical`` given, theta free) the theta-range of a
-        narrow undecided box joins ``critical``: whatever it holds, it is within a critical cluster."""
-        enc, unresolved, explored, excluded = _roots(rows, self.budget, self.min_width, theta)
+        """Roots of ``rows``; for a critical system (``critical`` given, theta free, searched over each
+        theta-interval of ``self.domains``) the theta-range of a narrow undecided box joins ``critical``:
+        whatever it holds, it is within a critical cluster."""
+        if theta is None and self.domains is not None:
+            return [e for d in self.domains for e in self._roots(rows, None, critical, d)]
+        return self._roots(rows, theta, critical, None)
+
+    def _roots(self, rows, theta, critical, domain):
+        enc, unresolved, explored, excluded = _roots(rows, self.budget, self.min_width, theta, domain)
         for (lo, hi), reason in unresolved:
             if critical is not None and reason.startswith("minimum width") and hi[0] - lo[0] < CLUSTER_WIDTH:
                 critical.append((lo[0], hi[0]))
@@ -186,11 +261,14 @@ def sweep_family(sets, template, anchor, under, fa, distance, budget, min_width)
                                     f"the circles of arms {anchor + 1} and {under[1] + 1} coincide on a line of "
                                     "theta: S_W holds a whole circle of shapes there, not described"))
             return _outcome(FamilyOutcome, work, [], 1, "theta")
+        work.domains = _feasible_theta(work, [_off(g)] + _fa_checks(terms, sets, fa))
+        if work.domains == []:
+            return _outcome(FamilyOutcome, work, [], 1, "theta")
         work.roots([g, Row(g.term, "fold")], critical=critical)
         for row in limits:
             work.roots([g, _critical_rows(row, r_anchor, critical)], critical=critical)
         branches = []
-        for lo, hi, mid in (_gaps(critical) if not work.unresolved else []):
+        for lo, hi, mid in (_all_gaps(work, critical) if not work.unresolved else []):
             verdicts = [_verdict(template, sets, anchor, fa, arb(mid), ball(*enc[0]))
                         for enc in work.roots([g], mid)]
             if "boundary" in verdicts:
@@ -199,18 +277,30 @@ def sweep_family(sets, template, anchor, under, fa, distance, budget, min_width)
             if count:
                 branches.append(((lo, hi), count))
         return _outcome(FamilyOutcome, work, branches, 1, "theta")
-    rows = [_critical_rows(row, r_anchor, critical) for row in limits]  # a region: folds and crossings of limits
+    work.domains = _feasible_theta(work, _fa_checks(terms, sets, fa))  # a region: folds and crossings of limits
+    if work.domains == []:
+        return _outcome(FamilyOutcome, work, [], 2, "theta")
+    rows = [_critical_rows(row, r_anchor, critical) for row in limits]
     for row in rows:
         work.roots([row, Row(row.term, "fold")], critical=critical)
     for (a, ra), (b, rb) in itertools.combinations(zip(limits, rows), 2):
         if a.term is not b.term:
             work.roots([ra, rb], critical=critical)
     branches = []
-    for lo, hi, mid in (_gaps(critical) if not work.unresolved else []):
+    for lo, hi, mid in (_all_gaps(work, critical) if not work.unresolved else []):
         count = _arcs(work, template, sets, anchor, fa, limits, mid)
         if count:
             branches.append(((lo, hi), count))
     return _outcome(FamilyOutcome, work, branches, 2, "theta")
+
+
+def _fa_checks(terms, sets, fa):
+    with precision(128):
+        return [_outside(terms[j], *target_squares(sets[j])) for j in fa]
+
+
+def _all_gaps(work, critical):
+    return _gaps(critical) if work.domains is None else _gaps_within(critical, work.domains)
 
 
 def _outcome(FamilyOutcome, work, branches, dimension, variable):
@@ -226,7 +316,7 @@ def _outcome(FamilyOutcome, work, branches, dimension, variable):
         reason = (f"{len(work.singular)} singular critical point(s) (e.g. an arm exactly folded where the limits "
                   f"meet) are enclosed in theta-intervals of width <= {width:.2g} rad, inside the interval ends")
     return FamilyOutcome(status, [], work.unresolved, work.explored, work.excluded, branches=tuple(branches),
-                         dimension=dim, reason=reason, sweep_variable=variable)
+                         dimension=dim, reason=reason, sweep_variable=variable, swept=True)
 
 
 __all__ = ["sweep_family"]
