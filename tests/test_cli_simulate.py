@@ -433,3 +433,12 @@ def test_animate_writes_the_html_and_keeps_stdout_json(tmp_path):
     (recording,) = [c for c in commands if c.get("type") == "set_animation"]
     paths = {a["path"].split("/")[2] for a in recording["animations"] if a["path"].count("/") >= 2}
     assert {f"manipulator_{i}" for i in range(1, 5)} <= paths
+
+
+def test_a_library_warning_is_one_line_on_the_cli(monkeypatch, tmp_path, capsys):
+    monkeypatch.setenv("FLEXFORM_CACHE_DIR", str(tmp_path))  # empty: nothing cached
+    monkeypatch.setenv("CC", "/nonexistent/cc")
+    assert main(["simulate", "case2", "--duration", "0.5", "--no-figures", "--quiet"]) in (0, 1)
+    warnings_shown = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+    assert warnings_shown and all(line.startswith("flexform simulate: warning: ") for line in warnings_shown)
+    assert any("no C compiler found" in line for line in warnings_shown)

@@ -61,8 +61,7 @@ silently endless):
     MAX_ANGLE      = 1e3 rad     joint angles and the frame angle beta; MAX_RATE = 1e3 rad/s velocities.
     MAX_COUNT      = 10**6       counts (random starts, samples, workers) unless a caller says otherwise.
     MAX_SEED       = 2**32 - 1   random seeds (numpy's SeedSequence entropy words are 32 bits).
-    MAX_MANIPULATORS = 1024      arms in one team (the rigidity test is an SVD of a 2N x |E| matrix;
-                                 the benchmarks go to 256).
+    MAX_MANIPULATORS = 1024      arms in one team (the benchmarks go to 1024).
 
 Integration schemes (names of Drake's ``GetIntegrationSchemes``; ``tests/test_simulation.py`` checks
 both tables against Drake):

@@ -15,9 +15,11 @@ system, ...) and a connection error become one line on stderr and exit 2; a trac
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
 import re
 import sys
+import warnings
 from importlib.metadata import PackageNotFoundError, version
 
 from flexform_drake import __version__
@@ -99,7 +101,9 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:  # named by the sub-command's parser, which knows the flags to suggest
         args.commands[args.command].error(f"unrecognized arguments: {' '.join(unknown)}")
     try:
-        return int(args.func(args) or 0)
+        with warnings.catch_warnings():
+            warnings.showwarning = functools.partial(_show_warning, args.command)
+            return int(args.func(args) or 0)
     except CommandError as exc:
         print(f"flexform {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return exc.code
@@ -116,6 +120,11 @@ def main(argv: list[str] | None = None) -> int:
         text = os_error_message(exc) if isinstance(exc, OSError) else _one_line(exc)
         print(f"flexform {args.command}: error: {text}", file=sys.stderr)
         return 2
+
+
+def _show_warning(command, message, category, filename, lineno, file=None, line=None) -> None:
+    """A library warning as one line on stderr (``flexform simulate: warning: ...``), not Python's two."""
+    print(f"flexform {command}: warning: {_one_line(message)}", file=sys.stderr if file is None else file)
 
 
 def _one_line(exc: BaseException, limit: int = 400) -> str:
