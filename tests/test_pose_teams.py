@@ -142,3 +142,13 @@ def test_fig2_from_the_certificate_points_curves_region_and_nothing():
     assert not [ln for ln in empty.lines if ln.get_color() == certified_figure.RED]
     assert "certified empty" in empty.get_title()
     plt.close(fig)
+
+
+def test_the_quick_check_before_a_simulation_is_bounded_work_for_a_region_of_many_arms():
+    from flexform_drake.analysis import pose_sweep
+
+    sc = triangulated_strip(16, num_underactuated=1)  # a region: its full description costs ~200k boxes
+    cert = pose.certify_pose(sc, max_boxes=BOXES, describe=False)
+    assert cert.status == "unresolved" and "quick check" in cert.summary()
+    assert cert.boxes_explored <= pose_sweep.QUICK_BOXES * len(cert.families)
+    assert pose.certify_pose(paper_case(4), max_boxes=BOXES, describe=False).status == "empty"

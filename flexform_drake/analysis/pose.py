@@ -114,8 +114,10 @@ def _finite_family(sets, template, anchor, under, fa, distance, budget, min_widt
     return FamilyOutcome(status, kept, unresolved, explored, excluded, dimension=0 if kept else None)
 
 
-def certify_family(scenario, sets, template, budget: Budget, min_width: float = MIN_WIDTH, cache=None) -> FamilyOutcome:
-    """S_W of one family (a ``pose_families.Template``); ``cache``: see ``pose_families.circle_roots``."""
+def certify_family(scenario, sets, template, budget: Budget, min_width: float = MIN_WIDTH, cache=None,
+                   describe: bool = True) -> FamilyOutcome:
+    """S_W of one family (a ``pose_families.Template``); ``cache``: see ``pose_pinning.circle_roots``;
+    ``describe``: see ``certify_pose``."""
     distance = scenario.method is Method.DISTANCE
     under = [i for i, s in enumerate(sets) if s.is_circle]
     fa = [i for i, s in enumerate(sets) if not s.is_circle]
@@ -125,7 +127,7 @@ def certify_family(scenario, sets, template, budget: Budget, min_width: float = 
     d = 2 if distance else 1
     if len(under) - 1 >= d:
         return _finite_family(sets, template, under[0], under, fa, distance, budget, min_width, cache)
-    return pose_sweep.sweep_family(sets, template, under[0], under, fa, distance, budget, min_width)
+    return pose_sweep.sweep_family(sets, template, under[0], under, fa, distance, budget, min_width, describe)
 
 
 def _x_hat(x) -> np.ndarray:
@@ -172,7 +174,7 @@ def _joint_solutions(scenario, shape, box_options, x_hat_box, shape_index, singu
 
 def certify_pose(scenario: Scenario, *, max_boxes: int = DEFAULT_MAX_BOXES,
                  budget_seconds: float | None = None, min_width: float = MIN_WIDTH,
-                 singular_tol: float = SINGULAR_TOL, max_nodes: int = MAX_NODES) -> Certificate:
+                 singular_tol: float = SINGULAR_TOL, max_nodes: int = MAX_NODES, describe: bool = True) -> Certificate:
     """Certifies S_W of ``scenario`` in pose space (see the module docstring).
 
     Args:
@@ -182,6 +184,8 @@ def certify_pose(scenario: Scenario, *, max_boxes: int = DEFAULT_MAX_BOXES,
         min_width: pose boxes narrower than this (rad) that no test decides are reported unresolved.
         singular_tol: A1-A3 margin (rad) below which an assumption is reported as failing.
         max_nodes: work budget of the flip search (vertex placements).
+        describe: False for a quick check (``flexform simulate``'s): a curve or region family is only tested
+            for emptiness (a bounded pre-pass) and otherwise left "unresolved" (not described).
 
     Returns:
         Certificate with ``formulation`` "pose". Raises ValueError naming a bad argument; RuntimeError
@@ -207,7 +211,7 @@ def certify_pose(scenario: Scenario, *, max_boxes: int = DEFAULT_MAX_BOXES,
     for p in search_.pruned:
         families.append(CertifiedFamily(p.label, (), "pruned", reason=pair_reason(p)))
     for t in search_.templates:
-        out = certify_family(scenario, sets, t, Budget(budget_seconds, max_boxes), min_width, cache)
+        out = certify_family(scenario, sets, t, Budget(budget_seconds, max_boxes), min_width, cache, describe)
         outcomes.append((t, out))
         explored, excluded, regular = explored + out.explored, excluded + out.excluded, regular + out.regular
         unresolved.extend(out.unresolved)

@@ -41,6 +41,7 @@ from flexform_drake.analysis.pose_equations import (
 TWO_PI = 2 * math.pi
 FEASIBLE_WIDTH = 2 * math.pi / 128  # rad: the pre-pass that bounds the theta of S_W stops here
 FEASIBLE_BOXES = 20_000
+QUICK_BOXES = 2_000  # the pre-pass budget of a quick check (``describe=False``)
 CLUSTER_WIDTH = 1e-5  # rad: an undecided box narrower in theta than this joins the critical clusters
 
 
@@ -233,8 +234,9 @@ def _arcs(work, template, sets, anchor, fa, limits, theta: float) -> int | None:
     return count
 
 
-def sweep_family(sets, template, anchor, under, fa, distance, budget, min_width):
-    """A family's S_W as sweep intervals (module docstring); a ``pose.FamilyOutcome``."""
+def sweep_family(sets, template, anchor, under, fa, distance, budget, min_width, describe: bool = True):
+    """A family's S_W as sweep intervals (module docstring); a ``pose.FamilyOutcome``. Without ``describe``
+    only the pre-pass runs: "empty" when it proves it, else "unresolved" (not described)."""
     from flexform_drake.analysis.pose import FamilyOutcome
 
     work = _Work(budget, min_width)
@@ -261,9 +263,9 @@ def sweep_family(sets, template, anchor, under, fa, distance, budget, min_width)
                                     f"the circles of arms {anchor + 1} and {under[1] + 1} coincide on a line of "
                                     "theta: S_W holds a whole circle of shapes there, not described"))
             return _outcome(FamilyOutcome, work, [], 1, "theta")
-        work.domains = _feasible_theta(work, [_off(g)] + _fa_checks(terms, sets, fa))
-        if work.domains == []:
-            return _outcome(FamilyOutcome, work, [], 1, "theta")
+        work.domains = _feasible_theta(work, [_off(g)] + _fa_checks(terms, sets, fa), _prepass_boxes(describe))
+        if work.domains == [] or not describe:
+            return _outcome(FamilyOutcome, _undescribed(work), [], 1, "theta")
         work.roots([g, Row(g.term, "fold")], critical=critical)
         for row in limits:
             work.roots([g, _critical_rows(row, r_anchor, critical)], critical=critical)
@@ -277,9 +279,10 @@ def sweep_family(sets, template, anchor, under, fa, distance, budget, min_width)
             if count:
                 branches.append(((lo, hi), count))
         return _outcome(FamilyOutcome, work, branches, 1, "theta")
-    work.domains = _feasible_theta(work, _fa_checks(terms, sets, fa))  # a region: folds and crossings of limits
-    if work.domains == []:
-        return _outcome(FamilyOutcome, work, [], 2, "theta")
+    # a region: folds and crossings of limits
+    work.domains = _feasible_theta(work, _fa_checks(terms, sets, fa), _prepass_boxes(describe))
+    if work.domains == [] or not describe:
+        return _outcome(FamilyOutcome, _undescribed(work), [], 2, "theta")
     rows = [_critical_rows(row, r_anchor, critical) for row in limits]
     for row in rows:
         work.roots([row, Row(row.term, "fold")], critical=critical)
@@ -292,6 +295,18 @@ def sweep_family(sets, template, anchor, under, fa, distance, budget, min_width)
         if count:
             branches.append(((lo, hi), count))
     return _outcome(FamilyOutcome, work, branches, 2, "theta")
+
+
+def _prepass_boxes(describe: bool) -> int:
+    return FEASIBLE_BOXES if describe else QUICK_BOXES
+
+
+def _undescribed(work):
+    """``work`` marked unresolved unless the pre-pass proved the family empty."""
+    if work.domains != []:
+        work.unresolved.append(((np.array([-DOMAIN]), np.array([DOMAIN])),
+                                "not described (a quick check: only emptiness was tested)"))
+    return work
 
 
 def _fa_checks(terms, sets, fa):

@@ -18,9 +18,10 @@ PRECHECK_BOXES = 50_000  # box budget per family of the pose certificate run bef
 
 
 def precheck(scenario):
-    """The pose-space certificate of S_W within PRECHECK_BOXES, or None without python-flint."""
+    """The pose-space certificate of S_W within PRECHECK_BOXES, or None without python-flint. A quick check
+    (``describe=False``): a curve or a region is tested for emptiness only, so any team answers in seconds."""
     try:
-        return pose.certify_pose(scenario, max_boxes=PRECHECK_BOXES)
+        return pose.certify_pose(scenario, max_boxes=PRECHECK_BOXES, describe=False)
     except RuntimeError:  # python-flint missing: the sample alone decides
         return None
 
