@@ -3,7 +3,17 @@
 import numpy as np
 import pytest
 
-from flexform_drake.model.state import ARM_STATE_SIZE, ArmSlot, ArmState, StateLayout, positions, velocities
+from flexform_drake.model.state import (
+    ARM_STATE_SIZE,
+    ArmSlot,
+    ArmState,
+    CameraMeasurement,
+    StateLayout,
+    measured_end,
+    measured_mid,
+    positions,
+    velocities,
+)
 from flexform_drake.scenario.paper import paper_case
 from flexform_drake.sim.diagram import build_formation_diagram
 from flexform_drake.systems.lyapunov import state_layout
@@ -50,3 +60,21 @@ def test_state_layout_of_a_built_diagram_finds_each_plant(case):
     context.SetContinuousState(x)
     for plant, arm in zip(handles.plants, layout.states(x), strict=True):
         np.testing.assert_array_equal(plant.GetOutputPort("state").Eval(plant.GetMyContextFromRoot(context)), arm)
+
+
+def test_camera_measurement_names_end_effector_then_mid_joint():
+    m = np.array([1.0, 2.0, 3.0, 4.0])
+    view = CameraMeasurement(m)
+    assert (view.end_x, view.end_y, view.mid_x, view.mid_y) == (1.0, 2.0, 3.0, 4.0)
+    np.testing.assert_array_equal(measured_end(m), [1.0, 2.0])
+    np.testing.assert_array_equal(measured_mid(np.stack([m, m])), [[3.0, 4.0], [3.0, 4.0]])
+
+
+def test_the_camera_port_matches_the_named_view(case2):
+    handles = build_formation_diagram(case2)
+    context = handles.diagram.CreateDefaultContext()
+    plant = handles.plants[2]
+    measurement = plant.GetOutputPort("camera_measurement").Eval(plant.GetMyContextFromRoot(context))
+    sub = plant.GetMyContextFromRoot(context)
+    np.testing.assert_array_equal(measured_end(measurement), plant.GetOutputPort("end_effector_position").Eval(sub))
+    np.testing.assert_array_equal(measured_mid(measurement), plant.GetOutputPort("mid_joint_position").Eval(sub))

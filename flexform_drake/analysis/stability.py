@@ -33,6 +33,7 @@ from pydrake.systems.primitives import Linearize
 
 from flexform_drake.analysis import equations
 from flexform_drake.analysis.dimension import rank_dimension
+from flexform_drake.model.state import ArmState, positions, velocities
 from flexform_drake.scenario.scenario import Scenario
 from flexform_drake.sim.diagram import build_formation_diagram
 from flexform_drake.systems.lyapunov import state_layout
@@ -107,7 +108,7 @@ class StabilityReport:
         ev = self.mechanical_eigenvalues
         return {
             "scenario": self.scenario.name, "implementation": self.implementation,
-            "equilibrium_q": self.equilibrium[:, :2].tolist(),
+            "equilibrium_q": positions(self.equilibrium).tolist(),
             "derivative_residual": self.derivative_residual, "fd_difference": self.fd_difference,
             "dissipation_block": self.dissipation_block,
             "mechanical_eigenvalues": [[float(e.real), float(e.imag)] for e in ev],
@@ -152,10 +153,10 @@ class StabilityReport:
 def state_labels(handles, context) -> list[str]:
     """Names of the diagram's continuous states in order: manipulator_i.{q1,q2,v1,v2}, controller_i.W."""
     labels = [""] * context.num_continuous_states()
-    for plant, controller, (first, w) in zip(handles.plants, handles.controllers, state_layout(handles), strict=True):
-        for k, name in enumerate(("q1", "q2", "v1", "v2")):
-            labels[first + k] = f"{plant.get_name()}.{name}"
-        labels[w] = f"{controller.get_name()}.W"
+    for plant, controller, slot in zip(handles.plants, handles.controllers, state_layout(handles), strict=True):
+        for index, name in zip(slot.indices, ArmState.get_fields(), strict=True):
+            labels[index] = f"{plant.get_name()}.{name}"
+        labels[slot.dissipated] = f"{controller.get_name()}.W"
     return labels
 
 
@@ -165,7 +166,7 @@ def _derivatives(diagram, context) -> np.ndarray:
 
 def _set_states(handles, context, states) -> None:
     for plant, s in zip(handles.plants, states):
-        plant.set_initial_state(plant.GetMyMutableContextFromRoot(context), s[:2], s[2:])
+        plant.set_initial_state(plant.GetMyMutableContextFromRoot(context), positions(s), velocities(s))
 
 
 def finite_difference_jacobian(diagram, context, step: float = FD_STEP) -> np.ndarray:
@@ -199,7 +200,7 @@ def polish_equilibrium(scenario: Scenario, states, *, implementation: str = "sym
         _set_states(handles, context, np.hstack([q.reshape(n, 2), np.zeros((n, 2))]))
         return _derivatives(handles.diagram, context)[rows]
 
-    sol = least_squares(accelerations, states[:, :2].reshape(-1), xtol=1e-15, ftol=1e-15, gtol=1e-15)
+    sol = least_squares(accelerations, positions(states).reshape(-1), xtol=1e-15, ftol=1e-15, gtol=1e-15)
     return np.hstack([sol.x.reshape(n, 2), np.zeros((n, 2))])
 
 

@@ -18,6 +18,7 @@ import pydrake.math as dm
 
 from flexform_drake import checks
 from flexform_drake.model.parameters import Kind, Manipulator
+from flexform_drake.model.state import measured_end, measured_mid
 
 
 def _array(values) -> np.ndarray:
@@ -80,7 +81,7 @@ def virtual_end_effector(manipulator: Manipulator, q) -> np.ndarray:
 
 def elbow_angle_from_measurement(manipulator: Manipulator, measurement) -> object:
     """q_i,2 = atan2(a x b, a . b) with a = x_mid - x_base, b = x_end - x_mid, eq. (20)."""
-    x_end, x_mid = measurement[0:2], measurement[2:4]
+    x_end, x_mid = measured_end(measurement), measured_mid(measurement)
     a = x_mid - manipulator.base
     b = x_end - x_mid
     return dm.atan2(a[0] * b[1] - a[1] * b[0], a[0] * b[0] + a[1] * b[1])
@@ -89,7 +90,7 @@ def elbow_angle_from_measurement(manipulator: Manipulator, measurement) -> objec
 def virtual_end_effector_from_measurement(manipulator: Manipulator, measurement) -> np.ndarray:
     """x̂_j^end of a neighbour from its camera measurement [x_end, x_mid]: eq. (16), (18), (21) (m)."""
     kind = manipulator.kind
-    x_end, x_mid = measurement[0:2], measurement[2:4]
+    x_end, x_mid = measured_end(measurement), measured_mid(measurement)
     if kind is Kind.FULLY_ACTUATED:
         return _array(x_end)
     if kind is Kind.AP:

@@ -13,14 +13,32 @@ from typing import NamedTuple
 import numpy as np
 from pydrake.common.containers import namedview
 
-__all__ = ["ARM_STATE_SIZE", "ArmSlot", "ArmState", "POSITIONS", "StateLayout", "VELOCITIES", "positions",
-           "velocities"]
+__all__ = ["ARM_STATE_SIZE", "ArmSlot", "ArmState", "CameraMeasurement", "MEASUREMENT_SIZE", "POSITIONS",
+           "StateLayout", "VELOCITIES", "measured_end", "measured_mid", "positions", "velocities"]
 
 ArmState = namedview("ArmState", ["q1", "q2", "v1", "v2"])
 _FIELDS = ArmState.get_fields()
 ARM_STATE_SIZE = len(_FIELDS)
 POSITIONS = slice(_FIELDS.index("q1"), _FIELDS.index("q2") + 1)  # q_i (rad)
 VELOCITIES = slice(_FIELDS.index("v1"), _FIELDS.index("v2") + 1)  # q̇_i (rad/s)
+
+
+# What a motion-tracking camera sees of an arm (m): its end-effector and its mid-joint.
+CameraMeasurement = namedview("CameraMeasurement", ["end_x", "end_y", "mid_x", "mid_y"])
+_MEASURED = CameraMeasurement.get_fields()
+MEASUREMENT_SIZE = len(_MEASURED)
+_END = slice(_MEASURED.index("end_x"), _MEASURED.index("end_y") + 1)
+_MID = slice(_MEASURED.index("mid_x"), _MEASURED.index("mid_y") + 1)
+
+
+def measured_end(measurement) -> np.ndarray:
+    """x_end (m) of camera measurements stacked along the last axis: (..., 4) -> (..., 2)."""
+    return np.asarray(measurement)[..., _END]
+
+
+def measured_mid(measurement) -> np.ndarray:
+    """x_mid (m) of camera measurements stacked along the last axis: (..., 4) -> (..., 2)."""
+    return np.asarray(measurement)[..., _MID]
 
 
 def positions(states) -> np.ndarray:

@@ -42,6 +42,7 @@ from pydrake.symbolic import Expression, MakeVectorVariable
 
 from flexform_drake import checks
 from flexform_drake.model.dynamics import friction_torque
+from flexform_drake.model.state import velocities
 from flexform_drake.sim import codegen, csources, fingerprint, integrator_c, toolchain
 from flexform_drake.sim.diagram import FormationDiagram
 from flexform_drake.sim.reading import (
@@ -92,7 +93,7 @@ def _write_energy_source(handles, layout: Layout) -> str:
     """
     sc = handles.scenario
     x = MakeVectorVariable(layout.num_states, "x")
-    states = np.array([x[first:first + 4] for first, _ in layout.state_slices])
+    states = layout.state_slices.states(x)
     with np.errstate(invalid="ignore"):
         U = as_expression(lyapunov_value(sc, states))
         damping, power, springs = Expression(0.0), Expression(0.0), Expression(0.0)
@@ -100,7 +101,7 @@ def _write_energy_source(handles, layout: Layout) -> str:
             damping = damping + dissipation_rate(LocalFormation.from_scenario(sc, i), s)
             friction = getattr(plant, "friction", None)
             if friction is not None and not friction.is_zero:
-                tau = friction_torque(friction, s[2:4])
+                tau = friction_torque(friction, velocities(s))
                 power = power + (s[2] * tau[0] + s[3] * tau[1])
             stiffness = sc.manipulators[i].params.stiffness
             springs = springs + abs(s[2] * stiffness[0] * s[0]) + abs(s[3] * stiffness[1] * s[1])

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from flexform_drake.model import formation, kinematics
+from flexform_drake.model.state import StateLayout, positions, velocities
 from flexform_drake.scenario.scenario import Scenario
 from flexform_drake.sim import trajectory
 from flexform_drake.systems.lyapunov import MonitorVerdict, lyapunov_value, virtual_end_effectors
@@ -58,8 +59,8 @@ class SimulationResult:
         times = np.linspace(self.times[0], self.times[-1], num) if times is None else np.asarray(times, float)
         if self.dense is not None:
             x = self.dense.vector_values(times).T
-            states = np.stack([x[:, i:i + 4] for i, _ in self.state_slices], axis=1)
-            dissipated = np.stack([x[:, w] for _, w in self.state_slices], axis=1)
+            layout = StateLayout(tuple(self.state_slices))
+            states, dissipated = layout.states(x), layout.dissipated(x)
         else:
             from scipy.interpolate import CubicSpline
 
@@ -80,16 +81,17 @@ class SimulationResult:
 
     @property
     def q(self) -> np.ndarray:
-        return self.states[:, :, :2]
+        return positions(self.states)
 
     @property
     def v(self) -> np.ndarray:
-        return self.states[:, :, 2:]
+        return velocities(self.states)
 
     def _end_effectors(self, states) -> np.ndarray:
         """(T, N, 2) x_end of the rows of ``states`` (T, N, 4)."""
         ms = self.scenario.manipulators
-        return np.array([[kinematics.end_effector_position(m, s[:2]) for m, s in zip(ms, row)] for row in states])
+        return np.array([[kinematics.end_effector_position(m, positions(s)) for m, s in zip(ms, row)]
+                         for row in states])
 
     def _distance_errors(self, x) -> np.ndarray:
         lengths = np.stack([np.linalg.norm(x[:, i] - x[:, j], axis=1) for i, j in self.scenario.graph.edges], axis=1)
@@ -142,14 +144,14 @@ class SimulationResult:
         U_initial = lyapunov_value(sc, self.states[0])
         U_final = lyapunov_value(sc, final)
         max_e = float(np.max(np.abs(formation.formation_error(sc.method, final_x_end, sc.graph.edges, sc.target))))
-        max_v = float(np.max(np.abs(final[:, 2:])))
+        max_v = float(np.max(np.abs(velocities(final))))
         passive = [float(final[i, j]) for i, m in enumerate(self.scenario.manipulators) for j in m.passive_joints]
         converged = max_e < CONVERGED_FORMATION_ERROR and max_v < CONVERGED_VELOCITY
         return {
             "scenario": self.scenario.name,
             "method": self.scenario.method.value,
             "duration": float(self.times[-1]),
-            "final_q": final[:, :2].tolist(),
+            "final_q": positions(final).tolist(),
             "final_x_end": final_x_end.tolist(),
             "final_x_hat": virtual_end_effectors(sc, final).tolist(),
             "max_formation_error": max_e,

@@ -15,6 +15,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem, Value
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
 from flexform_drake import names
+from flexform_drake.model.state import ARM_STATE_SIZE
 from flexform_drake.sim.library import CompiledLibrary
 from flexform_drake.sim.relay import SinkRelay
 from flexform_drake.sim.signals import FromKept, FromTwinU
@@ -80,7 +81,8 @@ class TwinSystem(LeafSystem):
         ticket = self._declare_state(layout.num_states)
         state_only = {ticket}
         for i, (first, w) in enumerate(layout.state_slices):
-            self.DeclareVectorOutputPort(names.state_port_name(i), 4, self._slice_calc(first, first + 4),
+            arm = self._slice_calc(first, first + ARM_STATE_SIZE)
+            self.DeclareVectorOutputPort(names.state_port_name(i), ARM_STATE_SIZE, arm,
                                          prerequisites_of_calc=state_only)
             self.DeclareVectorOutputPort(names.dissipation_port_name(i), 1, self._slice_calc(w, w + 1),
                                          prerequisites_of_calc=state_only)
@@ -335,7 +337,7 @@ def assemble(handles, system: TwinSystem, clones: list, log: bool, publish_perio
             logger = LogVectorOutput(system.GetOutputPort("x"), builder, publish_period=publish_period)
         logger.set_name("state_logger")
         for i, (first, w) in enumerate(layout.state_slices):
-            state_loggers.append(SliceLogger(logger, slice(first, first + 4), names.state_logger_name(i)))
+            state_loggers.append(SliceLogger(logger, slice(first, first + ARM_STATE_SIZE), names.state_logger_name(i)))
             dissipation_loggers.append(SliceLogger(logger, slice(w, w + 1), names.dissipation_logger_name(i)))
     diagram = builder.Build()
     diagram.set_name(f"{handles.diagram.get_name()}_compiled")

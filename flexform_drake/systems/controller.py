@@ -16,6 +16,7 @@ from pydrake.systems.scalar_conversion import TemplateSystem
 from flexform_drake.model import kinematics
 from flexform_drake.model.formation import Method, edge_force
 from flexform_drake.model.parameters import Manipulator
+from flexform_drake.model.state import positions, velocities
 from flexform_drake.names import neighbour_port_name
 
 
@@ -69,7 +70,8 @@ def local_gradient(local: LocalFormation, x_hat_self, x_hat_neighbours: dict, k_
 def dissipation_rate(local: LocalFormation, state, k_d=None):
     """k_D ||q̇_i^a||^2: the power removed by the damping injection; Σ_i of it is -U̇ (eq. (31))."""
     k_d = local.k_d if k_d is None else k_d
-    return k_d * sum(state[2 + j] * state[2 + j] for j in local.manipulator.active_joints)
+    v = velocities(state)
+    return k_d * sum(v[j] * v[j] for j in local.manipulator.active_joints)
 
 
 def control_torque(local: LocalFormation, state, measurements: dict, gains=None) -> np.ndarray:
@@ -79,7 +81,7 @@ def control_torque(local: LocalFormation, state, measurements: dict, gains=None)
     ``gains`` = [k_D, k_S per incident edge] overrides ``local``'s gains.
     """
     m = local.manipulator
-    q, v = state[:2], state[2:4]
+    q, v = positions(state), velocities(state)
     k_d, k_s = (local.k_d, local.k_s) if gains is None else (gains[0], gains[1:])
     x_hat = kinematics.virtual_end_effector(m, q)
     x_hat_neighbours = {j: kinematics.virtual_end_effector_from_measurement(model, measurements[j])

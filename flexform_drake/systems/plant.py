@@ -13,6 +13,7 @@ from pydrake.systems.scalar_conversion import TemplateSystem
 from flexform_drake.model import kinematics
 from flexform_drake.model.dynamics import JointFriction, acceleration
 from flexform_drake.model.parameters import Manipulator
+from flexform_drake.model.state import positions, velocities
 from flexform_drake.systems.optional_input import value_or_zero
 
 # The plants' optional input: a torque on both joints from outside the paper's loop (N m).
@@ -111,11 +112,11 @@ def FlexibleJointManipulator_(T):
             context.SetContinuousState(x)
 
         def _q(self, context):
-            return context.get_continuous_state_vector().CopyToVector()[:2]
+            return positions(context.get_continuous_state_vector().CopyToVector())
 
         def DoCalcTimeDerivatives(self, context, derivatives):
             x = context.get_continuous_state_vector().CopyToVector()
-            q, v = x[:2], x[2:]
+            q, v = positions(x), velocities(x)
             u = applied_torque(self.manipulator, self._actuation_port.Eval(context),
                                value_or_zero(self._external_port, context))
             vdot = acceleration(self.manipulator.params, q, v, u, self.friction)  # eq. (5) with u + τ_ext

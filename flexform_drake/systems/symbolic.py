@@ -39,6 +39,7 @@ from flexform_drake.model import kinematics
 from flexform_drake.model.dynamics import JointFriction, acceleration
 from flexform_drake.model.formation import Method
 from flexform_drake.model.parameters import Kind, LinkParameters, Manipulator
+from flexform_drake.model.state import positions, velocities
 from flexform_drake.names import neighbour_port_name
 from flexform_drake.systems.controller import LocalFormation, control_torque, dissipation_rate
 from flexform_drake.systems.optional_input import ZeroWhenUnconnected
@@ -122,7 +123,7 @@ def plant_expressions(shape: ArmShape, friction: JointFriction | None):
     x = MakeVectorVariable(4, "x")
     na = len(shape.kind.active_joints)
     u = MakeVectorVariable(na + 2, "u")
-    q, v = x[:2], x[2:]
+    q, v = positions(x), velocities(x)
     arm = _PlacedArm.at(shape, np.zeros(2))
     vdot = acceleration(shape.params, q, v, applied_torque(arm, u[:na], u[na:]), friction)
     return x, u, np.concatenate([v, vdot]), np.concatenate([x, kinematics.camera_measurement(arm, q)])

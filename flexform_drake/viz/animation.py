@@ -21,6 +21,7 @@ from pydrake.geometry import Meshcat, MeshcatAnimation, MeshcatParams
 
 from flexform_drake import checks
 from flexform_drake.model import kinematics
+from flexform_drake.model.state import positions
 from flexform_drake.sim.result import SimulationResult
 from flexform_drake.viz.visualizer import ROOT, FormationVisualizer, arm_colour, to_world
 
@@ -86,7 +87,7 @@ def show_in_meshcat(result, meshcat: Meshcat, *, playback_speed: float | None = 
         visualizer.ForcedPublish(context)
     meshcat.StopRecording()
     for i, m in enumerate(scenario.manipulators):
-        trail = np.array([to_world(kinematics.end_effector_position(m, s[:2]), 0.05) for s in states[:, i]]).T
+        trail = np.array([to_world(kinematics.end_effector_position(m, positions(s)), 0.05) for s in states[:, i]]).T
         meshcat.SetLine(f"{ROOT}/paths/manipulator_{i + 1}", trail, 1.0, arm_colour(i, 0.6))
     animation = meshcat.get_mutable_recording()
     animation.set_autoplay(True)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from flexform_drake.model.formation import Method
+from flexform_drake.model.state import positions
 from flexform_drake.scenario.scenario import Scenario
 from flexform_drake.viz.geometry import arm_points, desired_shape, kind_label, reachable_outline
 
@@ -53,7 +54,7 @@ def draw_formation(scenario: Scenario, result=None, ax=None, *, show_reachable: 
     if result is not None:
         if result.states.shape[1] != len(ms):
             raise ValueError(f"result: has {result.states.shape[1]} manipulators, the scenario {len(ms)}")
-        final = [arm_points(m, s[:2]) for m, s in zip(ms, result.states[-1], strict=True)]
+        final = [arm_points(m, positions(s)) for m, s in zip(ms, result.states[-1], strict=True)]
     shown = np.array([arm[2] for arm in (final or initial)])
     paths = None
     if result is not None and show_paths:

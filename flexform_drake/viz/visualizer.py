@@ -30,6 +30,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
 from flexform_drake import checks
+from flexform_drake.model.state import positions
 from flexform_drake.names import state_port_name
 from flexform_drake.viz.geometry import arm_points, desired_shape
 
@@ -215,7 +216,7 @@ class FormationVisualizer(LeafSystem):
         previous, self._last_when = self._last_when, when
         ends = []
         for i, m in enumerate(sc.manipulators):
-            base, mid, end = arm_points(m, self._state_ports[i].Eval(context)[:2])
+            base, mid, end = arm_points(m, positions(self._state_ports[i].Eval(context)))
             path = manipulator_path(i)
             mc.SetTransform(f"{path}/link_1", segment_transform(base, mid), when)
             mc.SetTransform(f"{path}/link_2", segment_transform(mid, end), when)
