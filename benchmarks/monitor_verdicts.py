@@ -1,7 +1,7 @@
 """The Lyapunov monitor's verdicts at the default settings (the table of docs/simulate.md).
 
 The correct law in every paper case (100 s), friction, three deliberately wrong controllers (the
-test controllers of tests/test_lyapunov.py: 1 % short spring compensation on arm 3, the sign of k_D
+test controllers of tests/broken_controllers.py: 1 % short spring compensation on arm 3, the sign of k_D
 on one joint of arm 1, the sign of one edge's term in controller 2), the disturbances under which
 the monitor reports, and the 30 % stiffness mismatch that diverges.
 
@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-import test_lyapunov  # noqa: E402  (the deliberately wrong controllers)
+from broken_controllers import factory  # noqa: E402  (the deliberately wrong controllers)
 
 from flexform_drake.scenario.disturbances import Disturbances  # noqa: E402
 from flexform_drake.scenario.paper import paper_case  # noqa: E402
@@ -43,7 +43,7 @@ def main() -> None:
     friction = Disturbances(viscous_friction=0.05, coulomb_friction=0.02)
     print(f"case2 friction B=0.05 F=0.02: {_verdict(simulate(paper_case(2, disturbances=friction)))}")
     for variant, only in (("spring_short_1pct", 2), ("flipped_kd_joint", 0), ("flipped_edge", 1)):
-        result = simulate(paper_case(2), controller_factory=test_lyapunov._factory(variant, only))
+        result = simulate(paper_case(2), controller_factory=factory(variant, only))
         print(f"case2 {variant} (controller {only + 1}): {_verdict(result)}")
     for name, d, kwargs in (("stiffness mismatch 0.01", Disturbances(stiffness_mismatch=0.01), {}),
                             ("camera noise 0.02, accuracy 1e-4", Disturbances(camera_noise=0.02), {"accuracy": 1e-4}),
