@@ -256,4 +256,4 @@ def compile_formation(handles: FormationDiagram, *, cache_dir=None, quiet: bool 
         return None
     return CompiledFormation(diagram, system, handles, library, state_loggers, dissipation_loggers,
                              cached=not compiled, timings={"read": read - start, "compile": done - read,
-                                                           "total": time.perf_counter() - start})
+                                                           "total": time.perf_counter() - start}, key=reading.key)

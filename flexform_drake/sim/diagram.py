@@ -100,9 +100,7 @@ class FormationDiagram:
 
     def initial_state(self, x: np.ndarray, layout: StateLayout) -> np.ndarray:
         """``x`` (a continuous state laid out as ``layout``) with every arm's q(0), q̇(0) written in."""
-        x = np.array(x, dtype=float)
-        x[layout.state_indices] = self.scenario.initial_state.reshape(len(layout), -1)
-        return x
+        return arm_initial_state(self.scenario, x, layout)
 
     def set_subsystem_initial_state(self, system, context) -> None:
         """Writes the scenario's initial state into ``context``, a context of ``system`` (one of this
@@ -118,6 +116,21 @@ class FormationDiagram:
         from flexform_drake.systems.lyapunov import lyapunov_rates
 
         return lyapunov_rates(self, root_context)
+
+
+def arm_initial_state(scenario: Scenario, x: np.ndarray, layout: StateLayout) -> np.ndarray:
+    """A copy of ``x`` (a continuous state laid out as ``layout``) with every arm's q(0), q̇(0) of
+    ``scenario`` written in."""
+    x = np.array(x, dtype=float)
+    x[layout.state_indices] = scenario.initial_state.reshape(len(layout), -1)
+    return x
+
+
+def wired_disturbances(scenario: Scenario, disturbances: Disturbances | dict | None = None) -> Disturbances | None:
+    """The non-idealities ``add_formation`` wires: ``disturbances`` (default: the scenario's), None
+    when there are none or all are off."""
+    d = as_disturbances(scenario.disturbances if disturbances is None else disturbances)
+    return None if d is not None and d.is_off else d
 
 
 IMPLEMENTATIONS = ("symbolic", "python")
@@ -164,9 +177,7 @@ def add_formation(builder: DiagramBuilder, scenario: Scenario, *, implementation
     checks.instance("builder", builder, DiagramBuilder, "a pydrake DiagramBuilder")
     checks.instance("scenario", scenario, Scenario, "a Scenario")
     checks.choice("implementation", implementation, IMPLEMENTATIONS)
-    d = as_disturbances(scenario.disturbances if disturbances is None else disturbances)
-    if d is not None and d.is_off:
-        d = None
+    d = wired_disturbances(scenario, disturbances)
     friction = d.friction if d is not None else None
     if d is not None and d.has_mismatch:
         if controller_models is not None:

@@ -319,4 +319,4 @@ def discrete_twin(twin: CompiledFormation, duration: float, settings: Settings,
     state_loggers = [DiscreteSliceLogger(s.logger, s.rows, s.name, system) for s in state_loggers]
     dissipation_loggers = [DiscreteSliceLogger(s.logger, s.rows, s.name, system) for s in dissipation_loggers]
     return DiscreteFormation(diagram, system, twin.source, twin.library, state_loggers, dissipation_loggers,
-                             cached=twin.cached, timings=twin.timings, clones=clones, period=h)
+                             cached=twin.cached, timings=twin.timings, clones=clones, key=twin.key, period=h)

@@ -28,19 +28,33 @@ _PRINTED: dict[int, tuple] = {}  # id(LeafExpressions) -> (expressions kept aliv
 _PRINTED_SIZE = 4096
 
 
-@functools.cache
-def code_fingerprint() -> str:
-    """Hash of the package's equations and C generator (their source files) and of Drake's version."""
+def _source_hash(subpackages) -> str:
+    """Hash of Drake's version and of the package's source files under ``subpackages`` (None: all)."""
     root = pathlib.Path(__file__).resolve().parents[1]
     digest = hashlib.sha256()
     try:
         digest.update(version("drake").encode())
     except PackageNotFoundError:  # a Drake not installed as a distribution: its module path instead
         digest.update(str(pathlib.Path(pydrake.__file__).resolve()).encode())
-    for sub in _CODE:
-        for path in sorted((root / sub).rglob("*.py")):
-            digest.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
+    paths = sorted(root.rglob("*.py")) if subpackages is None else [
+        path for sub in subpackages for path in sorted((root / sub).rglob("*.py"))]
+    for path in paths:
+        digest.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
     return digest.hexdigest()
+
+
+@functools.cache
+def code_fingerprint() -> str:
+    """Hash of the package's equations and C generator (their source files) and of Drake's version."""
+    return _source_hash(_CODE)
+
+
+@functools.cache
+def package_fingerprint() -> str:
+    """Hash of every source file of the package and of Drake's version: what a diagram built from a
+    scenario (``sim.diagram``, the scenario's checks, the systems' names) is a function of besides
+    the scenario itself."""
+    return _source_hash(None)
 
 
 def _printed(expressions) -> str:

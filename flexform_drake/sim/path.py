@@ -70,7 +70,12 @@ def choose_path(handles, config: SimulatorConfig, duration: float, *, compiled: 
     set that breaks the rules is a PeriodError; a default one that cannot be met (a duration that
     is not a whole number of camera periods) sends the run to the continuous path.
     """
-    twin = compile_formation(handles) if compiled else None
+    return twin_path(compile_formation(handles) if compiled else None, handles, config, duration, period)
+
+
+def twin_path(twin, handles, config: SimulatorConfig, duration: float, period: float | None = None) -> RunPath:
+    """``choose_path`` once the twin is made: ``twin`` (a CompiledFormation, or None: none could be
+    made) or else ``handles`` runs, with the rules of ``choose_path``."""
     if config.integration_scheme != DISCRETE_SCHEME:
         return RunPath(twin or handles, CONTINUOUS if twin else INTERPRETED, config)
     reason = "no compiled twin" if twin is None else discrete_reason(twin)

@@ -3,7 +3,8 @@
 ``simulate(scenario)`` is four steps, each usable on its own:
 
 1. build: ``build_formation_diagram`` (or the caller's factory), then the compiled twin
-   (``sim.compile.compile_formation``) unless ``compiled=False``;
+   (``sim.compile.compile_formation``) unless ``compiled=False``; a twin cached before for the
+   same scenario (up to its initial state) is recalled without building the diagram (``sim.recall``);
 2. monitor: ``attach_monitor`` (``sim.monitoring``) with ``MonitorOptions``;
 3. advance: ``Simulator.AdvanceTo`` with the merged ``SimulatorConfig`` (``sim.config``);
 4. collect: ``collect_result`` reads the loggers into a ``SimulationResult`` (``sim.result``).
@@ -21,10 +22,11 @@ from tqdm import tqdm
 
 from flexform_drake import checks
 from flexform_drake.scenario.scenario import Scenario
+from flexform_drake.sim import recall
 from flexform_drake.sim.config import simulator_config
 from flexform_drake.sim.diagram import add_formation, build_formation_diagram
 from flexform_drake.sim.monitoring import MonitorOptions, attach_monitor, attach_progress, layout_of
-from flexform_drake.sim.path import DISCRETE, check_period, choose_path
+from flexform_drake.sim.path import DISCRETE, RunPath, check_period, choose_path, twin_path
 from flexform_drake.sim.result import SimulationResult
 from flexform_drake.systems.lyapunov import MonitorVerdict
 from flexform_drake.systems.monitor import LyapunovMonitor
@@ -137,6 +139,19 @@ def _advance(simulator: Simulator, cfg: SimulatorConfig, duration: float, monito
     return wall, (integ.StopDenseIntegration() if dense_started else None)
 
 
+def _recalled_or_built(scenario, cfg, duration, period, compiled, build, build_kwargs) -> RunPath:
+    """The path of the run: the twin recalled from the cache without building the diagram when it can
+    be (``sim.recall``), else ``choose_path`` on the built diagram (remembering its twin for next time)."""
+    key = recall.scenario_key(scenario, build_kwargs) if compiled and build is build_formation_diagram else None
+    twin = recall.recall(scenario, key, build_kwargs) if key is not None else None
+    if twin is not None:
+        return twin_path(twin, twin, cfg, duration, period)
+    chosen = choose_path(build(scenario, **build_kwargs), cfg, duration, compiled=compiled, period=period)
+    if key is not None:
+        recall.remember(key, chosen.handles)
+    return chosen
+
+
 def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: float | None = None,
              integrator: str | None = None, max_step: float | None = None, config: SimulatorConfig | None = None,
              period: float | None = None, monitor: bool | MonitorOptions = True, monitor_period: float | None = None,
@@ -185,7 +200,7 @@ def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: flo
     compiled = checks.flag("compiled", compiled)
     _check_build(build, build_kwargs)
 
-    chosen = choose_path(build(scenario, **build_kwargs), cfg, duration, compiled=compiled, period=period)
+    chosen = _recalled_or_built(scenario, cfg, duration, period, compiled, build, build_kwargs)
     handles, cfg = chosen.handles, chosen.config
     simulator = Simulator(handles.diagram)
     if chosen.name != DISCRETE:  # the discrete twin has no continuous state: Drake's integrator idles

@@ -122,6 +122,22 @@ def _load_cached(target: pathlib.Path, load):
         return None
 
 
+def load_cached(key: str, load, cache_dir=None):
+    """(loaded, path) of the library of ``key`` in the cache directory, or None when it is not there
+    or does not load (then it is removed, with a warning). Never compiles.
+
+    Raises:
+        CompilerUnavailable: no compiler (the library's name depends on it).
+    """
+    compiler = find_compiler()
+    target = cache_directory(cache_dir) / _library_name(key, compiler)
+    if target.exists():
+        loaded = _load_cached(target, load)
+        if loaded is not None:
+            return loaded, target
+    return None
+
+
 def cached_library(key: str, make_sources, load, cache_dir=None):
     """The library of ``key``, loaded: from the cache, or compiled from ``make_sources()`` (file name
     -> C text, called only when the library must be compiled).
@@ -134,14 +150,12 @@ def cached_library(key: str, make_sources, load, cache_dir=None):
         CompilerUnavailable: no compiler, compiling failed, no writable directory, or the library
             just compiled does not load.
     """
+    found = load_cached(key, load, cache_dir)
+    if found is not None:
+        return (*found, False)
     compiler = find_compiler()
     name = _library_name(key, compiler)
     directory = cache_directory(cache_dir)
-    target = directory / name
-    if target.exists():
-        loaded = _load_cached(target, load)
-        if loaded is not None:
-            return loaded, target, False
     writable = _writable(directory)
     if writable != directory and (writable / name).exists():  # compiled there before
         loaded = _load_cached(writable / name, load)

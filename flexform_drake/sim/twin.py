@@ -225,7 +225,8 @@ class CompiledFormation:
         lyapunov: the twin itself (output port ``U``), in place of the LyapunovFunction.
         state_loggers, dissipation_loggers: per manipulator, SliceLoggers of the state logger.
         state_slices: per manipulator (first index of the plant's [q, q̇], index of W_i) in the state.
-        source: the interpreted FormationDiagram (the model: plants, controllers, wiring).
+        source: the interpreted FormationDiagram (the model: plants, controllers, wiring), or a
+            stand-in for it holding the scenario and its disturbances (``sim.recall``).
         library: the CompiledLibrary; cached: whether it came from the cache; timings: seconds
             spent generating the C source and compiling it.
     """
@@ -239,6 +240,7 @@ class CompiledFormation:
     cached: bool
     timings: dict
     clones: list | None = None  # the kept systems' copies in ``diagram`` (None: those of the wiring)
+    key: str = ""  # the library's cache key (``fingerprint.twin_key``)
 
     @property
     def scenario(self):
@@ -297,6 +299,13 @@ class CompiledFormation:
         return self.library.energy(x, e)
 
 
+def source_name(source) -> str:
+    """The interpreted diagram's name; a stand-in without a diagram (``sim.recall``) carries it as
+    ``diagram_name``."""
+    name = getattr(source, "diagram_name", None)
+    return source.diagram.get_name() if name is None else name
+
+
 def twin_diagram(handles, library: CompiledLibrary, layout: Layout, wiring: Wiring, log: bool):
     """The Diagram of the continuous twin: the compiled system, copies of the kept systems wired as in
     the interpreted diagram, and (``log``) one state logger (every step). Returns (diagram, system,
@@ -340,5 +349,5 @@ def assemble(handles, system: TwinSystem, clones: list, log: bool, publish_perio
             state_loggers.append(SliceLogger(logger, slice(first, first + ARM_STATE_SIZE), names.state_logger_name(i)))
             dissipation_loggers.append(SliceLogger(logger, slice(w, w + 1), names.dissipation_logger_name(i)))
     diagram = builder.Build()
-    diagram.set_name(f"{handles.diagram.get_name()}_compiled")
+    diagram.set_name(f"{source_name(handles)}_compiled")
     return diagram, state_loggers, dissipation_loggers
