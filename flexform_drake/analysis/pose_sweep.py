@@ -125,8 +125,10 @@ def _gaps_within(critical, domains):
 def _feasible_theta(work, checks, max_boxes: int = FEASIBLE_BOXES):
     """theta-intervals outside which no (theta, phi) passes ``checks`` (each a function of the (theta, phi)
     balls that is True when the box provably holds no point of S_W), or None when they would cover the
-    circle or the work budget ends first. Boxes are split down to FEASIBLE_WIDTH."""
+    circle or the work budget ends first. Boxes are split down to FEASIBLE_WIDTH; the boxes kept (they cover
+    the closure of S_W, where every critical value that matters lies) go to ``work.kept``."""
     stack, kept, explored = [(np.array([-DOMAIN, -DOMAIN]), np.array([DOMAIN, DOMAIN]))], [], 0
+    work.kept = None
     while stack:
         if explored >= max_boxes:
             return None
@@ -137,7 +139,7 @@ def _feasible_theta(work, checks, max_boxes: int = FEASIBLE_BOXES):
             continue
         width = hi - lo
         if max(width) <= FEASIBLE_WIDTH:
-            kept.append((lo[0], hi[0]))
+            kept.append((lo, hi))
             continue
         j = int(np.argmax(width))
         mid = 0.5 * (lo[j] + hi[j])
@@ -145,10 +147,17 @@ def _feasible_theta(work, checks, max_boxes: int = FEASIBLE_BOXES):
         left_hi[j], right_lo[j] = mid, mid
         stack.extend([(right_lo, hi), (lo, left_hi)])
     work.explored += explored
-    merged = _merge(kept)
+    work.kept = [[ball(lo[0], hi[0]), ball(lo[1], hi[1])] for lo, hi in kept]
+    merged = _merge((lo[0], hi[0]) for lo, hi in kept)
     if merged and (merged[0][0] <= -math.pi or merged[-1][1] >= math.pi):
         return None  # touches the seam: the whole-circle path handles the wrap
     return merged
+
+
+def _vanishes(row, theta, phi) -> bool:
+    """Can ``row`` be zero on the box (its interval contains 0)?"""
+    q, _, q_p, _, _ = row.term.parts(theta, phi)
+    return bool((q - row.target if row.kind == "level" else q_p).contains(0))
 
 
 def _outside(term, lo, hi):
@@ -172,14 +181,28 @@ class _Work:
         self.unresolved, self.explored, self.excluded = [], 0, 0
         self.singular = []  # theta-enclosures of undecided (singular) critical points
         self.domains = None  # theta-intervals outside which S_W is proved empty (None: the whole circle)
+        self.kept = None  # the pre-pass's boxes covering the closure of S_W (None: not known)
+        self._masks = {}  # per row, on which kept boxes it can vanish (the row kept alive with its mask)
 
     def roots(self, rows, theta=None, critical=None):
         """Roots of ``rows``; for a critical system (``critical`` given, theta free, searched over each
         theta-interval of ``self.domains``) the theta-range of a narrow undecided box joins ``critical``:
         whatever it holds, it is within a critical cluster."""
+        if theta is None and self.kept is not None and not self._meet(rows):
+            return []  # no kept box where every row can vanish: no critical point in the closure of S_W
         if theta is None and self.domains is not None:
             return [e for d in self.domains for e in self._roots(rows, None, critical, d)]
         return self._roots(rows, theta, critical, None)
+
+    def _meet(self, rows) -> bool:
+        """Some kept box on which every row's interval contains 0."""
+        masks = []
+        for row in rows:
+            key = (id(row.term), row.kind, id(row.target))
+            if key not in self._masks:
+                self._masks[key] = (row, np.array([_vanishes(row, *X) for X in self.kept], dtype=bool))
+            masks.append(self._masks[key][1])
+        return bool(np.any(np.logical_and.reduce(masks)))
 
     def _roots(self, rows, theta, critical, domain):
         enc, unresolved, explored, excluded = _roots(rows, self.budget, self.min_width, theta, domain)
