@@ -61,6 +61,7 @@ def test_case3_four_joint_solutions_two_shapes_at_the_joint_space_x_hat():
     ours = sorted(tuple(_x_hat_mid(s)[0]) for s in cert.shapes)
     theirs = sorted({tuple(np.round(s.x_hat[0].mean(axis=1), 12)) for s in joint.solutions})
     np.testing.assert_allclose(ours, theirs, atol=1e-9)
+    assert all(s.admissible_joint_solutions == s.num_joint_solutions == 2 for s in cert.shapes)  # A1-A3 proved
     for s in joint.solutions:  # each joint-space solution is one of ours, in its joint enclosure
         q = s.enclosure.mean(axis=1)
         assert sum(in_box(q, o.box) for o in cert.solutions) >= 1

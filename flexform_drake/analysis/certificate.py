@@ -49,7 +49,8 @@ class CertifiedShape:
     (theta, phi) or (phi,) in which it is the only solution. x_hat: (N, 2, 2) enclosure of x̂ (m).
     joint_options: per manipulator, its joint-angle solutions as (num_active, 2) enclosures (rad): two for a
     fully actuated arm strictly inside its annulus (elbow up / down), one for an AP or PA arm.
-    num_joint_solutions: the product of the option counts.
+    num_joint_solutions: the product of the option counts. admissible_joint_solutions: how many of them have
+    A1-A3 proved (interval bounds, every arm; ``analysis.certify.assumption_check``).
     """
 
     family: str
@@ -58,10 +59,12 @@ class CertifiedShape:
     x_hat: np.ndarray
     joint_options: tuple
     num_joint_solutions: int
+    admissible_joint_solutions: int = 0
 
     def to_dict(self, boxes: bool = False) -> dict:
         out = {"family": self.family, "pose": self.pose.tolist(), "x_hat_1": self.x_hat[0].tolist(),
-               "num_joint_solutions": self.num_joint_solutions}
+               "num_joint_solutions": self.num_joint_solutions,
+               "admissible_joint_solutions": self.admissible_joint_solutions}
         if boxes:
             out.update(pose_box=self.pose_box.tolist(), x_hat=self.x_hat.tolist(),
                        joint_options=[[o.tolist() for o in opts] for opts in self.joint_options])

@@ -144,13 +144,17 @@ def _pose(x, template, anchor, theta) -> np.ndarray:
 
 
 def _shape(scenario, sets, template, anchor, distance, root, singular_tol):
+    """(CertifiedShape, joint options over the pose box, x̂ over the pose box) of one certified root."""
     box, enc, x, x_box = root
     theta = ball(*enc[0]) if distance else arb(0)
-    options = tuple(joint_options(m, x[i], sets[i].centre) for i, m in enumerate(scenario.manipulators))
-    box_options = tuple(joint_options(m, x_box[i], sets[i].centre) for i, m in enumerate(scenario.manipulators))
-    count = math.prod(len(o) for o in options)
-    return CertifiedShape(template.label, _pose(x, template, anchor, theta), box, _x_hat(x), options, count), \
-        box_options, _x_hat(x_box)
+    arms = list(enumerate(scenario.manipulators))
+    options = tuple(joint_options(m, x[i], sets[i].centre) for i, m in arms)
+    box_options = tuple(joint_options(m, x_box[i], sets[i].centre) for i, m in arms)
+    admissible = math.prod(sum(assumption_check(i, m, o, singular_tol)["holds"] is True for o in options[i])
+                           for i, m in arms)  # A1-A3 per arm and branch: the product counts the joint solutions
+    shape = CertifiedShape(template.label, _pose(x, template, anchor, theta), box, _x_hat(x), options,
+                           math.prod(len(o) for o in options), admissible)
+    return shape, box_options, _x_hat(x_box)
 
 
 def _joint_solutions(scenario, shape, box_options, x_hat_box, shape_index, singular_tol) -> list:

@@ -93,7 +93,8 @@ def _describe_certificate(cert: certify.Certificate) -> list[str]:
     for k, s in enumerate(cert.shapes[:8], 1):
         x = 0.5 * (s.x_hat[0, :, 0] + s.x_hat[0, :, 1])
         lines.append(f"  shape {k} ({s.family}): theta = {0.5 * (s.pose[0, 0] + s.pose[0, 1]):.6f} rad, "
-                     f"x̂_1 = ({x[0]:.6f}, {x[1]:.6f}), {s.num_joint_solutions} joint solutions")
+                     f"x̂_1 = ({x[0]:.6f}, {x[1]:.6f}), {s.num_joint_solutions} joint solutions "
+                     f"({s.admissible_joint_solutions} with A1-A3 proved)")
     for k, s in enumerate(cert.solutions, 1):
         edge = [f"{a['assumption']} (manipulator {a['manipulator']})" for a in s.assumptions if a["holds"] is not True]
         verdict = "A1-A3 hold (interval bounds)" if not edge else f"A1-A3 not proved: {', '.join(edge)}"
