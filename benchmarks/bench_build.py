@@ -1,22 +1,24 @@
 """The whole call, scenario -> SimulationResult: ``ff.simulate(triangulated_strip(N, num_underactuated=3),
 duration=10)`` at the library's defaults (compiled twin, monitor on), for N = 16 ... 1024.
 
-Per N: the warm call (same process, the twin's library cached, medians of runs interleaved over the sizes),
-its integration (``result.wall_seconds``: Initialize + AdvanceTo), the host around it (call - integration),
-and the parts of the host, timed one by one in the same process: building the diagram, the twin (reading the
-diagram, loading the cached library, the twin's Diagram), and the rest (Simulator, initial state, monitor,
-results). The first call runs in a fresh process with an empty cache directory (C generation and the
-compiler included; imports and the scenario not). Also: validating the scenario (the rigidity test) and the
-cost per arm per simulated second of the whole call. Writes build.md/.json under ``--out`` and the plot
-docs/img/build_scaling.png.
+Per N: the warm call (same process, the twin's library cached, medians of runs interleaved over the sizes):
+the default one, which recalls the twin from the scenario without building the diagram (``sim.recall``), and
+beside it, interleaved, the same call through a factory of the caller's (``build=``), which builds the
+interpreted diagram and reads it for the twin (the path of every call that cannot recall). For the recalled
+call: its integration (``result.wall_seconds``: Initialize + AdvanceTo); for the built call its two largest
+parts, timed one by one in the same process: building the diagram and the twin (reading the diagram, loading
+the cached library, the twin's Diagram). The first call runs in a fresh process with an empty cache directory
+(C generation and the compiler included; imports and the scenario not). Also: validating the scenario (the
+rigidity test) and the cost per arm per simulated second of the whole call. Writes build.md/.json under
+``--out`` and the plot docs/img/build_scaling.png.
 
 With ``--baseline DIR`` (a source tree of another revision: ``git archive REV | tar -x -C DIR``) the two
 trees are also run side by side, each N in a fresh process per tree and repeat, interleaved (tree A, tree B,
 tree A, ...): the scenario, the first call in the process (the twin's library cached from earlier runs) and
 the second (warm) call. Writes build_baseline.md/.json.
 
-With ``--profile N`` it writes the cProfile of one warm call at N (build_profile_<N>.txt): where the
-time of the whole call goes.
+With ``--profile N`` it writes the cProfile of one warm call at N, recalled (build_profile_<N>.txt) and
+built (build_profile_<N>_built.txt): where the time of the whole call goes.
 
 Run:  .venv/bin/python benchmarks/bench_build.py [--sizes 16 64 256 1024] [--repeats 3] [--baseline DIR]
       .venv/bin/python benchmarks/bench_build.py --profile 256
@@ -119,9 +121,14 @@ def first_call(n: int) -> dict:
     return json.loads(out.strip().splitlines()[-1])
 
 
-def warm_call(scenario) -> dict:
+def built(scenario, **kwargs):
+    """``build_formation_diagram`` as a factory of the caller's: the twin is never recalled."""
+    return build_formation_diagram(scenario, **kwargs)
+
+
+def warm_call(scenario, build=build_formation_diagram) -> dict:
     start = time.perf_counter()
-    result = ff.simulate(scenario, duration=DURATION)
+    result = ff.simulate(scenario, duration=DURATION, build=build)
     call = time.perf_counter() - start
     return {"call": call, "wall": result.wall_seconds, "status": result.monitor.status}
 
@@ -141,22 +148,26 @@ def parts(scenario) -> dict:
 
 
 def profile(n: int, out: Path) -> None:
-    """The cProfile of one warm whole call at ``n`` (cumulative and own time, the top 40 each)."""
+    """The cProfile of one warm whole call at ``n`` (cumulative and own time, the top 40 each): the default
+    call (the twin recalled, build_profile_<n>.txt) and the built one (build_profile_<n>_built.txt)."""
     scenario = scenario_of(n)
     warm_call(scenario)
-    profiler = cProfile.Profile()
-    profiler.enable()
-    row = warm_call(scenario)
-    profiler.disable()
-    text = io.StringIO()
-    text.write(f"Warm whole call at N = {n}: {row['call']:.3f} s, integration {row['wall']:.3f} s (under cProfile). "
-               f"Machine: {machine()}, shared, 1-minute load {os.getloadavg()[0]:.1f}; "
-               f"{time.strftime('%Y-%m-%d %H:%M')} UTC.\n\n")
-    for order in ("cumulative", "tottime"):
-        pstats.Stats(profiler, stream=text).strip_dirs().sort_stats(order).print_stats(40)
     out.mkdir(parents=True, exist_ok=True)
-    (out / f"build_profile_{n}.txt").write_text(text.getvalue())
-    print(text.getvalue())
+    for suffix, build, what in (("", build_formation_diagram, "the twin recalled"),
+                                ("_built", built, "the diagram built and read for the twin")):
+        warm_call(scenario, build=build)
+        profiler = cProfile.Profile()
+        profiler.enable()
+        row = warm_call(scenario, build=build)
+        profiler.disable()
+        text = io.StringIO()
+        text.write(f"Warm whole call at N = {n}, {what}: {row['call']:.3f} s, integration {row['wall']:.3f} s "
+                   f"(under cProfile). Machine: {machine()}, shared, 1-minute load {os.getloadavg()[0]:.1f}; "
+                   f"{time.strftime('%Y-%m-%d %H:%M')} UTC.\n\n")
+        for order in ("cumulative", "tottime"):
+            pstats.Stats(profiler, stream=text).strip_dirs().sort_stats(order).print_stats(40)
+        (out / f"build_profile_{n}{suffix}.txt").write_text(text.getvalue())
+        print(text.getvalue()[:2000])
 
 
 def measure(sizes, repeats) -> list[dict]:
@@ -166,11 +177,12 @@ def measure(sizes, repeats) -> list[dict]:
         scenario = scenario_of(n)
         made = time.perf_counter() - start
         rows.append({"n": n, "scenario_s": made, "first": first_call(n), "scenario": scenario,
-                     "warm": [], "parts": []})
+                     "warm": [], "built": [], "parts": []})
         warm_call(scenario)  # the twin's library in the cache, the memos warm
     for _ in range(repeats):  # interleaved over the sizes
         for row in rows:
             row["warm"].append(warm_call(row["scenario"]))
+            row["built"].append(warm_call(row["scenario"], build=built))
             row["parts"].append(parts(row["scenario"]))
     for row in rows:
         del row["scenario"]
@@ -178,8 +190,9 @@ def measure(sizes, repeats) -> list[dict]:
             row[key] = statistics.median(w[key] for w in row["warm"])
         for key in ("diagram", "twin", "rigidity"):
             row[key] = statistics.median(p[key] for p in row["parts"])
+        row["built_call"] = statistics.median(w["call"] for w in row["built"])
+        row["built_over_call"] = row["built_call"] / row["call"]
         row["host"] = row["call"] - row["wall"]
-        row["rest"] = row["host"] - row["diagram"] - row["twin"]
         row["per_arm_second"] = row["call"] / (row["n"] * DURATION)
         row["call_over_wall"] = row["call"] / row["wall"]
     return rows
@@ -188,19 +201,24 @@ def measure(sizes, repeats) -> list[dict]:
 def markdown(rows, repeats) -> str:
     lines = [f"Whole call `ff.simulate(triangulated_strip(N, num_underactuated=3), duration={DURATION:g})` at the "
              f"defaults (compiled twin, monitor on); warm: medians of {repeats} runs interleaved over N, the twin's "
-             f"library cached; first: a fresh process, empty cache (C generation and compiler included). "
+             f"library cached: recalled from the scenario (the default), and built (the diagram built and read for "
+             f"the twin: a factory of the caller's), interleaved; first: a fresh process, empty cache (C "
+             f"generation and compiler included); diagram and twin: the built call's parts. "
              f"Machine: {machine()}, shared (noisy); {time.strftime('%Y-%m-%d %H:%M')} UTC.", "",
-             "| N | first call (s) | warm call (s) | integration (s) | call / integration | diagram (s) | "
-             "twin, cached (s) | rest (s) | µs per arm per simulated s (warm call) | scenario + validation (s) | "
-             "rigidity test (s) |",
-             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "| N | first call (s) | warm call, recalled (s) | integration (s) | call / integration | "
+             "warm call, built (s) | built / recalled | diagram (s) | twin, cached (s) | "
+             "µs per arm per simulated s (recalled) | µs per arm per simulated s (built) | "
+             "scenario + validation (s) | rigidity test (s) |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         lines.append(f"| {r['n']} | {r['first']['call']:.2f} | {r['call']:.3f} | {r['wall']:.3f} | "
-                     f"{r['call_over_wall']:.2f} | {r['diagram']:.3f} | {r['twin']:.3f} | {r['rest']:.3f} | "
-                     f"{1e6 * r['per_arm_second']:.1f} | {r['scenario_s']:.3f} | {r['rigidity']:.4f} |")
+                     f"{r['call_over_wall']:.2f} | {r['built_call']:.3f} | {r['built_over_call']:.2f} | "
+                     f"{r['diagram']:.3f} | {r['twin']:.3f} | {1e6 * r['per_arm_second']:.1f} | "
+                     f"{1e6 * r['built_call'] / (r['n'] * DURATION):.1f} | {r['scenario_s']:.3f} | "
+                     f"{r['rigidity']:.4f} |")
     per_arm = [r["per_arm_second"] for r in rows]
-    lines += ["", f"Cost per arm per simulated second of the warm whole call: max / min over N = "
-                  f"{max(per_arm) / min(per_arm):.2f}."]
+    lines += ["", f"Cost per arm per simulated second of the warm whole call (recalled): max / min over N = "
+                  f"{max(per_arm) / min(per_arm):.2f}. 1-minute load at the end: {os.getloadavg()[0]:.1f}."]
     return "\n".join(lines) + "\n"
 
 
@@ -212,8 +230,10 @@ def plot(rows, path: Path) -> None:
 
     fig, ax = plt.subplots(figsize=(8, 4.5))
     n = [r["n"] for r in rows]
-    curves = (("call", "whole call (warm)", "-o"), ("wall", "integration (Initialize + AdvanceTo)", "-s"),
-              ("diagram", "diagram build", ":^"), ("twin", "twin (cached library)", ":v"))
+    curves = (("call", "whole call (warm, recalled)", "-o"), ("built_call", "whole call (warm, built)", "-D"),
+              ("wall", "integration (Initialize + AdvanceTo)", "-s"),
+              ("diagram", "diagram build (built call)", ":^"),
+              ("twin", "twin read, cached library (built call)", ":v"))
     for key, label, style in curves:
         ax.plot(n, [1e6 * r[key] / (r["n"] * DURATION) for r in rows], style, label=label)
     ax.plot(n, [1e6 * r["first"]["call"] / (r["n"] * DURATION) for r in rows], "--x", label="first call (compiler)")
