@@ -198,3 +198,15 @@ def test_what_the_key_cannot_cover_is_never_recalled(cache, work):
     ff.simulate(scenario, duration=DURATION, compiled=False)
     ff.simulate(scenario, duration=DURATION, build=built)
     assert work["built"] == 4
+
+
+def test_a_change_of_the_package_or_of_drake_is_a_miss(cache, work, monkeypatch):
+    from flexform_drake.sim import fingerprint
+
+    scenario = paper_case(2)
+    ff.simulate(scenario, duration=DURATION)
+    key = recall.scenario_key(scenario, {})
+    monkeypatch.setattr(fingerprint, "package_fingerprint", lambda: "another revision of the code")
+    assert recall.scenario_key(scenario, {}) != key
+    ff.simulate(scenario, duration=DURATION)
+    assert work["built"] == 2

@@ -29,15 +29,17 @@ _PRINTED_SIZE = 4096
 
 
 def _source_hash(subpackages) -> str:
-    """Hash of Drake's version and of the package's source files under ``subpackages`` (None: all)."""
+    """Hash of Drake's version and of the package's source files under ``subpackages`` (None: every file)."""
     root = pathlib.Path(__file__).resolve().parents[1]
     digest = hashlib.sha256()
     try:
         digest.update(version("drake").encode())
     except PackageNotFoundError:  # a Drake not installed as a distribution: its module path instead
         digest.update(str(pathlib.Path(pydrake.__file__).resolve()).encode())
-    paths = sorted(root.rglob("*.py")) if subpackages is None else [
-        path for sub in subpackages for path in sorted((root / sub).rglob("*.py"))]
+    if subpackages is None:  # every file of the package (its data too), no bytecode
+        paths = sorted(p for p in root.rglob("*") if p.is_file() and "__pycache__" not in p.parts)
+    else:
+        paths = [path for sub in subpackages for path in sorted((root / sub).rglob("*.py"))]
     for path in paths:
         digest.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
     return digest.hexdigest()
@@ -51,7 +53,7 @@ def code_fingerprint() -> str:
 
 @functools.cache
 def package_fingerprint() -> str:
-    """Hash of every source file of the package and of Drake's version: what a diagram built from a
+    """Hash of every file of the package and of Drake's version: what a diagram built from a
     scenario (``sim.diagram``, the scenario's checks, the systems' names) is a function of besides
     the scenario itself."""
     return _source_hash(None)
