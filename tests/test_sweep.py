@@ -218,6 +218,35 @@ def test_store_keeps_every_committed_row_and_exports_the_table(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.parquet", "s.parquet.sweep.sqlite"]  # no temporaries
 
 
+class _InterruptAfterExecute:
+    """A sqlite3 connection whose execute delivers SIGINT to this process right after it ran."""
+
+    def __init__(self, db):
+        self._db = db
+
+    def execute(self, *args):
+        result = self._db.execute(*args)
+        os.kill(os.getpid(), signal.SIGINT)
+        return result
+
+    def __getattr__(self, name):
+        return getattr(self._db, name)
+
+
+def test_a_ctrl_c_while_a_row_is_stored_keeps_the_store_and_the_table_in_step(tmp_path):
+    spec = sweep.SweepSpec(paper_case(2), ["k_s=0.2:0.8"], samples=4)
+    out = tmp_path / "s.csv"
+    with sweep.ResultStore(out, spec) as store:
+        store.add(_row(0))
+        store._db = _InterruptAfterExecute(store._db)
+        with pytest.raises(KeyboardInterrupt):
+            store.add(_row(1))
+        store._db = store._db._db
+        assert sorted(store.rows) == [0, 1]  # the interrupt came after the row was in both
+        store.write_table()
+    assert sorted(sweep.read_table(out)["sample_id"]) == sorted(sweep.stored_rows(out)) == [0, 1]
+
+
 def test_malformed_stored_rows_are_skipped_with_their_sample_id(tmp_path):
     import sqlite3
 

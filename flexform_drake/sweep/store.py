@@ -31,7 +31,9 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import signal
 import sqlite3
+import threading
 from pathlib import Path
 
 from flexform_drake import checks
@@ -243,11 +245,12 @@ class ResultStore:
             self.begin_run()
         key = int(row["sample_id"])
         text = json.dumps(row, allow_nan=True)
-        try:
-            self._db.execute("INSERT OR REPLACE INTO samples (sample_id, row) VALUES (?, ?)", (key, text))
-        except sqlite3.Error as exc:
-            raise OSError(f"{self.database}: cannot store the row of sample {key}: {exc}") from None
-        self.rows[key] = row
+        with _interrupt_deferred():  # a Ctrl-C between the two would leave the table short of a stored row
+            try:
+                self._db.execute("INSERT OR REPLACE INTO samples (sample_id, row) VALUES (?, ?)", (key, text))
+            except sqlite3.Error as exc:
+                raise OSError(f"{self.database}: cannot store the row of sample {key}: {exc}") from None
+            self.rows[key] = row
 
     def frame(self):
         """The rows as a pandas DataFrame: sample_id, the varied fields, the outcome, bookkeeping."""
@@ -309,6 +312,22 @@ class ResultStore:
 
     def __exit__(self, *exc):
         self.close()
+
+
+@contextlib.contextmanager
+def _interrupt_deferred():
+    """Holds a SIGINT that arrives inside the block and delivers it to the previous handler at its end."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    received = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: received.append(frame))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if received and callable(previous):
+            previous(signal.SIGINT, received[0])
 
 
 def read_table(path: str | Path):
