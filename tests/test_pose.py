@@ -11,6 +11,7 @@ from sw_points import in_box, multistart_points
 
 from flexform_drake.analysis import certify, equations, pose, pose_equations, pose_geometry
 from flexform_drake.analysis.intervals import arb, ball, precision
+from flexform_drake.analysis.pose_pinning import anchored
 from flexform_drake.model import kinematics
 from flexform_drake.model.graph import FormationGraph
 from flexform_drake.model.parameters import LinkParameters, Manipulator
@@ -121,7 +122,7 @@ def test_newton_from_every_certified_solution_converges_inside_its_box(case, met
     sc = paper_case(case, method)
     cert = pose.certify_pose(sc, max_boxes=BOXES)
     template = exact_templates(sc.x_star)[0]
-    anchor = next(i for i, m in enumerate(sc.manipulators) if m.kind.value != "fa")
+    anchor = anchored([i for i, m in enumerate(sc.manipulators) if m.kind.value != "fa"])[0]
     for shape in cert.shapes:
         box = shape.pose_box
         v = box.mean(axis=1) if method == "distance" else np.array([0.0, box[0].mean()])

@@ -46,7 +46,7 @@ from flexform_drake.analysis.pose_equations import positions, target_squares
 from flexform_drake.analysis.pose_families import MAX_NODES, enumerate_families
 from flexform_drake.analysis.pose_geometry import reachable_sets
 from flexform_drake.analysis.pose_joints import joint_options
-from flexform_drake.analysis.pose_pinning import SearchCache, circle_roots
+from flexform_drake.analysis.pose_pinning import SearchCache, anchored, circle_roots
 from flexform_drake.model.formation import Method
 from flexform_drake.scenario.scenario import Scenario
 
@@ -119,7 +119,7 @@ def certify_family(scenario, sets, template, budget: Budget, min_width: float = 
     """S_W of one family (a ``pose_families.Template``); ``cache``: see ``pose_pinning.circle_roots``;
     ``describe``: see ``certify_pose``."""
     distance = scenario.method is Method.DISTANCE
-    under = [i for i, s in enumerate(sets) if s.is_circle]
+    under = anchored([i for i, s in enumerate(sets) if s.is_circle]) if any(s.is_circle for s in sets) else []
     fa = [i for i, s in enumerate(sets) if not s.is_circle]
     if not under:
         return FamilyOutcome("unresolved", [], [], reason="no underactuated arm: S_W is a region of dimension "
@@ -209,7 +209,7 @@ def certify_pose(scenario: Scenario, *, max_boxes: int = DEFAULT_MAX_BOXES,
     cache = SearchCache()
     search_ = enumerate_families(scenario.x_star, scenario.graph.edges, sets, distance=distance, max_nodes=max_nodes,
                                  cache=cache)
-    under = [i for i, s in enumerate(sets) if s.is_circle]
+    under = anchored([i for i, s in enumerate(sets) if s.is_circle]) if any(s.is_circle for s in sets) else []
     families, shapes, solutions, unresolved, outcomes = [], [], [], [], []
     explored = excluded = regular = 0
     for p in search_.pruned:

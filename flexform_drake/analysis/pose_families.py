@@ -29,7 +29,7 @@ from flexform_drake.analysis.pose_geometry import distance_range, distance_range
 from flexform_drake.analysis.pose_pinning import (
     PIN_ARMS,
     Pruned,
-    circles_anchor,
+    anchored,
     filter_poses,
     pin_poses,
 )
@@ -287,10 +287,10 @@ def _dfs(x_star, order, sets, s_template, mirror, targets, mirrored, max_nodes, 
                 pts[v] = _place(pts[p], pts[q], dp2, dq2, -sign if bit else sign)
         y[v] = [float(pts[v][0].mid()), float(pts[v][1].mid())]
         remaining = len(steps) - depth - 1
-        poses = inherited[depth]
-        hit = _pair_violation(v, y, pts, sets, placed_order, floats) if poses is None else None
-        if hit is None and poses is None and sets[v].is_circle:
-            circles = [u for u in placed_order if sets[u].is_circle] + [v]
+        pinned = inherited[depth]  # (anchor, poses) or None
+        hit = _pair_violation(v, y, pts, sets, placed_order, floats) if pinned is None else None
+        if hit is None and pinned is None and sets[v].is_circle:
+            circles = anchored([u for u in placed_order if sets[u].is_circle] + [v])
             if len(circles) == PIN_ARMS:  # the underactuated arms placed so far pin the pose: a finite set
                 poses = pin_poses(sets, pts, circles, cache)
                 if poses is not None:
@@ -298,8 +298,10 @@ def _dfs(x_star, order, sets, s_template, mirror, targets, mirrored, max_nodes, 
                         poses, hit = filter_poses(poses, sets, pts, circles[0], u)
                         if hit is not None:
                             break
-        if hit is None and poses is not None:
-            poses, hit = filter_poses(poses, sets, pts, circles_anchor(sets, pts, placed_order, v), v)
+                    pinned = (circles[0], poses)
+        elif hit is None and pinned is not None:
+            poses, hit = filter_poses(pinned[1], sets, pts, pinned[0], v)
+            pinned = (pinned[0], poses)
         if hit is None:
             for u in order.extra.get(v, ()):
                 dx, dy = pts[v][0] - pts[u][0], pts[v][1] - pts[u][1]
@@ -314,7 +316,7 @@ def _dfs(x_star, order, sets, s_template, mirror, targets, mirrored, max_nodes, 
             continue
         placed_order.append(v)
         if remaining:
-            inherited[depth + 1] = poses
+            inherited[depth + 1] = pinned
             stack.append((depth + 1, 1, bits))
             stack.append((depth + 1, 0, bits))
             continue

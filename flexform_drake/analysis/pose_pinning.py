@@ -37,9 +37,12 @@ class Pruned:
     poses: int = 0  # how many such poses there were
 
 
-def circles_anchor(sets, pts, placed_order, v) -> int:
-    """The anchor of the pinned poses: the first placed underactuated arm."""
-    return next(u for u in list(placed_order) + [v] if sets[u].is_circle)
+def anchored(circles) -> list:
+    """The underactuated arms with the anchor first: the middle one in index order (for a strip, the one
+    nearest the others, so the lever arms d_i of ``pose_equations`` and the search's work stay small)."""
+    ordered = sorted(circles)
+    mid = ordered.pop(len(ordered) // 2)
+    return [mid] + ordered
 
 
 def circle_roots(sets, points, circles, budget, min_width: float, distance: bool = True, cache=None):
@@ -103,5 +106,5 @@ def filter_poses(poses, sets, pts, anchor, v):
     return kept, Pruned("", (v, v), miss, math.nan, math.nan, 1, arm=v, poses=len(poses))
 
 
-__all__ = ["MIN_WIDTH", "PIN_ARMS", "PIN_BOXES", "Pruned", "SearchCache", "circle_roots", "circles_anchor",
+__all__ = ["MIN_WIDTH", "PIN_ARMS", "PIN_BOXES", "Pruned", "SearchCache", "anchored", "circle_roots",
            "filter_poses", "pin_poses"]

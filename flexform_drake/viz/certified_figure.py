@@ -21,6 +21,7 @@ from flexform_drake.analysis.intervals import precision
 from flexform_drake.analysis.pose_equations import positions_float
 from flexform_drake.analysis.pose_families import enumerate_families
 from flexform_drake.analysis.pose_geometry import reachable_sets
+from flexform_drake.analysis.pose_pinning import anchored
 from flexform_drake.model.formation import Method
 from flexform_drake.viz.reachable_figure import plot_projection
 
@@ -49,7 +50,7 @@ def _family_geometry(scenario, label):
     search = enumerate_families(scenario.x_star, scenario.graph.edges, sets,
                                 distance=scenario.method is Method.DISTANCE)
     (template,) = [t for t in search.templates if t.label == label]
-    under = [i for i, s in enumerate(sets) if s.is_circle]
+    under = anchored([i for i, s in enumerate(sets) if s.is_circle])  # the certificate's anchor first
     fa = [i for i, s in enumerate(sets) if not s.is_circle]
     return template.points_float, sets, under[0], under, fa
 
