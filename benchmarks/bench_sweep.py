@@ -191,15 +191,25 @@ def executor_overhead(tasks: int, repeats: int) -> None:
                   f"ms per task ({tasks} tasks)", flush=True)
 
 
+def _built(scenario, **kwargs):
+    """``build_formation_diagram`` as a factory of the caller's: the twin is never recalled."""
+    from flexform_drake.sim.diagram import build_formation_diagram
+
+    return build_formation_diagram(scenario, **kwargs)
+
+
 def sample_overhead(samples: int, duration: float, sweep_samples: int, workers: int, out: Path) -> None:
     """The cost of one sample beyond its integration, and a sweep of ``sweep_samples`` on ``workers``.
 
     ``sweep.run_sample`` runs the sample as a sweep's worker does (the default ``simulate`` path: the
     compiled twin, the monitor reporting), in this process after one warm-up sample; per sample, the
     integration is ``sim_wall_seconds`` (Initialize + AdvanceTo) and the rest of its wall time is the
-    overhead: drawing the scenario, the diagram, the twin (its library cached), the monitor, the result
-    and the row. The host's parts are then timed one by one (diagram; twin). The sweep is ``run_sweep``
-    on a warmed-up LocalCluster of ``workers``, as ``measure`` runs it.
+    overhead: drawing the scenario, the twin (recalled from the scenario, its library cached: no diagram
+    is built), the monitor, the result and the row. Beside it, interleaved sample by sample, the same
+    ``simulate`` call recalled and built (through a factory of the caller's, ``build=``, which builds
+    the interpreted diagram and reads it for the twin); the built path's parts are then timed one by one
+    (diagram; twin). The sweep is ``run_sweep`` on a warmed-up LocalCluster of ``workers``, as ``measure``
+    runs it.
     """
     from flexform_drake.sim.compile import compile_formation
     from flexform_drake.sim.diagram import build_formation_diagram
@@ -211,6 +221,14 @@ def sample_overhead(samples: int, duration: float, sweep_samples: int, workers: 
     walls = [r["wall_seconds"] for r in rows]
     sims = [r["sim_wall_seconds"] for r in rows]
     over = [w - s for w, s in zip(walls, sims)]
+    recalled, rebuilt = [], []
+    for k in range(min(samples, 50)):  # the call recalled and built, interleaved
+        task = spec.task(k)
+        sample = sweep.sample_scenario(task.scenario, task.values, task.seed).replace(duration=duration)
+        for calls, build in ((recalled, build_formation_diagram), (rebuilt, _built)):
+            start = time.perf_counter()
+            sweep.simulate_guarded(sample, build=build)
+            calls.append(time.perf_counter() - start)
     scenario = paper_case(2, duration=duration)
     diagram, twin = [], []
     for _ in range(20):
@@ -226,13 +244,14 @@ def sample_overhead(samples: int, duration: float, sweep_samples: int, workers: 
     lines = [f"Machine: {machine}, shared (1-minute load {os.getloadavg()[0]:.1f}); measured {stamp}.", "",
              f"One sample of paper Case 2 ({duration:g} s simulated, q(0) perturbed by up to 0.1 rad), "
              f"`sweep.run_sample` in one process, {samples} samples after a warm-up (medians):", "",
-             "| sample wall (s) | integration (s) | overhead (s) | overhead share | of which diagram (s) | "
-             "twin, cached (s) |", "|---:|---:|---:|---:|---:|---:|",
+             "| sample wall (s) | integration (s) | overhead (s) | overhead share | simulate, recalled (s) | "
+             "simulate, built (s) | built path: diagram (s) | built path: twin, cached (s) |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|",
              f"| {med(walls):.4f} | {med(sims):.4f} | {med(over):.4f} | {med(over) / med(walls):.0%} | "
-             f"{med(diagram):.4f} | {med(twin):.4f} |"]
+             f"{med(recalled):.4f} | {med(rebuilt):.4f} | {med(diagram):.4f} | {med(twin):.4f} |"]
     result = {"machine": machine, "measured": stamp, "samples": samples, "duration": duration,
               "sample_wall": med(walls), "integration": med(sims), "overhead": med(over),
-              "diagram": med(diagram), "twin": med(twin)}
+              "recalled": med(recalled), "built": med(rebuilt), "diagram": med(diagram), "twin": med(twin)}
     if sweep_samples:
         big = sweep.SweepSpec(paper_case(2), ["q0_perturbation=0:0.1"], samples=sweep_samples, seed=2024,
                               duration=duration)
