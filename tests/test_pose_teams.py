@@ -92,7 +92,7 @@ def test_an_unreachable_hexagon_is_refused_before_any_multistart_naming_the_arm(
     assert cli.main(["simulate", str(path), "--no-figures"]) == 1
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "S_W is certified empty" in err
-    assert "arm" in err and "misses W_" in err or "apart" in err
+    assert "arms 1 and 3" in err and "apart" in err  # the pair of arms that cannot hold their distance
     assert cli.main(["reachable", str(path)]) == 1
     out = capsys.readouterr().out
     assert out.startswith("S_W is certified empty") and "arm" in out
