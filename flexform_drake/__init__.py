@@ -64,7 +64,7 @@ _EXPORTS = {
     "compile_formation": "flexform_drake.sim.compile",
     "solve_reachable": "flexform_drake.analysis.reachable",
     "Tolerances": "flexform_drake.analysis.results",
-    "certify": "flexform_drake.analysis.certify",
+    "certify": "flexform_drake.analysis.pose",
     "FormationVisualizer": "flexform_drake.viz.visualizer",
     "make_figures": "flexform_drake.viz.figures",
     "save_animation": "flexform_drake.viz.animation",

@@ -249,6 +249,9 @@ def certify_pose(scenario: Scenario, *, max_boxes: int = DEFAULT_MAX_BOXES,
         diagnosis=tuple(f.reason for f in families if f.status == "pruned" and f.label in ("S", "mirror")))
 
 
+certify = certify_pose  # ``flexform_drake.certify``: the default certifier of S_W (analysis.certify: the joint space)
+
+
 def pair_reason(p) -> str:
     if p.arm is not None:
         if not p.poses:
@@ -287,4 +290,5 @@ def _combine(families, search_, outcomes) -> tuple[str, int | None, list]:
     return ("finite" if dim == 0 else "curve" if dim == 1 else "manifold"), dim, notes
 
 
-__all__ = ["DEFAULT_MAX_BOXES", "FamilyOutcome", "certify_family", "certify_pose", "fa_verdict", "pair_reason"]
+__all__ = ["DEFAULT_MAX_BOXES", "FamilyOutcome", "certify", "certify_family", "certify_pose", "fa_verdict",
+           "pair_reason"]
