@@ -284,6 +284,10 @@ def _combine(families, search_, outcomes) -> tuple[str, int | None, list]:
         notes.append("every family searched is empty, but the families do not cover S_W")
         return "unresolved", None, notes
     dim = max(dims)
+    if dim >= 1:
+        notes.append("A1-A3 are checked on certified shapes only: on a curve or a region they fail where a fully "
+                     "actuated arm is on an annulus limit (an interval end there) or an underactuated link angle "
+                     "is a multiple of pi/2; those points are not enumerated")
     if not complete:
         notes.append("points of S_W are certified, but the families do not cover S_W: the count may be incomplete")
         return "unresolved", None, notes
