@@ -23,6 +23,7 @@ from flexform_drake.analysis.pose_families import enumerate_families
 from flexform_drake.analysis.pose_geometry import reachable_sets
 from flexform_drake.analysis.pose_pinning import anchored
 from flexform_drake.model.formation import Method
+from flexform_drake.viz import style
 from flexform_drake.viz.reachable_figure import plot_projection
 
 MIN_DRAWN = 0.02  # m: rectangles narrower than this are drawn as markers too (they would be invisible)
@@ -131,11 +132,10 @@ def plot_certified(result, certificate, ax=None):
         result: a ReachableResult (the samples). certificate: a ``Certificate`` of the same scenario.
         ax: matplotlib Axes (default: a new figure's).
     """
-    import matplotlib.pyplot as plt
     from matplotlib.patches import Rectangle
 
     if ax is None:
-        _, ax = plt.subplots(figsize=(5.2, 4.8))
+        _, ax = style.subplots()
     plot_projection(result, ax, title=f"{result.scenario.name}: {_short_status(certificate)}\n"
                                       f"samples: {result.classification.text}")
     if certificate.formulation == "pose":
