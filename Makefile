@@ -27,7 +27,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check flexform_drake tests benchmarks
 
 test: $(STAMP) lint docs  ## the whole suite (slow tests included), on every core
-	$(BIN)/python -m pytest -q -n auto
+	$(BIN)/python -m pytest -q -n auto --dist loadgroup
 
 docs: $(STAMP)  ## the API reference (Sphinx, warnings are errors) into docs/api/_build/html
 	$(BIN)/python -m sphinx -b html -E -W --keep-going -q docs/api docs/api/_build/html

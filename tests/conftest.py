@@ -103,3 +103,13 @@ def random_scenario(rng, random_manipulator):
                         duration=5.0, name="random")
 
     return make
+
+
+@pytest.fixture(scope="session")
+def joint_space_case2_displacement():
+    """The joint-space certificate of displacement Case 2 (the slowest certificate the suite checks),
+    computed once per worker; tests that use it share the xdist group "joint_space_case2"."""
+    from flexform_drake.analysis import certify
+
+    return certify.certify(paper_case(2, "displacement"), max_boxes=300_000)
+

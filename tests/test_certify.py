@@ -209,9 +209,10 @@ def test_displacement_certifies_a_spanning_tree():
 
 
 @pytest.mark.slow
-def test_displacement_case2_exactly_eight_joint_solutions_two_shapes():
+@pytest.mark.xdist_group("joint_space_case2")
+def test_displacement_case2_exactly_eight_joint_solutions_two_shapes(joint_space_case2_displacement):
     sc = paper_case(2, "displacement")
-    cert = certify.certify(sc, max_boxes=300_000)
+    cert = joint_space_case2_displacement
     assert cert.status == "finite" and cert.num_joint_solutions == 8 and cert.num_shapes == 2
     points = multistart_points(sc, starts=100)
     assert points and all(any(in_box(q, s.box) for s in cert.solutions) for q in points)

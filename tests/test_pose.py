@@ -83,9 +83,10 @@ def test_case2_displacement_exactly_eight_joint_solutions_two_shapes():
 
 
 @pytest.mark.slow
-def test_case2_displacement_agrees_with_the_joint_space_certificate():
+@pytest.mark.xdist_group("joint_space_case2")
+def test_case2_displacement_agrees_with_the_joint_space_certificate(joint_space_case2_displacement):
     sc = paper_case(2, "displacement")
-    cert, joint = pose.certify_pose(sc, max_boxes=BOXES), certify.certify(sc, max_boxes=300_000)
+    cert, joint = pose.certify_pose(sc, max_boxes=BOXES), joint_space_case2_displacement
     assert (joint.status, joint.num_joint_solutions, joint.num_shapes) == ("finite", 8, 2)
     ours = sorted(tuple(_x_hat_mid(s)[0]) for s in cert.shapes)
     theirs = sorted({tuple(np.round(s.x_hat[0].mean(axis=1), 12)) for s in joint.solutions})
