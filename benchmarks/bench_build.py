@@ -41,6 +41,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_fidelity import machine  # noqa: E402
+from report import save_per_arm_plot  # noqa: E402
 
 import flexform_drake as ff  # noqa: E402
 from flexform_drake.scenario.teams import triangulated_strip  # noqa: E402
@@ -237,16 +238,8 @@ def plot(rows, path: Path) -> None:
     for key, label, style in curves:
         ax.plot(n, [1e6 * r[key] / (r["n"] * DURATION) for r in rows], style, label=label)
     ax.plot(n, [1e6 * r["first"]["call"] / (r["n"] * DURATION) for r in rows], "--x", label="first call (compiler)")
-    ax.set_xscale("log", base=2)
-    ax.set_yscale("log")
-    ax.set_xlabel("arms N (triangulated strip, 3 underactuated)")
-    ax.set_ylabel("wall µs per arm per simulated second")
-    ax.set_title(f"ff.simulate, {DURATION:g} s simulated, defaults")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
+    save_per_arm_plot(fig, ax, path, xlabel="arms N (triangulated strip, 3 underactuated)",
+                      title=f"ff.simulate, {DURATION:g} s simulated, defaults", fontsize=8)
 
 
 def main(argv=None):

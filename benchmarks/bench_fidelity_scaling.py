@@ -25,6 +25,7 @@ import numba_peer  # noqa: E402
 import paths  # noqa: E402
 import reference  # noqa: E402
 from bench_fidelity import machine  # noqa: E402
+from report import save_per_arm_plot  # noqa: E402
 
 from flexform_drake.scenario.teams import triangulated_strip  # noqa: E402
 
@@ -119,16 +120,9 @@ def plot(rows, path: Path) -> None:
         pts = [(n, 1e6 * (e["wall"] + r["build"]["uncached"]["total"]) / (n * DURATION))
                for (n, e), r in zip(defaults, rows)]
         ax.plot(*zip(*pts), marker="s", linestyle=":", color="k", label="default simulate() + uncached build")
-    ax.set_xscale("log", base=2)
-    ax.set_yscale("log")
-    ax.set_xlabel("arms N")
-    ax.set_ylabel("wall µs per arm per simulated second")
-    ax.set_title("Equal fidelity: final q within 1e-7 rad of the tight reference")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
+    save_per_arm_plot(fig, ax, path, xlabel="arms N",
+                      title="Equal fidelity: final q within 1e-7 rad of the tight reference",
+                      fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
 
 
 def main(argv=None):

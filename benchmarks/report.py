@@ -112,5 +112,19 @@ def main(argv=None):
         print(scaling_table(scaling))
 
 
+def save_per_arm_plot(fig, ax, path: Path, *, xlabel: str, title: str, **legend) -> None:
+    """Finishes a log-log plot of wall µs per arm per simulated second against N and saves it."""
+    ax.set_xscale("log", base=2)
+    ax.set_yscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("wall µs per arm per simulated second")
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(**legend)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+
+
 if __name__ == "__main__":
     main()
