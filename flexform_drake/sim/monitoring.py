@@ -20,7 +20,9 @@ from pydrake.systems.framework import EventStatus
 from flexform_drake import checks
 from flexform_drake.model.dynamics import friction_torque
 from flexform_drake.model.state import velocities
+from flexform_drake.sim.discrete import DiscreteFormation
 from flexform_drake.sim.loop import external_torques_wired, outside_loop_inputs
+from flexform_drake.sim.twin import CompiledFormation
 from flexform_drake.systems.lyapunov import lyapunov_value, reference_energy
 from flexform_drake.systems.monitor import LyapunovMonitor
 
@@ -125,9 +127,9 @@ def attach_monitor(simulator: Simulator, handles, options: MonitorOptions | None
     w_index = layout.dissipation_indices
     rise_tolerance = None
     if options.rtol is not None:
-        state_of = getattr(handles, "state_vector", None)  # the twins know their state
         root = simulator.get_context()
-        x0 = state_of(root) if callable(state_of) else root.get_continuous_state_vector().CopyToVector()
+        x0 = (handles.state_vector(root) if isinstance(handles, CompiledFormation)  # the twins know their state
+              else root.get_continuous_state_vector().CopyToVector())
         rise_tolerance = options.rtol * float(lyapunov_value(handles.scenario, layout.states(x0)))
     monitor = LyapunovMonitor(
         rates=handles.lyapunov_rates,
@@ -138,7 +140,7 @@ def attach_monitor(simulator: Simulator, handles, options: MonitorOptions | None
         friction_power=_friction_power(handles, layout), rise_tolerance=rise_tolerance,
         reference_energy=reference_energy(handles.scenario), progress=progress,
         outside_loop=outside_loop_inputs(handles))
-    if callable(getattr(handles, "configure_checks", None)):  # the discrete twin: the checks run in C
+    if isinstance(handles, DiscreteFormation):  # the checks run in its compiled integrator
         handles.configure_checks(monitor)
         monitor.record = handles.memory
         if progress is None:  # nothing to do after a step: the run ends itself at a stop

@@ -25,6 +25,7 @@ from flexform_drake.scenario.scenario import Scenario
 from flexform_drake.sim import recall
 from flexform_drake.sim.config import simulator_config
 from flexform_drake.sim.diagram import add_formation, build_formation_diagram
+from flexform_drake.sim.discrete import DiscreteFormation
 from flexform_drake.sim.monitoring import MonitorOptions, attach_monitor, attach_progress, layout_of
 from flexform_drake.sim.path import DISCRETE, RunPath, check_period, choose_path, twin_path
 from flexform_drake.sim.result import SimulationResult
@@ -104,7 +105,7 @@ def collect_result(simulator: Simulator, handles, monitor: LyapunovMonitor | Non
     integ = simulator.get_integrator()
     scheme = config.integration_scheme if config is not None else "unknown"
     accuracy = float(config.accuracy) if config is not None else float(integ.get_target_accuracy())
-    counts = handles.counts(root) if callable(getattr(handles, "counts", None)) else {  # the discrete twin's own
+    counts = handles.counts(root) if isinstance(handles, DiscreteFormation) else {  # the discrete twin's own
         "steps": integ.get_num_steps_taken(), "derivative_evaluations": integ.get_num_derivative_evaluations()}
     logs = [lg.FindLog(root) for lg in handles.state_loggers]
     states = np.stack([lg.data().T for lg in logs], axis=1)
