@@ -261,7 +261,7 @@ def pair_reason(p) -> str:
     i, j = p.pair
     if math.isnan(p.distance):
         return f"the edge ({i + 1}, {j + 1}) cannot keep its length in this pattern"
-    side = "more" if p.distance > p.high else "less"
+    side = "too far apart" if p.distance > p.high else "too close"
     miss = p.distance - p.high if p.distance > p.high else p.low - p.distance
     return (f"arms {i + 1} and {j + 1}: the shape puts their points {p.distance:.4g} m apart, but W_{i + 1} and "
             f"W_{j + 1} are between {p.low:.4g} and {p.high:.4g} m apart ({side} by {miss:.4g} m)")
