@@ -109,6 +109,7 @@ def plot(rows, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(9, 4.8))
+    ax.set_prop_cycle(color=plt.cm.tab20.colors)  # one colour per path: there are more than ten
     kinds = {e["name"]: e["kind"] for r in rows for e in r["paths"]}
     for name in dict.fromkeys(e["name"] for r in rows for e in r["paths"]):
         pts = [(r["n"], 1e6 * e["per_arm_second"]) for r in rows for e in r["paths"] if e["name"] == name]
