@@ -182,9 +182,10 @@ def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: flo
             (``systems.monitor.LyapunovMonitor``). ``monitor_period`` (s), ``monitor_rtol`` and
             ``monitor_enforce`` are shorthands for its fields (see ``monitor_options``).
         progress: show a tqdm bar over simulated time on stderr (after PROGRESS_DELAY wall seconds).
-        compiled: simulate the diagram's compiled twin (``sim.compile.compile_formation``: one C
-            function over the same state layout; same integrator, same results to rounding); it
-            falls back to the diagram itself, with a warning, when it cannot compile.
+        compiled: simulate the diagram's compiled twin (``sim.compile.compile_formation``: the same
+            equations as one C library over the same state layout); it falls back to the diagram
+            itself, with a warning, when it cannot compile. ``compiled=False`` runs the diagram
+            itself with Drake's integrator (the discrete scheme then becomes ``runge_kutta5``).
         build: diagram factory with the signature of ``build_formation_diagram``; ``build_kwargs``
             are passed to it (e.g. ``implementation="python"``).
 
