@@ -24,7 +24,7 @@ BENCHMARKS = {
     "reachable": ["bench_reachable.py"],  # the reachable-shape search
     "sweep": ["bench_sweep.py"],  # Dask sweeps
     "sample": ["bench_sweep.py", "--overhead", "100", "--sweep", "1000", "--duration", "100"],  # cost per sample
-    "certify": ["bench_certify.py"],  # interval certificates of S_W (Case 2's curve alone takes minutes of CPU)
+    "certify": ["bench_certify.py"],  # interval certificates of S_W, pose space and joint space side by side
 }
 
 
