@@ -580,6 +580,10 @@ def test_an_unreachable_scheduler_fails_in_bounded_time_and_changes_nothing(tmp_
     a server that accepts and never answers (1 s + the handshake grace); a fresh output: no file left."""
     out = _copy_finished(finished_sweep, tmp_path)
     before = _snapshot(tmp_path)
+    # The program's own start-up on this machine (a refusal at the first check), so that the bound on a
+    # refusal's wait scales with the machine instead of resting on a fixed number of seconds.
+    control, startup = _flexform(["sweep"] + A_SPEC + ["--out", str(out), "--connect-timeout", "0"])
+    assert control.returncode == 2 and "--connect-timeout:" in control.stderr, control.stderr
     cases = [(["case2", "--vary", "k_s=0.1:0.2", "--overwrite", "--scheduler", "tcp://127.0.0.1:1"],
               "--scheduler: cannot reach tcp://127.0.0.1:1 within 10 s", sweep.DEFAULT_CONNECT_TIMEOUT),
              (A_SPEC + ["--scheduler", silent_server, "--connect-timeout", "1"],
@@ -587,7 +591,7 @@ def test_an_unreachable_scheduler_fails_in_bounded_time_and_changes_nothing(tmp_
     for args, message, wait in cases:
         done, elapsed = _flexform(["sweep"] + args + ["--out", str(out)])
         _assert_refused(done.returncode, done.stderr, message)
-        assert wait <= elapsed < 30.0
+        assert wait <= elapsed < wait + 5 * startup + 5.0  # the timeout, plus start-up and connecting, no hang
         assert _snapshot(tmp_path) == before
     code = main(["sweep"] + A_SPEC + ["--out", str(tmp_path / "new" / "dir" / "b.csv"), "--scheduler",
                                       "tcp://127.0.0.1:1", "--connect-timeout", "1"])
