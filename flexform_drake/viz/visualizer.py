@@ -29,7 +29,7 @@ from pydrake.geometry import Box, Meshcat, Rgba, Sphere
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
-from flexform_drake import checks
+from flexform_drake import checks, names
 from flexform_drake.model.state import positions
 from flexform_drake.names import state_port_name
 from flexform_drake.viz.geometry import arm_points, desired_shape
@@ -67,7 +67,7 @@ def arm_colour(i: int, alpha: float = 1.0) -> Rgba:
 
 def manipulator_path(i: int) -> str:
     """Meshcat path of manipulator i (0-based; named 1-based like the diagram's systems)."""
-    return f"{ROOT}/manipulator_{i + 1}"
+    return f"{ROOT}/{names.plant_name(i)}"
 
 
 def edge_path(k: int) -> str:
