@@ -16,7 +16,7 @@ from pydrake.systems.scalar_conversion import TemplateSystem
 from flexform_drake.model import kinematics
 from flexform_drake.model.formation import Method, edge_force
 from flexform_drake.model.parameters import Manipulator
-from flexform_drake.model.state import positions, velocities
+from flexform_drake.model.state import ARM_STATE_SIZE, MEASUREMENT_SIZE, positions, velocities
 from flexform_drake.names import neighbour_port_name
 
 
@@ -126,9 +126,9 @@ def FormationController_(T):
         def _construct(self, local: LocalFormation, converter=None):
             LeafSystem_[T].__init__(self, converter)
             self.local = local
-            self._state_port = self.DeclareVectorInputPort("state", 4)
+            self._state_port = self.DeclareVectorInputPort("state", ARM_STATE_SIZE)
             self._neighbour_ports = {
-                j: self.DeclareVectorInputPort(neighbour_port_name(j), 4) for j, _ in local.neighbours}
+                j: self.DeclareVectorInputPort(neighbour_port_name(j), MEASUREMENT_SIZE) for j, _ in local.neighbours}
             self._gains_index = self.DeclareNumericParameter(
                 BasicVector_[T](np.concatenate([[local.k_d], local.k_s])))
             self.DeclareVectorOutputPort(

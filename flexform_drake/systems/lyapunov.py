@@ -21,7 +21,7 @@ from pydrake.systems.scalar_conversion import TemplateSystem
 from flexform_drake import checks
 from flexform_drake.model import formation, kinematics
 from flexform_drake.model.dynamics import friction_torque, kinetic_energy
-from flexform_drake.model.state import StateLayout, positions, velocities
+from flexform_drake.model.state import ARM_STATE_SIZE, StateLayout, positions, velocities
 from flexform_drake.names import state_port_name
 
 
@@ -69,7 +69,7 @@ def LyapunovFunction_(T):
         def _construct(self, scenario, converter=None):
             LeafSystem_[T].__init__(self, converter)
             self.scenario = scenario
-            self._ports = [self.DeclareVectorInputPort(state_port_name(i), 4)
+            self._ports = [self.DeclareVectorInputPort(state_port_name(i), ARM_STATE_SIZE)
                            for i in range(scenario.num_manipulators)]
             # Explicit prerequisites spare Drake a symbolic feedthrough analysis of U at Build().
             inputs = {self.all_input_ports_ticket()}

@@ -13,7 +13,7 @@ from pydrake.systems.scalar_conversion import TemplateSystem
 from flexform_drake.model import kinematics
 from flexform_drake.model.dynamics import JointFriction, acceleration
 from flexform_drake.model.parameters import Manipulator
-from flexform_drake.model.state import positions, velocities
+from flexform_drake.model.state import MEASUREMENT_SIZE, positions, velocities
 from flexform_drake.systems.optional_input import value_or_zero
 
 # The plants' optional input: a torque on both joints from outside the paper's loop (N m).
@@ -95,7 +95,7 @@ def FlexibleJointManipulator_(T):
                                          prerequisites_of_calc=state_only)
             self.DeclareVectorOutputPort("mid_joint_position", 2, self._calc_mid_joint,
                                          prerequisites_of_calc=state_only)
-            self.DeclareVectorOutputPort("camera_measurement", 4, self._calc_camera,
+            self.DeclareVectorOutputPort("camera_measurement", MEASUREMENT_SIZE, self._calc_camera,
                                          prerequisites_of_calc=state_only)
 
         def _construct_copy(self, other, converter=None):

@@ -33,7 +33,7 @@ from pydrake.systems.scalar_conversion import TemplateSystem
 
 from flexform_drake import checks
 from flexform_drake.model import kinematics
-from flexform_drake.model.state import positions
+from flexform_drake.model.state import ARM_STATE_SIZE, positions
 from flexform_drake.sim.diagram import FormationDiagram
 from flexform_drake.systems.lyapunov import state_port_name
 from flexform_drake.viz.visualizer import LINK_WIDTH, arm_colour
@@ -77,7 +77,8 @@ def FormationPoses_(T):
         def _construct(self, scenario, frames, converter=None):
             LeafSystem_[T].__init__(self, converter)
             self.scenario, self.frames = scenario, tuple(frames)
-            self._ports = [self.DeclareVectorInputPort(state_port_name(i), 4) for i in range(scenario.num_manipulators)]
+            self._ports = [self.DeclareVectorInputPort(state_port_name(i), ARM_STATE_SIZE)
+                           for i in range(scenario.num_manipulators)]
             self.DeclareAbstractOutputPort("geometry_pose", lambda: _abstract_poses(T), self._calc_poses,
                                            prerequisites_of_calc={self.all_input_ports_ticket()})
 

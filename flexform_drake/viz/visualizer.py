@@ -30,7 +30,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
 from flexform_drake import checks, names
-from flexform_drake.model.state import positions
+from flexform_drake.model.state import ARM_STATE_SIZE, positions
 from flexform_drake.names import state_port_name
 from flexform_drake.viz.geometry import arm_points, desired_shape
 
@@ -137,7 +137,7 @@ class FormationVisualizer(LeafSystem):
         self._meshcat, self._scenario, self._speed = meshcat, scenario, float(playback_speed)
         self.publish_period = publish_period  # read by the compiled twin's SinkRelay (sim/relay.py)
         n = scenario.num_manipulators
-        self._state_ports = [self.DeclareVectorInputPort(state_port_name(i), 4) for i in range(n)]
+        self._state_ports = [self.DeclareVectorInputPort(state_port_name(i), ARM_STATE_SIZE) for i in range(n)]
         if publish_period is not None:
             self.DeclarePeriodicPublishEvent(publish_period, 0.0, self._publish)
         self.DeclareForcedPublishEvent(self._publish)
