@@ -179,7 +179,7 @@ def run(args) -> int:
     t0 = time.perf_counter()
     if args.all:
         scenarios = [paper_case(name, args.method or "distance") for name in paper_cases()]
-        certificates = [_certify(sc, args) for sc in scenarios]
+        certificates = [_certify(sc, args) if args.certify else None for sc in scenarios]  # shown only then
         results = [_solve(sc, args, progress) for sc in scenarios]
         if args.certify:
             figure = _save(certified_figure.figure_2_certified(results, certificates),
@@ -189,13 +189,12 @@ def run(args) -> int:
         if args.json:
             cases = [r.to_dict() for r in results]
             for case, cert in zip(cases, certificates):
-                if cert is not None and args.certify:
+                if cert is not None:
                     case["certificate"] = cert.to_dict(args.boxes)
             print_json({"cases": cases, "figure": figure, "wall_seconds": time.perf_counter() - t0})
         else:
             for r, cert in zip(results, certificates):
-                shown = cert is not None and args.certify
-                print("\n".join(_describe(r) + (_describe_certificate(cert) if shown else [])))
+                print("\n".join(_describe(r) + (_describe_certificate(cert) if cert is not None else [])))
                 print()
             print(f"wrote {figure}")
         return 0
