@@ -63,7 +63,6 @@ class FamilyOutcome:
     unresolved: list  # ((lo, hi), reason)
     explored: int = 0
     excluded: int = 0
-    regular: int = 0
     branches: tuple = ()
     reason: str = ""
     dimension: int | None = None
@@ -211,13 +210,13 @@ def certify_pose(scenario: Scenario, *, max_boxes: int = DEFAULT_MAX_BOXES,
                                  cache=cache)
     under = anchored([i for i, s in enumerate(sets) if s.is_circle]) if any(s.is_circle for s in sets) else []
     families, shapes, solutions, unresolved, outcomes = [], [], [], [], []
-    explored = excluded = regular = 0
+    excluded = 0
     for p in search_.pruned:
         families.append(CertifiedFamily(p.label, (), "pruned", reason=pair_reason(p)))
     for t in search_.templates:
         out = certify_family(scenario, sets, t, Budget(budget_seconds, max_boxes), min_width, cache, describe)
         outcomes.append((t, out))
-        explored, excluded, regular = explored + out.explored, excluded + out.excluded, regular + out.regular
+        excluded += out.excluded
         unresolved.extend(out.unresolved)
         fam_shapes = []
         for root in out.roots:
@@ -240,7 +239,7 @@ def certify_pose(scenario: Scenario, *, max_boxes: int = DEFAULT_MAX_BOXES,
     return Certificate(
         scenario=scenario.name, status=status, dimension=dimension, num_variables=num_variables(scenario),
         num_equations=m, solutions=tuple(solutions), num_shapes=len(shapes), slice_fixed={}, slice_points=(),
-        slice_complete=False, boxes_explored=explored, boxes_excluded=excluded, boxes_regular=regular,
+        slice_complete=False, boxes_explored=explored, boxes_excluded=excluded, boxes_regular=0,
         unresolved=tuple(unresolved), seconds=time.process_time() - t0, budget_seconds=budget_seconds,
         notes=tuple(notes), wall_seconds=time.perf_counter() - wall, edges=tuple(scenario.graph.edges),
         formulation="pose", families=tuple(families), coverage=search_.coverage,
