@@ -12,12 +12,14 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy import sparse
-from scipy.sparse import linalg as sparse_linalg
 
 from flexform_drake import checks
+
+if TYPE_CHECKING:
+    from scipy import sparse
 
 # Up to this many columns (2N: 16 arms) rigidity is decided by a dense SVD; above it, by the sparse test
 # (a sparse LU and a few Lanczos steps: linear in N for strips and other banded graphs, where the
@@ -154,20 +156,28 @@ class FormationGraph:
                     frontier.append(j)
         return len(reached) == self.num_nodes
 
-    def rigidity_matrix(self, x) -> np.ndarray:
-        """R(x) = ∂f_G^distance/∂x, |E| x 2N, for positions x of shape (N, 2)."""
-        return self.sparse_rigidity_matrix(x).toarray()
-
-    def sparse_rigidity_matrix(self, x) -> sparse.csr_matrix:
-        """R(x) as a sparse matrix: row k holds 2 z_k at node tail's columns and -2 z_k at head's."""
+    def _rigidity_entries(self, x) -> tuple:
+        """R(x)'s nonzero entries (values, (rows, columns)): row k holds 2 z_k at node tail's columns
+        and -2 z_k at head's."""
         x = np.asarray(x, dtype=float).reshape(self.num_nodes, 2)
-        edges = np.array(self.edges, dtype=int)
+        edges = np.array(self.edges, dtype=int).reshape(-1, 2)
         z = 2.0 * (x[edges[:, 0]] - x[edges[:, 1]])
         rows = np.repeat(np.arange(self.num_edges), 4)
         cols = np.stack([2 * edges[:, 0], 2 * edges[:, 0] + 1, 2 * edges[:, 1], 2 * edges[:, 1] + 1], axis=1)
-        values = np.concatenate([z, -z], axis=1)
-        return sparse.csr_matrix((values.reshape(-1), (rows, cols.reshape(-1))),
-                                 shape=(self.num_edges, 2 * self.num_nodes))
+        return np.concatenate([z, -z], axis=1).reshape(-1), (rows, cols.reshape(-1))
+
+    def rigidity_matrix(self, x) -> np.ndarray:
+        """R(x) = ∂f_G^distance/∂x, |E| x 2N, for positions x of shape (N, 2)."""
+        values, (rows, cols) = self._rigidity_entries(x)
+        R = np.zeros((self.num_edges, 2 * self.num_nodes))
+        R[rows, cols] = values  # the entries of one row are in distinct columns (no self-loops)
+        return R
+
+    def sparse_rigidity_matrix(self, x) -> sparse.csr_matrix:
+        """R(x) as a scipy sparse matrix (scipy.sparse is loaded here: only large teams need it)."""
+        from scipy import sparse
+
+        return sparse.csr_matrix(self._rigidity_entries(x), shape=(self.num_edges, 2 * self.num_nodes))
 
     def is_infinitesimally_rigid(self, x, tol: float = 1e-9, *, solver: str = "auto") -> bool:
         """rank R(x*) = 2N - 3 (Section 2.2): R's singular values but the three of the rigid motions
@@ -215,6 +225,9 @@ def sparse_rank_deficient(R: sparse.spmatrix, x: np.ndarray, tol: float) -> bool
     nearest the shift 0.05 t: shift-invert Lanczos with a sparse LU of K - 0.05 t I finds it to
     about 1e-16 σ_max, since the singular values are not squared (as they are in RᵀR).
     """
+    from scipy import sparse  # only large teams come here
+    from scipy.sparse import linalg as sparse_linalg
+
     motions = _rigid_motions(x.reshape(-1, 2))
     if motions is None:
         return True  # every point in one place: R = 0
