@@ -26,7 +26,7 @@ from flexform_drake.sim.twin import CompiledFormation
 from flexform_drake.systems.lyapunov import lyapunov_value, reference_energy
 from flexform_drake.systems.monitor import LyapunovMonitor
 
-__all__ = ["MONITOR_CHECKS", "MonitorOptions", "attach_monitor", "layout_of"]
+__all__ = ["MONITOR_CHECKS", "MonitorOptions", "attach_monitor"]
 
 # The monitor evaluates U at most this many times per run (evenly in simulated time) by default.
 MONITOR_CHECKS = 500
@@ -63,11 +63,6 @@ class MonitorOptions:
             object.__setattr__(self, "rtol", checks.positive("monitor.rtol", self.rtol))
         if self.enforce is not None:
             object.__setattr__(self, "enforce", checks.flag("monitor.enforce", self.enforce))
-
-
-def layout_of(handles):
-    """The diagram's ``StateLayout`` (``FormationHandles.state_layout``)."""
-    return handles.state_layout
 
 
 def _friction_power(handles, layout):
@@ -123,7 +118,7 @@ def attach_monitor(simulator: Simulator, handles, options: MonitorOptions | None
     if not options.enabled:
         raise ValueError("options.enabled: is False; attach no monitor instead")
     horizon = handles.scenario.duration if duration is None else checks.duration(duration)
-    layout = layout_of(handles)
+    layout = handles.state_layout
     w_index = layout.dissipation_indices
     rise_tolerance = None
     if options.rtol is not None:

@@ -26,7 +26,7 @@ from flexform_drake.sim import recall
 from flexform_drake.sim.config import simulator_config
 from flexform_drake.sim.diagram import add_formation, build_formation_diagram
 from flexform_drake.sim.discrete import DiscreteFormation
-from flexform_drake.sim.monitoring import MonitorOptions, attach_monitor, attach_progress, layout_of
+from flexform_drake.sim.monitoring import MonitorOptions, attach_monitor, attach_progress
 from flexform_drake.sim.path import DISCRETE, RunPath, check_period, choose_path, twin_path
 from flexform_drake.sim.result import SimulationResult
 from flexform_drake.systems.lyapunov import MonitorVerdict
@@ -114,7 +114,7 @@ def collect_result(simulator: Simulator, handles, monitor: LyapunovMonitor | Non
                             dissipated=dissipated, monitor=verdict,
                             max_U_rise=monitor.max_rise if monitor else float("nan"), wall_seconds=wall_seconds,
                             steps=int(counts["steps"]), derivative_evaluations=int(counts["derivative_evaluations"]),
-                            integrator=scheme, accuracy=accuracy, dense=dense, state_slices=layout_of(handles),
+                            integrator=scheme, accuracy=accuracy, dense=dense, state_slices=handles.state_layout,
                             energy_drift=monitor.max_drift if monitor else float("nan"), path=path)
 
 
