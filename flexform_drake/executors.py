@@ -117,6 +117,16 @@ def _connect_client(scheduler: str, timeout: float):
     return outcome["client"]
 
 
+def workers_argument(workers) -> int | None:
+    """``workers`` through ``checks``: None (the CPU count) or a process count in 1..MAX_WORKERS."""
+    return None if workers is None else checks.positive_int("workers", workers, high=MAX_WORKERS)
+
+
+def connect_timeout_argument(seconds) -> float:
+    """``connect_timeout`` through ``checks``: seconds in (0, MAX_CONNECT_TIMEOUT]."""
+    return checks.positive("connect_timeout", seconds, high=MAX_CONNECT_TIMEOUT, unit="s")
+
+
 @contextlib.contextmanager
 def dask_client(workers: int | None = None, scheduler: str | None = None, *,
                 connect_timeout: float = DEFAULT_CONNECT_TIMEOUT):
@@ -129,9 +139,9 @@ def dask_client(workers: int | None = None, scheduler: str | None = None, *,
         raise ValueError(f"Dask is not installed ({exc}); install the sweep extra: pip install "
                          "'flexform-drake[sweep]'") from None
 
-    workers = None if workers is None else checks.positive_int("workers", workers, high=MAX_WORKERS)
+    workers = workers_argument(workers)
     scheduler = checks.scheduler_address("scheduler", scheduler)
-    connect_timeout = checks.positive("connect_timeout", connect_timeout, high=MAX_CONNECT_TIMEOUT, unit="s")
+    connect_timeout = connect_timeout_argument(connect_timeout)
     if scheduler is not None:
         client = _connect_client(scheduler, connect_timeout)
         try:
@@ -167,7 +177,7 @@ def open_executor(workers: int | None = None, scheduler: str | None = None, *, k
         connect_timeout: seconds to reach ``scheduler``.
     """
     checks.choice("kind", kind, KINDS)
-    workers = None if workers is None else checks.positive_int("workers", workers, high=MAX_WORKERS)
+    workers = workers_argument(workers)
     if scheduler is not None and kind != "dask":
         raise ValueError(f"scheduler: only with kind 'dask', got kind {kind!r}")
     if kind == "serial" or (kind == "process" and workers == 1):

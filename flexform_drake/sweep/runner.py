@@ -73,9 +73,9 @@ def run_sweep(spec: SweepSpec, output: str | Path, *, workers: int | None = None
         ConnectionError: the scheduler could not be reached.
     """
     checks.instance("spec", spec, SweepSpec, "a SweepSpec")
-    workers = None if workers is None else checks.positive_int("workers", workers, high=executors.MAX_WORKERS)
+    workers = executors.workers_argument(workers)
     scheduler = checks.scheduler_address("scheduler", scheduler)
-    connect_timeout = checks.positive("connect_timeout", connect_timeout, high=executors.MAX_CONNECT_TIMEOUT, unit="s")
+    connect_timeout = executors.connect_timeout_argument(connect_timeout)
     if executor is not None:
         checks.instance("executor", executor, cf.Executor, "a concurrent.futures.Executor")
     spec.validate()
