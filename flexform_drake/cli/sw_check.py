@@ -91,9 +91,8 @@ def use_reference_shape(scenario, starts: int, seed: int):
     f_G(x_ref) = f_G(x*) on S_W, so the controllers' targets are unchanged; what the reference
     adds is a desired shape in absolute coordinates that the team can reach with A1-A3 holding,
     against which the final virtual end-effectors are compared. A certified-empty S_W is refused first.
+    ``starts`` >= 1 (``flexform simulate`` checks it with the other flags).
     """
-    if starts == 0:
-        raise CommandError("starts: --reference-shape needs at least 1 start")
     cert = precheck(scenario)
     if cert is not None and cert.status == "empty":
         raise CommandError(f"{refusal(cert)} (paper Section 3.3); no reference shape", 1)
