@@ -21,7 +21,9 @@ from flexform_drake.scenario.paper import paper_case
 from flexform_drake.sim import toolchain
 from flexform_drake.sim.compile import compile_formation
 from flexform_drake.sim.diagram import build_formation_diagram
-from flexform_drake.sim.discrete import PeriodError, default_period, discrete_reason, sample_periods
+from flexform_drake.sim import discrete
+from flexform_drake.sim.discrete import (PERIODS_PER_CALL, PeriodError, Settings, default_period, discrete_reason,
+                                           discrete_twin, periods_per_call, sample_periods)
 from flexform_drake.sim.path import CONTINUOUS, DISCRETE, INTERPRETED
 from flexform_drake.sim.simulation import simulate
 from flexform_drake.systems import monitor as monitor_module
@@ -244,8 +246,6 @@ def test_the_free_integrator_starts_again_in_a_fresh_context(case2):
     """Its own state is scratch: a second context (or a state written by hand) does not reuse it."""
     from pydrake.systems.analysis import Simulator
 
-    from flexform_drake.sim.discrete import Settings, discrete_twin
-
     dtwin = discrete_twin(compile_formation(build_formation_diagram(case2)), 2.0, Settings(5e-7, 0.1))
     assert dtwin.system.free
     finals = []
@@ -255,3 +255,33 @@ def test_the_free_integrator_starts_again_in_a_fresh_context(case2):
         simulator.AdvanceTo(2.0)
         finals.append(dtwin.state_vector(simulator.get_context()))
     np.testing.assert_array_equal(finals[0], finals[1])
+
+
+# --- several periods per call -------------------------------------------------------------------------
+
+def test_periods_per_call_divide_the_run_evenly():
+    assert periods_per_call(100.0, 0.1) == PERIODS_PER_CALL  # 1000 periods
+    assert periods_per_call(0.7, 0.1) == 7 and periods_per_call(2.3, 0.1) == 1  # 23 periods: prime
+    assert periods_per_call(float("inf"), 0.1) == 1
+
+
+@pytest.mark.parametrize("kwargs", [dict(), dict(duration=10.0), dict(controller_factory=_spring_short)],
+                         ids=["clipped", "free-running", "stopped"])
+def test_several_periods_per_call_log_what_one_period_per_call_logs(case2, monkeypatch, kwargs):
+    blocked = simulate(case2, **kwargs)
+    monkeypatch.setattr(discrete, "PERIODS_PER_CALL", 1)
+    single = simulate(case2, **kwargs)
+    assert blocked.path == single.path == DISCRETE and blocked.monitor.status == single.monitor.status
+    np.testing.assert_allclose(blocked.times, single.times, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(blocked.states, single.states)
+    np.testing.assert_array_equal(blocked.dissipated, single.dissipated)
+
+
+def test_drake_steps_once_per_call_not_once_per_period(case2):
+    from pydrake.systems.analysis import Simulator
+
+    dtwin = discrete_twin(compile_formation(build_formation_diagram(case2)), 100.0, Settings(2.5e-7, 0.1))
+    simulator = Simulator(dtwin.diagram)
+    dtwin.set_initial_state(simulator.get_mutable_context())
+    simulator.AdvanceTo(100.0)
+    assert dtwin.system.count == PERIODS_PER_CALL and simulator.get_num_steps_taken() == 1000 // PERIODS_PER_CALL

@@ -5,7 +5,10 @@ At every period boundary t_k = k h one call of the compiled ``flexform_advance``
 integrates ẋ = f(x, e) over [t_k, t_k+1] with an error-controlled Dormand–Prince 5(4) pair and runs the
 Lyapunov monitor's checks at every accepted internal step; no Python runs inside the period. The state
 at t_k is x(t_k): a logger publishing every period (``LogVectorOutput(..., publish_period=h)``) logs
-the trajectory at the period boundaries.
+the trajectory at the period boundaries. A twin with no kept systems (the paper's loop) runs several periods per update (``periods_per_call``: one call of ``flexform_advance_periods``
+writes the state at each of their boundaries into a record that the logger logs once per call), so
+that Drake calls into Python once per call rather than once per period; the log is the same, every
+period boundary.
 
 Inputs from the systems the twin keeps as they are (cameras that sample or delay, with or without
 noise) are held over a period, as the camera holds them: the kept systems sample at the boundaries,
@@ -46,6 +49,8 @@ MULTIPLE_RTOL = 1e-9
 FREE_RATIO = 0.5
 # The local-error weight is ATOL_RATIO x accuracy + accuracy x |x|.
 ATOL_RATIO = 1e-3
+# A twin without kept systems runs up to this many periods per update.
+PERIODS_PER_CALL = 20
 
 
 class PeriodError(ValueError):
@@ -60,6 +65,15 @@ class _Parameters(ctypes.Structure):
 def default_period(duration: float) -> float:
     """duration / DEFAULT_PERIODS, or the largest period of at most MAX_DEFAULT_PERIOD dividing the duration."""
     return duration / max(DEFAULT_PERIODS, math.ceil(duration / MAX_DEFAULT_PERIOD - MULTIPLE_RTOL))
+
+
+def periods_per_call(duration: float, period: float) -> int:
+    """The most periods, at most PERIODS_PER_CALL, that divide the run's duration / period periods evenly
+    (1 for an unbounded run)."""
+    if not math.isfinite(duration):
+        return 1
+    total = max(round(duration / period), 1)
+    return max(k for k in range(1, PERIODS_PER_CALL + 1) if total % k == 0)
 
 
 def _multiple(big: float, small: float) -> bool:
@@ -147,7 +161,10 @@ class DiscreteFormationSystem(TwinSystem):
     with periods shorter than FREE_RATIO x the max step, the integrator runs free (steps cut at
     ``end_time``, the run's end, and at a boundary only when that keeps at least half the step; its
     own state is scratch that it carries on from only where it left off) and the state at the other
-    boundaries comes from its dense output; otherwise every boundary is a step's end.
+    boundaries comes from its dense output; otherwise every boundary is a step's end. Without any
+    kept system, an update runs ``count`` periods (``periods_per_call``, in one C call)
+    and a third discrete state group, output port ``period_states`` (count x size of the state),
+    holds the state at each of their ends; with ``count`` 1 there is no such group.
 
     ``configure_checks(monitor)`` switches the compiled checks on with a ``LyapunovMonitor``'s
     settings; without it only the integration runs.
@@ -162,6 +179,8 @@ class DiscreteFormationSystem(TwinSystem):
         # be: its steps then need not end at the periods (otherwise every boundary is a step's end).
         self.free = not wiring.inputs and self.period < FREE_RATIO * settings.max_step
         n, ne = layout.num_states, wiring.external_size
+        self.count = periods_per_call(end_time, self.period) if not wiring.kept else 1
+        self._block = np.zeros((self.count, n))
         TwinSystem.__init__(self, library, layout, wiring)
         self._memory = np.zeros(len(integrator_c.MEMORY))
         self._dense = np.zeros(integrator_c.dense_size(n) if self.free else 1)
@@ -178,6 +197,10 @@ class DiscreteFormationSystem(TwinSystem):
         p.monitor = 0
         self.settings = settings
         self._advance = library.advance_function
+        self._advance_periods = library.advance_periods_function
+        if self.count > 1 and self._advance_periods is None:
+            raise ValueError("library: built without flexform_advance_periods (no discrete twin)")
+        self._block_address = self._block.ctypes.data
         p.x, p.e, p.memory = self._x_address, self._e_address, self._memory.ctypes.data
         p.work, p.dense = self._work.ctypes.data, self._dense.ctypes.data
         self._parameters_address = ctypes.addressof(p)
@@ -186,7 +209,9 @@ class DiscreteFormationSystem(TwinSystem):
         index = self.DeclareDiscreteState(size)
         self.DeclareStateOutputPort("x", index)
         self.DeclareDiscreteState(len(integrator_c.MEMORY))
-        self.DeclarePeriodicDiscreteUpdateEvent(self.period, self.offset, self._update)
+        if self.count > 1:
+            self.DeclareStateOutputPort("period_states", self.DeclareDiscreteState(self.count * size))
+        self.DeclarePeriodicDiscreteUpdateEvent(self.count * self.period, self.offset, self._update)
         return self.discrete_state_ticket(index)
 
     def state_vector(self, context) -> np.ndarray:
@@ -195,6 +220,8 @@ class DiscreteFormationSystem(TwinSystem):
     def set_state(self, context, x) -> None:
         context.SetDiscreteState(0, x)
         context.SetDiscreteState(1, np.zeros(len(integrator_c.MEMORY)))
+        if self.count > 1:
+            context.SetDiscreteState(2, np.tile(x, self.count))
 
     def memory(self, context) -> integrator_c.Memory:
         """The compiled checks' memory in ``context`` (its own context)."""
@@ -222,11 +249,17 @@ class DiscreteFormationSystem(TwinSystem):
         self._memory[:] = memory
         if self._inputs:
             self._e[:self.wiring.external_size] = self.external_input(context)
-        t0 = round((context.get_time() - self.offset) / self.period) * self.period
-        code = self._advance(self._parameters_address, t0, t0 + self.period)
+        k0 = round((context.get_time() - self.offset) / self.period)
+        if self.count == 1:
+            t0 = k0 * self.period
+            code = self._advance(self._parameters_address, t0, t0 + self.period)
+        else:
+            code = self._advance_periods(self._parameters_address, float(k0), self.period, self.count,
+                                         self._block_address)
+            discrete_state.get_mutable_value(2)[:] = self._block.ravel()
         if code == integrator_c.STEP_UNDERFLOW:
-            raise RuntimeError(f"discrete twin: the step size fell below 1e-14 s of t in [{t0:g}, "
-                               f"{t0 + self.period:g}] s (the error control cannot proceed)")
+            raise RuntimeError(f"discrete twin: the step size fell below 1e-14 s of t in [{k0 * self.period:g}, "
+                               f"{(k0 + self.count) * self.period:g}] s (the error control cannot proceed)")
         x[:] = self._x
         memory[:] = self._memory
         if code == integrator_c.STOPPED:  # the state and the record of the stop are kept; the run ends
@@ -234,14 +267,23 @@ class DiscreteFormationSystem(TwinSystem):
         return EventStatus.Succeeded()
 
 
-class _StoppedLog:
-    """A slice of the state log that ends where the compiled checks stopped the run (t_s, x(t_s))."""
+def _every_period(times, data, rows, count: int, n: int, period: float):
+    """(times, rows ``rows`` of the state) at every period boundary, from a log of ``period_states``
+    records: record j, logged at times[j], holds x(times[j] - (count - 1 - i) period) in its rows
+    i n .. (i + 1) n - 1; of the first record (the initial state) only the last row is kept."""
+    m = len(times)
+    index = (np.arange(count)[:, None] * n + np.arange(n)[rows][None, :]).ravel()
+    values = data[index].reshape(count, -1, m).transpose(1, 2, 0).reshape(-1, m * count)
+    t = (np.asarray(times)[:, None] - (count - 1 - np.arange(count))[None, :] * period).ravel()
+    keep = t >= times[0] - 0.5 * period
+    return t[keep], values[:, keep]
 
-    def __init__(self, log, rows, stop):
-        times = log.sample_times()
-        keep = times < stop[0]
-        self._times = np.append(times[keep], stop[0])
-        self._data = np.column_stack([log.data()[rows][:, keep], stop[1][rows]])
+
+class _PeriodLog:
+    """Logged samples (times, rows x times), with the VectorLog methods simulate() reads."""
+
+    def __init__(self, times, data):
+        self._times, self._data = times, data
 
     def sample_times(self):
         return self._times
@@ -260,12 +302,26 @@ class DiscreteSliceLogger(SliceLogger):
     system: DiscreteFormationSystem = None
 
     def FindLog(self, root_context):
-        context = self.system.GetMyContextFromRoot(root_context)
-        memory = self.system.memory(context)
-        log = self.logger.FindLog(root_context)
-        if not memory["stop_status"]:
+        system = self.system
+        context = system.GetMyContextFromRoot(root_context)
+        memory = system.memory(context)
+        if system.count == 1 and not memory["stop_status"]:
             return SliceLogger.FindLog(self, root_context)
-        return _StoppedLog(log, self.rows, (memory["stop_time"], self.system.state_vector(context)))
+        log = self.logger.FindLog(root_context)
+        times, data = log.sample_times(), log.data()
+        if system.count > 1:
+            times, data = _every_period(times, data, self.rows, system.count, system.layout.num_states, system.period)
+        else:
+            data = data[self.rows]
+        if not memory["stop_status"]:
+            return _PeriodLog(times, data)
+        stop, keep = memory["stop_time"], times < memory["stop_time"]
+        times, data = times[keep], data[:, keep]
+        if system.count > 1 and len(times):  # the boundaries the stopped call reached
+            reached = times[-1] + system.period * np.arange(1, system.count + 1)
+            block = context.get_discrete_state(2).value().reshape(system.count, -1)[:, self.rows].T
+            times, data = np.append(times, reached[reached < stop]), np.column_stack([data, block[:, reached < stop]])
+        return _PeriodLog(np.append(times, stop), np.column_stack([data, system.state_vector(context)[self.rows]]))
 
 
 @dataclasses.dataclass
@@ -315,7 +371,9 @@ def discrete_twin(twin: CompiledFormation, duration: float, settings: Settings,
         clone.set_name(kept.clone.get_name())
         clones.append(clone)
     log = bool(twin.state_loggers)
-    diagram, state_loggers, dissipation_loggers = assemble(twin.source, system, clones, log, publish_period=h)
+    diagram, state_loggers, dissipation_loggers = assemble(
+        twin.source, system, clones, log, publish_period=system.count * h,
+        logged_port="x" if system.count == 1 else "period_states")
     state_loggers = [DiscreteSliceLogger(s.logger, s.rows, s.name, system) for s in state_loggers]
     dissipation_loggers = [DiscreteSliceLogger(s.logger, s.rows, s.name, system) for s in dissipation_loggers]
     return DiscreteFormation(diagram, system, twin.source, twin.library, state_loggers, dissipation_loggers,

@@ -34,6 +34,12 @@ caller (the monitor's constants); everything the checks remember lives in ``memo
 ``work`` is scratch (``work_size(n, ne)`` doubles); it also keeps f(x) of the last state reached,
 reused as the first stage of the next period when x and e are those of that state (FSAL).
 
+``flexform_advance_periods(params, k0, h, count, block)`` runs ``count`` periods [t_k, t_k + h],
+t_k = (k0 + i) h, i = 0 .. count - 1, one ``flexform_advance`` each, and writes x(t_k + h) of each
+into row i of ``block`` (count x n): one call for many periods, with the record of every period
+boundary. It returns the first code other than ADVANCED (the rows from that period on are not
+written).
+
 Return codes: ADVANCED (reached t1), STOPPED (a check ended it; ``memory`` says which, when, by how
 much), STEP_UNDERFLOW (the step size fell below 1e-14 of t: the error control cannot proceed).
 """
@@ -315,6 +321,17 @@ stopped:
   valid[0] = 0.0;
   if (p->free) dense[0] = 0.0;
   return 1;
+}
+
+int flexform_advance_periods(const struct flexform_params *restrict p, double k0, double h, int count,
+                             double *restrict block) {
+  for (int i = 0; i < count; ++i) {
+    const double t0 = (k0 + i) * h;
+    const int code = flexform_advance(p, t0, t0 + h);
+    if (code != 0) return code;
+    memcpy(block + (size_t)i * p->n, p->x, p->n * sizeof(double));
+  }
+  return 0;
 }
 """
 

@@ -17,7 +17,8 @@ class CompiledLibrary:
     The raw C functions, for callers that keep their own buffers (addresses as ints):
     ``rhs_function(x, xdot)``, ``eval_function(x, e, xdot, sig)`` (e, xdot, sig may be None),
     ``energy_function(x, e, out)`` (out: 5 doubles, the rates then the friction power) and
-    ``advance_function(params, t0, t1)`` (``sim/integrator_c.py``).
+    ``advance_function(params, t0, t1)`` and ``advance_periods_function(params, k0, h, count, block)``
+    (``sim/integrator_c.py``).
     """
 
     def __init__(self, path, num_states: int, external_size: int = 0, signal_size: int = 0):
@@ -38,6 +39,11 @@ class CompiledLibrary:
         if self._advance is not None:
             self._advance.argtypes = (ctypes.c_void_p, ctypes.c_double, ctypes.c_double)
             self._advance.restype = ctypes.c_int
+        self._advance_periods = getattr(self._lib, "flexform_advance_periods", None)
+        if self._advance_periods is not None:
+            self._advance_periods.argtypes = (ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int,
+                                              ctypes.c_void_p)
+            self._advance_periods.restype = ctypes.c_int
         self._xdot = np.zeros(num_states)
         self._xdot_address = self._xdot.ctypes.data
         self._sig = np.zeros(max(signal_size, 1))
@@ -59,6 +65,11 @@ class CompiledLibrary:
     def advance_function(self):
         """``flexform_advance``, or None for a library built without it."""
         return self._advance
+
+    @property
+    def advance_periods_function(self):
+        """``flexform_advance_periods``, or None for a library built without it."""
+        return self._advance_periods
 
     def _x(self, x) -> np.ndarray:
         x = np.ascontiguousarray(x, dtype=float)
