@@ -18,12 +18,19 @@ import pytest
 from flexform_drake import checks
 from flexform_drake.scenario.disturbances import Disturbances
 from flexform_drake.scenario.paper import paper_case
-from flexform_drake.sim import toolchain
+from flexform_drake.sim import discrete, toolchain
 from flexform_drake.sim.compile import compile_formation
 from flexform_drake.sim.diagram import build_formation_diagram
-from flexform_drake.sim import discrete
-from flexform_drake.sim.discrete import (PERIODS_PER_CALL, PeriodError, Settings, default_period, discrete_reason,
-                                           discrete_twin, periods_per_call, sample_periods)
+from flexform_drake.sim.discrete import (
+    PERIODS_PER_CALL,
+    PeriodError,
+    Settings,
+    default_period,
+    discrete_reason,
+    discrete_twin,
+    periods_per_call,
+    sample_periods,
+)
 from flexform_drake.sim.path import CONTINUOUS, DISCRETE, INTERPRETED
 from flexform_drake.sim.simulation import simulate
 from flexform_drake.systems import monitor as monitor_module

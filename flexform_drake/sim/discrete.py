@@ -5,10 +5,10 @@ At every period boundary t_k = k h one call of the compiled ``flexform_advance``
 integrates ẋ = f(x, e) over [t_k, t_k+1] with an error-controlled Dormand–Prince 5(4) pair and runs the
 Lyapunov monitor's checks at every accepted internal step; no Python runs inside the period. The state
 at t_k is x(t_k): a logger publishing every period (``LogVectorOutput(..., publish_period=h)``) logs
-the trajectory at the period boundaries. A twin with no kept systems (the paper's loop) runs several periods per update (``periods_per_call``: one call of ``flexform_advance_periods``
-writes the state at each of their boundaries into a record that the logger logs once per call), so
-that Drake calls into Python once per call rather than once per period; the log is the same, every
-period boundary.
+the trajectory at the period boundaries. A twin with no kept systems (the paper's loop) runs several
+periods per update (``periods_per_call``): one call of ``flexform_advance_periods`` writes the state
+at each of their boundaries into a record that the logger logs once per call, so that Drake calls
+into Python once per call rather than once per period; the log is the same, every period boundary.
 
 Inputs from the systems the twin keeps as they are (cameras that sample or delay, with or without
 noise) are held over a period, as the camera holds them: the kept systems sample at the boundaries,
