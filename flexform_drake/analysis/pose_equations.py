@@ -44,7 +44,11 @@ class ArmTerm:
 
     def parts(self, theta, phi):
         """(q, dq/dtheta, dq/dphi, d2q/dtheta dphi, d2q/dphi2) on the arb balls theta, phi."""
-        ct, st, cp, sp, cd, sd = trig(theta, phi)
+        return self.parts_at(trig(theta, phi))
+
+    def parts_at(self, t):
+        """``parts`` from ``trig(theta, phi)`` (computed once for every arm on the same box)."""
+        ct, st, cp, sp, cd, sd = t
         a = self.dx * cd + self.dy * sd  # (R d) . u
         b = self.dy * cd - self.dx * sd  # d/dphi of a
         c = self.ex * cp + self.ey * sp
@@ -55,6 +59,17 @@ class ArmTerm:
         q_tp = self.two_r * a
         q_pp = -self.two_r * (a + c)
         return q, q_t, q_p, q_tp, q_pp
+
+    def value_at(self, t):
+        """q alone (the first of ``parts_at``, the same arithmetic)."""
+        ct, st, cp, sp, cd, sd = t
+        return self.K + 2 * (self.A * ct + self.B * st) + self.two_r * ((self.dx * cd + self.dy * sd)
+                                                                        + (self.ex * cp + self.ey * sp))
+
+    def slope_at(self, t):
+        """dq/dphi alone (the third of ``parts_at``, the same arithmetic)."""
+        ct, st, cp, sp, cd, sd = t
+        return self.two_r * ((self.dy * cd - self.dx * sd) + (self.ey * cp - self.ex * sp))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -135,23 +150,28 @@ class PoseEquations:
 
     def __init__(self, rows):
         self.rows = tuple(rows)
+        self._shared = any(isinstance(r.term, ArmTerm) for r in self.rows)  # trig once per box for them all
 
     @property
     def num_equations(self) -> int:
         return len(self.rows)
 
-    def _parts(self, X):
-        return [r.term.parts(X[0], X[1]) for r in self.rows]
-
     def residual_at(self, X) -> list:
+        t = trig(X[0], X[1]) if self._shared else None
         out = []
-        for r, (q, _, q_p, _, _) in zip(self.rows, self._parts(X)):
-            out.append(q - r.target if r.kind == "level" else q_p)
+        for r in self.rows:
+            if isinstance(r.term, ArmTerm):
+                out.append(r.term.value_at(t) - r.target if r.kind == "level" else r.term.slope_at(t))
+            else:
+                q, _, q_p, _, _ = r.term.parts(X[0], X[1])
+                out.append(q - r.target if r.kind == "level" else q_p)
         return out
 
     def jacobian_at(self, X) -> list:
+        t = trig(X[0], X[1]) if self._shared else None
         out = []
-        for r, (_, q_t, q_p, q_tp, q_pp) in zip(self.rows, self._parts(X)):
+        for r in self.rows:
+            _, q_t, q_p, q_tp, q_pp = r.term.parts_at(t) if isinstance(r.term, ArmTerm) else r.term.parts(X[0], X[1])
             out.extend((q_t, q_p) if r.kind == "level" else (q_tp, q_pp))
         return out
 

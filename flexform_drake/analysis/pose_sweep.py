@@ -2,8 +2,7 @@
 
 With fewer equations than pose unknowns (``pose_equations``), a family's S_W is swept by one angle:
 theta for the distance method, phi for the displacement method (theta = 0). Its structure changes only
-at *critical* values of that angle, each a nonsingular root of a square system, isolated and proved
-unique with the Krawczyk test (``boxsearch``):
+at *critical* values of that angle:
 
 - displacement, one underactuated arm (arcs of phi): the limits q_j(phi) = inner_j^2 or outer_j^2 of
   every fully actuated arm j;
@@ -12,11 +11,19 @@ unique with the Krawczyk test (``boxsearch``):
 - distance, one underactuated arm (a region of (theta, phi)): the folds of each annulus limit
   {q_j = b, dq_j/dphi = 0} and the crossings of two limits {q_j = b, q_k = b'}.
 
+Folds and roots at a fixed theta are found in closed form, crossings as one equation in theta
+(``pose_critical``: phi eliminated exactly), each root isolated with the Krawczyk test (``boxsearch``);
+the two-unknown systems of ``pose_equations`` are searched only where that does not apply (a reduced row
+of coinciding circles) or to separate what the elimination squared. Before that, a pre-pass bounds the
+theta of S_W (``_feasible_theta``) and marks the boxes where a limit can be met.
+
 Between two consecutive critical values nothing changes, so one interior value decides the whole open
 interval: there the phi-roots (the curve's branches) or the phi-arcs (the region's sections) are found
 and counted exactly, with every fully actuated arm checked in arb. The answer is the list of intervals,
-each end an enclosure of a certified critical value, with the count over it; a critical system that
-cannot be decided (a tangency: a singular root) makes the family "unresolved", with the reason.
+each end an enclosure of a certified critical value, with the count over it. A singular critical point
+(a tangency, an arm exactly folded where limits meet) is enclosed in a theta-interval narrower than
+CLUSTER_WIDTH that joins the interval ends (the family's reason says so); a critical system that cannot
+be decided otherwise makes the family "unresolved", with the reason.
 """
 
 from __future__ import annotations
@@ -27,7 +34,9 @@ import math
 import numpy as np
 
 from flexform_drake.analysis.boxsearch import DOMAIN, System, merge_roots, search
+from flexform_drake.analysis.circle_intervals import clusters, gaps, gaps_within, merge, shift_into
 from flexform_drake.analysis.intervals import arb, ball, lower, precision, upper
+from flexform_drake.analysis.pose_critical import CrossingEquation, closed_folds, closed_level, search_system
 from flexform_drake.analysis.pose_equations import (
     ArmTerm,
     PoseEquations,
@@ -36,23 +45,18 @@ from flexform_drake.analysis.pose_equations import (
     concentric,
     positions,
     target_squares,
+    trig,
 )
 
-TWO_PI = 2 * math.pi
 FEASIBLE_WIDTH = 2 * math.pi / 128  # rad: the pre-pass that bounds the theta of S_W stops here
 FEASIBLE_BOXES = 20_000
 QUICK_BOXES = 2_000  # the pre-pass budget of a quick check (``describe=False``)
 CLUSTER_WIDTH = 1e-5  # rad: an undecided box narrower in theta than this joins the critical clusters
 
 
-def _roots(rows, budget, min_width, theta=None, domain=None):
-    """Roots of the square system ``rows``: in (theta, phi) (theta in ``domain`` = (lo, hi) if given), or in
-    phi at the float ``theta``. Returns (enclosures (k, 2) of the unknowns searched, unresolved, explored,
-    excluded)."""
-    if theta is None:
-        system = System(PoseEquations(rows), 2)
-    else:
-        system = System(PoseEquations(rows), 2, free=(1,), fixed={0: float(theta)})
+def _roots(system, budget, min_width, domain=None):
+    """Roots of the square ``system`` (its first unknown theta in ``domain`` = (lo, hi) if given). Returns
+    (enclosures (k, 2) of the unknowns searched, unresolved, explored, excluded)."""
     k = system.k
     lo, hi = np.full(k, -DOMAIN), np.full(k, DOMAIN)
     if domain is not None:
@@ -63,71 +67,13 @@ def _roots(rows, budget, min_width, theta=None, domain=None):
     return [r.enclosure for r in roots], unresolved, res.explored, res.excluded
 
 
-def _on_circle(intervals):
-    """(lo, hi) intervals moved into [-pi, pi) by their midpoints, sorted."""
-    out = []
-    for lo, hi in intervals:
-        shift = TWO_PI * math.floor((0.5 * (lo + hi) + math.pi) / TWO_PI)
-        out.append((lo - shift, hi - shift))
-    return sorted(out)
-
-
-def _merge(intervals) -> list:
-    """Sorted (lo, hi) intervals with the overlapping ones merged."""
-    out = []
-    for lo, hi in sorted(intervals):
-        if out and lo <= out[-1][1]:
-            out[-1] = (out[-1][0], max(out[-1][1], hi))
-        else:
-            out.append((lo, hi))
-    return out
-
-
-def _clusters(intervals):
-    """Critical enclosures on the circle, overlapping ones merged into one (lo, hi): a cluster may hold
-    several critical values (e.g. two crossings at the same theta); the open gaps between clusters hold none."""
-    out = _merge(_on_circle(intervals))
-    if len(out) > 1 and out[-1][1] >= out[0][0] + TWO_PI:  # the last one wraps onto the first
-        first = out.pop(0)
-        out[-1] = (out[-1][0], max(out[-1][1], first[1] + TWO_PI))
-    return out
-
-
-def _gaps(critical):
-    """The open intervals between consecutive critical clusters on the circle, as
-    ((lo enclosure), (hi enclosure), interior value)."""
-    pts = _clusters(critical)
-    if not pts:
-        return [((-math.pi, -math.pi), (math.pi, math.pi), 0.0)]
-    gaps = []
-    for k, a in enumerate(pts):
-        b = pts[(k + 1) % len(pts)]
-        if k + 1 == len(pts):
-            b = (b[0] + TWO_PI, b[1] + TWO_PI)
-        if b[0] - a[1] <= 0:
-            continue  # one cluster covering the whole circle: no gap
-        gaps.append((a, b, 0.5 * (a[1] + b[0])))
-    return gaps
-
-
-def _gaps_within(critical, domains):
-    """The open intervals between the critical clusters inside each theta-interval of ``domains`` (whose ends
-    bound S_W: outside them it is proved empty), as in ``_gaps``."""
-    out = []
-    for a, b in domains:
-        ends = [(a, a)] + _merge(c for c in critical if c[1] >= a and c[0] <= b) + [(b, b)]
-        for left, right in zip(ends, ends[1:]):
-            if right[0] > left[1]:
-                out.append((left, right, 0.5 * (left[1] + right[0])))
-    return out
-
-
-def _feasible_theta(work, checks, max_boxes: int = FEASIBLE_BOXES):
-    """theta-intervals outside which no (theta, phi) passes ``checks`` (each a function of the (theta, phi)
-    balls that is True when the box provably holds no point of S_W), or None when they would cover the
-    circle or the work budget ends first. Boxes are split down to FEASIBLE_WIDTH; the boxes kept (they cover
-    the closure of S_W, where every critical value that matters lies) go to ``work.kept``."""
-    stack, kept, explored = [(np.array([-DOMAIN, -DOMAIN]), np.array([DOMAIN, DOMAIN]))], [], 0
+def _feasible_theta(work, screen, max_boxes: int = FEASIBLE_BOXES):
+    """theta-intervals outside which no (theta, phi) passes ``screen`` (a ``_Screen``), or None when they would
+    cover the circle or the work budget ends first. Boxes are split down to FEASIBLE_WIDTH, except those the
+    screen proves inside S_W (their theta-range counts, no limit can be met on them); the boxes kept (they
+    cover the closure of S_W where a limit or the curve may pass, where every critical value that matters
+    lies) go to ``work.kept``, each with its trig."""
+    stack, kept, inside, explored = [(np.array([-DOMAIN, -DOMAIN]), np.array([DOMAIN, DOMAIN]))], [], [], 0
     work.kept = None
     while stack:
         if explored >= max_boxes:
@@ -135,11 +81,16 @@ def _feasible_theta(work, checks, max_boxes: int = FEASIBLE_BOXES):
         lo, hi = stack.pop()
         explored += 1
         X = [ball(lo[0], hi[0]), ball(lo[1], hi[1])]
-        if any(check(*X) for check in checks):
+        t = trig(*X)
+        verdict = screen(t)
+        if verdict == "out":
+            continue
+        if verdict == "inside":
+            inside.append((lo[0], hi[0]))
             continue
         width = hi - lo
         if max(width) <= FEASIBLE_WIDTH:
-            kept.append((lo, hi))
+            kept.append((X, t))
             continue
         j = int(np.argmax(width))
         mid = 0.5 * (lo[j] + hi[j])
@@ -147,32 +98,43 @@ def _feasible_theta(work, checks, max_boxes: int = FEASIBLE_BOXES):
         left_hi[j], right_lo[j] = mid, mid
         stack.extend([(right_lo, hi), (lo, left_hi)])
     work.explored += explored
-    work.kept = [[ball(lo[0], hi[0]), ball(lo[1], hi[1])] for lo, hi in kept]
-    merged = _merge((lo[0], hi[0]) for lo, hi in kept)
+    work.kept = kept
+    merged = merge([(lower(X[0]), upper(X[0])) for X, _ in kept] + inside)
     if merged and (merged[0][0] <= -math.pi or merged[-1][1] >= math.pi):
         return None  # touches the seam: the whole-circle path handles the wrap
     return merged
 
 
-def _vanishes(row, theta, phi) -> bool:
-    """Can ``row`` be zero on the box (its interval contains 0)?"""
-    q, _, q_p, _, _ = row.term.parts(theta, phi)
-    return bool((q - row.target if row.kind == "level" else q_p).contains(0))
+def _vanishes(row, X, t) -> bool:
+    """Can ``row`` be zero on the box X (its interval contains 0)? t: ``trig(*X)``."""
+    if isinstance(row.term, ArmTerm):
+        v = row.term.value_at(t) - row.target if row.kind == "level" else row.term.slope_at(t)
+    else:
+        q, _, q_p, _, _ = row.term.parts(*X)
+        v = q - row.target if row.kind == "level" else q_p
+    return bool(v.contains(0))
 
 
-def _outside(term, lo, hi):
-    """A check: q_i provably outside [lo, hi] on the box."""
-    def check(theta, phi):
-        q = term.parts(theta, phi)[0]
-        return bool(q < lo or q > hi)
-    return check
+class _Screen:
+    """The pre-pass test of a box, from its trig: "out" when some fully actuated arm's q_j is provably outside
+    its band [inner_j^2, outer_j^2] or the curve's row ``level`` is provably non-zero; "inside" when there is
+    no curve and every q_j is strictly inside its band (the whole box lies in S_W); else "maybe"."""
 
+    def __init__(self, terms, sets, fa, level=None):
+        with precision(128):
+            self.bands = [(terms[j], *target_squares(sets[j])) for j in fa]
+        self.level = level
 
-def _off(row):
-    """A check: the equation of ``row`` provably non-zero on the box."""
-    def check(theta, phi):
-        return not (row.term.parts(theta, phi)[0] - row.target).contains(0)
-    return check
+    def __call__(self, t) -> str:
+        if self.level is not None and not (self.level.term.value_at(t) - self.level.target).contains(0):
+            return "out"
+        inside = self.level is None
+        for term, lo, hi in self.bands:
+            q = term.value_at(t)
+            if q < lo or q > hi:
+                return "out"
+            inside = inside and q > lo and q < hi
+        return "inside" if inside else "maybe"
 
 
 class _Work:
@@ -187,12 +149,37 @@ class _Work:
     def roots(self, rows, theta=None, critical=None):
         """Roots of ``rows``; for a critical system (``critical`` given, theta free, searched over each
         theta-interval of ``self.domains``) the theta-range of a narrow undecided box joins ``critical``:
-        whatever it holds, it is within a critical cluster."""
-        if theta is None and self.kept is not None and not self._meet(rows):
+        whatever it holds, it is within a critical cluster. Closed forms (``pose_critical``) where they apply."""
+        if theta is not None:
+            closed = closed_level(rows, theta)
+            return closed if closed is not None else self._roots(search_system(rows, theta), critical, None)
+        if self.kept is not None and not self._meet(rows):
             return []  # no kept box where every row can vanish: no critical point in the closure of S_W
-        if theta is None and self.domains is not None:
-            return [e for d in self.domains for e in self._roots(rows, None, critical, d)]
-        return self._roots(rows, theta, critical, None)
+        folds = closed_folds(rows)
+        if folds is not None:
+            return self._closed(folds, critical)
+        system = search_system(rows)
+        if self.domains is not None:
+            return [e for d in self.domains for e in self._roots(system, critical, d)]
+        return self._roots(system, critical, None)
+
+    def _closed(self, found, critical):
+        """Closed-form critical values ((lo, hi), singular) into ``critical`` (those on the domains); a singular
+        one joins ``self.singular`` when narrower than CLUSTER_WIDTH, else it is unresolved."""
+        out = []
+        for (lo, hi), singular in found:
+            shifted = shift_into(lo, hi, self.domains)
+            if shifted is None:
+                continue
+            if singular and shifted[1] - shifted[0] >= CLUSTER_WIDTH:
+                self.unresolved.append(((np.array([shifted[0]]), np.array([shifted[1]])),
+                                        "a fold at a tangency wider than the cluster width"))
+                continue
+            if singular:
+                self.singular.append(shifted)
+            critical.append(shifted)
+            out.append(np.array([shifted]))
+        return out
 
     def _meet(self, rows) -> bool:
         """Some kept box on which every row's interval contains 0."""
@@ -200,23 +187,39 @@ class _Work:
         for row in rows:
             key = (id(row.term), row.kind, id(row.target))
             if key not in self._masks:
-                self._masks[key] = (row, np.array([_vanishes(row, *X) for X in self.kept], dtype=bool))
+                self._masks[key] = (row, np.array([_vanishes(row, X, t) for X, t in self.kept], dtype=bool))
             masks.append(self._masks[key][1])
         return bool(np.any(np.logical_and.reduce(masks)))
 
-    def _roots(self, rows, theta, critical, domain):
-        enc, unresolved, explored, excluded = _roots(rows, self.budget, self.min_width, theta, domain)
-        for (lo, hi), reason in unresolved:
-            if critical is not None and reason.startswith("minimum width") and hi[0] - lo[0] < CLUSTER_WIDTH:
-                critical.append((lo[0], hi[0]))
-                self.singular.append((lo[0], hi[0]))
-            else:
-                self.unresolved.append(((lo, hi), reason))
+    def _roots(self, system, critical, domain):
+        enc, unresolved, explored, excluded = _roots(system, self.budget, self.min_width, domain)
         self.explored += explored
         self.excluded += excluded
+        narrow = []
+        for (lo, hi), reason in unresolved:
+            if critical is not None and reason.startswith("minimum width") and hi[0] - lo[0] < CLUSTER_WIDTH:
+                narrow.append((lo[0], hi[0]))
+            else:
+                self.unresolved.append(((lo, hi), reason))
+        if narrow and isinstance(system.equations, CrossingEquation):
+            narrow = self._in_two_unknowns(system.equations, narrow, critical)
+        self.singular.extend(narrow)
         if critical is not None:
-            critical.extend(tuple(e[0]) for e in enc)
+            critical.extend(narrow + [tuple(e[0]) for e in enc])
         return enc
+
+    def _in_two_unknowns(self, crossing, narrow, critical) -> list:
+        """The narrow theta-ranges a crossing equation left undecided, searched again in (theta, phi): where
+        w_i and w_j are parallel the elimination squares a simple crossing into a double root of F. A range that
+        overlaps a singular cluster already found stays singular (it joins that cluster). Returns the ranges
+        still singular."""
+        left = []
+        for a, b in merge(narrow):
+            if any(lo <= b and a <= hi for lo, hi in self.singular):
+                left.append((a, b))
+            else:
+                self._roots(System(PoseEquations([crossing.a, crossing.b]), 2), critical, (a, b))
+        return left
 
 
 def _verdict(template, sets, anchor, fa, theta, phi):
@@ -247,7 +250,7 @@ def _arcs(work, template, sets, anchor, fa, limits, theta: float) -> int | None:
     cuts = [enc[0] for row in limits for enc in work.roots([row], theta)]
     if work.unresolved:
         return None
-    pieces = _gaps([tuple(c) for c in cuts])
+    pieces = gaps([tuple(c) for c in cuts])
     count = 0
     for _, _, mid in pieces:
         verdict = _verdict(template, sets, anchor, fa, arb(theta), arb(mid))
@@ -267,9 +270,9 @@ def sweep_family(sets, template, anchor, under, fa, distance, budget, min_width,
     limits = _limits(terms, sets, fa)
     if not distance:  # arcs of phi at theta = 0
         cuts = [tuple(enc[0]) for row in limits for enc in work.roots([row], 0.0)]
-        gaps = _gaps(cuts) if not work.unresolved else None
+        arcs = gaps(cuts) if not work.unresolved else None
         branches = []
-        for lo, hi, mid in gaps or []:
+        for lo, hi, mid in arcs or []:
             verdict = _verdict(template, sets, anchor, fa, arb(0), arb(mid))
             if verdict == "boundary":
                 work.unresolved.append(((np.array([mid]), np.array([mid])), "an arc on an annulus limit"))
@@ -286,7 +289,7 @@ def sweep_family(sets, template, anchor, under, fa, distance, budget, min_width,
                                     f"the circles of arms {anchor + 1} and {under[1] + 1} coincide on a line of "
                                     "theta: S_W holds a whole circle of shapes there, not described"))
             return _outcome(FamilyOutcome, work, [], 1, "theta")
-        work.domains = _feasible_theta(work, [_off(g)] + _fa_checks(terms, sets, fa), _prepass_boxes(describe))
+        work.domains = _feasible_theta(work, _Screen(terms, sets, fa, g), _prepass_boxes(describe))
         if work.domains == [] or not describe:
             return _outcome(FamilyOutcome, _undescribed(work), [], 1, "theta")
         work.roots([g, Row(g.term, "fold")], critical=critical)
@@ -303,7 +306,7 @@ def sweep_family(sets, template, anchor, under, fa, distance, budget, min_width,
                 branches.append(((lo, hi), count))
         return _outcome(FamilyOutcome, work, branches, 1, "theta")
     # a region: folds and crossings of limits
-    work.domains = _feasible_theta(work, _fa_checks(terms, sets, fa), _prepass_boxes(describe))
+    work.domains = _feasible_theta(work, _Screen(terms, sets, fa), _prepass_boxes(describe))
     if work.domains == [] or not describe:
         return _outcome(FamilyOutcome, _undescribed(work), [], 2, "theta")
     rows = [_critical_rows(row, r_anchor, critical) for row in limits]
@@ -332,13 +335,8 @@ def _undescribed(work):
     return work
 
 
-def _fa_checks(terms, sets, fa):
-    with precision(128):
-        return [_outside(terms[j], *target_squares(sets[j])) for j in fa]
-
-
 def _all_gaps(work, critical):
-    return _gaps(critical) if work.domains is None else _gaps_within(critical, work.domains)
+    return gaps(critical) if work.domains is None else gaps_within(critical, work.domains)
 
 
 def _outcome(FamilyOutcome, work, branches, dimension, variable):
@@ -350,8 +348,9 @@ def _outcome(FamilyOutcome, work, branches, dimension, variable):
         status, dim = "empty", None
     reason = work.unresolved[0][1] if status == "unresolved" else ""
     if work.singular and status != "unresolved":
-        width = max(hi - lo for lo, hi in work.singular)
-        reason = (f"{len(work.singular)} singular critical point(s) (e.g. an arm exactly folded where the limits "
+        found = clusters(work.singular)
+        width = max(hi - lo for lo, hi in found)
+        reason = (f"{len(found)} singular critical point(s) (e.g. an arm exactly folded where the limits "
                   f"meet) are enclosed in theta-intervals of width <= {width:.2g} rad, inside the interval ends")
     return FamilyOutcome(status, [], work.unresolved, work.explored, work.excluded, branches=tuple(branches),
                          dimension=dim, reason=reason, sweep_variable=variable, swept=True)

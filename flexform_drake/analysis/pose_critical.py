@@ -1,0 +1,148 @@
+"""The critical values of a sweep (``pose_sweep``) in closed form, and the crossing of two limits as one equation.
+
+For one arm, with w(theta) = R(theta) d + e (``pose_equations``: x - o = w + r u(phi), r the anchor's radius),
+
+    q(theta, phi) = |w|^2 + 2 r w . u(phi) + r^2,   |w|^2 = |d|^2 + |e|^2 + 2 (A cos theta + B sin theta).
+
+- **Roots at a fixed theta.** q = L where |w| cos(phi - psi) = (L - r^2 - |w|^2) / (2 r), psi the angle of w:
+  phi = psi +- acos(.), two simple roots when the cosine is provably inside (-1, 1), none when provably outside.
+- **Folds.** For a fixed theta, phi -> q is stationary exactly where u(phi) = +-w / |w| (or w = 0), with
+  q = (|w| +- r)^2. So {q = L, dq/dphi = 0} holds at the theta where |w(theta)| = r + sqrt(L) or |r - sqrt(L)|,
+  a sinusoid equal to a constant: theta = atan2(B, A) +- acos(k / |A + iB|), k = (rho^2 - |d|^2 - |e|^2) / 2.
+  A cosine that touches +-1 within its ball is a tangency: its enclosure, a few 1e-8 rad wide, is returned
+  marked singular (the box search cannot do better there: the system is singular).
+- **Crossings of two limits** q_i = L_i, q_j = L_j. With p = r u(phi) both read 2 w . p = alpha = L - r^2 - |w|^2,
+  a linear system in p; for D = w_i x w_j, 2 D p = P = (w_jy alpha_i - w_iy alpha_j, w_ix alpha_j - w_jx alpha_i),
+  and |p| = r becomes F(theta) = 4 r^2 D^2 - |P|^2 = 0. The theta of every crossing is a root of F, and a
+  root of F with D != 0 is a crossing (one phi, the angle of P / D); where D = 0 a root of F may be spurious,
+  an extra critical value, which only splits an interval in two. ``CrossingEquation`` gives F and dF/dtheta
+  to ``boxsearch`` (one unknown: interval Newton).
+
+These are the same sets of theta that the two-unknown systems of ``pose_sweep`` have (eliminating phi exactly),
+each found with constant work.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from flexform_drake.analysis.boxsearch import System
+from flexform_drake.analysis.intervals import arb, lower, square, upper
+from flexform_drake.analysis.pose_equations import ArmTerm, PoseEquations
+from flexform_drake.analysis.pose_joints import standard_angle
+
+
+def _w(term, ct, st):
+    """(w_x, w_y, dw_x/dtheta, dw_y/dtheta) of an ArmTerm at cos theta, sin theta (arb balls)."""
+    rx, ry = ct * term.dx - st * term.dy, st * term.dx + ct * term.dy
+    return rx + term.ex, ry + term.ey, -ry, rx
+
+
+def _interval(x) -> tuple[float, float]:
+    return lower(x), upper(x)
+
+
+def level_phis(term, target, theta: float) -> list | None:
+    """(1, 2) enclosures [lo, hi] of the phi where q = ``target`` at the float ``theta`` (none, or two simple
+    roots), or None when this cannot be decided in closed form (|w| not provably > 0, or a tangency)."""
+    t = arb(theta)
+    wx, wy, _, _ = _w(term, t.cos(), t.sin())
+    w2 = wx * wx + wy * wy
+    if not w2 > 0:
+        return None
+    r = term.two_r / 2
+    c = (target - r * r - w2) / (term.two_r * w2.sqrt())
+    if c > 1 or c < -1:
+        return []
+    if not (c > -1 and c < 1):
+        return None
+    psi, a = standard_angle(wx, wy), c.acos()
+    return [np.array([_interval(psi - a)]), np.array([_interval(psi + a)])]
+
+
+def fold_thetas(term, target) -> list | None:
+    """(enclosure (lo, hi), singular) of each theta where q = ``target`` has a fold (module docstring), or None
+    when |d| |e| is not provably > 0 (|w| constant: not a sinusoid)."""
+    R = (term.A * term.A + term.B * term.B).sqrt()
+    if not R > 0:
+        return None
+    K = term.dx * term.dx + term.dy * term.dy + term.ex * term.ex + term.ey * term.ey
+    r, s = term.two_r / 2, target.nonnegative_part().sqrt()
+    theta0 = standard_angle(term.A, term.B)
+    out = []
+    for rho in (r + s, r - s):
+        c = (rho * rho - K) / (2 * R)
+        if c > 1 or c < -1:
+            continue
+        if c > -1 and c < 1:
+            a = c.acos()
+            out.extend([(_interval(theta0 - a), False), (_interval(theta0 + a), False)])
+            continue
+        if c.contains(1) and c.contains(-1):
+            return None
+        # The roots theta0 +- a, a = acos(c) with c clipped to [-1, 1]: one cluster around theta0 (c near 1)
+        # or around theta0 + pi (c near -1), as wide as a (or pi - a) can be.
+        if c.contains(1):
+            centre, spread = theta0, upper(arb(max(lower(c), -1.0)).acos())
+        else:
+            centre, spread = theta0 + arb.pi(), upper(arb.pi() - arb(min(upper(c), 1.0)).acos())
+        out.append(((lower(centre) - spread, upper(centre) + spread), True))
+    return out
+
+
+class CrossingEquation:
+    """F(theta) = 4 r^2 D^2 - |P|^2 of the limits ``a`` and ``b`` (two level Rows of ArmTerms with the same
+    anchor; module docstring), as the interval function ``boxsearch.System`` takes (one unknown, theta)."""
+
+    num_equations = 1
+
+    def __init__(self, a, b):
+        self.a, self.b = a, b
+        r = a.term.two_r / 2
+        self.r2 = r * r
+
+    def _parts(self, theta):
+        ct, st = theta.cos(), theta.sin()
+        ax, ay, dax, day = _w(self.a.term, ct, st)
+        bx, by, dbx, dby = _w(self.b.term, ct, st)
+        al, dal = self.a.target - self.r2 - (square(ax) + square(ay)), -2 * (ax * dax + ay * day)
+        be, dbe = self.b.target - self.r2 - (square(bx) + square(by)), -2 * (bx * dbx + by * dby)
+        D, dD = ax * by - ay * bx, dax * by + ax * dby - day * bx - ay * dbx
+        Px, dPx = by * al - ay * be, dby * al + by * dal - day * be - ay * dbe
+        Py, dPy = ax * be - bx * al, dax * be + ax * dbe - dbx * al - bx * dal
+        return 4 * self.r2 * square(D) - (square(Px) + square(Py)), 8 * self.r2 * D * dD - 2 * (Px * dPx + Py * dPy)
+
+    def residual_at(self, X) -> list:
+        return [self._parts(X[0])[0]]
+
+    def jacobian_at(self, X) -> list:
+        return [self._parts(X[0])[1]]
+
+
+def search_system(rows, theta=None) -> System:
+    """The search system of ``rows``: in (theta, phi), in phi at the float ``theta``, or, for the crossing of two
+    limits, the one equation in theta of ``CrossingEquation``."""
+    if theta is not None:
+        return System(PoseEquations(rows), 2, free=(1,), fixed={0: float(theta)})
+    if len(rows) == 2 and all(r.kind == "level" and isinstance(r.term, ArmTerm) for r in rows):
+        return System(CrossingEquation(*rows), 1)
+    return System(PoseEquations(rows), 2)
+
+
+def closed_level(rows, theta):
+    """The roots of one level row at the float ``theta`` in closed form, or None (not one ArmTerm level row,
+    or not decided in closed form)."""
+    if len(rows) == 1 and rows[0].kind == "level" and isinstance(rows[0].term, ArmTerm):
+        return level_phis(rows[0].term, rows[0].target, theta)
+    return None
+
+
+def closed_folds(rows):
+    """The folds of a level row {q = L, dq/dphi = 0} in closed form, or None (not that system of an ArmTerm)."""
+    if (len(rows) == 2 and (rows[0].kind, rows[1].kind) == ("level", "fold") and rows[0].term is rows[1].term
+            and isinstance(rows[0].term, ArmTerm)):
+        return fold_thetas(rows[0].term, rows[0].target)
+    return None
+
+
+__all__ = ["CrossingEquation", "closed_folds", "closed_level", "fold_thetas", "level_phis", "search_system"]
