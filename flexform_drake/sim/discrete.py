@@ -344,11 +344,23 @@ class DiscreteFormation(CompiledFormation):
                 "rejected": int(m["rejected"])}
 
 
+class NotDiscrete(ValueError):
+    """A twin that cannot run discretely; ``reason`` says why (``discrete_reason``)."""
+
+    def __init__(self, reason: str):
+        super().__init__(f"discrete twin: {reason}")
+        self.reason = reason
+
+
+def _sample_periods_or_reason(twin: CompiledFormation) -> tuple[dict, str | None]:
+    if twin.library.advance_function is None:
+        return {}, "the library has no flexform_advance"
+    return sample_periods(twin.system.wiring)
+
+
 def discrete_reason(twin: CompiledFormation) -> str | None:
     """Why ``twin`` cannot run discretely (a kept system that does not sample and hold), or None."""
-    if twin.library.advance_function is None:
-        return "the library has no flexform_advance"
-    return sample_periods(twin.system.wiring)[1]
+    return _sample_periods_or_reason(twin)[1]
 
 
 def discrete_twin(twin: CompiledFormation, duration: float, settings: Settings,
@@ -357,13 +369,13 @@ def discrete_twin(twin: CompiledFormation, duration: float, settings: Settings,
     the kept systems), for a run of ``duration`` s.
 
     Raises:
-        PeriodError: the period rules (``twin_period``). ValueError: ``discrete_reason`` is not None.
+        PeriodError: the period rules (``twin_period``). NotDiscrete: ``discrete_reason`` is not None.
     """
-    reason = discrete_reason(twin)
+    samples, reason = _sample_periods_or_reason(twin)
     if reason is not None:
-        raise ValueError(f"discrete twin: {reason}")
+        raise NotDiscrete(reason)
     wiring = twin.system.wiring
-    h = twin_period(duration, sample_periods(wiring)[0], period)
+    h = twin_period(duration, samples, period)
     system = DiscreteFormationSystem(twin.library, twin.system.layout, wiring, h, settings, end_time=duration)
     clones = []
     for kept in wiring.kept:  # fresh copies: a system belongs to one diagram

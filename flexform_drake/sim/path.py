@@ -18,7 +18,7 @@ from pydrake.systems.analysis import SimulatorConfig
 from flexform_drake.checks import DISCRETE_SCHEME
 from flexform_drake.sim.compile import compile_formation
 from flexform_drake.sim.config import DEFAULT_ACCURACY, default_accuracy
-from flexform_drake.sim.discrete import PeriodError, Settings, discrete_reason, discrete_twin, twin_period
+from flexform_drake.sim.discrete import NotDiscrete, PeriodError, Settings, discrete_twin, twin_period
 
 FALLBACK_SCHEME = "runge_kutta5"
 DISCRETE, CONTINUOUS, INTERPRETED = "discrete twin", "continuous twin", "interpreted diagram"
@@ -78,11 +78,13 @@ def twin_path(twin, handles, config: SimulatorConfig, duration: float, period: f
     made) or else ``handles`` runs, with the rules of ``choose_path``."""
     if config.integration_scheme != DISCRETE_SCHEME:
         return RunPath(twin or handles, CONTINUOUS if twin else INTERPRETED, config)
-    reason = "no compiled twin" if twin is None else discrete_reason(twin)
-    if reason is None:
+    reason = "no compiled twin"
+    if twin is not None:
         try:
             settings = Settings(accuracy=float(config.accuracy), max_step=float(config.max_step_size))
             return RunPath(discrete_twin(twin, duration, settings, period), DISCRETE, config)
+        except NotDiscrete as error:
+            reason = error.reason
         except PeriodError as error:
             if period is not None:
                 raise
