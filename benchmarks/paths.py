@@ -32,7 +32,9 @@ import scipy_peer  # noqa: E402
 from flexform_drake.sim.simulation import simulate  # noqa: E402
 
 PEER_LADDER = (1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 3e-6, 1e-6, 3e-7, 1e-7, 3e-8, 1e-8, 3e-9, 1e-9, 3e-10, 1e-10, 3e-11, 1e-11)
-LIBRARY_LADDER = (1e-4, 5e-5, 2e-5, 1e-5, 5e-6, 2e-6, 1e-6, 5e-7, 2e-7, 1e-7, 5e-8, 2e-8, 1e-8, 5e-9, 2e-9, 1e-9)
+# The library's ladder starts as loose as the peers' (1e-3), so that every path may go as loose as it can.
+LIBRARY_LADDER = (1e-3, 5e-4, 2e-4, 1e-4, 5e-5, 2e-5, 1e-5, 5e-6, 2e-6, 1e-6, 5e-7, 2e-7, 1e-7, 5e-8, 2e-8, 1e-8,
+                  5e-9, 2e-9, 1e-9)
 HAS_COMPILED = "compiled" in inspect.signature(simulate).parameters
 CONTINUOUS_SCHEME = "runge_kutta5"  # the continuous twin's integrator (Drake's), as simulate() falls back to
 

@@ -292,3 +292,15 @@ def test_drake_steps_once_per_call_not_once_per_period(case2):
     dtwin.set_initial_state(simulator.get_mutable_context())
     simulator.AdvanceTo(100.0)
     assert dtwin.system.count == PERIODS_PER_CALL and simulator.get_num_steps_taken() == 1000 // PERIODS_PER_CALL
+
+
+def test_a_hand_driven_run_logs_the_boundaries_up_to_the_simulators_time(case2):
+    from pydrake.systems.analysis import Simulator
+
+    dtwin = discrete_twin(compile_formation(build_formation_diagram(case2)), 100.0, Settings(2.5e-7, 0.1))
+    simulator = Simulator(dtwin.diagram)
+    dtwin.set_initial_state(simulator.get_mutable_context())
+    simulator.AdvanceTo(3.05)  # inside the second call, whose update already wrote the boundaries up to 4 s
+    log = dtwin.state_loggers[0].FindLog(simulator.get_context())
+    np.testing.assert_allclose(log.sample_times(), np.arange(31) * 0.1, rtol=0, atol=1e-12)
+    assert log.data().shape == (4, 31)

@@ -4,11 +4,11 @@
 At every period boundary t_k = k h one call of the compiled ``flexform_advance`` (``integrator_c.py``)
 integrates ẋ = f(x, e) over [t_k, t_k+1] with an error-controlled Dormand–Prince 5(4) pair and runs the
 Lyapunov monitor's checks at every accepted internal step; no Python runs inside the period. The state
-at t_k is x(t_k): a logger publishing every period (``LogVectorOutput(..., publish_period=h)``) logs
-the trajectory at the period boundaries. A twin with no kept systems (the paper's loop) runs several
-periods per update (``periods_per_call``): one call of ``flexform_advance_periods`` writes the state
-at each of their boundaries into a record that the logger logs once per call, so that Drake calls
-into Python once per call rather than once per period; the log is the same, every period boundary.
+at t_k is x(t_k). The update also writes it into the context's ``PeriodRecord`` (a cache entry the
+update appends to, as Drake's ``VectorLogSink`` keeps its log), which the twin's loggers read: the
+trajectory at every period boundary. A twin with no kept systems (the paper's loop) runs several
+periods per update (``periods_per_call``, one call of ``flexform_advance_periods``), so that Drake
+calls into Python once per call rather than once per period; the record is the same.
 
 Inputs from the systems the twin keeps as they are (cameras that sample or delay, with or without
 noise) are held over a period, as the camera holds them: the kept systems sample at the boundaries,
@@ -30,12 +30,14 @@ import dataclasses
 import math
 
 import numpy as np
-from pydrake.systems.framework import Diagram, EventStatus
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import Diagram, EventStatus, ValueProducer
 
-from flexform_drake import checks
+from flexform_drake import checks, names
+from flexform_drake.model.state import ARM_STATE_SIZE
 from flexform_drake.sim import integrator_c
 from flexform_drake.sim.relay import SinkRelay
-from flexform_drake.sim.twin import CompiledFormation, SliceLogger, TwinSystem, assemble
+from flexform_drake.sim.twin import CompiledFormation, TwinSystem, assemble
 from flexform_drake.systems import monitor as monitor_module
 
 # Periods per run by default (the figures' resolution), and the longest default period (s).
@@ -55,6 +57,27 @@ PERIODS_PER_CALL = 20
 
 class PeriodError(ValueError):
     """A period that breaks the rules (one line naming the rule)."""
+
+
+class PeriodRecord:
+    """The states a context's updates reached at the period boundaries: ``rows[k]`` = x(k h) for
+    k < ``filled``. The rows are allocated at the first write, ``capacity`` of them (the run's
+    boundaries), and grow as needed (a context made and copied before the run copies no rows)."""
+
+    def __init__(self, num_states: int, capacity: int):
+        self.rows = np.empty((0, num_states))
+        self.capacity = max(capacity, 1)
+        self.filled = 0
+
+    def write(self, k: int, values: np.ndarray) -> None:
+        """Rows k .. k + len(values) - 1 become ``values``; the record then ends there."""
+        end = k + len(values)
+        if end > len(self.rows):
+            grown = np.empty((max(end, self.capacity, 2 * len(self.rows)), self.rows.shape[1]))
+            grown[:self.filled] = self.rows[:self.filled]
+            self.rows = grown
+        self.rows[k:end] = values
+        self.filled = end
 
 
 class _Parameters(ctypes.Structure):
@@ -162,9 +185,8 @@ class DiscreteFormationSystem(TwinSystem):
     ``end_time``, the run's end, and at a boundary only when that keeps at least half the step; its
     own state is scratch that it carries on from only where it left off) and the state at the other
     boundaries comes from its dense output; otherwise every boundary is a step's end. Without any
-    kept system, an update runs ``count`` periods (``periods_per_call``, in one C call)
-    and a third discrete state group, output port ``period_states`` (count x size of the state),
-    holds the state at each of their ends; with ``count`` 1 there is no such group.
+    kept system, an update runs ``count`` periods (``periods_per_call``, in one C call). Every
+    update writes the boundaries it reaches into the context's ``PeriodRecord`` (``record``).
 
     ``configure_checks(monitor)`` switches the compiled checks on with a ``LyapunovMonitor``'s
     settings; without it only the integration runs.
@@ -181,6 +203,7 @@ class DiscreteFormationSystem(TwinSystem):
         n, ne = layout.num_states, wiring.external_size
         self.count = periods_per_call(end_time, self.period) if not wiring.kept else 1
         self._block = np.zeros((self.count, n))
+        self._capacity = round(end_time / self.period) + 1 if math.isfinite(end_time) else 1024
         TwinSystem.__init__(self, library, layout, wiring)
         self._memory = np.zeros(len(integrator_c.MEMORY))
         self._dense = np.zeros(integrator_c.dense_size(n) if self.free else 1)
@@ -209,8 +232,9 @@ class DiscreteFormationSystem(TwinSystem):
         index = self.DeclareDiscreteState(size)
         self.DeclareStateOutputPort("x", index)
         self.DeclareDiscreteState(len(integrator_c.MEMORY))
-        if self.count > 1:
-            self.DeclareStateOutputPort("period_states", self.DeclareDiscreteState(self.count * size))
+        self._record = self.DeclareCacheEntry(
+            "period_record", ValueProducer(allocate=lambda: AbstractValue.Make(PeriodRecord(size, self._capacity)),
+                                           calc=lambda context, value: None), {self.nothing_ticket()})
         self.DeclarePeriodicDiscreteUpdateEvent(self.count * self.period, self.offset, self._update)
         return self.discrete_state_ticket(index)
 
@@ -220,8 +244,10 @@ class DiscreteFormationSystem(TwinSystem):
     def set_state(self, context, x) -> None:
         context.SetDiscreteState(0, x)
         context.SetDiscreteState(1, np.zeros(len(integrator_c.MEMORY)))
-        if self.count > 1:
-            context.SetDiscreteState(2, np.tile(x, self.count))
+
+    def record(self, context) -> PeriodRecord:
+        """The period boundaries reached in ``context`` (its own context)."""
+        return self._record.get_mutable_cache_entry_value(context).GetMutableValueOrThrow()
 
     def memory(self, context) -> integrator_c.Memory:
         """The compiled checks' memory in ``context`` (its own context)."""
@@ -250,13 +276,20 @@ class DiscreteFormationSystem(TwinSystem):
         if self._inputs:
             self._e[:self.wiring.external_size] = self.external_input(context)
         k0 = round((context.get_time() - self.offset) / self.period)
+        record = self.record(context)
+        record.write(k0, self._x[None])
         if self.count == 1:
             t0 = k0 * self.period
             code = self._advance(self._parameters_address, t0, t0 + self.period)
+            self._block[0] = self._x
         else:
             code = self._advance_periods(self._parameters_address, float(k0), self.period, self.count,
                                          self._block_address)
-            discrete_state.get_mutable_value(2)[:] = self._block.ravel()
+        reached = self.count
+        if code != integrator_c.ADVANCED:  # the boundaries before the stop
+            stop = integrator_c.Memory(self._memory)["stop_time"]
+            reached = int(np.sum((k0 + 1 + np.arange(self.count)) * self.period < stop))
+        record.write(k0 + 1, self._block[:reached])
         if code == integrator_c.STEP_UNDERFLOW:
             raise RuntimeError(f"discrete twin: the step size fell below 1e-14 s of t in [{k0 * self.period:g}, "
                                f"{(k0 + self.count) * self.period:g}] s (the error control cannot proceed)")
@@ -265,18 +298,6 @@ class DiscreteFormationSystem(TwinSystem):
         if code == integrator_c.STOPPED:  # the state and the record of the stop are kept; the run ends
             return EventStatus.ReachedTermination(self, "the compiled monitor checks stopped the run")
         return EventStatus.Succeeded()
-
-
-def _every_period(times, data, rows, count: int, n: int, period: float):
-    """(times, rows ``rows`` of the state) at every period boundary, from a log of ``period_states``
-    records: record j, logged at times[j], holds x(times[j] - (count - 1 - i) period) in its rows
-    i n .. (i + 1) n - 1; of the first record (the initial state) only the last row is kept."""
-    m = len(times)
-    index = (np.arange(count)[:, None] * n + np.arange(n)[rows][None, :]).ravel()
-    values = data[index].reshape(count, -1, m).transpose(1, 2, 0).reshape(-1, m * count)
-    t = (np.asarray(times)[:, None] - (count - 1 - np.arange(count))[None, :] * period).ravel()
-    keep = t >= times[0] - 0.5 * period
-    return t[keep], values[:, keep]
 
 
 class _PeriodLog:
@@ -296,32 +317,32 @@ class _PeriodLog:
 
 
 @dataclasses.dataclass(frozen=True)
-class DiscreteSliceLogger(SliceLogger):
-    """A SliceLogger of the discrete twin: a run the checks stopped ends at the stop's time and state."""
+class RecordSlice:
+    """One manipulator's (or controller's) rows of the discrete twin's ``PeriodRecord``, as a logger:
+    ``FindLog(root)`` gives x at every period boundary up to the context's time; a run the checks
+    stopped ends at the stop's time and state."""
 
-    system: DiscreteFormationSystem = None
+    system: DiscreteFormationSystem
+    rows: slice
+    name: str
+
+    def get_name(self) -> str:
+        return self.name
 
     def FindLog(self, root_context):
         system = self.system
         context = system.GetMyContextFromRoot(root_context)
+        record = system.record(context)
+        times = np.arange(record.filled) * system.period
         memory = system.memory(context)
-        if system.count == 1 and not memory["stop_status"]:
-            return SliceLogger.FindLog(self, root_context)
-        log = self.logger.FindLog(root_context)
-        times, data = log.sample_times(), log.data()
-        if system.count > 1:
-            times, data = _every_period(times, data, self.rows, system.count, system.layout.num_states, system.period)
-        else:
-            data = data[self.rows]
-        if not memory["stop_status"]:
-            return _PeriodLog(times, data)
-        stop, keep = memory["stop_time"], times < memory["stop_time"]
-        times, data = times[keep], data[:, keep]
-        if system.count > 1 and len(times):  # the boundaries the stopped call reached
-            reached = times[-1] + system.period * np.arange(1, system.count + 1)
-            block = context.get_discrete_state(2).value().reshape(system.count, -1)[:, self.rows].T
-            times, data = np.append(times, reached[reached < stop]), np.column_stack([data, block[:, reached < stop]])
-        return _PeriodLog(np.append(times, stop), np.column_stack([data, system.state_vector(context)[self.rows]]))
+        if not memory["stop_status"]:  # up to the context's time (an update also writes the boundaries ahead)
+            keep = times <= context.get_time() + MULTIPLE_RTOL * system.period
+            return _PeriodLog(times[keep], record.rows[:record.filled][keep, self.rows].T)
+        stop = memory["stop_time"]
+        keep = times < stop
+        return _PeriodLog(np.append(times[keep], stop),
+                          np.column_stack([record.rows[:record.filled][keep, self.rows].T,
+                                           system.state_vector(context)[self.rows]]))
 
 
 @dataclasses.dataclass
@@ -382,11 +403,11 @@ def discrete_twin(twin: CompiledFormation, duration: float, settings: Settings,
         clone = SinkRelay(kept.original) if isinstance(kept.clone, SinkRelay) else kept.original.Clone()
         clone.set_name(kept.clone.get_name())
         clones.append(clone)
-    log = bool(twin.state_loggers)
-    diagram, state_loggers, dissipation_loggers = assemble(
-        twin.source, system, clones, log, publish_period=system.count * h,
-        logged_port="x" if system.count == 1 else "period_states")
-    state_loggers = [DiscreteSliceLogger(s.logger, s.rows, s.name, system) for s in state_loggers]
-    dissipation_loggers = [DiscreteSliceLogger(s.logger, s.rows, s.name, system) for s in dissipation_loggers]
+    diagram = assemble(twin.source, system, clones, log=False)[0]
+    state_loggers, dissipation_loggers = [], []
+    if twin.state_loggers:
+        for i, (first, w) in enumerate(system.layout.state_slices):
+            state_loggers.append(RecordSlice(system, slice(first, first + ARM_STATE_SIZE), names.state_logger_name(i)))
+            dissipation_loggers.append(RecordSlice(system, slice(w, w + 1), names.dissipation_logger_name(i)))
     return DiscreteFormation(diagram, system, twin.source, twin.library, state_loggers, dissipation_loggers,
                              cached=twin.cached, timings=twin.timings, clones=clones, key=twin.key, period=h)

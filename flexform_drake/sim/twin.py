@@ -315,12 +315,10 @@ def twin_diagram(handles, library: CompiledLibrary, layout: Layout, wiring: Wiri
     return diagram, system, state_loggers, dissipation_loggers
 
 
-def assemble(handles, system: TwinSystem, clones: list, log: bool, publish_period: float | None = None,
-             logged_port: str = "x"):
+def assemble(handles, system: TwinSystem, clones: list, log: bool):
     """A Diagram of ``system`` (named "compiled_formation"), the kept systems' copies ``clones`` (one
-    per ``system.wiring.kept``) wired as in the interpreted diagram, and (``log``) one state logger
-    of the output port ``logged_port``, every step or every ``publish_period`` s. Returns (diagram,
-    state_loggers, dissipation_loggers)."""
+    per ``system.wiring.kept``) wired as in the interpreted diagram, and (``log``) one state logger,
+    every step. Returns (diagram, state_loggers, dissipation_loggers)."""
     wiring, layout = system.wiring, system.layout
     builder = DiagramBuilder()
     builder.AddNamedSystem("compiled_formation", system)
@@ -342,10 +340,7 @@ def assemble(handles, system: TwinSystem, clones: list, log: bool, publish_perio
         builder.Connect(clones[k].get_output_port(output), system.GetInputPort(name))
     state_loggers, dissipation_loggers = [], []
     if log:
-        if publish_period is None:
-            logger = LogVectorOutput(system.GetOutputPort(logged_port), builder)
-        else:
-            logger = LogVectorOutput(system.GetOutputPort(logged_port), builder, publish_period=publish_period)
+        logger = LogVectorOutput(system.GetOutputPort("x"), builder)
         logger.set_name("state_logger")
         for i, (first, w) in enumerate(layout.state_slices):
             state_loggers.append(SliceLogger(logger, slice(first, first + ARM_STATE_SIZE), names.state_logger_name(i)))
