@@ -336,13 +336,12 @@ class RecordSlice:
         times = np.arange(record.filled) * system.period
         memory = system.memory(context)
         if not memory["stop_status"]:  # up to the context's time (an update also writes the boundaries ahead)
-            keep = times <= context.get_time() + MULTIPLE_RTOL * system.period
-            return _PeriodLog(times[keep], record.rows[:record.filled][keep, self.rows].T)
+            m = int(np.searchsorted(times, context.get_time() + MULTIPLE_RTOL * system.period, side="right"))
+            return _PeriodLog(times[:m], record.rows[:m, self.rows].T)
         stop = memory["stop_time"]
-        keep = times < stop
-        return _PeriodLog(np.append(times[keep], stop),
-                          np.column_stack([record.rows[:record.filled][keep, self.rows].T,
-                                           system.state_vector(context)[self.rows]]))
+        m = int(np.searchsorted(times, stop, side="left"))  # the boundaries before the stop
+        return _PeriodLog(np.append(times[:m], stop),
+                          np.column_stack([record.rows[:m, self.rows].T, system.state_vector(context)[self.rows]]))
 
 
 @dataclasses.dataclass
