@@ -81,7 +81,9 @@ class CertifiedFamily:
     branches: for a curve or a region, ((lo, hi), count) per interval of the sweep angle (theta; phi, the
     anchor arm's angle on its circle, for the displacement method): over the open interval S_W of the family
     has ``count`` branches (a curve) or arcs of c (a region); lo and hi are [lo, hi] enclosures of the
-    certified ends. boxes_explored: boxes of its searches.
+    certified ends. boxes_explored: boxes of its searches. assumptions: for a curve or a region, (lo, hi, verdict)
+    pieces of every interval in the sweep variable: "hold" (A1-A3 proved at every point of S_W over it) or
+    "undecided" (``pose_assumptions``; they enclose wherever an assumption fails).
     """
 
     label: str
@@ -93,12 +95,14 @@ class CertifiedFamily:
     branches: tuple = ()
     boxes_explored: int = 0
     sweep_variable: str = "theta"  # "phi" for the displacement method (theta = 0): arcs of the anchor's angle
+    assumptions: tuple = ()
 
     def to_dict(self) -> dict:
         return {"label": self.label, "flipped": list(self.flipped), "status": self.status,
                 "num_shapes": self.num_shapes, "num_joint_solutions": self.num_joint_solutions,
                 "reason": self.reason, "boxes_explored": self.boxes_explored,
-                "branches": [{self.sweep_variable: [list(lo), list(hi)], "count": c} for (lo, hi), c in self.branches]}
+                "branches": [{self.sweep_variable: [list(lo), list(hi)], "count": c} for (lo, hi), c in self.branches],
+                "assumptions": [{self.sweep_variable: [lo, hi], "A1-A3": v} for lo, hi, v in self.assumptions]}
 
 
 @dataclasses.dataclass(frozen=True)

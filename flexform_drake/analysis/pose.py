@@ -42,6 +42,7 @@ from flexform_drake.analysis.certificate import (
 from flexform_drake.analysis.certify import MAX_BOXES, MIN_WIDTH, assumption_check, seconds_budget
 from flexform_drake.analysis.equations import SINGULAR_TOL, active_slices, num_variables
 from flexform_drake.analysis.intervals import arb, ball, lower, precision, require_flint, upper
+from flexform_drake.analysis.pose_assumptions import EXACT_A1, assumption_intervals
 from flexform_drake.analysis.pose_equations import positions, target_squares
 from flexform_drake.analysis.pose_families import MAX_NODES, enumerate_families
 from flexform_drake.analysis.pose_geometry import reachable_sets
@@ -213,9 +214,16 @@ def certify_pose(scenario: Scenario, *, max_boxes: int = DEFAULT_MAX_BOXES,
     excluded = 0
     for p in search_.pruned:
         families.append(CertifiedFamily(p.label, (), "pruned", reason=pair_reason(p)))
+    fa = [i for i, s in enumerate(sets) if not s.is_circle]
+    assumption_boxes = 0
     for t in search_.templates:
         out = certify_family(scenario, sets, t, Budget(budget_seconds, max_boxes), min_width, cache, describe)
         outcomes.append((t, out))
+        held = ()
+        if out.branches and out.status in ("curve", "manifold"):
+            held, boxes = assumption_intervals(scenario, sets, t, under[0], under, fa, out.branches,
+                                               out.sweep_variable, singular_tol)
+            assumption_boxes += boxes
         excluded += out.excluded
         unresolved.extend(out.unresolved)
         fam_shapes = []
@@ -225,7 +233,7 @@ def certify_pose(scenario: Scenario, *, max_boxes: int = DEFAULT_MAX_BOXES,
         shapes.extend(fam_shapes)
         families.append(CertifiedFamily(t.label, tuple(v + 1 for v in t.flipped), out.status, len(fam_shapes),
                                         sum(s.num_joint_solutions for s, _, _ in fam_shapes), out.reason,
-                                        out.branches, out.explored, out.sweep_variable))
+                                        out.branches, out.explored, out.sweep_variable, held))
     rank = {"S": 0, "mirror": 1}
     families.sort(key=lambda f: rank.get(f.label, 2))
     joint_total = sum(s.num_joint_solutions for s, _, _ in shapes)
@@ -234,7 +242,7 @@ def certify_pose(scenario: Scenario, *, max_boxes: int = DEFAULT_MAX_BOXES,
             solutions.extend(_joint_solutions(scenario, shape, box_options, x_hat_box, k, singular_tol))
     status, dimension, notes = _combine(families, search_, outcomes)
     # Every box searched once: the circle systems (shared by the pattern search and the families) and the sweeps.
-    explored = cache.boxes + sum(o.explored for _, o in outcomes if o.swept)
+    explored = cache.boxes + sum(o.explored for _, o in outcomes if o.swept) + assumption_boxes
     m = scenario.method.p * scenario.graph.num_edges
     return Certificate(
         scenario=scenario.name, status=status, dimension=dimension, num_variables=num_variables(scenario),
@@ -284,9 +292,9 @@ def _combine(families, search_, outcomes) -> tuple[str, int | None, list]:
         return "unresolved", None, notes
     dim = max(dims)
     if dim >= 1:
-        notes.append("A1-A3 are checked on certified shapes only: on a curve or a region they fail where a fully "
-                     "actuated arm is on an annulus limit (an interval end there) or an underactuated link angle "
-                     "is a multiple of pi/2; those points are not enumerated")
+        undecided = sum(v == "undecided" for f in families for _, _, v in f.assumptions)
+        notes.append(f"A1-A3 over the certified intervals (families' assumptions): {undecided} piece(s) not "
+                     f"decided, the rest proved to hold at every point of S_W; {EXACT_A1}")
     if not complete:
         notes.append("points of S_W are certified, but the families do not cover S_W: the count may be incomplete")
         return "unresolved", None, notes

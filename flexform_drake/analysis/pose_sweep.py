@@ -68,7 +68,7 @@ def _roots(system, budget, min_width, domain=None):
 
 
 def _feasible_theta(work, screen, max_boxes: int = FEASIBLE_BOXES):
-    """theta-intervals outside which no (theta, phi) passes ``screen`` (a ``_Screen``), or None when they would
+    """theta-intervals outside which no (theta, phi) passes ``screen`` (a ``Screen``), or None when they would
     cover the circle or the work budget ends first. Boxes are split down to FEASIBLE_WIDTH, except those the
     screen proves inside S_W (their theta-range counts, no limit can be met on them); the boxes kept (they
     cover the closure of S_W where a limit or the curve may pass, where every critical value that matters
@@ -115,7 +115,7 @@ def _vanishes(row, X, t) -> bool:
     return bool(v.contains(0))
 
 
-class _Screen:
+class Screen:
     """The pre-pass test of a box, from its trig: "out" when some fully actuated arm's q_j is provably outside
     its band [inner_j^2, outer_j^2] or the curve's row ``level`` is provably non-zero; "inside" when there is
     no curve and every q_j is strictly inside its band (the whole box lies in S_W); else "maybe"."""
@@ -289,7 +289,7 @@ def sweep_family(sets, template, anchor, under, fa, distance, budget, min_width,
                                     f"the circles of arms {anchor + 1} and {under[1] + 1} coincide on a line of "
                                     "theta: S_W holds a whole circle of shapes there, not described"))
             return _outcome(FamilyOutcome, work, [], 1, "theta")
-        work.domains = _feasible_theta(work, _Screen(terms, sets, fa, g), _prepass_boxes(describe))
+        work.domains = _feasible_theta(work, Screen(terms, sets, fa, g), _prepass_boxes(describe))
         if work.domains == [] or not describe:
             return _outcome(FamilyOutcome, _undescribed(work), [], 1, "theta")
         work.roots([g, Row(g.term, "fold")], critical=critical)
@@ -306,7 +306,7 @@ def sweep_family(sets, template, anchor, under, fa, distance, budget, min_width,
                 branches.append(((lo, hi), count))
         return _outcome(FamilyOutcome, work, branches, 1, "theta")
     # a region: folds and crossings of limits
-    work.domains = _feasible_theta(work, _Screen(terms, sets, fa), _prepass_boxes(describe))
+    work.domains = _feasible_theta(work, Screen(terms, sets, fa), _prepass_boxes(describe))
     if work.domains == [] or not describe:
         return _outcome(FamilyOutcome, _undescribed(work), [], 2, "theta")
     rows = [_critical_rows(row, r_anchor, critical) for row in limits]
@@ -356,4 +356,4 @@ def _outcome(FamilyOutcome, work, branches, dimension, variable):
                          dimension=dim, reason=reason, sweep_variable=variable, swept=True)
 
 
-__all__ = ["sweep_family"]
+__all__ = ["Screen", "sweep_family"]
