@@ -152,3 +152,29 @@ def test_the_quick_check_before_a_simulation_is_bounded_work_for_a_region_of_man
     assert cert.status == "unresolved" and "quick check" in cert.summary()
     assert cert.boxes_explored <= pose_sweep.QUICK_BOXES * len(cert.families)
     assert pose.certify_pose(paper_case(4), max_boxes=BOXES, describe=False).status == "empty"
+
+
+@pytest.mark.parametrize("method", ["distance", "displacement"])
+def test_a_fully_actuated_team_is_certified_non_empty_and_open_at_a_pose_that_checks_out(method):
+    import re
+
+    sc = triangulated_strip(5, method=method)  # no underactuated arm
+    cert = pose.certify_pose(sc, max_boxes=BOXES)
+    s_family = next(f for f in cert.families if f.label == "S")
+    assert s_family.status == "manifold"
+    assert ("dimension 3 in (theta, c)" if method == "distance" else "dimension 2 in c") in s_family.reason
+    numbers = [float(v) for v in re.findall(r"-?\d+\.?\d*(?:e-?\d+)?", s_family.reason.split("non-empty at")[1])]
+    theta, c = (numbers[0], numbers[1:3]) if method == "distance" else (0.0, numbers[0:2])
+    R = np.array([[math.cos(theta), -math.sin(theta)], [math.sin(theta), math.cos(theta)]])
+    x = np.asarray(sc.x_star) @ R.T + c  # the reported pose (4 digits): every arm still strictly inside
+    for m, p in zip(sc.manipulators, x):
+        assert abs(m.params.L1 - m.params.L2) < np.linalg.norm(p - m.base) < m.params.L1 + m.params.L2
+    if method == "displacement":
+        assert cert.status == "manifold" and cert.dimension == 2 and "non-empty region" in cert.summary()
+
+
+def test_a_fully_actuated_team_out_of_reach_is_certified_empty_by_a_pair_of_arms():
+    sc = triangulated_strip(5, method="displacement")
+    far = sc.replace(x_star=np.asarray(sc.x_star) * 3.0)  # the shape stretched beyond a pair of annuli
+    cert = pose.certify_pose(far, max_boxes=BOXES)
+    assert cert.status == "empty" and any("apart" in line for line in cert.diagnosis)

@@ -230,6 +230,9 @@ class Certificate:
         if self.status == "finite":
             return self._finite_text(work)
         intervals = sum(len(f.branches) for f in self.families)
+        if not intervals:  # no underactuated arm (analysis.pose_open)
+            return (f"certified non-empty region (dimension {self.dimension}): every arm strictly inside its annulus "
+                    f"at a certified pose; its extent is not described ({work})")
         kind = "branches" if self.dimension == 1 else "arcs of c"
         return (f"certified {self.status} (dimension {self.dimension}): {kind} over {intervals} certified angle "
                 f"interval{'s' if intervals != 1 else ''} ({work})")

@@ -47,6 +47,7 @@ from flexform_drake.analysis.pose_equations import positions, target_squares
 from flexform_drake.analysis.pose_families import MAX_NODES, enumerate_families
 from flexform_drake.analysis.pose_geometry import reachable_sets
 from flexform_drake.analysis.pose_joints import joint_options
+from flexform_drake.analysis.pose_open import interior_point, open_reason
 from flexform_drake.analysis.pose_pinning import SearchCache, anchored, circle_roots
 from flexform_drake.model.formation import Method
 from flexform_drake.scenario.scenario import Scenario
@@ -121,9 +122,12 @@ def certify_family(scenario, sets, template, budget: Budget, min_width: float = 
     distance = scenario.method is Method.DISTANCE
     under = anchored([i for i, s in enumerate(sets) if s.is_circle]) if any(s.is_circle for s in sets) else []
     fa = [i for i, s in enumerate(sets) if not s.is_circle]
-    if not under:
-        return FamilyOutcome("unresolved", [], [], reason="no underactuated arm: S_W is a region of dimension "
-                             f"{3 if distance else 2} in (theta, c), which the pose certifier does not describe")
+    if not under:  # an open region: one certified interior point (pose_open)
+        point = interior_point(template, sets, distance)
+        reason = open_reason(point, distance)
+        if point is None:
+            return FamilyOutcome("unresolved", [], [], reason=reason)
+        return FamilyOutcome("manifold", [], [], reason=reason, dimension=3 if distance else 2)
     d = 2 if distance else 1
     if len(under) - 1 >= d:
         return _finite_family(sets, template, under[0], under, fa, distance, budget, min_width, cache)
