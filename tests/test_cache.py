@@ -1,5 +1,6 @@
 """The compiled twin's library cache: keyed by structure and parameters, and healing itself."""
 
+import ctypes
 import dataclasses
 import shutil
 import subprocess
@@ -117,3 +118,25 @@ def test_the_fallback_warning_can_be_filtered(case2, tmp_path, monkeypatch, recw
         warnings.simplefilter("ignore", TwinFallbackWarning)
         assert compile_formation(build_formation_diagram(case2), cache_dir=tmp_path) is None
     assert not recwarn.list
+
+
+def test_a_source_that_cannot_be_made_stops_the_compilers_already_started(tmp_path):
+    started = []
+
+    def sources():
+        yield "first.c", "int first(void) { return 1; }\n"
+        started.append(True)
+        raise toolchain.CompilerUnavailable("the second source could not be made")
+
+    with pytest.raises(toolchain.CompilerUnavailable, match="^the second source could not be made$"):
+        toolchain._compile(sources(), toolchain.find_compiler(), tmp_path / "twin.so")
+    assert started and list(tmp_path.iterdir()) == []  # no library, no build directory left
+
+
+def test_sources_made_one_by_one_compile_into_one_library(tmp_path):
+    def sources():
+        yield "one.c", "int one(void) { return 1; }\n"
+        yield "two.c", "int one(void);\nint two(void) { return one() + 1; }\n"
+
+    target = toolchain._compile(sources(), toolchain.find_compiler(), tmp_path / "twin.so")
+    assert ctypes.CDLL(str(target)).two() == 2

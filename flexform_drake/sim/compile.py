@@ -176,11 +176,16 @@ class _Reading:
 
     def sources(self) -> dict[str, str]:
         """The C sources (file name -> text)."""
+        return dict(self.each_source())
+
+    def each_source(self):
+        """The C sources as (file name, text) pairs, each made when asked for (the compiler can start
+        on one while the next is written), the slowest to write last."""
         codegen.raise_recursion_limit()
         try:
-            rhs, _ = csources.rhs_source(self.reader.order, self.layout.num_states, self.wiring.external_size)
-            return {"rhs.c": rhs, "energy.c": _energy_source(self.handles, self.layout),
-                    "advance.c": integrator_c.advance_source()}
+            yield "advance.c", integrator_c.advance_source()
+            yield "rhs.c", csources.rhs_source(self.reader.order, self.layout.num_states, self.wiring.external_size)[0]
+            yield "energy.c", _energy_source(self.handles, self.layout)
         except codegen.UnsupportedExpression as error:
             raise NotCompilable(str(error)) from None
 
@@ -241,7 +246,7 @@ def compile_formation(handles: FormationDiagram, *, cache_dir=None, quiet: bool 
         def load(path):
             return CompiledLibrary(path, layout.num_states, wiring.external_size, wiring.signal_size)
 
-        library, _, compiled = toolchain.cached_library(reading.key, reading.sources, load, cache_dir)
+        library, _, compiled = toolchain.cached_library(reading.key, reading.each_source, load, cache_dir)
         done = time.perf_counter()
         try:
             diagram, system, state_loggers, dissipation_loggers = twin_diagram(

@@ -140,7 +140,7 @@ def load_cached(key: str, load, cache_dir=None):
 
 def cached_library(key: str, make_sources, load, cache_dir=None):
     """The library of ``key``, loaded: from the cache, or compiled from ``make_sources()`` (file name
-    -> C text, called only when the library must be compiled).
+    -> C text, or (file name, text) pairs, called only when the library must be compiled).
 
     ``load(path)`` loads a library file (a path-like; raising one of LOAD_ERRORS if it cannot). A cached library
     that does not load is removed and rebuilt once. Returns (loaded, path, compiled): ``compiled``
@@ -183,24 +183,26 @@ def build_library(sources: dict[str, str], cache_dir=None) -> tuple[pathlib.Path
     return _compile(sources, compiler, _writable(directory) / target.name), True
 
 
-def _compile(sources: dict[str, str], compiler: str, target: pathlib.Path) -> pathlib.Path:
-    """Compiles ``sources`` into ``target`` (in a writable directory) and returns it.
+def _compile(sources, compiler: str, target: pathlib.Path) -> pathlib.Path:
+    """Compiles ``sources`` (file name -> C text, or an iterable of (file name, text) pairs) into
+    ``target`` (in a writable directory) and returns it.
 
-    The translation units compile in parallel (one compiler process each), then link. The
-    library is written under a temporary name and renamed, so concurrent builds never see a
-    partial file.
+    The translation units compile in parallel (one compiler process each, started as soon as its
+    text is there, so pairs made one by one overlap with the compiler), then link. The library is
+    written under a temporary name and renamed, so concurrent builds never see a partial file.
     """
     work = pathlib.Path(tempfile.mkdtemp(prefix="build-", dir=target.parent))
+    jobs, names = [], []
     try:
-        jobs = []
-        for name, text in sources.items():
+        for name, text in (sources.items() if isinstance(sources, dict) else sources):
             (work / name).write_text(text)
+            names.append(name)
             jobs.append(subprocess.Popen([compiler, *CFLAGS, "-c", name, "-o", f"{name}.o"], cwd=work,
                                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True))
         errors = [job.communicate()[1] for job in jobs]
         failed = [e for job, e in zip(jobs, errors) if job.returncode != 0]
         if not failed:
-            link = subprocess.run([compiler, "-shared", "-o", "twin.so", *[f"{n}.o" for n in sources], "-lm"],
+            link = subprocess.run([compiler, "-shared", "-o", "twin.so", *[f"{n}.o" for n in names], "-lm"],
                                   cwd=work, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
             failed = [link.stderr] if link.returncode != 0 else []
         if failed:
@@ -210,5 +212,9 @@ def _compile(sources: dict[str, str], compiler: str, target: pathlib.Path) -> pa
     except OSError as error:
         raise CompilerUnavailable(f"could not run {compiler}: {error.strerror}") from None
     finally:
+        for job in jobs:  # a source that could not be made stops the compilers already started
+            if job.poll() is None:
+                job.kill()
+                job.communicate()
         shutil.rmtree(work, ignore_errors=True)
     return target

@@ -8,6 +8,7 @@ link lengths, kind), which are needed to turn a measurement into x̂_j^end (eqs.
 from __future__ import annotations
 
 import dataclasses
+import sys
 
 import numpy as np
 from pydrake.systems.framework import BasicVector_, LeafSystem_
@@ -94,7 +95,7 @@ def control_torque(local: LocalFormation, state, measurements: dict, gains=None)
                      for c, j in enumerate(active)])
 
 
-@TemplateSystem.define("FormationController_")
+@TemplateSystem.define("FormationController_", scope=sys.modules[__name__])  # pydrake need not search the stack
 def FormationController_(T):
 
     class Impl(LeafSystem_[T]):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 
 import numpy as np
 from pydrake.autodiffutils import InitializeAutoDiff
@@ -51,7 +52,7 @@ def reference_energy(scenario) -> float:
     return float(sum(0.5 * (m.params.K1 + m.params.K2) for m in scenario.manipulators))
 
 
-@TemplateSystem.define("LyapunovFunction_")
+@TemplateSystem.define("LyapunovFunction_", scope=sys.modules[__name__])  # pydrake need not search the stack
 def LyapunovFunction_(T):
 
     class Impl(LeafSystem_[T]):

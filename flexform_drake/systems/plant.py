@@ -6,6 +6,8 @@ symbolic analysis work on diagrams that contain it.
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 from pydrake.systems.framework import BasicVector_, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
@@ -39,7 +41,7 @@ def default_state(manipulator: Manipulator, T=float) -> list:
     return [T(float(v)) for v in np.concatenate([manipulator.q0, manipulator.v0])]
 
 
-@TemplateSystem.define("FlexibleJointManipulator_")
+@TemplateSystem.define("FlexibleJointManipulator_", scope=sys.modules[__name__])  # pydrake need not search the stack
 def FlexibleJointManipulator_(T):
 
     class Impl(LeafSystem_[T]):

@@ -16,6 +16,7 @@ visualizer) and the formation keeps its twin.
 from __future__ import annotations
 
 import dataclasses
+import sys
 
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import (
@@ -63,7 +64,7 @@ def link_frame_name(i: int, link: int) -> str:
     return f"manipulator_{i + 1}/link_{link}"
 
 
-@TemplateSystem.define("FormationPoses_")
+@TemplateSystem.define("FormationPoses_", scope=sys.modules[__name__])  # pydrake need not search the stack
 def FormationPoses_(T):
 
     class Impl(LeafSystem_[T]):
