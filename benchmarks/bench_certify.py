@@ -10,12 +10,15 @@ seconds reported (process time; wall time too):
   shape per box, which floating point cannot prove); ``stripN-4u-moved``: the same with the base of one
   underactuated arm moved by 5 cm (S_W typically empty: certified);
 - ``--joint``: the joint-space certifier (``analysis.certify``) on Cases 4, 3 and 2-displacement, the
-  independent cross-check, run once each within the same session (the ratio is at equal answers).
+  independent cross-check, run once each within the same session (the ratio is at equal answers);
+- ``--multistart STARTS`` (default 2000; 0 skips it): every converged start of the multistart on Cases 1-3
+  and 2-displacement checked against the certified set (``analysis.pose_membership``): the count of starts,
+  of converged ones (max |e| < 1e-9) and the largest distance to the certified set (target <= 1e-8).
 
 The flips searched (vertex placements) and pruned (patterns) are counted per row, and the exponent of
 seconds ~ N^k is fitted over the strips.
 
-Run:  python benchmarks/bench_certify.py [--repeats 3] [--sizes 16 64 256 1024] [--joint] [--json]
+Run:  python benchmarks/bench_certify.py [--repeats 3] [--sizes 16 64 256 1024] [--joint] [--multistart 2000] [--json]
 Writes benchmarks/results/certify.json and certify.md.
 """
 
@@ -33,7 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
-from flexform_drake.analysis import certify, pose
+from flexform_drake.analysis import certify, equations, pose, program
+from flexform_drake.analysis.pose_membership import CertifiedSet
 from flexform_drake.scenario.paper import paper_case
 from flexform_drake.scenario.teams import triangulated_strip
 
@@ -63,7 +67,10 @@ def measure(label, scenario, certifier) -> dict:
     cert = certifier(scenario)
     cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
     joint = cert.num_joint_solutions
-    return {"row": label, "N": scenario.num_manipulators, "status": cert.status, "shapes": cert.num_shapes,
+    status = cert.status
+    if status == "unresolved" and any(f.reason.startswith("over-determined") for f in cert.families):
+        status = "unresolved (over-determined: at most one shape per box, not provable)"
+    return {"row": label, "N": scenario.num_manipulators, "status": status, "shapes": cert.num_shapes,
             "joint_solutions": joint if joint < 10**6 else f"2^{joint.bit_length() - 1}",
             "boxes": cert.boxes_explored, "flips_searched": cert.flips_searched,
             "flips_pruned": (cert.flips_pruned if cert.flips_pruned < 10**6
@@ -71,7 +78,16 @@ def measure(label, scenario, certifier) -> dict:
             "families": len(cert.families), "cpu_s": cpu, "wall_s": wall, "summary": cert.summary()}
 
 
-def markdown(rows, joint, exponent, meta) -> str:
+def on_certified_set(label, scenario, starts: int) -> dict:
+    """The multistart's converged solutions against the certified set: count and largest distance (m)."""
+    certified = CertifiedSet(scenario, pose.certify_pose(scenario))
+    qs, res = program.run_starts(scenario, "auto", "constraints", program.random_starts(scenario, starts, 0), 1, False)
+    shapes = [equations.active_end_effectors(scenario, q) for q, r in zip(qs, res) if r < 1e-9]
+    return {"row": label, "starts": starts, "converged": len(shapes),
+            "max_distance": max((certified.distance(x) for x in shapes), default=float("nan"))}
+
+
+def markdown(rows, joint, exponent, meta, multistart=()) -> str:
     out = [f"# Certified S_W (`benchmarks/bench_certify.py`)\n\n{meta['date']}, {meta['machine']}; median of "
            f"{meta['repeats']} interleaved runs per row (CPU seconds of the process; wall in the JSON).\n",
            "| row | N | status | shapes | joint solutions | boxes | flips searched / pruned | CPU s |",
@@ -89,6 +105,12 @@ def markdown(rows, joint, exponent, meta) -> str:
         for r in joint:
             out.append(f"| {r['row']} | {r['status']} | {r['joint_solutions']} / {r['shapes']} | {r['boxes']} | "
                        f"{r['cpu_s']:.2f} | {r['pose_cpu_s']:.3f} |")
+    if multistart:
+        out += ["\nEvery converged multistart solution against the certified set (`analysis.pose_membership`):\n",
+                "| row | starts | converged (max \\|e\\| < 1e-9) | max distance to the certified set (m) |",
+                "|---|---:|---:|---:|"]
+        for r in multistart:
+            out.append(f"| {r['row']} | {r['starts']} | {r['converged']} | {r['max_distance']:.2e} |")
     return "\n".join(out) + "\n"
 
 
@@ -97,6 +119,8 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=3, help="runs per row, interleaved (median reported)")
     parser.add_argument("--sizes", type=int, nargs="*", default=[16, 64, 256, 1024], help="strip team sizes")
     parser.add_argument("--joint", action="store_true", help="also the joint-space certifier on Cases 4, 3, 2-disp.")
+    parser.add_argument("--multistart", type=int, default=2000,
+                        help="starts checked against the certified set (0: skip)")
     parser.add_argument("--json", action="store_true", help="print the rows as JSON too")
     args = parser.parse_args(argv)
     rows = rows_to_run(args.sizes)
@@ -110,7 +134,7 @@ def main(argv=None) -> int:
         r["cpu_s"] = statistics.median(x["cpu_s"] for x in runs[label])
         r["wall_s"] = statistics.median(x["wall_s"] for x in runs[label])
         table.append(r)
-        print(f"{label:22s} {r['status']:10s} shapes {r['shapes']:<3} boxes {r['boxes']:<6} "
+        print(f"{label:22s} {r['status'].split(' ')[0]:10s} shapes {r['shapes']:<3} boxes {r['boxes']:<6} "
               f"flips {r['flips_searched']}/{r['flips_pruned']}  cpu {r['cpu_s']:.3f} s", flush=True)
     exponent = {}
     if len(args.sizes) > 1:
@@ -128,13 +152,22 @@ def main(argv=None) -> int:
             r["pose_cpu_s"] = pose_cpu[label]
             joint.append(r)
             print(f"joint {label:18s} {r['summary']}  cpu {r['cpu_s']:.2f} s", flush=True)
+    multistart = []
+    if args.multistart:
+        for label, sc in (("case1", paper_case(1)), ("case2", paper_case(2)), ("case3", paper_case(3)),
+                          ("case2-displacement", paper_case(2, "displacement"))):
+            multistart.append(on_certified_set(label, sc, args.multistart))
+            r = multistart[-1]
+            print(f"multistart {label:18s} {r['converged']}/{r['starts']} converged, "
+                  f"max distance {r['max_distance']:.2e} m", flush=True)
     meta = {"date": datetime.date.today().isoformat(),
             "machine": f"{os.cpu_count()}-core {platform.machine()} ({platform.processor() or platform.system()}), "
                        "shared", "repeats": args.repeats}
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "certify.json").write_text(json.dumps({"meta": meta, "rows": table, "exponent": exponent,
-                                                      "joint": joint}, indent=1, default=str) + "\n")
-    (RESULTS / "certify.md").write_text(markdown(table, joint, exponent, meta))
+                                                      "joint": joint, "multistart": multistart}, indent=1,
+                                                     default=str) + "\n")
+    (RESULTS / "certify.md").write_text(markdown(table, joint, exponent, meta, multistart))
     if args.json:
         print(json.dumps(table, default=str))
     return 0

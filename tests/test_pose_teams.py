@@ -119,6 +119,8 @@ def test_a_256_arm_strip_answers_with_a_small_certificate(tmp_path, capsys, unde
     assert cert["flips_pruned"] > 0 and cert["flips_searched"] > 0
     if underactuated == 4:  # over-determined: at most one shape per box, which floating point cannot prove
         assert cert["unresolved_reasons"] == {"at most one solution (over-determined)": cert["boxes_unresolved"]}
+        (reason,) = {f["reason"] for f in cert["families"] if f["status"] == "unresolved"}
+        assert reason.startswith("over-determined (3 equations in 2 unknowns)") and "not robust" in reason
 
 
 def test_fig2_from_the_certificate_points_curves_region_and_nothing():
@@ -178,3 +180,18 @@ def test_a_fully_actuated_team_out_of_reach_is_certified_empty_by_a_pair_of_arms
     far = sc.replace(x_star=np.asarray(sc.x_star) * 3.0)  # the shape stretched beyond a pair of annuli
     cert = pose.certify_pose(far, max_boxes=BOXES)
     assert cert.status == "empty" and any("apart" in line for line in cert.diagnosis)
+
+
+@pytest.mark.parametrize("case", [2, 3])
+def test_every_solution_of_2000_starts_lies_on_the_certified_set_within_1e_8(case):
+    from flexform_drake.analysis.pose_membership import CertifiedSet
+
+    sc = paper_case(case)
+    certified = CertifiedSet(sc, pose.certify_pose(sc, max_boxes=BOXES))
+    points = multistart_points(sc, starts=2000, seed=0)
+    assert len(points) > 1500
+    shapes = [equations.active_end_effectors(sc, q) for q in points]
+    assert max(certified.distance(x) for x in shapes) < 1e-8
+    moved = np.array(shapes[0], dtype=float)
+    moved[0] += [1e-6, -1e-6]  # one arm off the shape: no longer on S_W
+    assert certified.distance(moved) > 1e-8

@@ -54,6 +54,9 @@ from flexform_drake.scenario.scenario import Scenario
 
 DEFAULT_MAX_BOXES = 200_000  # per family search
 DEFAULT_BUDGET_SECONDS = 60.0  # CPU s per search: the CLI's default (the library's is no time limit)
+OVER_DETERMINED = ("over-determined ({1} equations in {2} unknowns): {0} box(es) each hold at most one shape, but "
+                   "a solution of an over-determined system is not robust (the slightest change of the data removes "
+                   "it), so interval arithmetic can exclude such a box but never prove that it holds a solution")
 
 
 @dataclasses.dataclass
@@ -112,7 +115,9 @@ def _finite_family(sets, template, anchor, under, fa, distance, budget, min_widt
             continue
         kept.append((r.box, r.enclosure, x, positions(template.points, sets, anchor, *_pose_inputs(r.box, distance))))
     status = "unresolved" if unresolved else ("finite" if kept else "empty")
-    return FamilyOutcome(status, kept, unresolved, explored, excluded, dimension=0 if kept else None)
+    over = sum(reason.startswith("at most one solution") for _, reason in unresolved)
+    reason = OVER_DETERMINED.format(over, len(under) - 1, 2 if distance else 1) if over else ""
+    return FamilyOutcome(status, kept, unresolved, explored, excluded, dimension=0 if kept else None, reason=reason)
 
 
 def certify_family(scenario, sets, template, budget: Budget, min_width: float = MIN_WIDTH, cache=None,
