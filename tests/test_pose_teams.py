@@ -156,23 +156,34 @@ def test_the_quick_check_before_a_simulation_is_bounded_work_for_a_region_of_man
     assert pose.certify_pose(paper_case(4), max_boxes=BOXES, describe=False).status == "empty"
 
 
-@pytest.mark.parametrize("method", ["distance", "displacement"])
-def test_a_fully_actuated_team_is_certified_non_empty_and_open_at_a_pose_that_checks_out(method):
-    import re
+def _annuli_meet(sc, theta, step=0.01) -> bool:
+    """A float grid of c (about the template's mean) with every arm strictly inside its annulus at theta."""
+    y = np.asarray(sc.x_star, dtype=float)
+    y = y - y.mean(axis=0)
+    R = np.array([[math.cos(theta), -math.sin(theta)], [math.sin(theta), math.cos(theta)]])
+    bases = np.array([m.base for m in sc.manipulators], dtype=float)
+    lo, hi = bases.min(axis=0) - 1.0, bases.max(axis=0) + 1.0
+    cx, cy = np.meshgrid(np.arange(lo[0], hi[0], step), np.arange(lo[1], hi[1], step))
+    ok = np.ones(cx.shape, dtype=bool)
+    for m, p in zip(sc.manipulators, y @ R.T):
+        rho = np.hypot(cx + p[0] - m.base[0], cy + p[1] - m.base[1])
+        ok &= (rho > abs(m.params.L1 - m.params.L2)) & (rho < m.params.L1 + m.params.L2)
+    return bool(ok.any())
 
+
+@pytest.mark.parametrize("method", ["distance", "displacement"])
+def test_a_fully_actuated_team_is_certified_over_theta_pieces_that_a_float_grid_confirms(method):
     sc = triangulated_strip(5, method=method)  # no underactuated arm
     cert = pose.certify_pose(sc, max_boxes=BOXES)
+    assert cert.status == "manifold" and cert.dimension == (3 if method == "distance" else 2)
+    assert "non-empty open region" in cert.summary()
     s_family = next(f for f in cert.families if f.label == "S")
-    assert s_family.status == "manifold"
     assert ("dimension 3 in (theta, c)" if method == "distance" else "dimension 2 in c") in s_family.reason
-    numbers = [float(v) for v in re.findall(r"-?\d+\.?\d*(?:e-?\d+)?", s_family.reason.split("non-empty at")[1])]
-    theta, c = (numbers[0], numbers[1:3]) if method == "distance" else (0.0, numbers[0:2])
-    R = np.array([[math.cos(theta), -math.sin(theta)], [math.sin(theta), math.cos(theta)]])
-    x = np.asarray(sc.x_star) @ R.T + c  # the reported pose (4 digits): every arm still strictly inside
-    for m, p in zip(sc.manipulators, x):
-        assert abs(m.params.L1 - m.params.L2) < np.linalg.norm(p - m.base) < m.params.L1 + m.params.L2
-    if method == "displacement":
-        assert cert.status == "manifold" and cert.dimension == 2 and "non-empty region" in cert.summary()
+    verdicts = [v for *_, v in s_family.pieces]
+    assert "non-empty" in verdicts and (method == "displacement" or "empty" in verdicts)
+    for lo, hi, verdict in s_family.pieces:
+        if verdict != "undecided":
+            assert _annuli_meet(sc, 0.5 * (lo + hi)) == (verdict == "non-empty"), (lo, hi, verdict)
 
 
 def test_a_fully_actuated_team_out_of_reach_is_certified_empty_by_a_pair_of_arms():

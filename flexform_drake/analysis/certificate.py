@@ -83,7 +83,9 @@ class CertifiedFamily:
     has ``count`` branches (a curve) or arcs of c (a region); lo and hi are [lo, hi] enclosures of the
     certified ends. boxes_explored: boxes of its searches. assumptions: for a curve or a region, (lo, hi, verdict)
     pieces of every interval in the sweep variable: "hold" (A1-A3 proved at every point of S_W over it) or
-    "undecided" (``pose_assumptions``; they enclose wherever an assumption fails).
+    "undecided" (``pose_assumptions``; they enclose wherever an assumption fails). pieces: for a family with
+    no underactuated arm, (lo, hi, verdict) theta pieces (rad): "non-empty" (one c holds every arm strictly
+    inside for every theta of the piece), "empty" or "undecided" (``pose_open``).
     """
 
     label: str
@@ -96,13 +98,15 @@ class CertifiedFamily:
     boxes_explored: int = 0
     sweep_variable: str = "theta"  # "phi" for the displacement method (theta = 0): arcs of the anchor's angle
     assumptions: tuple = ()
+    pieces: tuple = ()
 
     def to_dict(self) -> dict:
         return {"label": self.label, "flipped": list(self.flipped), "status": self.status,
                 "num_shapes": self.num_shapes, "num_joint_solutions": self.num_joint_solutions,
                 "reason": self.reason, "boxes_explored": self.boxes_explored,
                 "branches": [{self.sweep_variable: [list(lo), list(hi)], "count": c} for (lo, hi), c in self.branches],
-                "assumptions": [{self.sweep_variable: [lo, hi], "A1-A3": v} for lo, hi, v in self.assumptions]}
+                "assumptions": [{self.sweep_variable: [lo, hi], "A1-A3": v} for lo, hi, v in self.assumptions],
+                "pieces": [{"theta": [lo, hi], "S_W": v} for lo, hi, v in self.pieces]}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -231,8 +235,11 @@ class Certificate:
             return self._finite_text(work)
         intervals = sum(len(f.branches) for f in self.families)
         if not intervals:  # no underactuated arm (analysis.pose_open)
-            return (f"certified non-empty region (dimension {self.dimension}): every arm strictly inside its annulus "
-                    f"at a certified pose; its extent is not described ({work})")
+            pieces = [p for f in self.families for p in f.pieces]
+            undecided = sum(v == "undecided" for *_, v in pieces)
+            return (f"certified non-empty open region (dimension {self.dimension}): every arm strictly inside its "
+                    f"annulus over {sum(v == 'non-empty' for *_, v in pieces)} theta piece(s), "
+                    f"{sum(v == 'empty' for *_, v in pieces)} empty, {undecided} undecided ({work})")
         kind = "branches" if self.dimension == 1 else "arcs of c"
         return (f"certified {self.status} (dimension {self.dimension}): {kind} over {intervals} certified angle "
                 f"interval{'s' if intervals != 1 else ''} ({work})")

@@ -47,7 +47,7 @@ from flexform_drake.analysis.pose_equations import positions, target_squares
 from flexform_drake.analysis.pose_families import MAX_NODES, enumerate_families
 from flexform_drake.analysis.pose_geometry import reachable_sets
 from flexform_drake.analysis.pose_joints import joint_options
-from flexform_drake.analysis.pose_open import interior_point, open_reason
+from flexform_drake.analysis.pose_open import open_pieces, open_reason
 from flexform_drake.analysis.pose_pinning import SearchCache, anchored, circle_roots
 from flexform_drake.model.formation import Method
 from flexform_drake.scenario.scenario import Scenario
@@ -73,6 +73,7 @@ class FamilyOutcome:
     dimension: int | None = None
     sweep_variable: str = "theta"
     swept: bool = False  # its boxes are the sweep's own (the finite path's are counted in the SearchCache)
+    pieces: tuple = ()  # no underactuated arm: (lo, hi, verdict) theta pieces (pose_open)
 
 
 def _balls(box) -> list:
@@ -127,12 +128,13 @@ def certify_family(scenario, sets, template, budget: Budget, min_width: float = 
     distance = scenario.method is Method.DISTANCE
     under = anchored([i for i, s in enumerate(sets) if s.is_circle]) if any(s.is_circle for s in sets) else []
     fa = [i for i, s in enumerate(sets) if not s.is_circle]
-    if not under:  # an open region: one certified interior point (pose_open)
-        point = interior_point(template, sets, distance)
-        reason = open_reason(point, distance)
-        if point is None:
-            return FamilyOutcome("unresolved", [], [], reason=reason)
-        return FamilyOutcome("manifold", [], [], reason=reason, dimension=3 if distance else 2)
+    if not under:  # an open region over theta-intervals (pose_open)
+        pieces, boxes, witness = open_pieces(template, sets, scenario.graph.edges, distance)
+        reason = open_reason(pieces, witness, distance)
+        undecided = [((np.array([lo]), np.array([hi])), reason) for lo, hi, v in pieces if v == "undecided"]
+        status = "manifold" if witness else ("unresolved" if undecided else "empty")
+        return FamilyOutcome(status, [], [] if witness else undecided, boxes, reason=reason, swept=True,
+                             dimension=(3 if distance else 2) if witness else None, pieces=pieces)
     d = 2 if distance else 1
     if len(under) - 1 >= d:
         return _finite_family(sets, template, under[0], under, fa, distance, budget, min_width, cache)
@@ -242,7 +244,7 @@ def certify_pose(scenario: Scenario, *, max_boxes: int = DEFAULT_MAX_BOXES,
         shapes.extend(fam_shapes)
         families.append(CertifiedFamily(t.label, tuple(v + 1 for v in t.flipped), out.status, len(fam_shapes),
                                         sum(s.num_joint_solutions for s, _, _ in fam_shapes), out.reason,
-                                        out.branches, out.explored, out.sweep_variable, held))
+                                        out.branches, out.explored, out.sweep_variable, held, out.pieces))
     rank = {"S": 0, "mirror": 1}
     families.sort(key=lambda f: rank.get(f.label, 2))
     joint_total = sum(s.num_joint_solutions for s, _, _ in shapes)
