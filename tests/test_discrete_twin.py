@@ -304,3 +304,25 @@ def test_a_hand_driven_run_logs_the_boundaries_up_to_the_simulators_time(case2):
     log = dtwin.state_loggers[0].FindLog(simulator.get_context())
     np.testing.assert_allclose(log.sample_times(), np.arange(31) * 0.1, rtol=0, atol=1e-12)
     assert log.data().shape == (4, 31)
+
+
+@pytest.mark.parametrize("factory", [None, _spring_short], ids=["ran-through", "stopped"])
+def test_the_record_read_at_once_is_what_the_per_arm_loggers_read(case2, factory):
+    from pydrake.systems.analysis import Simulator
+
+    from flexform_drake.sim.monitoring import attach_monitor
+
+    handles = build_formation_diagram(case2, controller_factory=factory) if factory else build_formation_diagram(case2)
+    dtwin = discrete_twin(compile_formation(handles), 4.0, Settings(2.5e-7, 0.1))
+    simulator = Simulator(dtwin.diagram)
+    dtwin.set_initial_state(simulator.get_mutable_context())
+    attach_monitor(simulator, dtwin, duration=4.0)
+    simulator.AdvanceTo(4.0)
+    root = simulator.get_context()
+    times, states, dissipated = dtwin.logged_states(root)
+    logs = [logger.FindLog(root) for logger in dtwin.state_loggers]
+    assert (dtwin.memory(root)["stop_status"] != 0) == (factory is not None)
+    np.testing.assert_array_equal(times, logs[0].sample_times())
+    np.testing.assert_array_equal(states, np.stack([log.data().T for log in logs], axis=1))
+    np.testing.assert_array_equal(dissipated, np.stack([lg.FindLog(root).data()[0] for lg in dtwin.dissipation_loggers],
+                                                       axis=1))

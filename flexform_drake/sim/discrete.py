@@ -249,6 +249,21 @@ class DiscreteFormationSystem(TwinSystem):
         """The period boundaries reached in ``context`` (its own context)."""
         return self._record.get_mutable_cache_entry_value(context).GetMutableValueOrThrow()
 
+    def logged(self, context) -> tuple[np.ndarray, np.ndarray, tuple | None]:
+        """(times, rows, stop) of the run in ``context``: ``rows`` (m, n) the record's states at the
+        boundaries ``times`` up to the context's time (an update also writes the boundaries ahead
+        of it), or, when the checks stopped the run, before the stop, which is then
+        stop = (t_s, x(t_s)) (else None)."""
+        record = self.record(context)
+        times = np.arange(record.filled) * self.period
+        memory = self.memory(context)
+        if not memory["stop_status"]:
+            m = int(np.searchsorted(times, context.get_time() + MULTIPLE_RTOL * self.period, side="right"))
+            return times[:m], record.rows[:m], None
+        stop = memory["stop_time"]
+        m = int(np.searchsorted(times, stop, side="left"))
+        return times[:m], record.rows[:m], (stop, self.state_vector(context))
+
     def memory(self, context) -> integrator_c.Memory:
         """The compiled checks' memory in ``context`` (its own context)."""
         return integrator_c.Memory(context.get_discrete_state(1).value())
@@ -330,18 +345,10 @@ class RecordSlice:
         return self.name
 
     def FindLog(self, root_context):
-        system = self.system
-        context = system.GetMyContextFromRoot(root_context)
-        record = system.record(context)
-        times = np.arange(record.filled) * system.period
-        memory = system.memory(context)
-        if not memory["stop_status"]:  # up to the context's time (an update also writes the boundaries ahead)
-            m = int(np.searchsorted(times, context.get_time() + MULTIPLE_RTOL * system.period, side="right"))
-            return _PeriodLog(times[:m], record.rows[:m, self.rows].T)
-        stop = memory["stop_time"]
-        m = int(np.searchsorted(times, stop, side="left"))  # the boundaries before the stop
-        return _PeriodLog(np.append(times[:m], stop),
-                          np.column_stack([record.rows[:m, self.rows].T, system.state_vector(context)[self.rows]]))
+        times, rows, stop = self.system.logged(self.system.GetMyContextFromRoot(root_context))
+        if stop is None:
+            return _PeriodLog(times, rows[:, self.rows].T)
+        return _PeriodLog(np.append(times, stop[0]), np.column_stack([rows[:, self.rows].T, stop[1][self.rows]]))
 
 
 @dataclasses.dataclass
@@ -356,6 +363,15 @@ class DiscreteFormation(CompiledFormation):
 
     def memory(self, root_context) -> integrator_c.Memory:
         return self.system.memory(self.system.GetMyContextFromRoot(root_context))
+
+    def logged_states(self, root_context) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(times (T,), arm states (T, N, 4), W_i (T, N)) of the run, read from the period record at
+        once (what the per-arm loggers give, stacked)."""
+        times, rows, stop = self.system.logged(self.system.GetMyContextFromRoot(root_context))
+        if stop is not None:
+            times, rows = np.append(times, stop[0]), np.vstack([rows, stop[1]])
+        layout = self.state_layout
+        return times, layout.states(rows), layout.dissipated(rows)
 
     def counts(self, root_context) -> dict:
         """{"steps", "derivative_evaluations", "rejected"}: the compiled integrator's work so far."""

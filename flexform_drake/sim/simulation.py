@@ -107,10 +107,13 @@ def collect_result(simulator: Simulator, handles, monitor: LyapunovMonitor | Non
     accuracy = float(config.accuracy) if config is not None else float(integ.get_target_accuracy())
     counts = handles.counts(root) if isinstance(handles, DiscreteFormation) else {  # the discrete twin's own
         "steps": integ.get_num_steps_taken(), "derivative_evaluations": integ.get_num_derivative_evaluations()}
-    logs = [lg.FindLog(root) for lg in handles.state_loggers]
-    states = np.stack([lg.data().T for lg in logs], axis=1)
-    dissipated = np.stack([lg.FindLog(root).data()[0] for lg in handles.dissipation_loggers], axis=1)
-    return SimulationResult(scenario=handles.scenario, times=logs[0].sample_times(), states=states,
+    if isinstance(handles, DiscreteFormation):  # its period record holds every arm at once
+        times, states, dissipated = handles.logged_states(root)
+    else:
+        logs = [lg.FindLog(root) for lg in handles.state_loggers]
+        times, states = logs[0].sample_times(), np.stack([lg.data().T for lg in logs], axis=1)
+        dissipated = np.stack([lg.FindLog(root).data()[0] for lg in handles.dissipation_loggers], axis=1)
+    return SimulationResult(scenario=handles.scenario, times=times, states=states,
                             dissipated=dissipated, monitor=verdict,
                             max_U_rise=monitor.max_rise if monitor else float("nan"), wall_seconds=wall_seconds,
                             steps=int(counts["steps"]), derivative_evaluations=int(counts["derivative_evaluations"]),
