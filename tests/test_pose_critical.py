@@ -26,7 +26,8 @@ def _geometry(sc):
         sets = pose_geometry.reachable_sets(sc)
     anchor = anchored([i for i, s in enumerate(sets) if s.is_circle])[0]
     terms = arm_terms(exact_templates(sc.x_star)[0].points, sets, anchor)
-    limits = [Row(terms[j], "level", b) for j, s in enumerate(sets) if not s.is_circle for b in target_squares(s)]
+    with precision(128):  # as pose_sweep: the squared radii exact
+        limits = [Row(terms[j], "level", b) for j, s in enumerate(sets) if not s.is_circle for b in target_squares(s)]
     return sets, anchor, terms, limits
 
 
@@ -126,3 +127,22 @@ def test_the_singular_fold_of_case1_is_one_narrow_cluster_at_theta_0():
     (lo, hi), singular = cluster
     assert singular and hi - lo < 1e-7
     assert any(lo <= s <= hi for s in (0.0, 2 * math.pi))
+
+
+def test_two_limits_that_coincide_at_theta0_have_the_double_root_divided_out():
+    """Case 1: arms 2 and 3 have the same inner limit curve at theta = 0 (their bases differ by x*_3 - x*_2):
+    F = 4 sin^2((theta - theta0)/2) F~, and F~ is what is searched."""
+    _, _, terms, limits = _geometry(paper_case(1))
+    a, b = [row for row in limits if row.term.index in (1, 2) and float(row.target.mid()) < 0.1]
+    theta0 = pose_critical.coincidence(a, b)
+    assert theta0 is not None and abs(float(theta0.mid())) < 1e-15
+    assert pose_critical.coincidence(limits[0], limits[2]) is None
+    full, reduced = pose_critical.CrossingEquation(a, b), pose_critical.CrossingEquation(a, b, theta0=theta0)
+    for theta in np.linspace(-2.5, 2.5, 11):
+        f = float(full.residual_at([arb(theta)])[0].mid())
+        g = float(reduced.residual_at([arb(theta)])[0].mid())
+        assert f == pytest.approx(4 * math.sin(0.5 * (theta - float(theta0.mid()))) ** 2 * g, rel=1e-9, abs=1e-12)
+        h = 1e-6
+        slope = (float(reduced.residual_at([arb(theta + h)])[0].mid())
+                 - float(reduced.residual_at([arb(theta - h)])[0].mid())) / (2 * h)
+        assert float(reduced.jacobian_at([arb(theta)])[0].mid()) == pytest.approx(slope, rel=1e-6, abs=1e-6)

@@ -84,6 +84,8 @@ def assumption_intervals(scenario, sets, template, anchor, under, fa, branches, 
                 undecided.extend((s[0][axis], s[1][axis]) for s in stack)
                 break
             blo, bhi = stack.pop()
+            if axis == 0 and any(lo_ <= blo[0] and bhi[0] <= hi_ for lo_, hi_ in failed):
+                continue  # its theta-range already fails: nothing in this box can change that
             explored += 1
             X = [ball(blo[0], bhi[0]), ball(blo[1], bhi[1])]
             verdict = screen(trig(*X))

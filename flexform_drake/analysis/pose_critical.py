@@ -16,7 +16,8 @@ For one arm, with w(theta) = R(theta) d + e (``pose_equations``: x - o = w + r u
   and |p| = r becomes F(theta) = 4 r^2 D^2 - |P|^2 = 0. The theta of every crossing is a root of F, and a
   root of F with D != 0 is a crossing (one phi, the angle of P / D); where D = 0 a root of F may be spurious,
   an extra critical value, which only splits an interval in two. ``CrossingEquation`` gives F and dF/dtheta
-  to ``boxsearch`` (one unknown: interval Newton).
+  to ``boxsearch`` (one unknown: interval Newton). Where the two limits are one curve at theta0
+  (``coincidence``) F has the factor sin^2((theta - theta0)/2), which is divided out.
 
 These are the same sets of theta that the two-unknown systems of ``pose_sweep`` have (eliminating phi exactly),
 each found with constant work.
@@ -27,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 
 from flexform_drake.analysis.boxsearch import System
-from flexform_drake.analysis.intervals import arb, lower, square, upper
+from flexform_drake.analysis.intervals import arb, lower, precision, square, upper
 from flexform_drake.analysis.pose_equations import ArmTerm, PoseEquations
 from flexform_drake.analysis.pose_joints import standard_angle
 
@@ -42,10 +43,10 @@ def _interval(x) -> tuple[float, float]:
     return lower(x), upper(x)
 
 
-def level_phis(term, target, theta: float) -> list | None:
-    """(1, 2) enclosures [lo, hi] of the phi where q = ``target`` at the float ``theta`` (none, or two simple
-    roots), or None when this cannot be decided in closed form (|w| not provably > 0, or a tangency)."""
-    t = arb(theta)
+def level_phis(term, target, theta) -> list | None:
+    """(1, 2) enclosures [lo, hi] of the phi where q = ``target`` at ``theta`` (a float or an arb ball; none, or
+    two simple roots), or None when this cannot be decided in closed form (|w| not provably > 0, or a tangency)."""
+    t = theta if isinstance(theta, arb) else arb(theta)
     wx, wy, _, _ = _w(term, t.cos(), t.sin())
     w2 = wx * wx + wy * wy
     if not w2 > 0:
@@ -92,16 +93,24 @@ def fold_thetas(term, target) -> list | None:
 
 class CrossingEquation:
     """F(theta) = 4 r^2 D^2 - |P|^2 of the limits ``a`` and ``b`` (two level Rows of ArmTerms with the same
-    anchor; module docstring), as the interval function ``boxsearch.System`` takes (one unknown, theta)."""
+    anchor; module docstring), as the interval function ``boxsearch.System`` takes (one unknown, theta).
+
+    ``theta0`` (from ``coincidence``): the two limits are one curve at theta0 (w_a(theta0) = w_b(theta0), equal
+    targets). Then w_b = w_a - 2 s v with s = sin((theta - theta0)/2), v = J R((theta + theta0)/2)(d_a - d_b),
+    D = -2 s (w_a x v), P = 2 s P~, and F = 4 s^2 F~: the factor s^2 (a double root at theta0, which joins the
+    critical values on its own) is divided out and F~ = 4 r^2 (w_a x v)^2 - |P~|^2 is searched."""
 
     num_equations = 1
 
-    def __init__(self, a, b):
-        self.a, self.b = a, b
+    def __init__(self, a, b, theta0=None):
+        self.a, self.b, self.theta0 = a, b, theta0
         r = a.term.two_r / 2
         self.r2 = r * r
+        self.ddx, self.ddy = a.term.dx - b.term.dx, a.term.dy - b.term.dy
 
     def _parts(self, theta):
+        if self.theta0 is not None:
+            return self._reduced(theta)
         ct, st = theta.cos(), theta.sin()
         ax, ay, dax, day = _w(self.a.term, ct, st)
         bx, by, dbx, dby = _w(self.b.term, ct, st)
@@ -112,11 +121,41 @@ class CrossingEquation:
         Py, dPy = ax * be - bx * al, dax * be + ax * dbe - dbx * al - bx * dal
         return 4 * self.r2 * square(D) - (square(Px) + square(Py)), 8 * self.r2 * D * dD - 2 * (Px * dPx + Py * dPy)
 
+    def _reduced(self, theta):
+        """(F~, dF~/dtheta) (class docstring)."""
+        ax, ay, dax, day = _w(self.a.term, theta.cos(), theta.sin())
+        half, mu = (theta - self.theta0) / 2, (theta + self.theta0) / 2
+        s, ds = half.sin(), half.cos() / 2
+        cm, sm = mu.cos(), mu.sin()
+        ux, uy = cm * self.ddx - sm * self.ddy, sm * self.ddx + cm * self.ddy  # R(mu)(d_a - d_b)
+        vx, vy, dvx, dvy = -uy, ux, -ux / 2, -uy / 2
+        al, dal = self.a.target - self.r2 - (square(ax) + square(ay)), -2 * (ax * dax + ay * day)
+        v2 = square(vx) + square(vy)
+        bt = -2 * (ax * vx + ay * vy) + 2 * s * v2
+        dbt = -2 * (dax * vx + day * vy + ax * dvx + ay * dvy) + 2 * (ds * v2 + s * 2 * (vx * dvx + vy * dvy))
+        Dt, dDt = -(ax * vy - ay * vx), -(dax * vy + ax * dvy - day * vx - ay * dvx)
+        Px, dPx = ay * bt - vy * al, day * bt + ay * dbt - dvy * al - vy * dal
+        Py, dPy = vx * al - ax * bt, dvx * al + vx * dal - dax * bt - ax * dbt
+        return 4 * self.r2 * square(Dt) - (square(Px) + square(Py)), 8 * self.r2 * Dt * dDt - 2 * (Px * dPx + Py * dPy)
+
     def residual_at(self, X) -> list:
         return [self._parts(X[0])[0]]
 
     def jacobian_at(self, X) -> list:
         return [self._parts(X[0])[1]]
+
+
+def coincidence(a, b):
+    """theta0 (an arb ball) where the limits ``a`` and ``b`` are one curve (w_a(theta0) = w_b(theta0) and equal
+    targets, proved with exact arithmetic: |d_a - d_b| = |e_a - e_b|), else None."""
+    ta, tb = a.term, b.term
+    with precision(256):
+        ddx, ddy, dex, dey = ta.dx - tb.dx, ta.dy - tb.dy, ta.ex - tb.ex, ta.ey - tb.ey
+        if not (a.target - b.target).is_zero() or not (ddx * ddx + ddy * ddy - dex * dex - dey * dey).is_zero():
+            return None
+        if (ddx * ddx + ddy * ddy).is_zero():
+            return None  # the same point and centre: the two rows are one for every theta
+    return standard_angle(-dex, -dey) - standard_angle(ddx, ddy)  # R(theta0)(d_a - d_b) = -(e_a - e_b)
 
 
 def search_system(rows, theta=None) -> System:
@@ -125,7 +164,7 @@ def search_system(rows, theta=None) -> System:
     if theta is not None:
         return System(PoseEquations(rows), 2, free=(1,), fixed={0: float(theta)})
     if len(rows) == 2 and all(r.kind == "level" and isinstance(r.term, ArmTerm) for r in rows):
-        return System(CrossingEquation(*rows), 1)
+        return System(CrossingEquation(*rows, theta0=coincidence(*rows)), 1)
     return System(PoseEquations(rows), 2)
 
 
@@ -145,4 +184,5 @@ def closed_folds(rows):
     return None
 
 
-__all__ = ["CrossingEquation", "closed_folds", "closed_level", "fold_thetas", "level_phis", "search_system"]
+__all__ = ["CrossingEquation", "closed_folds", "closed_level", "coincidence", "fold_thetas", "level_phis",
+           "search_system"]

@@ -36,7 +36,13 @@ import numpy as np
 from flexform_drake.analysis.boxsearch import DOMAIN, System, merge_roots, search
 from flexform_drake.analysis.circle_intervals import clusters, gaps, gaps_within, merge, shift_into
 from flexform_drake.analysis.intervals import arb, ball, lower, precision, upper
-from flexform_drake.analysis.pose_critical import CrossingEquation, closed_folds, closed_level, search_system
+from flexform_drake.analysis.pose_critical import (
+    CrossingEquation,
+    closed_folds,
+    closed_level,
+    level_phis,
+    search_system,
+)
 from flexform_drake.analysis.pose_equations import (
     ArmTerm,
     PoseEquations,
@@ -159,6 +165,9 @@ class _Work:
         if folds is not None:
             return self._closed(folds, critical)
         system = search_system(rows)
+        theta0 = getattr(system.equations, "theta0", None)
+        if theta0 is not None and level_phis(rows[0].term, rows[0].target, theta0) != []:
+            self._closed([((lower(theta0), upper(theta0)), False)], critical)  # the limits coincide there
         if self.domains is not None:
             return [e for d in self.domains for e in self._roots(system, critical, d)]
         return self._roots(system, critical, None)
