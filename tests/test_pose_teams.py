@@ -206,3 +206,13 @@ def test_every_solution_of_2000_starts_lies_on_the_certified_set_within_1e_8(cas
     moved = np.array(shapes[0], dtype=float)
     moved[0] += [1e-6, -1e-6]  # one arm off the shape: no longer on S_W
     assert certified.distance(moved) > 1e-8
+
+
+def test_reachable_certify_json_of_a_fully_actuated_team_lists_the_theta_pieces(tmp_path, capsys):
+    path = save_scenario(triangulated_strip(5), tmp_path / "fa5.yaml")
+    assert cli.main(["reachable", str(path), "--certify", "--json", "--starts", "0"]) == 0
+    cert = json.loads(capsys.readouterr().out)["certificate"]
+    assert (cert["status"], cert["dimension"]) == ("manifold", 3)
+    (s_family,) = [f for f in cert["families"] if f["label"] == "S"]
+    assert {p["S_W"] for p in s_family["pieces"]} >= {"non-empty", "empty"}
+    assert all(-math.pi <= p["theta"][0] <= p["theta"][1] <= math.pi for p in s_family["pieces"])

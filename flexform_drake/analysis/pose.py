@@ -12,13 +12,17 @@ With U underactuated arms a family has U - 1 equations in d = 2 unknowns (distan
 - U - 1 >= d: finite or empty. Interval branch-and-bound with the Krawczyk test (``boxsearch``) isolates
   every solution of the equations with existence and uniqueness in its box, or excludes the box; each
   solution is then checked against every fully actuated arm's annulus in arb (linear in N). U - 1 > d is
-  over-determined: boxes are excluded or left "at most one solution" (unresolved);
-- U - 1 = d - 1: a curve, U - 1 = d - 2: a region, described by theta-intervals (``pose_sweep``).
+  over-determined: boxes are excluded or left "at most one solution" (unresolved: OVER_DETERMINED says why);
+- U - 1 = d - 1: a curve, U - 1 = d - 2: a region, described by theta-intervals (``pose_sweep``);
+- U = 0 (every arm fully actuated): an open region of dimension d + 1, described by theta-pieces that are
+  certified non-empty, empty or undecided (``pose_open``).
 
 The statuses mean what they mean for ``analysis.certify`` (same ``Certificate``): "empty" is proved
 only when the families cover S_W (``Certificate.coverage``); a root on an annulus limit (an arm exactly
 stretched or folded, where the count changes) or a singular root is "unresolved" with its reason.
-Joint angles come from the closed-form inverse kinematics (``pose_joints``) and A1-A3 are checked on them.
+Joint angles come from the closed-form inverse kinematics (``pose_joints``) and A1-A3 are checked on them at
+every certified shape; over a curve or a region they are checked on the whole certified set, piece by piece
+of the sweep angle (``pose_assumptions``).
 """
 
 from __future__ import annotations
