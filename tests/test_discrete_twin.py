@@ -18,20 +18,12 @@ import pytest
 from flexform_drake import checks
 from flexform_drake.scenario.disturbances import Disturbances
 from flexform_drake.scenario.paper import paper_case
-from flexform_drake.sim import discrete, toolchain
+from flexform_drake.sim import periods, toolchain
 from flexform_drake.sim.compile import compile_formation
 from flexform_drake.sim.diagram import build_formation_diagram
-from flexform_drake.sim.discrete import (
-    PERIODS_PER_CALL,
-    PeriodError,
-    Settings,
-    default_period,
-    discrete_reason,
-    discrete_twin,
-    periods_per_call,
-    sample_periods,
-)
+from flexform_drake.sim.discrete import Settings, discrete_reason, discrete_twin
 from flexform_drake.sim.path import CONTINUOUS, DISCRETE, INTERPRETED
+from flexform_drake.sim.periods import PERIODS_PER_CALL, PeriodError, default_period, periods_per_call, sample_periods
 from flexform_drake.sim.simulation import simulate
 from flexform_drake.systems import monitor as monitor_module
 from flexform_drake.systems.symbolic import SymbolicController
@@ -276,7 +268,7 @@ def test_periods_per_call_divide_the_run_evenly():
                          ids=["clipped", "free-running", "stopped"])
 def test_several_periods_per_call_log_what_one_period_per_call_logs(case2, monkeypatch, kwargs):
     blocked = simulate(case2, **kwargs)
-    monkeypatch.setattr(discrete, "PERIODS_PER_CALL", 1)
+    monkeypatch.setattr(periods, "PERIODS_PER_CALL", 1)
     single = simulate(case2, **kwargs)
     assert blocked.path == single.path == DISCRETE and blocked.monitor.status == single.monitor.status
     np.testing.assert_allclose(blocked.times, single.times, rtol=0, atol=1e-12)

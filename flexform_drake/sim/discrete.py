@@ -15,12 +15,9 @@ noise) are held over a period, as the camera holds them: the kept systems sample
 and the twin's update comes right after theirs (an offset of ``KEPT_OFFSET`` periods, so that it reads
 the frame taken at t_k, exactly as the continuous diagram does on [t_k, t_k+1)).
 
-Period rules (``twin_period``): the period is the kept systems' sample period when there are any,
-else ``default_period(duration)``; a period the user sets must be positive, divide the duration
-and divide every sample period of the kept systems. A kept system the twin reads must hold its
-output between its samples (no direct feedthrough; each of its leaves with an input updates its
-discrete state by one periodic discrete update, sources inside it are seen through those); otherwise the
-diagram is not run discretely (``discrete_reason`` says why) and keeps the continuous twin.
+The period follows the rules of ``sim/periods.py``; a kept system that does not sample and hold
+keeps the diagram on the continuous twin (``discrete_reason`` says why). The record and the
+loggers that read it are ``sim/period_record.py``.
 """
 
 from __future__ import annotations
@@ -31,142 +28,28 @@ import math
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import Diagram, EventStatus, ValueProducer
+from pydrake.systems.framework import EventStatus, ValueProducer
 
-from flexform_drake import checks, names
+from flexform_drake import names
 from flexform_drake.model.state import ARM_STATE_SIZE
 from flexform_drake.sim import integrator_c
+from flexform_drake.sim.period_record import PeriodRecord, RecordSlice
+from flexform_drake.sim.periods import MULTIPLE_RTOL, periods_per_call, sample_periods, twin_period
 from flexform_drake.sim.relay import SinkRelay
 from flexform_drake.sim.twin import CompiledFormation, TwinSystem, assemble
 from flexform_drake.systems import monitor as monitor_module
 
-# Periods per run by default (the figures' resolution), and the longest default period (s).
-DEFAULT_PERIODS = 1000
-MAX_DEFAULT_PERIOD = 0.1
 # The twin's update comes this fraction of a period after the boundary when it reads kept systems.
 KEPT_OFFSET = 1e-9
-# Relative slack when deciding that one time is a whole multiple of another.
-MULTIPLE_RTOL = 1e-9
 # Free running needs periods shorter than FREE_RATIO x the max step.
 FREE_RATIO = 0.5
 # The local-error weight is ATOL_RATIO x accuracy + accuracy x |x|.
 ATOL_RATIO = 1e-3
-# A twin without kept systems runs up to this many periods per update.
-PERIODS_PER_CALL = 20
-
-
-class PeriodError(ValueError):
-    """A period that breaks the rules (one line naming the rule)."""
-
-
-class PeriodRecord:
-    """The states a context's updates reached at the period boundaries: ``rows[k]`` = x(k h) for
-    k < ``filled``. The rows are allocated at the first write, ``capacity`` of them (the run's
-    boundaries), and grow as needed (a context made and copied before the run copies no rows)."""
-
-    def __init__(self, num_states: int, capacity: int):
-        self.rows = np.empty((0, num_states))
-        self.capacity = max(capacity, 1)
-        self.filled = 0
-
-    def write(self, k: int, values: np.ndarray) -> None:
-        """Rows k .. k + len(values) - 1 become ``values``; the record then ends there."""
-        end = k + len(values)
-        if end > len(self.rows):
-            grown = np.empty((max(end, self.capacity, 2 * len(self.rows)), self.rows.shape[1]))
-            grown[:self.filled] = self.rows[:self.filled]
-            self.rows = grown
-        self.rows[k:end] = values
-        self.filled = end
 
 
 class _Parameters(ctypes.Structure):
     _fields_ = [(name, {"int": ctypes.c_int, "double": ctypes.c_double}.get(ctype, ctypes.c_void_p))
                 for name, ctype in integrator_c.PARAMETERS]
-
-
-def default_period(duration: float) -> float:
-    """duration / DEFAULT_PERIODS, or the largest period of at most MAX_DEFAULT_PERIOD dividing the duration."""
-    return duration / max(DEFAULT_PERIODS, math.ceil(duration / MAX_DEFAULT_PERIOD - MULTIPLE_RTOL))
-
-
-def periods_per_call(duration: float, period: float) -> int:
-    """The most periods, at most PERIODS_PER_CALL, that divide the run's duration / period periods evenly
-    (1 for an unbounded run)."""
-    if not math.isfinite(duration):
-        return 1
-    total = max(round(duration / period), 1)
-    return max(k for k in range(1, PERIODS_PER_CALL + 1) if total % k == 0)
-
-
-def _multiple(big: float, small: float) -> bool:
-    ratio = big / small
-    return round(ratio) >= 1 and abs(ratio - round(ratio)) <= MULTIPLE_RTOL * max(ratio, 1.0)
-
-
-def _leaves(system):
-    if isinstance(system, Diagram):
-        for child in system.GetSystems():
-            yield from _leaves(child)
-    else:
-        yield system
-
-
-def sample_periods(wiring) -> tuple[dict, str | None]:
-    """({kept system name: its sample period (s)}, None) for the kept systems the twin reads, or
-    ({}, reason) when one of them does not hold its output between samples."""
-    read = {k for k, _ in wiring.input_sources}
-    periods = {}
-    for index in sorted(read):
-        system = wiring.kept[index].original
-        name = system.get_name()
-        if system.HasAnyDirectFeedthrough():
-            return {}, f"{name} passes its input straight through (no sample and hold)"
-        found = set()
-        for leaf in _leaves(system):
-            # Sources inside (noise) are seen only through the samplers: their own updates do not count.
-            if leaf.num_input_ports() and leaf.CreateDefaultContext().num_discrete_state_groups():
-                attribute = leaf.GetUniquePeriodicDiscreteUpdateAttribute()
-                if attribute is None:
-                    return {}, f"{leaf.GetSystemPathname()} has discrete updates that are not one periodic event"
-                if attribute.offset_sec() != 0.0:
-                    return {}, f"{leaf.GetSystemPathname()} samples with an offset"
-                found.add(attribute.period_sec())
-        if not found:
-            return {}, f"{name} has no periodic sample"
-        periods[name] = min(found)
-        if any(not _multiple(p, periods[name]) for p in found):
-            return {}, f"{name} samples at periods that are not multiples of each other"
-    return periods, None
-
-
-def twin_period(duration: float, samples: dict, period: float | None = None) -> float:
-    """The discrete twin's period (s) for a run of ``duration`` whose kept systems sample at ``samples``
-    ({name: period}); ``period``: the user's, checked.
-
-    Raises:
-        PeriodError: ``period`` is not positive and finite, does not divide ``duration``, or a kept
-            system's sample period is not a whole number of it; with ``period`` None, when the
-            duration is not a whole number of sample periods.
-    """
-    if period is None:
-        if not samples:
-            return default_period(duration)
-        name, h = min(samples.items(), key=lambda item: item[1])
-        if not _multiple(duration, h):
-            raise PeriodError(f"period: the duration {duration:g} s is not a whole number of the sample period "
-                              f"{h:g} s of {name}")
-    else:
-        h = checks.positive("period", period, unit="s")
-        if h > duration:
-            raise PeriodError(f"period: must be at most the duration {duration:g} s, got {h!r} s")
-        if not _multiple(duration, h):
-            raise PeriodError(f"period: must divide the duration {duration:g} s into whole periods, got {h!r} s")
-    for name, sample in samples.items():
-        if not _multiple(sample, h):
-            raise PeriodError(f"period: the sample period {sample:g} s of {name} is not a whole number of "
-                              f"periods, got {h!r} s")
-    return h
 
 
 @dataclasses.dataclass(frozen=True)
@@ -313,42 +196,6 @@ class DiscreteFormationSystem(TwinSystem):
         if code == integrator_c.STOPPED:  # the state and the record of the stop are kept; the run ends
             return EventStatus.ReachedTermination(self, "the compiled monitor checks stopped the run")
         return EventStatus.Succeeded()
-
-
-class _PeriodLog:
-    """Logged samples (times, rows x times), with the VectorLog methods simulate() reads."""
-
-    def __init__(self, times, data):
-        self._times, self._data = times, data
-
-    def sample_times(self):
-        return self._times
-
-    def data(self):
-        return self._data
-
-    def num_samples(self):
-        return len(self._times)
-
-
-@dataclasses.dataclass(frozen=True)
-class RecordSlice:
-    """One manipulator's (or controller's) rows of the discrete twin's ``PeriodRecord``, as a logger:
-    ``FindLog(root)`` gives x at every period boundary up to the context's time; a run the checks
-    stopped ends at the stop's time and state."""
-
-    system: DiscreteFormationSystem
-    rows: slice
-    name: str
-
-    def get_name(self) -> str:
-        return self.name
-
-    def FindLog(self, root_context):
-        times, rows, stop = self.system.logged(self.system.GetMyContextFromRoot(root_context))
-        if stop is None:
-            return _PeriodLog(times, rows[:, self.rows].T)
-        return _PeriodLog(np.append(times, stop[0]), np.column_stack([rows[:, self.rows].T, stop[1][self.rows]]))
 
 
 @dataclasses.dataclass

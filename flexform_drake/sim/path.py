@@ -18,7 +18,8 @@ from pydrake.systems.analysis import SimulatorConfig
 from flexform_drake.checks import DISCRETE_SCHEME
 from flexform_drake.sim.compile import compile_formation
 from flexform_drake.sim.config import DEFAULT_ACCURACY, default_accuracy
-from flexform_drake.sim.discrete import NotDiscrete, PeriodError, Settings, discrete_twin, twin_period
+from flexform_drake.sim.discrete import NotDiscrete, Settings, discrete_twin
+from flexform_drake.sim.periods import PeriodError, twin_period
 
 FALLBACK_SCHEME = "runge_kutta5"
 DISCRETE, CONTINUOUS, INTERPRETED = "discrete twin", "continuous twin", "interpreted diagram"
@@ -39,7 +40,7 @@ def check_period(period, duration: float, scheme: str) -> float | None:
     """``period`` (s) checked against ``duration`` before anything is built (None passes through).
 
     Raises:
-        PeriodError: a bad value or one that does not divide the duration (``discrete.twin_period``),
+        PeriodError: a bad value or one that does not divide the duration (``periods.twin_period``),
             or a period for a scheme other than DISCRETE_SCHEME.
     """
     if period is None:
@@ -66,7 +67,7 @@ def choose_path(handles, config: SimulatorConfig, duration: float, *, compiled: 
                 period: float | None = None) -> RunPath:
     """The path a run of ``handles`` (a built FormationDiagram) over ``duration`` s takes with ``config``.
 
-    ``period``: the discrete twin's period (s; default ``discrete.twin_period``'s). A period the user
+    ``period``: the discrete twin's period (s; default ``periods.twin_period``'s). A period the user
     set that breaks the rules is a PeriodError; a default one that cannot be met (a duration that
     is not a whole number of camera periods) sends the run to the continuous path.
     """

@@ -179,7 +179,7 @@ def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: flo
             result's ``path`` says which ran.
         period: the discrete twin's period (s): the state is logged and the kept systems' outputs
             are held once per period. Default: the cameras' sample period when they sample, else
-            duration / 1000, at most 0.1 s (``sim.discrete.twin_period``); it must divide the
+            duration / 1000, at most 0.1 s (``sim.periods.twin_period``); it must divide the
             duration and every camera period.
         monitor: True/False, or ``MonitorOptions``: check Theorem 3.1 along the run
             (``systems.monitor.LyapunovMonitor``). ``monitor_period`` (s), ``monitor_rtol`` and
