@@ -88,6 +88,10 @@ def _describe_certificate(cert: certify.Certificate) -> list[str]:
         for (lo, hi), count in f.branches[:6]:  # the open interval between the two end enclosures
             text += f"; {f.sweep_variable} in ({lo[1]:.6g}, {hi[0]:.6g}): {count}"
         lines.append(text + (f" ({f.reason})" if f.reason else ""))
+        for name, pieces in (("A1-A3", f.assumptions), ("S_W", f.pieces)):
+            if pieces:
+                lines.append(f"    {name}: " + "; ".join(f"{v} for {f.sweep_variable} in ({lo:.6g}, {hi:.6g})"
+                                                     for lo, hi, v in pieces[:8]))
     if len(cert.families) > 12:
         lines.append(f"  ... {len(cert.families) - 12} more families (--json lists them)")
     for k, s in enumerate(cert.shapes[:8], 1):
