@@ -7,7 +7,8 @@ from flexform_drake import names
 from flexform_drake.sim import compile as twin_module
 from flexform_drake.sim.diagram import FormationDiagram, build_formation_diagram
 from flexform_drake.sim.handles import FormationHandles, LogSource
-from flexform_drake.sim.reading import Reader, kept_systems
+from flexform_drake.sim.kept import kept_systems
+from flexform_drake.sim.reading import Reader
 from flexform_drake.sim.signals import Constant, ExternalInput, FromKept, FromTwin, FromTwinU, LeafOutput
 from flexform_drake.sim.twin import CompiledFormation
 

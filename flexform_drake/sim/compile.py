@@ -9,8 +9,9 @@ the twin is how it is simulated fast. ``compile_formation`` reads a built Format
   kept beside each leaf in ``systems/symbolic.py``), never re-derived;
 - the **state layout** from the Diagram's structure (each leaf's slice of the continuous state).
 
-``reading.py`` reads the Diagram. The C is written by ``codegen.py`` (expressions to kernels:
-each distinct subexpression once, leaves with the same expressions share one kernel) and
+``reading.py`` reads the Diagram, ``kept.py`` copies the systems kept as they are. The C is
+written by ``codegen.py`` (expressions to kernels: each distinct subexpression once, leaves with
+the same expressions share one kernel) and
 ``csources.py`` (one function ``flexform_rhs(x, xdot)`` over that layout from a table of kernel
 calls); here ``flexform_energy`` adds U of eq. (29), its exact rate U̇ = ∂U/∂x · f(x) and the
 ideal rate of eq. (31). ``toolchain.py`` compiles it with the system C compiler and caches the
@@ -45,15 +46,8 @@ from flexform_drake.model.dynamics import friction_torque
 from flexform_drake.model.state import velocities
 from flexform_drake.sim import codegen, csources, fingerprint, integrator_c, toolchain
 from flexform_drake.sim.diagram import FormationDiagram
-from flexform_drake.sim.reading import (
-    Kept,
-    NotCompilable,
-    Reader,
-    as_expression,
-    check_expressions,
-    kept_systems,
-    layout_of,
-)
+from flexform_drake.sim.kept import Kept, kept_systems
+from flexform_drake.sim.reading import NotCompilable, Reader, as_expression, check_expressions, layout_of
 from flexform_drake.sim.signals import Constant, ExternalInput, FromTwin, LeafOutput
 from flexform_drake.sim.twin import CompiledFormation, CompiledLibrary, Layout, Wiring, twin_diagram
 from flexform_drake.systems.controller import LocalFormation, dissipation_rate

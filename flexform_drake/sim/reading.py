@@ -28,8 +28,7 @@ from pydrake.systems.primitives import (
 
 from flexform_drake.model.state import ARM_STATE_SIZE, StateLayout
 from flexform_drake.sim import codegen
-from flexform_drake.sim.relay import SinkRelay
-from flexform_drake.sim.signals import Constant, ExternalInput, ExternalPort, FromKept, FromTwin, FromTwinU, LeafOutput
+from flexform_drake.sim.signals import Constant, ExternalInput, ExternalPort, LeafOutput
 from flexform_drake.sim.twin import Layout
 from flexform_drake.systems.optional_input import is_zero_when_unconnected, optional_inputs
 from flexform_drake.systems.symbolic import LeafExpressions, leaf_expressions
@@ -58,7 +57,7 @@ class Leaf:
     out_offsets: tuple = (0,)
 
 
-def _describe(system) -> str:
+def describe(system) -> str:
     """'<path> (<type>)', the type without pydrake's template suffix (FormationController_𝓣float𝓤)."""
     kind = type(system).__name__.split("_𝓣")[0]
     return f"{system.GetSystemPathname().lstrip(':')} ({kind})"
@@ -197,7 +196,7 @@ class Reader:
                 self.leaves[id(system)] = leaf
                 self.order.append(leaf)
             else:
-                raise NotCompilable(f"{_describe(system)} is not a symbolic system")
+                raise NotCompilable(f"{describe(system)} is not a symbolic system")
 
     def is_ignored(self, system) -> bool:
         """Whether ``system`` is one the twin was told to leave out (the Lyapunov function)."""
@@ -249,7 +248,7 @@ class Reader:
             context = system.CreateDefaultContext()
             self._contexts.append(context)
             return [Constant(float(v)) for v in system.get_source_value(context).CopyToVector()]
-        raise NotCompilable(f"{_describe(system)} is not a symbolic system")
+        raise NotCompilable(f"{describe(system)} is not a symbolic system")
 
     def source_of(self, system, port: int):
         """(system, output port) feeding input ``port`` of ``system`` in its own diagram, or None."""
@@ -268,49 +267,6 @@ class Reader:
             raise NotCompilable(f"input port {system.get_input_port(port).get_name()!r} of "
                                 f"{system.GetSystemPathname()} is not connected inside the diagram")
         return self.input_atoms(diagram, k)
-
-
-@dataclasses.dataclass
-class Kept:
-    """A system of the root diagram the twin keeps as it is: a copy of it (``clone``) and its wiring.
-
-    ``inputs``: per input port, a ``signals.KeptInput`` (``FromTwin``, ``FromKept``, ``FromTwinU``),
-    or None if unconnected.
-    """
-
-    original: object
-    clone: object
-    inputs: list
-
-
-def kept_systems(reader: Reader) -> list[Kept]:
-    """Copies of the kept systems (Drake's ``Clone``: scalar conversion) and where their inputs come from."""
-    _keep_what_kept_systems_read(reader)
-    kept = []
-    for system in reader.kept:
-        name = _describe(system)
-        if system.CreateDefaultContext().num_continuous_states():
-            raise NotCompilable(f"{name} is not a symbolic system and has continuous state")
-        try:
-            clone = system.Clone()
-        except (RuntimeError, TypeError, ValueError):
-            clone = None
-        if clone is None:
-            clone = _relay(reader, system, name)
-        clone.set_name(system.get_name())
-        kept.append(Kept(system, clone, []))
-    for k in kept:
-        for port in range(k.original.num_input_ports()):
-            source = reader.source_of(k.original, port)
-            if source is None:
-                k.inputs.append(None)
-            elif _reads_twin_U(reader, source):
-                k.inputs.append(FromTwinU())
-            elif reader.is_kept(source[0]):
-                k.inputs.append(FromKept(next(i for i, o in enumerate(kept) if o.original is source[0]), source[1]))
-            else:
-                k.inputs.append(FromTwin(tuple(reader.output_atoms(*source))))
-    return kept
 
 
 def _leaf_offsets(diagram: Diagram, offsets: dict, first: int = 0) -> int:
@@ -343,40 +299,6 @@ def _state_index(reader: Reader, system, port_name: str) -> list[int]:
             raise NotCompilable(f"{system.GetSystemPathname()}: output {port_name!r} is not a slice of the state")
         indices.append(index)
     return indices
-
-
-def _reads_twin_U(reader: Reader, source) -> bool:
-    """Whether ``source`` (system, output port) is the left-out Lyapunov function's U, which the
-    twin computes itself (its ``U`` output, eq. (29) in C)."""
-    system, port = source
-    return reader.is_ignored(system) and system.get_output_port(port).get_name() == "U"
-
-
-def _keep_what_kept_systems_read(reader: Reader) -> None:
-    """A system the twin leaves out (the Lyapunov function) is kept (copied) when a kept system
-    reads an output of it that the twin does not provide (U it does: ``_reads_twin_U``)."""
-    k = 0
-    while k < len(reader.kept):
-        system = reader.kept[k]
-        for port in range(system.num_input_ports()):
-            source = reader.source_of(system, port)
-            if (source is not None and reader.is_ignored(source[0]) and not _reads_twin_U(reader, source)
-                    and not reader.is_kept(source[0])):
-                reader.kept.append(source[0])
-        k += 1
-
-
-def _relay(reader: Reader, system, name: str) -> SinkRelay:
-    """A SinkRelay for ``system``, which cannot be copied: it must only read the loop."""
-    if reader.feeds_anything(system):
-        raise NotCompilable(f"{name} cannot be copied into the twin (it does not support scalar conversion) and "
-                            "its outputs feed other systems: only a sink (nothing connected to its outputs) runs "
-                            "beside the twin uncopied")
-    try:
-        return SinkRelay(system)
-    except ValueError as error:
-        raise NotCompilable(f"{name} cannot be copied into the twin (no scalar conversion) nor run beside it: "
-                            f"{error}") from None
 
 
 def layout_of(handles, reader: Reader) -> Layout:
