@@ -85,8 +85,12 @@ def _verdict_at(pieces, theta):
 def test_case2_curve_a1_a3_hold_where_certified_and_every_failure_is_in_an_undecided_piece():
     sc = paper_case(2)
     pieces = _pieces(pose.certify_pose(sc, max_boxes=BOXES))
-    assert {v for _, _, v in pieces} == {"hold", "undecided"}  # a curve: failures are isolated points
+    assert {v for _, _, v in pieces} == {"hold", "undecided", "fail"}  # a curve: failures are isolated points
     assert sum(hi - lo for lo, hi, v in pieces if v == "undecided") < 0.01
+    (fail,) = [(lo, hi) for lo, hi, v in pieces if v == "fail"]  # a certified point: a link axis-aligned there
+    assert fail[1] - fail[0] < 1e-9
+    near = _samples(sc, np.linspace(fail[0] - 1e-7, fail[1] + 1e-7, 3))
+    assert near and min(_link_margin(sc, x) for _, x in near) < 1e-5
     samples = _samples(sc, np.linspace(1e-4, 0.2250, 4000))
     failing = 0
     for th, x in samples:
@@ -94,7 +98,7 @@ def test_case2_curve_a1_a3_hold_where_certified_and_every_failure_is_in_an_undec
         if verdict == "hold":
             assert margin > TOL, (th, margin)
         if margin <= TOL:
-            assert verdict in ("undecided", None), (th, margin)
+            assert verdict in ("undecided", "fail", None), (th, margin)
             failing += 1
     assert failing > 0  # the sampling does meet the failure the undecided piece encloses
 
@@ -114,3 +118,14 @@ def test_case1_region_has_a_certified_failing_piece_where_the_anchor_link_is_axi
             assert margins and all(min(v) <= TOL for v in margins.values())
         if verdict == "hold":
             assert margins and all(min(v) > TOL for v in margins.values())
+
+
+def test_displacement_arc_fails_exactly_where_the_anchor_link_is_vertical():
+    from flexform_drake.scenario.teams import triangulated_strip
+
+    sc = triangulated_strip(5, num_underactuated=1, seed=1, method="displacement")  # arcs of phi at theta = 0
+    (family,) = [f for f in pose.certify_pose(sc, max_boxes=BOXES).families if f.branches]
+    assert family.sweep_variable == "phi"
+    (fail,) = [(lo, hi) for lo, hi, v in family.assumptions if v == "fail"]
+    assert fail[0] <= math.pi / 2 <= fail[1] and fail[1] - fail[0] < 1e-12  # the AP anchor's link at phi = pi/2
+    assert "hold" in {v for *_, v in family.assumptions}

@@ -47,7 +47,7 @@ from flexform_drake.analysis.certify import MAX_BOXES, MIN_WIDTH, assumption_che
 from flexform_drake.analysis.equations import SINGULAR_TOL, active_slices, num_variables
 from flexform_drake.analysis.intervals import arb, ball, lower, precision, require_flint, upper
 from flexform_drake.analysis.pose_assumptions import EXACT_A1, assumption_intervals
-from flexform_drake.analysis.pose_equations import positions, target_squares
+from flexform_drake.analysis.pose_equations import fa_verdict, positions
 from flexform_drake.analysis.pose_families import MAX_NODES, enumerate_families
 from flexform_drake.analysis.pose_geometry import reachable_sets
 from flexform_drake.analysis.pose_joints import joint_options
@@ -87,21 +87,6 @@ def _balls(box) -> list:
 def _pose_inputs(box, distance: bool):
     """(theta, phi) balls of a (k, 2) pose box."""
     return (_balls(box) if distance else [arb(0)] + _balls(box))
-
-
-def fa_verdict(x, sets, indices) -> tuple[str, int | None]:
-    """("inside" | "outside" | "boundary", arm) of the fully actuated arms ``indices`` at the points x."""
-    worst = ("inside", None)
-    for j in indices:
-        s = sets[j]
-        dx, dy = x[j][0] - s.centre[0], x[j][1] - s.centre[1]
-        q = dx * dx + dy * dy
-        lo, hi = target_squares(s)
-        if q < lo or q > hi:
-            return "outside", j
-        if not (q > lo and q < hi):
-            worst = ("boundary", j)
-    return worst
 
 
 def _finite_family(sets, template, anchor, under, fa, distance, budget, min_width, cache) -> FamilyOutcome:

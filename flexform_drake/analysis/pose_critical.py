@@ -61,33 +61,42 @@ def level_phis(term, target, theta) -> list | None:
     return [np.array([_interval(psi - a)]), np.array([_interval(psi + a)])]
 
 
+def sinusoid_roots(A, B, k) -> list | None:
+    """(enclosure (lo, hi), singular) of each theta with A cos theta + B sin theta = k (arb balls), or None when
+    |A + iB| is not provably > 0. A cosine k / |A + iB| whose ball touches +-1 is a tangency: one cluster,
+    marked singular (both roots in it, or none)."""
+    R = (A * A + B * B).sqrt()
+    if not R > 0:
+        return None
+    c = k / R
+    if c > 1 or c < -1:
+        return []
+    theta0 = standard_angle(A, B)
+    if c > -1 and c < 1:
+        a = c.acos()
+        return [(_interval(theta0 - a), False), (_interval(theta0 + a), False)]
+    if c.contains(1) and c.contains(-1):
+        return None
+    # The roots theta0 +- a, a = acos(c) with c clipped to [-1, 1]: one cluster around theta0 (c near 1)
+    # or around theta0 + pi (c near -1), as wide as a (or pi - a) can be.
+    if c.contains(1):
+        centre, spread = theta0, upper(arb(max(lower(c), -1.0)).acos())
+    else:
+        centre, spread = theta0 + arb.pi(), upper(arb.pi() - arb(min(upper(c), 1.0)).acos())
+    return [((lower(centre) - spread, upper(centre) + spread), True)]
+
+
 def fold_thetas(term, target) -> list | None:
     """(enclosure (lo, hi), singular) of each theta where q = ``target`` has a fold (module docstring), or None
     when |d| |e| is not provably > 0 (|w| constant: not a sinusoid)."""
-    R = (term.A * term.A + term.B * term.B).sqrt()
-    if not R > 0:
-        return None
     K = term.dx * term.dx + term.dy * term.dy + term.ex * term.ex + term.ey * term.ey
     r, s = term.two_r / 2, target.nonnegative_part().sqrt()
-    theta0 = standard_angle(term.A, term.B)
     out = []
     for rho in (r + s, r - s):
-        c = (rho * rho - K) / (2 * R)
-        if c > 1 or c < -1:
-            continue
-        if c > -1 and c < 1:
-            a = c.acos()
-            out.extend([(_interval(theta0 - a), False), (_interval(theta0 + a), False)])
-            continue
-        if c.contains(1) and c.contains(-1):
+        found = sinusoid_roots(term.A, term.B, (rho * rho - K) / 2)
+        if found is None:
             return None
-        # The roots theta0 +- a, a = acos(c) with c clipped to [-1, 1]: one cluster around theta0 (c near 1)
-        # or around theta0 + pi (c near -1), as wide as a (or pi - a) can be.
-        if c.contains(1):
-            centre, spread = theta0, upper(arb(max(lower(c), -1.0)).acos())
-        else:
-            centre, spread = theta0 + arb.pi(), upper(arb.pi() - arb(min(upper(c), 1.0)).acos())
-        out.append(((lower(centre) - spread, upper(centre) + spread), True))
+        out.extend(found)
     return out
 
 
@@ -185,4 +194,4 @@ def closed_folds(rows):
 
 
 __all__ = ["CrossingEquation", "closed_folds", "closed_level", "coincidence", "fold_thetas", "level_phis",
-           "search_system"]
+           "search_system", "sinusoid_roots"]

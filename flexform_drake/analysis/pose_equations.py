@@ -198,10 +198,25 @@ def positions_float(points_float: np.ndarray, sets, anchor: int, theta, phi) -> 
     return np.stack([x, y], axis=-1)
 
 
+def fa_verdict(x, sets, indices) -> tuple[str, int | None]:
+    """("inside" | "outside" | "boundary", arm) of the fully actuated arms ``indices`` at the points x."""
+    worst = ("inside", None)
+    for j in indices:
+        s = sets[j]
+        dx, dy = x[j][0] - s.centre[0], x[j][1] - s.centre[1]
+        q = dx * dx + dy * dy
+        lo, hi = target_squares(s)
+        if q < lo or q > hi:
+            return "outside", j
+        if not (q > lo and q < hi):
+            worst = ("boundary", j)
+    return worst
+
+
 def target_squares(s) -> tuple:
     """(inner^2, outer^2) of a ReachableSet."""
     return s.inner * s.inner, s.outer * s.outer
 
 
-__all__ = ["ArmTerm", "PoseEquations", "ReducedTerm", "Row", "arm_terms", "concentric", "positions", "positions_float",
-           "target_squares", "trig"]
+__all__ = ["ArmTerm", "PoseEquations", "ReducedTerm", "Row", "arm_terms", "concentric", "fa_verdict", "positions",
+           "positions_float", "target_squares", "trig"]

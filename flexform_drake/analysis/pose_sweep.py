@@ -49,6 +49,7 @@ from flexform_drake.analysis.pose_equations import (
     Row,
     arm_terms,
     concentric,
+    fa_verdict,
     positions,
     target_squares,
     trig,
@@ -232,8 +233,6 @@ class _Work:
 
 
 def _verdict(template, sets, anchor, fa, theta, phi):
-    from flexform_drake.analysis.pose import fa_verdict
-
     x = positions(template.points, sets, anchor, theta, phi)
     return fa_verdict(x, sets, fa)[0]
 
