@@ -144,21 +144,23 @@ def _pose(x, template, anchor, theta) -> np.ndarray:
 
 
 def _shape(scenario, sets, template, anchor, distance, root, singular_tol):
-    """(CertifiedShape, joint options over the pose box, x̂ over the pose box) of one certified root."""
+    """(CertifiedShape, joint options over the pose box, x̂ over the pose box, A1-A3 per arm and option) of one
+    certified root."""
     box, enc, x, x_box = root
     theta = ball(*enc[0]) if distance else arb(0)
     arms = list(enumerate(scenario.manipulators))
     options = tuple(joint_options(m, x[i], sets[i].centre) for i, m in arms)
     box_options = tuple(joint_options(m, x_box[i], sets[i].centre) for i, m in arms)
-    admissible = math.prod(sum(assumption_check(i, m, o, singular_tol)["holds"] is True for o in options[i])
-                           for i, m in arms)  # A1-A3 per arm and branch: the product counts the joint solutions
+    checked = tuple(tuple(assumption_check(i, m, o, singular_tol) for o in options[i]) for i, m in arms)
+    admissible = math.prod(sum(c["holds"] is True for c in arm) for arm in checked)  # the joint solutions with A1-A3
     shape = CertifiedShape(template.label, _pose(x, template, anchor, theta), box, _x_hat(x), options,
                            math.prod(len(o) for o in options), admissible)
-    return shape, box_options, _x_hat(x_box)
+    return shape, box_options, _x_hat(x_box), checked
 
 
-def _joint_solutions(scenario, shape, box_options, x_hat_box, shape_index, singular_tol) -> list:
-    """Every joint solution of a shape (the product of the per-arm options) as CertifiedSolution."""
+def _joint_solutions(scenario, shape, box_options, x_hat_box, shape_index, checked) -> list:
+    """Every joint solution of a shape (the product of the per-arm options) as CertifiedSolution; ``checked``:
+    A1-A3 per arm and option (``_shape``)."""
     out = []
     slices = active_slices(scenario)
     n = num_variables(scenario)
@@ -169,10 +171,9 @@ def _joint_solutions(scenario, shape, box_options, x_hat_box, shape_index, singu
             enc[s] = shape.joint_options[i][pick[i]]
             opts = box_options[i]
             box[s] = opts[min(pick[i], len(opts) - 1)]
-        checks_ = tuple(assumption_check(i, m, enc[s], singular_tol)
-                        for i, (m, s) in enumerate(zip(scenario.manipulators, slices, strict=True)))
         out.append(CertifiedSolution(box=box, enclosure=enc, x_hat=shape.x_hat, x_hat_box=x_hat_box,
-                                     shape=shape_index, assumptions=checks_, family=shape.family))
+                                     shape=shape_index, assumptions=tuple(c[k] for c, k in zip(checked, pick)),
+                                     family=shape.family))
     return out
 
 
@@ -228,18 +229,17 @@ def certify_pose(scenario: Scenario, *, max_boxes: int = DEFAULT_MAX_BOXES,
         unresolved.extend(out.unresolved)
         fam_shapes = []
         for root in out.roots:
-            shape, box_options, x_hat_box = _shape(scenario, sets, t, under[0], distance, root, singular_tol)
-            fam_shapes.append((shape, box_options, x_hat_box))
+            fam_shapes.append(_shape(scenario, sets, t, under[0], distance, root, singular_tol))
         shapes.extend(fam_shapes)
         families.append(CertifiedFamily(t.label, tuple(v + 1 for v in t.flipped), out.status, len(fam_shapes),
-                                        sum(s.num_joint_solutions for s, _, _ in fam_shapes), out.reason,
+                                        sum(s.num_joint_solutions for s, *_ in fam_shapes), out.reason,
                                         out.branches, out.explored, out.sweep_variable, held, out.pieces))
     rank = {"S": 0, "mirror": 1}
     families.sort(key=lambda f: rank.get(f.label, 2))
-    joint_total = sum(s.num_joint_solutions for s, _, _ in shapes)
+    joint_total = sum(s.num_joint_solutions for s, *_ in shapes)
     if joint_total <= MAX_LISTED_SOLUTIONS:
-        for k, (shape, box_options, x_hat_box) in enumerate(shapes):
-            solutions.extend(_joint_solutions(scenario, shape, box_options, x_hat_box, k, singular_tol))
+        for k, (shape, box_options, x_hat_box, checked) in enumerate(shapes):
+            solutions.extend(_joint_solutions(scenario, shape, box_options, x_hat_box, k, checked))
     status, dimension, notes = _combine(families, search_, outcomes)
     # Every box searched once: the circle systems (shared by the pattern search and the families) and the sweeps.
     explored = cache.boxes + sum(o.explored for _, o in outcomes if o.swept) + assumption_boxes
@@ -252,7 +252,7 @@ def certify_pose(scenario: Scenario, *, max_boxes: int = DEFAULT_MAX_BOXES,
         notes=tuple(notes), wall_seconds=time.perf_counter() - wall, edges=tuple(scenario.graph.edges),
         formulation="pose", families=tuple(families), coverage=search_.coverage,
         flips_searched=search_.flips_searched, flips_pruned=search_.flips_pruned,
-        joint_count=joint_total, shapes=tuple(s for s, _, _ in shapes),
+        joint_count=joint_total, shapes=tuple(s for s, *_ in shapes),
         diagnosis=tuple(f.reason for f in families if f.status == "pruned" and f.label in ("S", "mirror")))
 
 

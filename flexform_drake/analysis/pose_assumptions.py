@@ -34,6 +34,7 @@ from flexform_drake.analysis.pose_critical import sinusoid_roots
 from flexform_drake.analysis.pose_equations import Row, arm_terms, fa_verdict, positions, trig
 from flexform_drake.analysis.pose_joints import joint_options, standard_angle
 from flexform_drake.analysis.pose_sweep import Screen
+from flexform_drake.model.parameters import Kind
 
 ASSUMPTION_WIDTH = 1e-3  # rad: a cover box this narrow that is not decided marks its range "undecided"
 ASSUMPTION_BOXES = 20_000  # per family (a work budget: what it leaves is "undecided")
@@ -43,7 +44,7 @@ EXACT_A1 = ("A1 of a fully actuated arm with beta = 0 (mod pi) holds exactly whe
 
 def exact_a1(manipulator) -> bool:
     """True for a fully actuated arm whose A1 is its annulus limits (beta = 0 mod pi): not boxed."""
-    return manipulator.kind.value == "fa" and math.remainder(float(manipulator.beta), math.pi) == 0.0
+    return manipulator.kind is Kind.FULLY_ACTUATED and math.remainder(float(manipulator.beta), math.pi) == 0.0
 
 
 def _holds(scenario, sets, template, anchor, theta, phi, arms, singular_tol) -> bool:
