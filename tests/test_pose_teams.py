@@ -216,3 +216,20 @@ def test_reachable_certify_json_of_a_fully_actuated_team_lists_the_theta_pieces(
     (s_family,) = [f for f in cert["families"] if f["label"] == "S"]
     assert {p["S_W"] for p in s_family["pieces"]} >= {"non-empty", "empty"}
     assert all(-math.pi <= p["theta"][0] <= p["theta"][1] <= math.pi for p in s_family["pieces"])
+
+
+def test_a_curve_whose_crossing_is_first_isolated_in_a_wide_box_is_still_described_whole():
+    """A 9-arm strip with 2 underactuated arms: the crossing of the curve with arm 7's outer limit is first proved
+    unique in a box 0.07 rad wide, where the Krawczyk operator cannot contract; its enclosure is narrowed by the
+    sign of the crossing equation, so no interval end hides part of the curve."""
+    from flexform_drake.analysis.pose_membership import CertifiedSet
+
+    sc = triangulated_strip(9, num_underactuated=2, seed=5)
+    cert = pose.certify_pose(sc, max_boxes=BOXES)
+    assert cert.status == "curve"
+    (family,) = [f for f in cert.families if f.branches]
+    assert all(e[1] - e[0] < 1e-9 for (lo, hi), _ in family.branches for e in (lo, hi))
+    certified = CertifiedSet(sc, cert)
+    points = multistart_points(sc, starts=200, seed=0)
+    assert len(points) > 20
+    assert max(certified.distance(equations.active_end_effectors(sc, q)) for q in points) < 1e-8

@@ -32,7 +32,7 @@ from flexform_drake.analysis.intervals import ball, lower, matrix_norm_upper, to
 
 INFLATE = 0.05  # Krawczyk runs on X widened by this fraction of its width: roots on a face are caught
 CONTRACT = 0.8  # a Krawczyk contraction to below this fraction of the widest side is kept instead of a bisection
-TIGHTEN_STEPS = 30
+TIGHTEN_STEPS = 60
 DOMAIN = math.pi + 1e-3  # > pi for sure: [-DOMAIN, DOMAIN] covers the torus
 
 
@@ -170,18 +170,53 @@ def _inflate(lo, hi):
 
 
 def tighten(system: System, lo, hi) -> np.ndarray:
-    """A tight (k, 2) enclosure of the zero of a root box, by iterating X <- K(X) ∩ X."""
+    """A tight (k, 2) enclosure of the zero of a root box, by iterating X <- K(X) ∩ X; where that stalls (a
+    box too wide for the Krawczyk operator to contract) X is halved, keeping the half the other is excluded
+    from (``_halve``)."""
     for _ in range(TIGHTEN_STEPS):
         K = krawczyk(system, lo, hi)
         if K is None:
             break
         new_lo = np.maximum(lo, [lower(v) for v in K])
         new_hi = np.minimum(hi, [upper(v) for v in K])
-        if np.any(new_lo > new_hi) or np.max(new_hi - new_lo) >= 0.9 * np.max(hi - lo):
-            lo, hi = np.minimum(new_lo, new_hi), np.maximum(new_lo, new_hi)
-            break
+        if np.any(new_lo > new_hi):
+            break  # cannot happen for a box holding a zero (K(X) holds it): keep X
+        if np.max(new_hi - new_lo) >= 0.9 * np.max(hi - lo):
+            lo, hi = new_lo, new_hi
+            halved = _halve(system, lo, hi)
+            if halved is None:
+                break
+            lo, hi = halved
+            continue
         lo, hi = new_lo, new_hi
     return np.column_stack([lo, hi])
+
+
+def _halve(system: System, lo, hi):
+    """The half of [lo, hi] (split across its widest side) that holds the zero: for one unknown the half whose
+    ends give e opposite signs (K(X) inside X makes e strictly monotone on X, so the one zero is where the
+    sign changes); otherwise the half left when the other is provably free of zeros (natural extension or
+    Krawczyk). None when it cannot be told."""
+    j = int(np.argmax(hi - lo))
+    mid = 0.5 * (lo[j] + hi[j])
+    left_hi, right_lo = hi.copy(), lo.copy()
+    left_hi[j], right_lo[j] = mid, mid
+    halves = [(lo, left_hi), (right_lo, hi)]
+    if system.k == 1 and system.m == 1:
+        f_lo, f_mid, f_hi = (system.residual([ball(v, v)])[0] for v in (lo[0], mid, hi[0]))
+        for (a, b), (fa, fb) in zip(halves, ((f_lo, f_mid), (f_mid, f_hi))):
+            if (fa < 0 and fb > 0) or (fa > 0 and fb < 0):
+                return a, b
+        return None
+    alive = [h for h in halves if not _free_of_zeros(system, *h)]
+    return alive[0] if len(alive) == 1 else None
+
+
+def _free_of_zeros(system: System, lo, hi) -> bool:
+    if _excludes_zero(system.residual(_balls(lo, hi))):
+        return True
+    K = krawczyk(system, lo, hi)
+    return K is not None and any(lower(v) > b or upper(v) < a for v, a, b in zip(K, lo, hi))
 
 
 def _split_direction(width, JX) -> int:

@@ -216,6 +216,10 @@ class _Work:
         self.singular.extend(narrow)
         if critical is not None:
             critical.extend(narrow + [tuple(e[0]) for e in enc])
+            for e in enc:  # a wide enclosure would hide the structure inside it: say so rather than skip it
+                if e[0][1] - e[0][0] > CLUSTER_WIDTH:
+                    self.unresolved.append(((e[:, 0], e[:, 1]), f"a critical value enclosed only to "
+                                                                f"{e[0][1] - e[0][0]:.2g} rad in theta"))
         return enc
 
     def _in_two_unknowns(self, crossing, narrow, critical) -> list:
