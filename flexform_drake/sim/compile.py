@@ -64,8 +64,7 @@ _ENERGY_MEMO: dict[tuple, tuple] = {}
 
 
 def _energy_source(handles, layout: Layout) -> str:
-    frictions = tuple(getattr(plant, "friction", None) for plant in handles.plants)
-    key = (id(handles.scenario), layout, frictions)
+    key = (id(handles.scenario), layout, handles.frictions)
     hit = _ENERGY_MEMO.get(key)
     if hit is None or hit[0] is not handles.scenario:
         if len(_ENERGY_MEMO) >= 64:
@@ -91,9 +90,8 @@ def _write_energy_source(handles, layout: Layout) -> str:
     with np.errstate(invalid="ignore"):
         U = as_expression(lyapunov_value(sc, states))
         damping, power, springs = Expression(0.0), Expression(0.0), Expression(0.0)
-        for i, (s, plant) in enumerate(zip(states, handles.plants, strict=True)):
+        for i, (s, friction) in enumerate(zip(states, handles.frictions, strict=True)):
             damping = damping + dissipation_rate(LocalFormation.from_scenario(sc, i), s)
-            friction = getattr(plant, "friction", None)
             if friction is not None and not friction.is_zero:
                 tau = friction_torque(friction, velocities(s))
                 power = power + (s[2] * tau[0] + s[3] * tau[1])
@@ -199,9 +197,8 @@ def _read(handles) -> _Reading:
         raise NotCompilable("the diagram holds no symbolic systems")
     external = sum(e.size for e in reader.external)
     wiring = _wiring(reader, kept, csources.signal_index(reader.order, external))
-    frictions = [getattr(plant, "friction", None) for plant in handles.plants]
     key = fingerprint.twin_key(reader.order, layout.num_states, external,
-                               fingerprint.energy_key(handles.scenario, frictions, layout))
+                               fingerprint.energy_key(handles.scenario, handles.frictions, layout))
     return _Reading(handles, reader, layout, wiring, key)
 
 

@@ -68,6 +68,12 @@ class FormationDiagram:
         self.diagram.set_name(self.scenario.name if name is None else name)
         return self
 
+    @property
+    def frictions(self) -> tuple:
+        """Per manipulator, the JointFriction its plant models (None: none; a plant of a caller's
+        factory that says nothing about friction models none)."""
+        return tuple(getattr(plant, "friction", None) for plant in self.plants)
+
     @functools.cached_property
     def state_layout(self) -> StateLayout:
         """Where each arm's (q1, q2, v1, v2) and W_i sit in the continuous state of ``diagram``."""

@@ -61,6 +61,10 @@ class FormationHandles(Protocol):
     @property
     def state_layout(self) -> StateLayout: ...
 
+    @property
+    def frictions(self) -> Sequence:
+        """Per manipulator, the ``JointFriction`` its plant models, or None."""
+
     def set_initial_state(self, root_context: Context) -> None:
         """Writes the scenario's initial state into ``root_context`` (a context of ``diagram``)."""
 

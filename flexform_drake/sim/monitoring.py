@@ -67,11 +67,7 @@ class MonitorOptions:
 
 def _friction_power(handles, layout):
     """x -> Σ_i q̇_i · τ_f,i(q̇_i) (W) over the continuous state x, or None without friction."""
-    plants = getattr(handles, "plants", None)
-    d = handles.disturbances
-    frictions = ([getattr(p, "friction", None) for p in plants] if plants is not None
-                 else [d.friction if d is not None else None] * len(layout))
-    arms = [(i, f) for i, f in enumerate(frictions) if f is not None and not f.is_zero]
+    arms = [(i, f) for i, f in enumerate(handles.frictions) if f is not None and not f.is_zero]
     if not arms:
         return None
 

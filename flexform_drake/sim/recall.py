@@ -110,6 +110,12 @@ class ScenarioSource:
     def diagram_name(self) -> str:
         return self.scenario.name  # as ``FormationDiagram.build`` names the diagram
 
+    @property
+    def frictions(self) -> tuple:
+        """Per manipulator, the wired disturbances' joint friction (as the factory gives the plants)."""
+        friction = self.disturbances.friction if self.disturbances is not None else None
+        return (friction,) * self.scenario.num_manipulators
+
     def initial_state(self, x: np.ndarray, layout: StateLayout) -> np.ndarray:
         """``x`` with every arm's q(0), q̇(0) written in (as ``FormationDiagram.initial_state``)."""
         return arm_initial_state(self.scenario, x, layout)

@@ -251,6 +251,10 @@ class CompiledFormation:
         return self.source.disturbances
 
     @property
+    def frictions(self) -> tuple:
+        return self.source.frictions
+
+    @property
     def lyapunov(self):
         return self.system
 

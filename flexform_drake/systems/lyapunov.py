@@ -198,8 +198,7 @@ def lyapunov_rates(handles, root_context) -> LyapunovRates:
     x = root_context.get_continuous_state_vector().CopyToVector()
     xdot = handles.diagram.EvalTimeDerivatives(root_context).CopyToVector()
     states, derivatives = layout.states(x), layout.states(xdot)
-    frictions = [getattr(p, "friction", None) for p in handles.plants]
-    return rates_from_states(handles.scenario, states, derivatives, frictions, gradient)
+    return rates_from_states(handles.scenario, states, derivatives, handles.frictions, gradient)
 
 
 # ---------------------------------------------------------------------------------------------
