@@ -24,6 +24,7 @@ from flexform_drake.names import neighbour_port_name
 from flexform_drake.scenario.paper import paper_case
 from flexform_drake.scenario.teams import triangulated_strip
 from flexform_drake.sim import compile as twin_module
+from flexform_drake.sim import path as path_module
 from flexform_drake.sim import toolchain
 from flexform_drake.sim.compile import compile_formation
 from flexform_drake.sim.diagram import build_formation_diagram
@@ -130,7 +131,7 @@ def test_cli_interpreted_runs_the_diagram_itself(monkeypatch, capsys):
     def refuse(handles, **kwargs):
         raise AssertionError("--interpreted compiled the diagram")
 
-    monkeypatch.setattr(twin_module, "compile_formation", refuse)
+    monkeypatch.setattr(path_module, "compile_parts", refuse)
     main(["simulate", "case2", "--duration", "0.2", "--no-figures", "--json", "--interpreted"])
 
 

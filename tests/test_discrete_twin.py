@@ -318,3 +318,29 @@ def test_the_record_read_at_once_is_what_the_per_arm_loggers_read(case2, factory
     np.testing.assert_array_equal(states, np.stack([log.data().T for log in logs], axis=1))
     np.testing.assert_array_equal(dissipated, np.stack([lg.FindLog(root).data()[0] for lg in dtwin.dissipation_loggers],
                                                        axis=1))
+
+
+def test_the_discrete_path_builds_no_continuous_twin(case2, monkeypatch):
+    from flexform_drake.sim.twin import TwinParts
+
+    def refuse(self):
+        raise AssertionError("the continuous twin's Diagram was built for a discrete run")
+
+    monkeypatch.setattr(TwinParts, "continuous", refuse)
+    assert simulate(case2, duration=1.0).path == DISCRETE
+
+
+@pytest.mark.parametrize("build", [None, "factory"], ids=["recalled", "built"])
+def test_a_twin_diagram_that_drake_refuses_runs_the_interpreted_diagram(case2, monkeypatch, build):
+    from flexform_drake.sim import path as path_module
+
+    simulate(case2, duration=0.1)  # the recalled case finds the twin in the cache
+
+    def refuse(*args, **kwargs):
+        raise RuntimeError("DiagramBuilder: algebraic loop\nmore detail")
+
+    monkeypatch.setattr(path_module, "discrete_twin", refuse)
+    kwargs = {} if build is None else {"build": lambda scenario, **kw: build_formation_diagram(scenario, **kw)}
+    with pytest.warns(TwinFallbackWarning, match=r"diagram could not be built: DiagramBuilder: algebraic loop\)$"):
+        result = simulate(case2, duration=1.0, **kwargs)
+    assert result.path == INTERPRETED and result.monitor.status == "ok"

@@ -49,12 +49,12 @@ from flexform_drake.sim.diagram import FormationDiagram
 from flexform_drake.sim.kept import Kept, kept_systems
 from flexform_drake.sim.reading import NotCompilable, Reader, as_expression, check_expressions, layout_of
 from flexform_drake.sim.signals import Constant, ExternalInput, FromTwin, LeafOutput
-from flexform_drake.sim.twin import CompiledFormation, CompiledLibrary, Layout, Wiring, twin_diagram
+from flexform_drake.sim.twin import CompiledFormation, CompiledLibrary, Layout, TwinParts, Wiring
 from flexform_drake.systems.controller import LocalFormation, dissipation_rate
 from flexform_drake.systems.lyapunov import lyapunov_value
 from flexform_drake.warning_categories import TwinFallbackWarning
 
-__all__ = ["NotCompilable", "compile_formation", "generate_sources"]
+__all__ = ["NotCompilable", "compile_formation", "compile_parts", "generate_sources"]
 
 # --- C sources --------------------------------------------------------------------------------------
 
@@ -213,6 +213,46 @@ def generate_sources(handles) -> tuple[dict[str, str], Layout, Wiring]:
     return reading.sources(), reading.layout, reading.wiring
 
 
+def compile_parts(handles: FormationDiagram, *, cache_dir=None, quiet: bool = False) -> TwinParts | None:
+    """What ``compile_formation`` compiles, before any Diagram of the twin is built (``TwinParts``),
+    or None after a ``TwinFallbackWarning`` saying why; same arguments."""
+    quiet = checks.flag("quiet", quiet)
+    start = time.perf_counter()
+    try:
+        reading = _read(handles)
+        layout, wiring = reading.layout, reading.wiring
+        read = time.perf_counter()
+
+        def load(path):
+            return CompiledLibrary(path, layout.num_states, wiring.external_size, wiring.signal_size)
+
+        library, _, compiled = toolchain.cached_library(reading.key, reading.each_source, load, cache_dir)
+    except (NotCompilable, toolchain.CompilerUnavailable, OSError) as error:
+        fall_back(error, quiet)
+        return None
+    done = time.perf_counter()
+    return TwinParts(handles, library, layout, wiring, log=bool(handles.state_loggers), cached=not compiled,
+                     timings={"read": read - start, "compile": done - read, "total": done - start}, key=reading.key)
+
+
+def fall_back(error, quiet: bool = False) -> None:
+    """The ``TwinFallbackWarning`` that the interpreted diagram runs instead, saying why (``error``)."""
+    if not quiet:
+        warnings.warn(f"running the interpreted diagram (no compiled twin: {error})", TwinFallbackWarning,
+                      stacklevel=3)
+
+
+def built_twin(make, quiet: bool = False):
+    """``make()``, a twin's Diagram built from ``TwinParts``; None after a ``TwinFallbackWarning``
+    when Drake refuses its wiring (the interpreted diagram runs instead)."""
+    try:
+        return make()
+    except RuntimeError as error:
+        first = (str(error).strip().splitlines() or [type(error).__name__])[0]
+        fall_back(f"the twin's diagram could not be built: {first}", quiet)
+        return None
+
+
 def compile_formation(handles: FormationDiagram, *, cache_dir=None, quiet: bool = False) -> CompiledFormation | None:
     """The compiled twin of ``handles`` (a built FormationDiagram), or None if it cannot be made.
 
@@ -227,29 +267,9 @@ def compile_formation(handles: FormationDiagram, *, cache_dir=None, quiet: bool 
         CompiledFormation, or None (after a ``TwinFallbackWarning`` saying why) when the diagram
         holds systems the twin cannot read or no C compiler works: run ``handles.diagram`` instead.
     """
-    quiet = checks.flag("quiet", quiet)
     start = time.perf_counter()
-    try:
-        reading = _read(handles)
-        layout, wiring = reading.layout, reading.wiring
-        read = time.perf_counter()
-
-        def load(path):
-            return CompiledLibrary(path, layout.num_states, wiring.external_size, wiring.signal_size)
-
-        library, _, compiled = toolchain.cached_library(reading.key, reading.each_source, load, cache_dir)
-        done = time.perf_counter()
-        try:
-            diagram, system, state_loggers, dissipation_loggers = twin_diagram(
-                handles, library, layout, wiring, log=bool(handles.state_loggers))
-        except RuntimeError as error:  # Drake refused the wiring: say so and run the diagram
-            first = (str(error).strip().splitlines() or [type(error).__name__])[0]
-            raise NotCompilable(f"the twin's diagram could not be built: {first}") from None
-    except (NotCompilable, toolchain.CompilerUnavailable, OSError) as error:
-        if not quiet:
-            warnings.warn(f"running the interpreted diagram (no compiled twin: {error})", TwinFallbackWarning,
-                          stacklevel=2)
-        return None
-    return CompiledFormation(diagram, system, handles, library, state_loggers, dissipation_loggers,
-                             cached=not compiled, timings={"read": read - start, "compile": done - read,
-                                                           "total": time.perf_counter() - start}, key=reading.key)
+    parts = compile_parts(handles, cache_dir=cache_dir, quiet=quiet)
+    twin = None if parts is None else built_twin(parts.continuous, quiet)
+    if twin is not None:
+        twin.timings["total"] = time.perf_counter() - start  # its Diagram included
+    return twin

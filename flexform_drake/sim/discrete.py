@@ -36,7 +36,7 @@ from flexform_drake.sim import integrator_c
 from flexform_drake.sim.period_record import PeriodRecord, RecordSlice
 from flexform_drake.sim.periods import MULTIPLE_RTOL, periods_per_call, sample_periods, twin_period
 from flexform_drake.sim.relay import SinkRelay
-from flexform_drake.sim.twin import CompiledFormation, TwinSystem, assemble
+from flexform_drake.sim.twin import CompiledFormation, TwinParts, TwinSystem, assemble
 from flexform_drake.systems import monitor as monitor_module
 
 # The twin's update comes this fraction of a period after the boundary when it reads kept systems.
@@ -235,41 +235,47 @@ class NotDiscrete(ValueError):
         self.reason = reason
 
 
-def _sample_periods_or_reason(twin: CompiledFormation) -> tuple[dict, str | None]:
-    if twin.library.advance_function is None:
+def _parts(twin) -> TwinParts:
+    return twin.parts if isinstance(twin, CompiledFormation) else twin
+
+
+def _sample_periods_or_reason(parts: TwinParts) -> tuple[dict, str | None]:
+    if parts.library.advance_function is None:
         return {}, "the library has no flexform_advance"
-    return sample_periods(twin.system.wiring)
+    return sample_periods(parts.wiring)
 
 
-def discrete_reason(twin: CompiledFormation) -> str | None:
+def discrete_reason(twin: CompiledFormation | TwinParts) -> str | None:
     """Why ``twin`` cannot run discretely (a kept system that does not sample and hold), or None."""
-    return _sample_periods_or_reason(twin)[1]
+    return _sample_periods_or_reason(_parts(twin))[1]
 
 
-def discrete_twin(twin: CompiledFormation, duration: float, settings: Settings,
+def discrete_twin(twin: CompiledFormation | TwinParts, duration: float, settings: Settings,
                   period: float | None = None) -> DiscreteFormation:
-    """The discrete twin of the continuous ``twin`` (same library, layout and wiring; fresh copies of
-    the kept systems), for a run of ``duration`` s.
+    """The discrete twin of the continuous ``twin`` or of its ``TwinParts`` (same library, layout and
+    wiring; fresh copies of the kept systems), for a run of ``duration`` s.
 
     Raises:
         PeriodError: the period rules (``twin_period``). NotDiscrete: ``discrete_reason`` is not None.
+        RuntimeError: Drake refuses the wiring of its Diagram.
     """
-    samples, reason = _sample_periods_or_reason(twin)
+    parts = _parts(twin)
+    samples, reason = _sample_periods_or_reason(parts)
     if reason is not None:
         raise NotDiscrete(reason)
-    wiring = twin.system.wiring
+    wiring = parts.wiring
     h = twin_period(duration, samples, period)
-    system = DiscreteFormationSystem(twin.library, twin.system.layout, wiring, h, settings, end_time=duration)
+    system = DiscreteFormationSystem(parts.library, parts.layout, wiring, h, settings, end_time=duration)
     clones = []
     for kept in wiring.kept:  # fresh copies: a system belongs to one diagram
         clone = SinkRelay(kept.original) if isinstance(kept.clone, SinkRelay) else kept.original.Clone()
         clone.set_name(kept.clone.get_name())
         clones.append(clone)
-    diagram = assemble(twin.source, system, clones, log=False)[0]
+    diagram = assemble(parts.source, system, clones, log=False)[0]
     state_loggers, dissipation_loggers = [], []
-    if twin.state_loggers:
+    if parts.log:
         for i, (first, w) in enumerate(system.layout.state_slices):
             state_loggers.append(RecordSlice(system, slice(first, first + ARM_STATE_SIZE), names.state_logger_name(i)))
             dissipation_loggers.append(RecordSlice(system, slice(w, w + 1), names.dissipation_logger_name(i)))
-    return DiscreteFormation(diagram, system, twin.source, twin.library, state_loggers, dissipation_loggers,
-                             cached=twin.cached, timings=twin.timings, clones=clones, key=twin.key, period=h)
+    return DiscreteFormation(diagram, system, parts.source, parts.library, state_loggers, dissipation_loggers,
+                             cached=parts.cached, timings=parts.timings, clones=clones, key=parts.key, period=h)

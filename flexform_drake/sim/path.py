@@ -16,10 +16,11 @@ import dataclasses
 from pydrake.systems.analysis import SimulatorConfig
 
 from flexform_drake.checks import DISCRETE_SCHEME
-from flexform_drake.sim.compile import compile_formation
+from flexform_drake.sim.compile import built_twin, compile_parts
 from flexform_drake.sim.config import DEFAULT_ACCURACY, default_accuracy
 from flexform_drake.sim.discrete import NotDiscrete, Settings, discrete_twin
 from flexform_drake.sim.periods import PeriodError, twin_period
+from flexform_drake.sim.twin import TwinParts
 
 FALLBACK_SCHEME = "runge_kutta5"
 DISCRETE, CONTINUOUS, INTERPRETED = "discrete twin", "continuous twin", "interpreted diagram"
@@ -71,23 +72,33 @@ def choose_path(handles, config: SimulatorConfig, duration: float, *, compiled: 
     set that breaks the rules is a PeriodError; a default one that cannot be met (a duration that
     is not a whole number of camera periods) sends the run to the continuous path.
     """
-    return twin_path(compile_formation(handles) if compiled else None, handles, config, duration, period)
+    return twin_path(compile_parts(handles) if compiled else None, handles, config, duration, period)
 
 
-def twin_path(twin, handles, config: SimulatorConfig, duration: float, period: float | None = None) -> RunPath:
-    """``choose_path`` once the twin is made: ``twin`` (a CompiledFormation, or None: none could be
-    made) or else ``handles`` runs, with the rules of ``choose_path``."""
+def twin_path(twin: TwinParts | None, handles, config: SimulatorConfig, duration: float,
+              period: float | None = None) -> RunPath:
+    """``choose_path`` once the twin is compiled: ``twin`` (its ``TwinParts``; None: none could be
+    made) runs, else ``handles``, with the rules of ``choose_path``. Only the Diagram of the path
+    taken is built; one that Drake refuses to wire runs ``handles`` (``compile.built_twin``)."""
+    def continuous(cfg: SimulatorConfig, reason: str | None = None) -> RunPath:
+        made = built_twin(twin.continuous) if twin is not None else None
+        return RunPath(made or handles, CONTINUOUS if made else INTERPRETED, cfg, reason)
+
     if config.integration_scheme != DISCRETE_SCHEME:
-        return RunPath(twin or handles, CONTINUOUS if twin else INTERPRETED, config)
+        return continuous(config)
     reason = "no compiled twin"
     if twin is not None:
+        settings = Settings(accuracy=float(config.accuracy), max_step=float(config.max_step_size))
         try:
-            settings = Settings(accuracy=float(config.accuracy), max_step=float(config.max_step_size))
-            return RunPath(discrete_twin(twin, duration, settings, period), DISCRETE, config)
+            made = built_twin(lambda: discrete_twin(twin, duration, settings, period))
         except NotDiscrete as error:
             reason = error.reason
         except PeriodError as error:
             if period is not None:
                 raise
             reason = str(error).removeprefix("period: ")
-    return RunPath(twin or handles, CONTINUOUS if twin else INTERPRETED, _fallback(config), reason)
+        else:
+            if made is not None:
+                return RunPath(made, DISCRETE, config)
+            return RunPath(handles, INTERPRETED, _fallback(config), "the twin's diagram could not be built")
+    return continuous(_fallback(config), reason)

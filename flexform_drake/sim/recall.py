@@ -35,7 +35,7 @@ from flexform_drake.scenario.disturbances import Disturbances
 from flexform_drake.scenario.scenario import Scenario
 from flexform_drake.sim import fingerprint, toolchain
 from flexform_drake.sim.diagram import arm_initial_state, wired_disturbances
-from flexform_drake.sim.twin import CompiledFormation, CompiledLibrary, Layout, Wiring, twin_diagram
+from flexform_drake.sim.twin import CompiledFormation, CompiledLibrary, Layout, TwinParts, Wiring
 
 __all__ = ["RECALLABLE_ARGUMENTS", "ScenarioSource", "recall", "remember", "scenario_key"]
 
@@ -167,8 +167,8 @@ def remember(key: str, twin, cache_dir=None) -> bool:
     return True
 
 
-def recall(scenario: Scenario, key: str, build_kwargs: dict, cache_dir=None) -> CompiledFormation | None:
-    """The continuous twin of ``scenario`` stored under ``key`` (``scenario_key``), or None on a miss."""
+def recall(scenario: Scenario, key: str, build_kwargs: dict, cache_dir=None) -> TwinParts | None:
+    """The twin of ``scenario`` stored under ``key`` (``scenario_key``), as ``TwinParts``, or None on a miss."""
     start = time.perf_counter()
     record = _read(key, cache_dir)
     if record is None:
@@ -188,7 +188,5 @@ def recall(scenario: Scenario, key: str, build_kwargs: dict, cache_dir=None) -> 
     layout = Layout(n, StateLayout(tuple(tuple(slot) for slot in record["slots"])), tuple(record["default_state"]))
     wiring = Wiring(signal_size=signal_size)
     source = ScenarioSource(scenario, wired_disturbances(scenario, build_kwargs.get("disturbances")))
-    diagram, system, state_loggers, dissipation_loggers = twin_diagram(source, library, layout, wiring, log=True)
-    return CompiledFormation(diagram, system, source, library, state_loggers, dissipation_loggers, cached=True,
-                             timings={"read": 0.0, "compile": 0.0, "total": time.perf_counter() - start},
-                             key=record["twin_key"])
+    timings = {"read": 0.0, "compile": 0.0, "total": time.perf_counter() - start}
+    return TwinParts(source, library, layout, wiring, log=True, cached=True, timings=timings, key=record["twin_key"])

@@ -149,7 +149,9 @@ def _recalled_or_built(scenario, cfg, duration, period, compiled, build, build_k
     key = recall.scenario_key(scenario, build_kwargs) if compiled and build is build_formation_diagram else None
     twin = recall.recall(scenario, key, build_kwargs) if key is not None else None
     if twin is not None:
-        return twin_path(twin, twin, cfg, duration, period)
+        chosen = twin_path(twin, None, cfg, duration, period)
+        if chosen.handles is not None:  # (None: its Diagram could not be built; the diagram runs)
+            return chosen
     chosen = choose_path(build(scenario, **build_kwargs), cfg, duration, compiled=compiled, period=period)
     if key is not None:
         recall.remember(key, chosen.handles)

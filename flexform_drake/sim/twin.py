@@ -214,6 +214,30 @@ class SliceLogger:
         return self.name
 
 
+@dataclasses.dataclass(frozen=True)
+class TwinParts:
+    """A compiled twin before any Diagram of it is built: the loaded library, the state layout and
+    wiring it was compiled for, the interpreted source (``CompiledFormation.source``), whether it
+    logs, whether the library came from the cache, the build's timings and the library's key.
+    ``continuous()`` builds the continuous twin; ``discrete.discrete_twin`` the discrete one."""
+
+    source: object
+    library: CompiledLibrary
+    layout: Layout
+    wiring: Wiring
+    log: bool
+    cached: bool
+    timings: dict
+    key: str = ""
+
+    def continuous(self) -> "CompiledFormation":
+        """The continuous twin (``twin_diagram``). Raises RuntimeError when Drake refuses its wiring."""
+        diagram, system, state_loggers, dissipation_loggers = twin_diagram(
+            self.source, self.library, self.layout, self.wiring, self.log)
+        return CompiledFormation(diagram, system, self.source, self.library, state_loggers, dissipation_loggers,
+                                 cached=self.cached, timings=self.timings, key=self.key)
+
+
 @dataclasses.dataclass
 class CompiledFormation:
     """The twin of a FormationDiagram; satisfies ``sim.handles.FormationHandles`` as the diagram does.
@@ -253,6 +277,12 @@ class CompiledFormation:
     @property
     def frictions(self) -> tuple:
         return self.source.frictions
+
+    @property
+    def parts(self) -> TwinParts:
+        """What this twin is made of (a discrete twin of it shares them)."""
+        return TwinParts(self.source, self.library, self.system.layout, self.system.wiring, bool(self.state_loggers),
+                         self.cached, self.timings, self.key)
 
     @property
     def lyapunov(self):
