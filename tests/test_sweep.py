@@ -1,6 +1,7 @@
 """Sweeps: range syntax, deterministic samples, bad specs failing before any worker starts, a real
 LocalCluster run checked row by row, resuming after an interruption, and the stored results."""
 
+import contextlib
 import json
 import os
 import pickle
@@ -378,6 +379,26 @@ def test_sweep_on_a_local_cluster_of_two_workers(tmp_path):
     assert sweep.run_sweep(spec, out, workers=2, progress=False).computed == 0
 
 
+HOLD_SAMPLES = """
+import importlib
+import time
+
+_outcome = importlib.import_module("flexform_drake.sweep.outcome")  # (the package names a function outcome)
+_runner = importlib.import_module("flexform_drake.sweep.runner")
+
+_run_sample = _outcome.run_sample
+
+
+def run_sample(task):
+    while task.sample_id >= 3:  # held until the process is stopped
+        time.sleep(1.0)
+    return _run_sample(task)
+
+
+_outcome.run_sample = _runner.run_sample = run_sample
+"""
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("how", [signal.SIGINT, signal.SIGKILL], ids=["sigint", "sigkill-overwrite"])
 def test_interrupted_sweep_resumes_without_recomputing(tmp_path, how, finished_sweep):
@@ -396,7 +417,14 @@ def test_interrupted_sweep_resumes_without_recomputing(tmp_path, how, finished_s
         assert old_ids == {0}
         cmd.append("--overwrite")
     env = dict(os.environ, MPLBACKEND="Agg")
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+    # The interrupted run computes samples 0-2 and holds every later one until it is stopped (a
+    # sitecustomize of the test's, loaded by the command and by its Dask workers): the signal comes
+    # mid-sweep however fast the machine is.
+    hold = tmp_path / "hold"
+    hold.mkdir()
+    (hold / "sitecustomize.py").write_text(HOLD_SAMPLES)
+    held = dict(env, PYTHONPATH=os.pathsep.join([str(hold), *filter(None, [env.get("PYTHONPATH")])]))
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=held,
                             start_new_session=True)
     try:
         deadline = time.monotonic() + 120
@@ -407,14 +435,14 @@ def test_interrupted_sweep_resumes_without_recomputing(tmp_path, how, finished_s
         proc.send_signal(how)
         _, err = proc.communicate(timeout=60)
     finally:
-        if proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError):  # the held workers too, whatever the signal left
             os.killpg(proc.pid, signal.SIGKILL)
     if how == signal.SIGINT:
         assert proc.returncode == 130 and "rerun the same command to resume" in err
     else:
         assert proc.returncode == -signal.SIGKILL
     kept = sweep.stored_rows(out)
-    assert 3 <= len(kept) < 16
+    assert sorted(kept) == [0, 1, 2]
     first_run = {r["run_id"] for r in kept.values()}
     assert len(first_run) == 1
     if old_table is None:  # Ctrl-C exported the table of the rows kept
