@@ -344,3 +344,16 @@ def test_a_twin_diagram_that_drake_refuses_runs_the_interpreted_diagram(case2, m
     with pytest.warns(TwinFallbackWarning, match=r"diagram could not be built: DiagramBuilder: algebraic loop\)$"):
         result = simulate(case2, duration=1.0, **kwargs)
     assert result.path == INTERPRETED and result.monitor.status == "ok"
+
+
+def test_a_record_written_anew_at_another_boundary_starts_again_there():
+    from flexform_drake.sim.period_record import PeriodRecord
+
+    record = PeriodRecord(2, capacity=4)
+    record.write(0, np.array([[0.0, 0.0]]))
+    record.write(1, np.array([[1.0, 1.0], [2.0, 2.0]]))
+    assert (record.first, record.filled) == (0, 3)
+    record.write(7, np.array([[7.0, 7.0]]))  # a gap: rows 3-6 were never written
+    assert (record.first, record.filled) == (7, 8) and record.rows[7, 0] == 7.0
+    record.write(0, np.array([[5.0, 5.0]]))  # a run from the start again
+    assert (record.first, record.filled) == (0, 1) and record.rows[0, 0] == 5.0

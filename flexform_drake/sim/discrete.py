@@ -70,6 +70,8 @@ class DiscreteFormationSystem(TwinSystem):
     boundaries comes from its dense output; otherwise every boundary is a step's end. Without any
     kept system, an update runs ``count`` periods (``periods_per_call``, in one C call). Every
     update writes the boundaries it reaches into the context's ``PeriodRecord`` (``record``).
+    The updates fall on the multiples of ``count`` periods: a run starts at t = 0 (or at such a
+    multiple), as ``simulate()`` runs it.
 
     ``configure_checks(monitor)`` switches the compiled checks on with a ``LyapunovMonitor``'s
     settings; without it only the integration runs.
@@ -138,14 +140,15 @@ class DiscreteFormationSystem(TwinSystem):
         of it), or, when the checks stopped the run, before the stop, which is then
         stop = (t_s, x(t_s)) (else None)."""
         record = self.record(context)
-        times = np.arange(record.filled) * self.period
+        times = np.arange(record.first, record.filled) * self.period
+        rows = record.rows[record.first:record.filled]
         memory = self.memory(context)
         if not memory["stop_status"]:
             m = int(np.searchsorted(times, context.get_time() + MULTIPLE_RTOL * self.period, side="right"))
-            return times[:m], record.rows[:m], None
+            return times[:m], rows[:m], None
         stop = memory["stop_time"]
         m = int(np.searchsorted(times, stop, side="left"))
-        return times[:m], record.rows[:m], (stop, self.state_vector(context))
+        return times[:m], rows[:m], (stop, self.state_vector(context))
 
     def memory(self, context) -> integrator_c.Memory:
         """The compiled checks' memory in ``context`` (its own context)."""

@@ -15,20 +15,24 @@ import numpy as np
 
 class PeriodRecord:
     """The states a context's updates reached at the period boundaries: ``rows[k]`` = x(k h) for
-    k < ``filled``. The rows are allocated at the first write, ``capacity`` of them (the run's
-    boundaries), and grow as needed (a context made and copied before the run copies no rows)."""
+    ``first`` <= k < ``filled``. The rows are allocated at the first write, ``capacity`` of them (the
+    run's boundaries), and grow as needed (a context made and copied before the run copies no rows)."""
 
     def __init__(self, num_states: int, capacity: int):
         self.rows = np.empty((0, num_states))
         self.capacity = max(capacity, 1)
-        self.filled = 0
+        self.first = self.filled = 0
 
     def write(self, k: int, values: np.ndarray) -> None:
-        """Rows k .. k + len(values) - 1 become ``values``; the record then ends there."""
+        """Rows k .. k + len(values) - 1 become ``values``; the record then ends there. A write that
+        does not continue the record (k before its first row or past its end: a run started again,
+        or at another time) starts it again at k."""
+        if not self.first <= k <= self.filled:
+            self.first = self.filled = k
         end = k + len(values)
         if end > len(self.rows):
             grown = np.empty((max(end, self.capacity, 2 * len(self.rows)), self.rows.shape[1]))
-            grown[:self.filled] = self.rows[:self.filled]
+            grown[self.first:self.filled] = self.rows[self.first:self.filled]
             self.rows = grown
         self.rows[k:end] = values
         self.filled = end
