@@ -260,14 +260,16 @@ def _krawczyk_step(system, lo, hi, ilo, ihi, lin, out):
 
 
 def search(system: System, lo, hi, budget: Budget, *, min_width: float, mode: str,
-           stop_at_root: bool = False) -> SearchResult:
+           stop_at_root: bool = False, start=None) -> SearchResult:
     """Branch and bound over [lo, hi]; ``mode`` is "roots" (m >= k) or "rank" (m < k).
 
     ``stop_at_root``: return as soon as one root box is certified (the boxes not yet searched are
-    returned as unresolved, reason "not searched")."""
+    returned as unresolved, reason "not searched"). ``start``: the boxes (lo, hi) to search instead of
+    [lo, hi] (a cover of the zeros of interest), the first one searched first."""
     t0 = time.process_time()
     out = SearchResult(roots=[], unresolved=[])
-    stack = [(np.asarray(lo, dtype=float), np.asarray(hi, dtype=float))]
+    boxes = [(lo, hi)] if start is None else start
+    stack = [(np.asarray(a, dtype=float), np.asarray(b, dtype=float)) for a, b in reversed(boxes)]
     while stack:
         if out.explored >= budget.max_boxes or time.process_time() - t0 > budget.seconds:
             out.exhausted = True

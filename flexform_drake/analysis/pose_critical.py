@@ -6,6 +6,7 @@ For one arm, with w(theta) = R(theta) d + e (``pose_equations``: x - o = w + r u
 
 - **Roots at a fixed theta.** q = L where |w| cos(phi - psi) = (L - r^2 - |w|^2) / (2 r), psi the angle of w:
   phi = psi +- acos(.), two simple roots when the cosine is provably inside (-1, 1), none when provably outside.
+  Over a theta-box the same cosine, clipped to [-1, 1], gives one or two windows of phi that hold every root.
 - **Folds.** For a fixed theta, phi -> q is stationary exactly where u(phi) = +-w / |w| (or w = 0), with
   q = (|w| +- r)^2. So {q = L, dq/dphi = 0} holds at the theta where |w(theta)| = r + sqrt(L) or |r - sqrt(L)|,
   a sinusoid equal to a constant: theta = atan2(B, A) +- acos(k / |A + iB|), k = (rho^2 - |d|^2 - |e|^2) / 2.
@@ -43,22 +44,52 @@ def _interval(x) -> tuple[float, float]:
     return lower(x), upper(x)
 
 
+def _cosine(term, target, ct, st, w2=None):
+    """((w_x, w_y), cos(phi - psi)) where q = ``target`` (module docstring; psi the angle of w) at cos theta,
+    sin theta (arb balls), or None when |w| is not provably > 0; ``w2``: how |w|^2 is enclosed from (w_x, w_y)."""
+    wx, wy, _, _ = _w(term, ct, st)
+    w2 = wx * wx + wy * wy if w2 is None else w2(wx, wy)
+    if not w2 > 0:
+        return None
+    r = term.two_r / 2
+    return (wx, wy), (target - r * r - w2) / (term.two_r * w2.sqrt())
+
+
 def level_phis(term, target, theta) -> list | None:
     """(1, 2) enclosures [lo, hi] of the phi where q = ``target`` at ``theta`` (a float or an arb ball; none, or
     two simple roots), or None when this cannot be decided in closed form (|w| not provably > 0, or a tangency)."""
     t = theta if isinstance(theta, arb) else arb(theta)
-    wx, wy, _, _ = _w(term, t.cos(), t.sin())
-    w2 = wx * wx + wy * wy
-    if not w2 > 0:
+    found = _cosine(term, target, t.cos(), t.sin())
+    if found is None:
         return None
-    r = term.two_r / 2
-    c = (target - r * r - w2) / (term.two_r * w2.sqrt())
+    w, c = found
     if c > 1 or c < -1:
         return []
     if not (c > -1 and c < 1):
         return None
-    psi, a = standard_angle(wx, wy), c.acos()
+    psi, a = standard_angle(*w), c.acos()
     return [np.array([_interval(psi - a)]), np.array([_interval(psi + a)])]
+
+
+def level_windows(term, target, ct, st) -> list | None:
+    """Intervals (lo, hi) of phi (mod 2 pi) outside which q != ``target`` for every theta of a box (ct, st: its
+    cos and sin, arb balls): [] when q = ``target`` has no root over the box, two windows psi +- acos(c) (one
+    where they meet, at a tangency), or None when they cannot localize phi (|w| not provably > 0)."""
+    found = _cosine(term, target, ct, st, lambda wx, wy: square(wx) + square(wy))
+    if found is None:
+        return None
+    w, c = found
+    if c > 1 or c < -1:
+        return []
+    psi = standard_angle(*w)
+    if not (psi.is_finite() and c.is_finite()):
+        return None
+    # acos is decreasing: phi - psi = +-acos(c) lies in +-[acos(min(c, 1)), acos(max(c, -1))].
+    spread = arb(min(upper(c), 1.0)).acos().union(arb(max(lower(c), -1.0)).acos())
+    minus, plus = _interval(psi - spread), _interval(psi + spread)
+    if plus[1] - minus[0] >= 2 * np.pi:
+        return None
+    return [(minus[0], plus[1])] if plus[0] <= minus[1] else [minus, plus]  # one where they meet (a tangency)
 
 
 def sinusoid_roots(A, B, k) -> list | None:
@@ -194,4 +225,5 @@ def closed_folds(rows):
 
 
 __all__ = ["CrossingEquation", "closed_folds", "closed_level", "coincidence", "fold_thetas", "level_phis",
+           "level_windows",
            "search_system", "sinusoid_roots"]
