@@ -186,7 +186,8 @@ def _pair_violation(v, y, arb_points, sets, others, floats=None) -> Pruned | Non
     others = np.asarray(list(others), dtype=int)
     if not len(others):
         return None
-    d = np.linalg.norm(y[others] - y[v], axis=1)
+    gap = y[others] - y[v]
+    d = np.sqrt((gap * gap).sum(axis=1))  # |y_u - y_v|, as np.linalg.norm computes it
     lo, hi = distance_range_float(floats if floats is not None else float_sets(sets), v, others)
     for k in np.flatnonzero((d < lo - PRUNE_SCREEN) | (d > hi + PRUNE_SCREEN)):
         u = int(others[k])
@@ -216,10 +217,10 @@ def _subtree_labels(bits, remaining: int, flip_no: int) -> list[tuple[str, int]]
 
 def _first_deviation(bits) -> int:
     """The depth from which the pattern is neither all 0 nor all 1."""
-    for k in range(1, len(bits)):
-        if bits[k] != bits[0]:
-            return k
-    return len(bits)
+    try:
+        return bits.index(1 - bits[0], 1)
+    except ValueError:
+        return len(bits)
 
 
 def _search_patterns(x_star, order, sets, s_template, mirror, max_nodes, cache) -> FamilySearch:

@@ -99,7 +99,8 @@ def distance_range_float(floats, i: int, others) -> tuple[np.ndarray, np.ndarray
     confirm in arb)."""
     c, r = floats
     others = np.asarray(others, dtype=int)
-    D = np.linalg.norm(c[others] - c[i], axis=1)
+    gap = c[others] - c[i]
+    D = np.sqrt((gap * gap).sum(axis=1))  # as np.linalg.norm computes it
     outer = r[i, 1] + r[others, 1]
     inner = np.maximum(0.0, np.maximum(r[i, 0] - r[others, 1], r[others, 0] - r[i, 1]))
     return np.maximum(0.0, np.maximum(D - outer, inner - D)), D + outer
