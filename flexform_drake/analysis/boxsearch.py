@@ -172,7 +172,8 @@ def _inflate(lo, hi):
 def tighten(system: System, lo, hi) -> np.ndarray:
     """A tight (k, 2) enclosure of the zero of a root box, by iterating X <- K(X) ∩ X; where that stalls (a
     box too wide for the Krawczyk operator to contract) X is halved, keeping the half the other is excluded
-    from (``_halve``)."""
+    from (``_halve``), or, when neither half can be excluded, replaced by a small box around a Newton point
+    in which Krawczyk proves the zero (``_around_newton_point``: inside X, so it is X's one zero)."""
     for _ in range(TIGHTEN_STEPS):
         K = krawczyk(system, lo, hi)
         if K is None:
@@ -183,13 +184,44 @@ def tighten(system: System, lo, hi) -> np.ndarray:
             break  # cannot happen for a box holding a zero (K(X) holds it): keep X
         if np.max(new_hi - new_lo) >= 0.9 * np.max(hi - lo):
             lo, hi = new_lo, new_hi
-            halved = _halve(system, lo, hi)
-            if halved is None:
+            smaller = _halve(system, lo, hi) or _around_newton_point(system, lo, hi)
+            if smaller is None:
                 break
-            lo, hi = halved
+            lo, hi = smaller
             continue
         lo, hi = new_lo, new_hi
     return np.column_stack([lo, hi])
+
+
+NEWTON_STEPS = 8
+NEWTON_RADII = (1e-12, 1e-10, 1e-8, 1e-6)  # relative half-widths tried around the Newton point
+
+
+def _around_newton_point(system: System, lo, hi):
+    """For a square system (m = k), a box [x - r, x + r] inside [lo, hi] around a float Newton point x
+    (x <- x - J(x)^-1 e(x) from the midpoint) on which K lies inside the box's interior: it holds a zero
+    of e (Krawczyk), so the one zero of [lo, hi]. None when m > k (a zero of e in [lo, hi] need not be in
+    such a box), when Newton leaves the box, or when no radius of NEWTON_RADII is proved."""
+    if system.m != system.k:
+        return None
+    x = 0.5 * (lo + hi)
+    for _ in range(NEWTON_STEPS):
+        J, F, _ = linearization(system, x, x)
+        Y = _pinv(_mid_matrix(J))
+        if Y is None:
+            return None
+        x = x - Y @ np.array([0.5 * (lower(f) + upper(f)) for f in F])
+        if not np.all((lo <= x) & (x <= hi)):
+            return None
+    scale = np.maximum(np.abs(x), 1.0)
+    for radius in NEWTON_RADII:
+        a, b = x - radius * scale, x + radius * scale
+        if np.any(a < lo) or np.any(b > hi):
+            return None
+        K = krawczyk(system, a, b)
+        if K is not None and all(lower(v) > p and upper(v) < q for v, p, q in zip(K, a, b)):
+            return a, b
+    return None
 
 
 def _halve(system: System, lo, hi):
