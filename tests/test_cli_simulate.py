@@ -213,9 +213,18 @@ def test_an_uncertified_empty_sample_says_it_is_not_a_proof(capsys, monkeypatch)
     from flexform_drake.cli import sw_check
 
     monkeypatch.setattr(sw_check, "precheck", lambda scenario: None)
-    monkeypatch.setattr(certify, "certified_empty", lambda scenario, budget: None)
+    monkeypatch.setattr(certify, "certified_empty", lambda scenario, budget, max_boxes: None)
     assert main(["simulate", "case4", "--json"]) == 1
     _one_line_error(capsys.readouterr().err, "S_W is empty as far as 500 starts show (not certified")
+
+
+def test_the_fallback_certificate_of_a_refusal_counts_boxes_not_seconds():
+    """When the sample finds nothing, the joint-space certifier decides within a box budget: the same answer
+    on any machine (Case 4: empty; Case 3: not empty)."""
+    from flexform_drake.cli import sw_check
+
+    assert sw_check._certified_empty(paper_case(4)) is True
+    assert sw_check._certified_empty(paper_case(3)) is False
 
 
 def test_case4_forced_runs_and_reports_not_reached(capsys):

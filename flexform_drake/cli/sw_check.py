@@ -63,7 +63,8 @@ def check_reachable(scenario, starts: int, seed: int, force: bool) -> dict | Non
                 why = (f"no reachable desired shape found in {starts} starts, although S_W is certified "
                        "non-empty (try more --starts)")
             else:
-                why = f"S_W is empty as far as {starts} starts show (not certified within {CERTIFY_SECONDS:g} s)"
+                why = (f"S_W is empty as far as {starts} starts show (not certified within {CERTIFY_BOXES} boxes "
+                       "per search)")
             raise CommandError(f"{why} (paper Section 3.3); use --force to simulate anyway", 1)
         return record
     record.update(first_start=solution.first_start, x_hat=solution.x_hat.tolist(),
@@ -72,14 +73,16 @@ def check_reachable(scenario, starts: int, seed: int, force: bool) -> dict | Non
     return record
 
 
-CERTIFY_SECONDS = 10.0  # CPU budget of the joint-space emptiness certificate when the sample finds nothing
+# Box budget per search of the joint-space emptiness certificate when the sample finds nothing (a work
+# budget: the same answer on any machine; ~10 s of CPU on a 2-core 2026 machine at most).
+CERTIFY_BOXES = 10_000
 
 
 def _certified_empty(scenario) -> bool | None:
-    """True/False when the joint-space certifier proves S_W empty/non-empty within CERTIFY_SECONDS, else
-    None (also when python-flint is missing: the refusal then rests on the sample alone)."""
+    """True/False when the joint-space certifier proves S_W empty/non-empty within CERTIFY_BOXES boxes per
+    search, else None (also when python-flint is missing: the refusal then rests on the sample alone)."""
     try:
-        return certify.certified_empty(scenario, CERTIFY_SECONDS)
+        return certify.certified_empty(scenario, None, max_boxes=CERTIFY_BOXES)
     except RuntimeError:
         return None
 
