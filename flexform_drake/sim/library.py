@@ -35,19 +35,20 @@ class CompiledLibrary:
         self._energy.argtypes = (ctypes.c_void_p,) * 3
         for f in (self._rhs, self._eval, self._energy):
             f.restype = None
-        self._advance = getattr(self._lib, "flexform_advance", None)
-        if self._advance is not None:
-            self._advance.argtypes = (ctypes.c_void_p, ctypes.c_double, ctypes.c_double)
-            self._advance.restype = ctypes.c_int
-        self._advance_periods = getattr(self._lib, "flexform_advance_periods", None)
-        if self._advance_periods is not None:
-            self._advance_periods.argtypes = (ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int,
-                                              ctypes.c_void_p)
-            self._advance_periods.restype = ctypes.c_int
+        self._advance = self._optional("flexform_advance", ctypes.c_void_p, ctypes.c_double, ctypes.c_double)
+        self._advance_periods = self._optional("flexform_advance_periods", ctypes.c_void_p, ctypes.c_double,
+                                               ctypes.c_double, ctypes.c_int, ctypes.c_void_p)
         self._xdot = np.zeros(num_states)
         self._xdot_address = self._xdot.ctypes.data
         self._sig = np.zeros(max(signal_size, 1))
         self._out = np.zeros(5)
+
+    def _optional(self, name: str, *argtypes):
+        """The library's int-returning function ``name`` with ``argtypes``, or None if it has none."""
+        function = getattr(self._lib, name, None)
+        if function is not None:
+            function.argtypes, function.restype = argtypes, ctypes.c_int
+        return function
 
     @property
     def rhs_function(self):
