@@ -107,9 +107,10 @@ def test_the_hexagon_diagnosis_names_the_arm_and_the_distance_it_misses_by():
     assert pose.certify_pose(_hexbig(scale=1.2), max_boxes=BOXES).status != "empty"  # the right size is reachable
 
 
+@pytest.mark.parametrize("n", [256, 1024])
 @pytest.mark.parametrize("underactuated", [3, 4])
-def test_a_256_arm_strip_answers_with_a_small_certificate(tmp_path, capsys, underactuated):
-    path = save_scenario(triangulated_strip(256, num_underactuated=underactuated), tmp_path / "strip.yaml")
+def test_a_large_strip_answers_with_a_small_certificate(tmp_path, capsys, n, underactuated):
+    path = save_scenario(triangulated_strip(n, num_underactuated=underactuated), tmp_path / "strip.yaml")
     code = cli.main(["reachable", str(path), "--certify", "--json", "--starts", "0"])  # the certificate alone
     out = capsys.readouterr().out
     assert code == 0

@@ -159,7 +159,8 @@ class Certificate:
         return min(1.0, total)
 
     def to_dict(self, boxes: bool = False) -> dict:
-        """JSON-ready; counts only unless ``boxes`` (then every box and joint enclosure is listed)."""
+        """JSON-ready; counts only unless ``boxes`` (then every box, joint enclosure and certified edge is
+        listed): its size does not grow with the team."""
         reasons: dict[str, int] = {}
         for _, reason in self.unresolved:
             reasons[reason] = reasons.get(reason, 0) + 1
@@ -167,7 +168,7 @@ class Certificate:
         return {
             "status": self.status, "dimension": self.dimension, "method": METHOD, "formulation": self.formulation,
             "num_variables": self.num_variables, "num_equations": self.num_equations,
-            "edges": [list(e) for e in self.edges],
+            "num_edges": len(self.edges), "edges": [list(e) for e in self.edges] if boxes else [],
             "joint_solutions": [s.box.tolist() for s in listed],
             "num_joint_solutions": self.num_joint_solutions, "num_shapes": self.num_shapes,
             "solutions": [s.to_dict() for s in listed],
