@@ -160,7 +160,7 @@ class Certificate:
 
     def to_dict(self, boxes: bool = False) -> dict:
         """JSON-ready; counts only unless ``boxes`` (then every box, joint enclosure and certified edge is
-        listed): its size does not grow with the team."""
+        listed): no list that grows with the team unless asked for."""
         reasons: dict[str, int] = {}
         for _, reason in self.unresolved:
             reasons[reason] = reasons.get(reason, 0) + 1
