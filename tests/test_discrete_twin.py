@@ -260,7 +260,9 @@ def test_the_free_integrator_starts_again_in_a_fresh_context(case2):
 
 def test_periods_per_call_divide_the_run_evenly():
     assert periods_per_call(100.0, 0.1) == PERIODS_PER_CALL  # 1000 periods
-    assert periods_per_call(0.7, 0.1) == 7 and periods_per_call(2.3, 0.1) == 1  # 23 periods: prime
+    assert periods_per_call(0.7, 0.1) == 7 and periods_per_call(2.3, 0.1) == 23
+    assert periods_per_call(10.1, 0.1) == 1  # 101 periods: prime, more than PERIODS_PER_CALL
+    assert periods_per_call(120.0, 0.1) == 100  # 1200 periods: the most that divide them
     assert periods_per_call(float("inf"), 0.1) == 1
 
 

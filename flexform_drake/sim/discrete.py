@@ -71,7 +71,9 @@ class DiscreteFormationSystem(TwinSystem):
     kept system, an update runs ``count`` periods (``periods_per_call``, in one C call). Every
     update writes the boundaries it reaches into the context's ``PeriodRecord`` (``record``).
     The updates fall on the multiples of ``count`` periods: a run starts at t = 0 (or at such a
-    multiple), as ``simulate()`` runs it.
+    multiple), as ``simulate()`` runs it. Between two updates the discrete state is the state at the
+    end of the last update's periods (up to ``count`` periods ahead of the context's time); the
+    states at the boundaries up to the context's time are those of ``logged``.
 
     ``configure_checks(monitor)`` switches the compiled checks on with a ``LyapunovMonitor``'s
     settings; without it only the integration runs.

@@ -22,7 +22,7 @@ MAX_DEFAULT_PERIOD = 0.1
 # Relative slack when deciding that one time is a whole multiple of another.
 MULTIPLE_RTOL = 1e-9
 # A twin without kept systems runs up to this many periods per update.
-PERIODS_PER_CALL = 20
+PERIODS_PER_CALL = 100
 
 
 class PeriodError(ValueError):
