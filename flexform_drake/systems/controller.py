@@ -8,17 +8,16 @@ link lengths, kind), which are needed to turn a measurement into x̂_j^end (eqs.
 from __future__ import annotations
 
 import dataclasses
-import sys
 
 import numpy as np
 from pydrake.systems.framework import BasicVector_, LeafSystem_
-from pydrake.systems.scalar_conversion import TemplateSystem
 
 from flexform_drake.model import kinematics
 from flexform_drake.model.formation import Method, edge_force
 from flexform_drake.model.parameters import Manipulator
 from flexform_drake.model.state import ARM_STATE_SIZE, MEASUREMENT_SIZE, positions, velocities
 from flexform_drake.names import neighbour_port_name
+from flexform_drake.systems import templates
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,7 +94,7 @@ def control_torque(local: LocalFormation, state, measurements: dict, gains=None)
                      for c, j in enumerate(active)])
 
 
-@TemplateSystem.define("FormationController_", scope=sys.modules[__name__])  # pydrake need not search the stack
+@templates.define("FormationController_", __name__)
 def FormationController_(T):
 
     class Impl(LeafSystem_[T]):

@@ -11,19 +11,18 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import sys
 
 import numpy as np
 from pydrake.autodiffutils import InitializeAutoDiff
 from pydrake.symbolic import Evaluate, Jacobian, MakeVectorVariable
 from pydrake.systems.framework import LeafSystem_
-from pydrake.systems.scalar_conversion import TemplateSystem
 
 from flexform_drake import checks
 from flexform_drake.model import formation, kinematics
 from flexform_drake.model.dynamics import friction_torque, kinetic_energy
 from flexform_drake.model.state import ARM_STATE_SIZE, StateLayout, positions, velocities
 from flexform_drake.names import state_port_name
+from flexform_drake.systems import templates
 
 
 def virtual_end_effectors(scenario, states) -> np.ndarray:
@@ -52,7 +51,7 @@ def reference_energy(scenario) -> float:
     return float(sum(0.5 * (m.params.K1 + m.params.K2) for m in scenario.manipulators))
 
 
-@TemplateSystem.define("LyapunovFunction_", scope=sys.modules[__name__])  # pydrake need not search the stack
+@templates.define("LyapunovFunction_", __name__)
 def LyapunovFunction_(T):
 
     class Impl(LeafSystem_[T]):

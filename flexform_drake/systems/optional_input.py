@@ -9,11 +9,10 @@ pass-through that gives zeros while its input has no source. A system lists such
 
 from __future__ import annotations
 
-import sys
-
 import numpy as np
 from pydrake.systems.framework import LeafSystem_
-from pydrake.systems.scalar_conversion import TemplateSystem
+
+from flexform_drake.systems import templates
 
 
 def optional_inputs(system) -> tuple[str, ...]:
@@ -28,7 +27,7 @@ def value_or_zero(port, context) -> np.ndarray:
     return np.zeros(port.size())
 
 
-@TemplateSystem.define("ZeroWhenUnconnected_", scope=sys.modules[__name__])  # pydrake need not search the stack
+@templates.define("ZeroWhenUnconnected_", __name__)
 def ZeroWhenUnconnected_(T):
 
     class Impl(LeafSystem_[T]):

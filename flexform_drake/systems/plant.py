@@ -6,16 +6,14 @@ symbolic analysis work on diagrams that contain it.
 
 from __future__ import annotations
 
-import sys
-
 import numpy as np
 from pydrake.systems.framework import BasicVector_, LeafSystem_
-from pydrake.systems.scalar_conversion import TemplateSystem
 
 from flexform_drake.model import kinematics
 from flexform_drake.model.dynamics import JointFriction, acceleration
 from flexform_drake.model.parameters import Manipulator
 from flexform_drake.model.state import MEASUREMENT_SIZE, positions, velocities
+from flexform_drake.systems import templates
 from flexform_drake.systems.optional_input import value_or_zero
 
 # The plants' optional input: a torque on both joints from outside the paper's loop (N m).
@@ -41,7 +39,7 @@ def default_state(manipulator: Manipulator, T=float) -> list:
     return [T(float(v)) for v in np.concatenate([manipulator.q0, manipulator.v0])]
 
 
-@TemplateSystem.define("FlexibleJointManipulator_", scope=sys.modules[__name__])  # pydrake need not search the stack
+@templates.define("FlexibleJointManipulator_", __name__)
 def FlexibleJointManipulator_(T):
 
     class Impl(LeafSystem_[T]):

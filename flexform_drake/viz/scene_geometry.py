@@ -16,7 +16,6 @@ visualizer) and the formation keeps its twin.
 from __future__ import annotations
 
 import dataclasses
-import sys
 
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import (
@@ -30,12 +29,12 @@ from pydrake.geometry import (
 )
 from pydrake.math import RigidTransform_, RollPitchYaw_
 from pydrake.systems.framework import LeafSystem_
-from pydrake.systems.scalar_conversion import TemplateSystem
 
 from flexform_drake import checks
 from flexform_drake.model import kinematics
 from flexform_drake.model.state import ARM_STATE_SIZE, positions
 from flexform_drake.sim.diagram import FormationDiagram
+from flexform_drake.systems import templates
 from flexform_drake.systems.lyapunov import state_port_name
 from flexform_drake.viz.visualizer import LINK_WIDTH, arm_colour
 
@@ -64,7 +63,7 @@ def link_frame_name(i: int, link: int) -> str:
     return f"manipulator_{i + 1}/link_{link}"
 
 
-@TemplateSystem.define("FormationPoses_", scope=sys.modules[__name__])  # pydrake need not search the stack
+@templates.define("FormationPoses_", __name__)
 def FormationPoses_(T):
 
     class Impl(LeafSystem_[T]):
