@@ -74,6 +74,11 @@ def friction_torque(friction: JointFriction, v) -> np.ndarray:
     return np.array(terms)
 
 
+def friction_power(friction: JointFriction, v):
+    """q̇ · τ_f(q̇) (W), the power the friction removes (>= 0); any scalar type."""
+    return np.dot(v, friction_torque(friction, v))
+
+
 def acceleration(params: LinkParameters, q, v, u, friction: JointFriction | None = None) -> np.ndarray:
     """q̈ = M^{-1}(q) (u - C(q, q̇) q̇ - K q - τ_f(q̇)), eq. (5); u has both joints (zero where passive).
 

@@ -75,11 +75,16 @@ def formation_error(method: Method, x, edges, target) -> np.ndarray:
     return f - np.asarray(target).reshape((-1,) + (1,) * (np.ndim(f) - 1))
 
 
+def edge_potential(method: Method, z, target_k, k_s):
+    """½ k_S,k ||e_k||^2, edge k's share of V(e) (eq. (25)), e_k = f_k(ẑ_k) - f_k(z*_k) (eq. (24));
+    any scalar type, k_S,k and f_k(z*_k) included (the C generator passes them as symbols)."""
+    e = edge_function(method, z) - target_k
+    return 0.5 * k_s * (e @ e)
+
+
 def potential(method: Method, x, edges, target, k_s) -> object:
-    """V(e) = ½ e^T k_S e (eq. (25)); k_S per edge (applied to both components for p = 2)."""
-    e = formation_error(method, x, edges, target)
-    weights = np.repeat(np.asarray(k_s, dtype=float), method.p)
-    return 0.5 * (weights * e) @ e
+    """V(e) = ½ e^T k_S e (eq. (25)) = Σ_k ``edge_potential``; k_S per edge (applied to both components for p = 2)."""
+    return sum(edge_potential(method, x[i] - x[j], target[k], k_s[k]) for k, (i, j) in enumerate(edges))
 
 
 def gradient(method: Method, x, edges, target, k_s) -> np.ndarray:

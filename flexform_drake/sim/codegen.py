@@ -8,9 +8,8 @@ integer powers are written as products (``x*x`` for ``pow(x, 2)``), which rounds
 
 ``Emitter`` writes the statements of one C function (and, by reverse mode over its records, the
 gradient of a value); ``kernel`` writes a whole function for the expressions of one
-SymbolicVectorSystem leaf (outputs and/or state derivatives from its state and input vectors);
-``template_kernel`` one term of a sum with its states and constants read from tables. Nothing
-here knows about formations: the expressions come from the leaves and the library's U.
+SymbolicVectorSystem leaf (outputs and/or state derivatives from its state and input vectors).
+Nothing here knows about formations: the expressions come from the leaves and the library's U.
 """
 
 from __future__ import annotations
@@ -63,24 +62,16 @@ class Emitter:
 
     Args:
         names: variable id (``Variable.get_id()``) -> C expression reading it (e.g. ``"s[2]"``).
-            None: a *template* — each distinct variable becomes ``v[j]`` and each distinct
-            constant ``c[j]`` in order of first appearance (``variables``, ``constants`` list
-            them), so expressions that differ only in which states they read and in their
-            constants give the same text.
         prefix: name prefix of the temporaries.
 
     ``records`` keeps (temporary, kind, operands, constant exponent) for ``gradient``.
     """
 
-    def __init__(self, names: dict[int, str] | None = None, prefix: str = "t"):
-        self.template = names is None
-        self.names = {} if names is None else names
+    def __init__(self, names: dict[int, str], prefix: str = "t"):
+        self.names = names
         self.prefix = prefix
         self.lines: list[str] = []
         self.records: list[tuple] = []
-        self.variables: list = []
-        self.constants: list[float] = []
-        self._constant_slots: dict[float, str] = {}
         self._memo: dict[tuple, str] = {}
 
     def _temp(self, key: tuple, code: str, operands, exponent=None) -> str:
@@ -103,20 +94,11 @@ class Emitter:
     def _variable(self, v: Variable) -> str:
         name = self.names.get(v.get_id())
         if name is None:
-            if not self.template:
-                raise UnsupportedExpression(f"variable {v.get_name()!r} is neither a state nor an input")
-            name = self.names[v.get_id()] = f"v[{len(self.variables)}]"
-            self.variables.append(v)
+            raise UnsupportedExpression(f"variable {v.get_name()!r} is neither a state nor an input")
         return name
 
     def _constant(self, value: float) -> str:
-        if not self.template:
-            return literal(value)
-        slot = self._constant_slots.get(value)
-        if slot is None:
-            slot = self._constant_slots[value] = f"c[{len(self.constants)}]"
-            self.constants.append(value)
-        return slot
+        return literal(value)
 
     def _node(self, e: Expression) -> str:
         kind = e.get_kind()
@@ -160,7 +142,8 @@ class Emitter:
 
     def gradient(self, output: str, adjoint_of) -> list[str]:
         """Statements adding ∂output/∂variable to ``adjoint_of(variable operand)`` for each variable
-        that ``output`` (an operand this emitter returned) depends on.
+        that ``output`` (an operand this emitter returned) depends on (none where ``adjoint_of``
+        gives None: a variable not differentiated by).
 
         Reverse-mode differentiation of the recorded temporaries: the chain rule written once per
         node (``_partials``), so the gradient costs a small multiple of evaluating ``output``.
@@ -168,7 +151,7 @@ class Emitter:
         variables = set(self.names.values())
         temporaries = set(self._memo.values())
         if output in variables:
-            return [f"{adjoint_of(output)} += 1.0;"]
+            return [] if adjoint_of(output) is None else [f"{adjoint_of(output)} += 1.0;"]
         if output not in temporaries:
             return []  # a constant
         adjoint, lines = {output}, [f"const double a{output} = 1.0;"]
@@ -183,7 +166,7 @@ class Emitter:
                     else:
                         adjoint.add(token)
                         lines.append(f"double a{token} = {contribution};")
-                elif token in variables:
+                elif token in variables and adjoint_of(token) is not None:
                     lines.append(f"{adjoint_of(token)} += {contribution};")
         return lines
 
@@ -265,26 +248,6 @@ def kernel(name: str, state, inputs, outputs=(), derivatives=()) -> tuple[str, n
               f"    double *restrict y, double *restrict d) {{\n  (void)s; (void)u; (void)p; (void)y; (void)d;\n"
               f"  {body}\n}}\n")
     return source, offsets
-
-
-def template_kernel(term, gradient: bool) -> tuple[str, list, list[float]]:
-    """(C text, variables, constants) of one term as a template kernel (see ``Emitter``):
-    ``double KERNEL(const double *x, const int *ix, const double *c, double *g)`` returns the term
-    with v[j] = x[ix[j]]; with ``gradient`` it also adds ∂term/∂v[j] to g[ix[j]]."""
-    emit = Emitter(None)
-    out = emit(term)
-    lines = list(emit.lines)
-    n = max(len(emit.variables), 1)
-    if gradient:
-        lines.append(f"double gv[{n}] = {{0}};")
-        lines += emit.gradient(out, lambda token: "g" + token)
-        lines.append(f"for (int j = 0; j < {len(emit.variables)}; ++j) g[ix[j]] += gv[j];")
-    body = "\n  ".join(lines + [f"return {out};"])
-    text = (f"static double KERNEL(const double *restrict x, const int *restrict ix, const double *restrict c,\n"
-            f"    double *restrict g) {{\n  (void)x; (void)ix; (void)c; (void)g;\n"
-            f"  double v[{n}];\n  for (int j = 0; j < {len(emit.variables)}; ++j) v[j] = x[ix[j]];\n"
-            f"  {body}\n}}\n")
-    return text, emit.variables, emit.constants
 
 
 def array(ctype: str, name: str, values, fmt) -> str:

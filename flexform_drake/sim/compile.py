@@ -13,11 +13,12 @@ the twin is how it is simulated fast. ``compile_formation`` reads a built Format
 written by ``codegen.py`` (expressions to kernels: each distinct subexpression once, leaves with
 the same expressions share one kernel) and
 ``csources.py`` (one function ``flexform_rhs(x, xdot)`` over that layout from a table of kernel
-calls); here ``flexform_energy`` adds U of eq. (29), its exact rate U̇ = ∂U/∂x · f(x) and the
-ideal rate of eq. (31). ``toolchain.py`` compiles it with the system C compiler and caches the
-library under a key of what the source is a function of (``fingerprint.py``), so a cached twin
-is found without writing its source; ``twin.py`` wraps it in a Diagram with the same state layout,
-loggers and ``U`` output that ``simulate()`` reads.
+calls); ``energy_source.py`` adds ``flexform_energy``: U of eq. (29), its exact rate
+U̇ = ∂U/∂x · f(x) and the ideal rate of eq. (31), one kernel per kind of arm and of edge.
+``toolchain.py`` compiles it with the system C compiler and caches the library under a key of
+what the source is a function of (``fingerprint.py``), so a cached twin is found without writing
+its source; ``twin.py`` wraps it in a Diagram with the same state layout, loggers and ``U`` output
+that ``simulate()`` reads.
 
 Other leaves whose equations Drake's symbolic scalar conversion gives (torque saturations, the
 reference Python plants and controllers) are compiled from those expressions. Systems directly
@@ -38,83 +39,19 @@ import dataclasses
 import time
 import warnings
 
-import numpy as np
-from pydrake.symbolic import Expression, MakeVectorVariable
-
 from flexform_drake import checks
-from flexform_drake.model.dynamics import friction_torque
-from flexform_drake.model.state import velocities
 from flexform_drake.sim import codegen, csources, fingerprint, integrator_c, toolchain
 from flexform_drake.sim.diagram import FormationDiagram
+from flexform_drake.sim.energy_source import energy_source
 from flexform_drake.sim.kept import Kept, kept_systems
-from flexform_drake.sim.reading import NotCompilable, Reader, as_expression, check_expressions, layout_of
+from flexform_drake.sim.reading import NotCompilable, Reader, check_expressions, layout_of
 from flexform_drake.sim.signals import Constant, ExternalInput, FromTwin, LeafOutput
 from flexform_drake.sim.twin import CompiledFormation, CompiledLibrary, Layout, TwinParts, Wiring
-from flexform_drake.systems.controller import LocalFormation, dissipation_rate
-from flexform_drake.systems.lyapunov import lyapunov_value
 from flexform_drake.warning_categories import TwinFallbackWarning
 
 __all__ = ["NotCompilable", "compile_formation", "compile_parts", "generate_sources"]
 
 # --- C sources --------------------------------------------------------------------------------------
-
-# Energy sources of scenarios seen before in this process: (id(scenario), layout, frictions) ->
-# (scenario kept alive, source). U depends on nothing else, so a rebuild skips its generation.
-_ENERGY_MEMO: dict[tuple, tuple] = {}
-
-
-def _energy_source(handles, layout: Layout) -> str:
-    key = (id(handles.scenario), layout, handles.frictions)
-    hit = _ENERGY_MEMO.get(key)
-    if hit is None or hit[0] is not handles.scenario:
-        if len(_ENERGY_MEMO) >= 64:
-            _ENERGY_MEMO.clear()
-        hit = _ENERGY_MEMO[key] = (handles.scenario, _write_energy_source(handles, layout))
-    return hit[1]
-
-
-def _write_energy_source(handles, layout: Layout) -> str:
-    """C for ``flexform_energy(x, e, out)`` and ``flexform_energy_rate(x, xdot, out)`` (the same at a
-    given ẋ): out = [U, U̇, U̇_ideal, scale] as ``LyapunovRates``, then the friction power.
-
-    U of eq. (29) is the library's ``lyapunov_value`` on symbolic states. U̇ = Σ_k ∂U/∂x_k ẋ_k
-    with the compiled ẋ, and ∂U/∂x by the chain rule written out over U's own expression
-    (reverse mode, ``Emitter.gradient``), term by term of the sum (each term depends on a few
-    states). U̇_ideal = -Σ_i k_D ||q̇_i^a||² (``dissipation_rate``, eq. (31)) minus the friction
-    power q̇ · τ_f(q̇) of the plants' friction. scale = Σ_k |∂U/∂x_k ẋ_k| + Σ |q̇ K q| + damping
-    + |friction power|: the size of what the evaluation of U̇ cancels (as the interpreted one).
-    """
-    sc = handles.scenario
-    x = MakeVectorVariable(layout.num_states, "x")
-    states = layout.state_slices.states(x)
-    with np.errstate(invalid="ignore"):
-        U = as_expression(lyapunov_value(sc, states))
-        damping, power, springs = Expression(0.0), Expression(0.0), Expression(0.0)
-        for i, (s, friction) in enumerate(zip(states, handles.frictions, strict=True)):
-            damping = damping + dissipation_rate(LocalFormation.from_scenario(sc, i), s)
-            if friction is not None and not friction.is_zero:
-                tau = friction_torque(friction, velocities(s))
-                power = power + (s[2] * tau[0] + s[3] * tau[1])
-            stiffness = sc.manipulators[i].params.stiffness
-            springs = springs + abs(s[2] * stiffness[0] * s[0]) + abs(s[3] * stiffness[1] * s[1])
-    n = layout.num_states
-    sums = csources.SumWriter({v.get_id(): k for k, v in enumerate(x)})
-    for value, gradient in ((U, True), (damping, False), (power, False), (springs, False)):
-        sums.add(value, gradient)
-    body = "\n  ".join([f"double g[{n}] = {{0}};", "double acc[4];", "sums(x, acc, g);",
-                        "double rate = 0.0, scale = 0.0;",
-                        f"for (int k = 0; k < {n}; ++k) {{ rate += g[k] * xdot[k]; scale += fabs(g[k] * xdot[k]); }}",
-                        "out[0] = acc[0];", "out[1] = rate;", "out[2] = -(acc[1] + acc[2]);",
-                        "out[3] = scale + acc[3] + acc[1] + fabs(acc[2]);", "out[4] = acc[2];"])
-    return ("#include <math.h>\n"
-            "void flexform_eval(const double *restrict x, const double *restrict e, double *restrict xdot,\n"
-            "                   double *restrict sig_out);\n"
-            + sums.source()
-            + "void flexform_energy_rate(const double *restrict x, const double *restrict xdot,\n"
-            "                          double *restrict out) {\n"
-            f"  {body}\n}}\n"
-            "void flexform_energy(const double *restrict x, const double *restrict e, double *restrict out) {\n"
-            f"  double xdot[{n}];\n  flexform_eval(x, e, xdot, 0);\n  flexform_energy_rate(x, xdot, out);\n}}\n")
 
 
 def _wiring(reader: Reader, kept: list[Kept], index: dict) -> Wiring:
@@ -177,7 +114,7 @@ class _Reading:
         try:
             yield "advance.c", integrator_c.advance_source()
             yield "rhs.c", csources.rhs_source(self.reader.order, self.layout.num_states, self.wiring.external_size)[0]
-            yield "energy.c", _energy_source(self.handles, self.layout)
+            yield "energy.c", energy_source(self.handles.scenario, self.handles.frictions, self.layout)
         except codegen.UnsupportedExpression as error:
             raise NotCompilable(str(error)) from None
 

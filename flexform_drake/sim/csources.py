@@ -1,24 +1,15 @@
-"""Whole C functions of the twin from per-leaf kernels: ẋ = f(x) over a diagram's state layout,
-and sums of many small terms (U of eq. (29) and the power terms).
+"""Whole C functions of the twin from per-leaf kernels: ẋ = f(x) over a diagram's state layout.
 
 ``codegen.py`` turns expressions into kernels; here they are put together with index tables and
 tables of calls, so that the compiler's time grows with the number of distinct kernels (arm and
-controller shapes, term shapes), not with the size of the team.
+controller shapes), not with the size of the team.
 """
 
 from __future__ import annotations
 
 from pydrake.symbolic import Expression, Variable
 
-from flexform_drake.sim.codegen import (
-    _CONSTANT,
-    UnsupportedExpression,
-    array,
-    kernel,
-    literal,
-    split_offset,
-    template_kernel,
-)
+from flexform_drake.sim.codegen import UnsupportedExpression, array, kernel, literal
 from flexform_drake.sim.signals import Constant, ExternalInput, LeafOutput
 
 # Kernel sources of expression sets seen before (the symbolic systems share expression objects
@@ -203,57 +194,3 @@ def _dependency_order(leaves) -> list:
             done.add(id(leaf))
             del pending[id(leaf)]
     return order
-
-
-
-
-class SumWriter:
-    """Writes sums c + Σ_k term_k (Drake's Add, summed in its order) as a table of template-kernel
-    calls: terms that differ only in the states they read and in their constants share one C
-    function, so U of a team of 256 compiles as a few kernels and tables.
-
-    Args:
-        position: variable id -> index of that variable in the state vector ``x``.
-
-    ``add`` each sum, then ``source()`` gives ``static void sums(const double *x, double *acc,
-    double *g)`` setting acc[k] to the k-th sum (and adding the gradients asked for to ``g``).
-    """
-
-    def __init__(self, position: dict[int, int], prefix: str = "e"):
-        self.position = position
-        self.prefix = prefix
-        self.kernels: dict[str, str] = {}
-        self.index: list[int] = []
-        self.constants: list[float] = []
-        self.initial: list[float] = []
-        self.calls: list[str] = []
-
-    def add(self, expression, gradient: bool = False) -> int:
-        """Adds a sum; returns its index in ``acc``. With ``gradient``, its terms add ∂/∂x to ``g``."""
-        target = len(self.initial)
-        if isinstance(expression, (float, int)):
-            expression = Expression(float(expression))
-        if expression.get_kind() == _CONSTANT:
-            self.initial.append(expression.Evaluate())
-            return target
-        split = split_offset(expression)
-        constant, terms = split if split is not None else (0.0, [expression])
-        self.initial.append(constant)
-        for term in terms:  # never constants: Drake keeps those in the sum's own constant
-            text, variables, constants = template_kernel(term, gradient)
-            name = self.kernels.setdefault(text, f"{self.prefix}{len(self.kernels)}")
-            self.calls.append(f"{{{name}, {len(self.index)}, {len(self.constants)}, {target}, {int(gradient)}}}")
-            self.index.extend(self.position[v.get_id()] for v in variables)
-            self.constants.extend(constants)
-        return target
-
-    def source(self) -> str:
-        kernels = "".join(text.replace("KERNEL", name, 1) for text, name in self.kernels.items())
-        return ("typedef double (*term_t)(const double *, const int *, const double *, double *);\n"
-                "struct term { term_t kernel; int ix, c, target, gradient; };\n" + kernels
-                + array("int", "IX", self.index, str) + array("double", "CE", self.constants, literal)
-                + array("double", "INITIAL", self.initial, literal) + array("struct term", "TERMS", self.calls, str)
-                + "static void sums(const double *restrict x, double *restrict acc, double *restrict g) {\n"
-                f"  for (int k = 0; k < {len(self.initial)}; ++k) acc[k] = INITIAL[k];\n"
-                f"  for (int i = 0; i < {len(self.calls)}; ++i) {{\n    const struct term *t = &TERMS[i];\n"
-                "    acc[t->target] += t->kernel(x, IX + t->ix, CE + t->c, t->gradient ? g : 0);\n  }\n}\n")

@@ -19,7 +19,7 @@ from pydrake.systems.framework import LeafSystem_
 
 from flexform_drake import checks
 from flexform_drake.model import formation, kinematics
-from flexform_drake.model.dynamics import friction_torque, kinetic_energy
+from flexform_drake.model.dynamics import friction_power, kinetic_energy
 from flexform_drake.model.state import ARM_STATE_SIZE, StateLayout, positions, velocities
 from flexform_drake.names import state_port_name
 from flexform_drake.systems import templates
@@ -30,13 +30,36 @@ def virtual_end_effectors(scenario, states) -> np.ndarray:
     return np.array([kinematics.virtual_end_effector(m, positions(s)) for m, s in zip(scenario.manipulators, states)])
 
 
+def spring_energy(manipulator, state):
+    """½ (q^u)^T K^u q^u of one arm (J): its passive spring's share of U, eq. (29); 0 for a fully actuated arm."""
+    return sum(0.5 * manipulator.params.stiffness[j] * state[j] ** 2 for j in manipulator.passive_joints)
+
+
+def arm_energy(manipulator, state):
+    """½ q̇^T M(q) q̇ + ½ (q^u)^T K^u q^u: arm i's share of U (eq. (29)) from its state (q1, q2, v1, v2);
+    U = V(e) + Σ_i arm_energy. Any scalar type, the arm's parameters included (the C generator
+    passes an arm whose parameters are symbols)."""
+    return kinetic_energy(manipulator.params, positions(state), velocities(state)) + spring_energy(manipulator, state)
+
+
+def edge_energy(method, x_hat_tail, x_hat_head, target_k, k_s):
+    """Edge k's share of V(e) (eq. (25)) from the virtual end-effectors x̂ of its tail and head
+    (``formation.edge_potential`` at ẑ_k = x̂_tail - x̂_head): V = Σ_k edge_energy."""
+    return formation.edge_potential(method, x_hat_tail - x_hat_head, target_k, k_s)
+
+
+def spring_powers(stiffness, states) -> np.ndarray:
+    """|q̇_j K_j q_j| per joint (W) of arm states stacked along the last axis ((..., 4), stiffness
+    (..., 2)): the spring powers that U̇ cancels (part of ``LyapunovRates.scale``)."""
+    return np.abs(velocities(states) * stiffness * positions(states))
+
+
 def lyapunov_terms(scenario, states) -> tuple:
     """(V, kinetic energy, passive spring energy) of eq. (29) for states of shape (N, 4)."""
     x_hat = virtual_end_effectors(scenario, states)
     V = formation.potential(scenario.method, x_hat, scenario.graph.edges, scenario.target, scenario.k_s)
     T = sum(kinetic_energy(m.params, positions(s), velocities(s)) for m, s in zip(scenario.manipulators, states))
-    P = sum(0.5 * m.params.stiffness[j] * s[j] ** 2
-            for m, s in zip(scenario.manipulators, states) for j in m.passive_joints)
+    P = sum(spring_energy(m, s) for m, s in zip(scenario.manipulators, states))
     return V, T, P
 
 
@@ -143,7 +166,7 @@ def ideal_rate(scenario, states, frictions=None) -> tuple[float, float]:
     power = 0.0
     for f, s in zip(frictions or [None] * len(states), states):
         if f is not None and not f.is_zero:
-            power += float(np.dot(velocities(s), friction_torque(f, velocities(s))))
+            power += float(friction_power(f, velocities(s)))
     return -(damping + power), damping + abs(power)
 
 
@@ -163,7 +186,7 @@ def rates_from_states(scenario, states, derivatives, frictions=None, gradient=No
     terms = dU * np.asarray(derivatives, dtype=float).reshape(-1)
     ideal, ideal_scale = ideal_rate(scenario, states, frictions)
     stiffness = np.array([m.params.stiffness for m in scenario.manipulators])
-    spring_power = float(np.sum(np.abs(velocities(states) * stiffness * positions(states))))
+    spring_power = float(np.sum(spring_powers(stiffness, states)))
     scale = float(np.sum(np.abs(terms))) + spring_power + ideal_scale
     return LyapunovRates(U, float(np.sum(terms)), ideal, scale)
 
