@@ -140,3 +140,13 @@ def test_sources_made_one_by_one_compile_into_one_library(tmp_path):
 
     target = toolchain._compile(sources(), toolchain.find_compiler(), tmp_path / "twin.so")
     assert ctypes.CDLL(str(target)).two() == 2
+
+
+def test_a_sources_own_flags_reach_its_compiler_only(tmp_path):
+    needs_flag = "#ifndef GIVEN\n#error GIVEN is not defined\n#endif\nint one(void) { return 1; }\n"
+    target = toolchain._compile([("one.c", needs_flag, ("-DGIVEN",)), ("two.c", "int two(void) { return 2; }\n")],
+                                toolchain.find_compiler(), tmp_path / "twin.so")
+    assert ctypes.CDLL(str(target)).one() == 1
+    with pytest.raises(toolchain.CompilerUnavailable, match="GIVEN is not defined"):
+        toolchain._compile([("one.c", "int one(void) { return 1; }\n", ()), ("two.c", needs_flag)],
+                           toolchain.find_compiler(), tmp_path / "other.so")

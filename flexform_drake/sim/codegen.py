@@ -219,14 +219,16 @@ def split_offset(e) -> tuple[float, list] | None:
 
 
 def kernel(name: str, state, inputs, outputs=(), derivatives=()) -> tuple[str, np.ndarray]:
-    """One C function ``void name(const double *s, const double *u, const double *p, double *y, double *d)``.
+    """One C function ``void name(const double *s, const double *u, const int *g, const double *p,
+    double *y, double *d)``.
 
-    ``s``: the leaf's state (``state`` Variables in order), ``u``: its input vector, ``y``:
-    ``outputs`` evaluated, ``d``: ``derivatives`` evaluated, ``p``: the constant offsets of the
-    outputs (see ``split_offset``). Returns (source, offsets).
+    ``s``: the leaf's state (``state`` Variables in order); input element k is ``u[g[k]]`` (the
+    kernel reads the signals it uses where they are, through the index table ``g``: nothing is
+    gathered); ``y``: ``outputs`` evaluated, ``d``: ``derivatives`` evaluated, ``p``: the constant
+    offsets of the outputs (see ``split_offset``). Returns (source, offsets).
     """
-    names = {v.get_id(): f"s[{k}]" for k, v in enumerate(state)}
-    names.update({v.get_id(): f"u[{k}]" for k, v in enumerate(inputs)})
+    names = _Reads({v.get_id(): f"s[{k}]" for k, v in enumerate(state)})
+    names.update({v.get_id(): f"u{k}" for k, v in enumerate(inputs)})
     emit = Emitter(names)
     offsets = np.zeros(len(outputs))
     assignments = []
@@ -243,11 +245,24 @@ def kernel(name: str, state, inputs, outputs=(), derivatives=()) -> tuple[str, n
         assignments.append(f"y[{k}] = {' + '.join([f'p[{k}]', *terms])};")
     for k, e in enumerate(derivatives):
         assignments.append(f"d[{k}] = {emit(e)};")
-    body = "\n  ".join(emit.lines + assignments)
-    source = (f"static void {name}(const double *restrict s, const double *restrict u, const double *restrict p,\n"
-              f"    double *restrict y, double *restrict d) {{\n  (void)s; (void)u; (void)p; (void)y; (void)d;\n"
-              f"  {body}\n}}\n")
+    reads = [f"const double u{k} = u[g[{k}]];" for k, v in enumerate(inputs) if v.get_id() in names.read]
+    body = "\n  ".join(reads + emit.lines + assignments)
+    source = (f"static void {name}(const double *restrict s, const double *restrict u, const int *restrict g,\n"
+              f"    const double *restrict p, double *restrict y, double *restrict d) {{\n"
+              f"  (void)s; (void)u; (void)g; (void)p; (void)y; (void)d;\n  {body}\n}}\n")
     return source, offsets
+
+
+class _Reads(dict):
+    """A name table that records which variables were looked up (``read``: their ids)."""
+
+    def __init__(self, *args):
+        super().__init__(*args)
+        self.read: set[int] = set()
+
+    def get(self, key, default=None):
+        self.read.add(key)
+        return super().get(key, default)
 
 
 def array(ctype: str, name: str, values, fmt) -> str:

@@ -105,14 +105,14 @@ class _Reading:
 
     def sources(self) -> dict[str, str]:
         """The C sources (file name -> text)."""
-        return dict(self.each_source())
+        return {name: text for name, text, *_ in self.each_source()}
 
     def each_source(self):
-        """The C sources as (file name, text) pairs, each made when asked for (the compiler can start
-        on one while the next is written), the slowest to write last."""
+        """The C sources as (file name, text) pairs (and the integrator's flags), each made when asked
+        for (the compiler can start on one while the next is written), the slowest to write last."""
         codegen.raise_recursion_limit()
         try:
-            yield "advance.c", integrator_c.advance_source()
+            yield "advance.c", integrator_c.advance_source(), integrator_c.CFLAGS
             yield "rhs.c", csources.rhs_source(self.reader.order, self.layout.num_states, self.wiring.external_size)[0]
             yield "energy.c", energy_source(self.handles.scenario, self.handles.frictions, self.layout)
         except codegen.UnsupportedExpression as error:

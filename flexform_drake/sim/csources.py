@@ -55,9 +55,9 @@ STRAIGHT_CALLS = 64
 
 _PRELUDE = """#include <math.h>
 #include <string.h>
-typedef void (*kernel_t)(const double *, const double *, const double *, double *, double *);
-/* One kernel call: state, input, parameter, output and derivative offsets (-1: none), inputs to gather. */
-struct call { kernel_t kernel; int s, u, n_in, p, y, d; };
+typedef void (*kernel_t)(const double *, const double *, const int *, const double *, double *, double *);
+/* One kernel call: state, input-table, parameter, output and derivative offsets (-1: none). */
+struct call { kernel_t kernel; int s, u, p, y, d; };
 """
 
 
@@ -127,9 +127,8 @@ def rhs_source(leaves, num_states: int, num_external: int = 0) -> tuple[str, dic
         offsets.extend(info[id(leaf)][2])
 
     def call(leaf, name, with_input, with_output, with_derivative) -> list:
-        return [name, leaf.first_state, u_offset[id(leaf)], len(leaf.expressions.input) if with_input else 0,
-                p_offset[id(leaf)] if with_output else -1, y_offset[id(leaf)] if with_output else -1,
-                leaf.first_state if with_derivative else -1]
+        return [name, leaf.first_state, u_offset[id(leaf)], p_offset[id(leaf)] if with_output else -1,
+                y_offset[id(leaf)] if with_output else -1, leaf.first_state if with_derivative else -1]
 
     first, middle, last = [], [], []
     for leaf in leaves:
@@ -146,34 +145,30 @@ def rhs_source(leaves, num_states: int, num_external: int = 0) -> tuple[str, dic
               + array("struct call", "CALLS", ["{" + ", ".join(map(str, c)) + "}" for c in calls], str)
               + "void flexform_eval(const double *restrict x, const double *restrict e, double *restrict xdot,\n"
               "                   double *restrict sig_out) {\n"
-              f"  double sig[{size or 1}], u[{len(table) or 1}], scratch[{num_states or 1}];\n"
+              f"  double sig[{size or 1}], scratch[{num_states or 1}];\n"
               "  double *restrict dx = xdot ? xdot : scratch;\n"
               f"  if (e) memcpy(sig + {num_outputs}, e, {num_external} * sizeof(double));\n"
               f"  else memset(sig + {num_outputs}, 0, {num_external} * sizeof(double));\n"
               f"  memcpy(sig + {first_constant}, C, {len(constants)} * sizeof(double));\n"
-              + _run_calls(calls, table)
+              + _run_calls(calls)
               + f"  if (sig_out) memcpy(sig_out, sig, {size} * sizeof(double));\n}}\n"
               "void flexform_rhs(const double *restrict x, double *restrict xdot) { flexform_eval(x, 0, xdot, 0); }\n")
     return source, y_offset
 
 
-def _run_calls(calls, table) -> str:
+def _run_calls(calls) -> str:
     """The body that runs ``calls`` (lists of struct call's fields): written out one call per line for
-    at most STRAIGHT_CALLS calls (direct calls, inputs gathered by constant indices: Case 2's
-    compiled integration over 100 s takes a fifth less time), else a loop over the CALLS table (the compiler's time
-    then grows with the distinct kernels, not with the team)."""
+    at most STRAIGHT_CALLS calls (direct calls: Case 2's compiled integration over 100 s takes a fifth
+    less time), else a loop over the CALLS table (the compiler's time then grows with the distinct
+    kernels, not with the team). Each kernel reads its inputs from sig through G."""
     if len(calls) > STRAIGHT_CALLS:
         return (f"  for (int i = 0; i < {len(calls)}; ++i) {{\n"
                 "    const struct call *c = &CALLS[i];\n"
-                "    for (int k = 0; k < c->n_in; ++k) u[c->u + k] = sig[G[c->u + k]];\n"
-                "    c->kernel(x + c->s, u + c->u, c->p < 0 ? 0 : P + c->p, c->y < 0 ? 0 : sig + c->y,\n"
+                "    c->kernel(x + c->s, sig, G + c->u, c->p < 0 ? 0 : P + c->p, c->y < 0 ? 0 : sig + c->y,\n"
                 "              c->d < 0 ? 0 : dx + c->d);\n  }\n")
-    lines = []
-    for name, s, u, n_in, p, y, d in calls:
-        lines += [f"u[{u + k}] = sig[{table[u + k]}];" for k in range(n_in)]
-        lines.append(f"{name}(x + {s}, u + {u}, {'0' if p < 0 else f'P + {p}'}, {'0' if y < 0 else f'sig + {y}'}, "
-                     f"{'0' if d < 0 else f'dx + {d}'});")
-    return "  (void)CALLS; (void)G;\n  " + "\n  ".join(lines) + "\n"
+    lines = [f"{name}(x + {s}, sig, G + {u}, {'0' if p < 0 else f'P + {p}'}, {'0' if y < 0 else f'sig + {y}'}, "
+             f"{'0' if d < 0 else f'dx + {d}'});" for name, s, u, p, y, d in calls]
+    return "  (void)CALLS;\n  " + "\n  ".join(lines) + "\n"
 
 
 def _dependency_order(leaves) -> list:

@@ -46,6 +46,11 @@ much), STEP_UNDERFLOW (the step size fell below 1e-14 of t: the error control ca
 
 from __future__ import annotations
 
+# Added to the toolchain's flags for this source: its loops over the state vector vectorise (the
+# same text for every diagram, so its compile time does not grow with the team). The results are
+# the same to the bit: no contraction (-ffp-contract=off) and no reassociation (no -ffast-math).
+CFLAGS = ("-O3",)
+
 # The checks' memory, in order: one double each (counts as doubles too).
 MEMORY = (
     "h",  # the next step size proposed (0: none yet)

@@ -140,7 +140,8 @@ def load_cached(key: str, load, cache_dir=None):
 
 def cached_library(key: str, make_sources, load, cache_dir=None):
     """The library of ``key``, loaded: from the cache, or compiled from ``make_sources()`` (file name
-    -> C text, or (file name, text) pairs, called only when the library must be compiled).
+    -> C text, or pairs or triples as ``_compile`` takes them, called only when the library must be
+    compiled).
 
     ``load(path)`` loads a library file (a path-like; raising one of LOAD_ERRORS if it cannot). A cached library
     that does not load is removed and rebuilt once. Returns (loaded, path, compiled): ``compiled``
@@ -184,8 +185,9 @@ def build_library(sources: dict[str, str], cache_dir=None) -> tuple[pathlib.Path
 
 
 def _compile(sources, compiler: str, target: pathlib.Path) -> pathlib.Path:
-    """Compiles ``sources`` (file name -> C text, or an iterable of (file name, text) pairs) into
-    ``target`` (in a writable directory) and returns it.
+    """Compiles ``sources`` (file name -> C text, or an iterable of (file name, text) pairs, or of
+    (file name, text, flags) with flags added after CFLAGS for that file) into ``target`` (in a
+    writable directory) and returns it.
 
     The translation units compile in parallel (one compiler process each, started as soon as its
     text is there, so pairs made one by one overlap with the compiler), then link. The library is
@@ -194,10 +196,11 @@ def _compile(sources, compiler: str, target: pathlib.Path) -> pathlib.Path:
     work = pathlib.Path(tempfile.mkdtemp(prefix="build-", dir=target.parent))
     jobs, names = [], []
     try:
-        for name, text in (sources.items() if isinstance(sources, dict) else sources):
+        for name, text, *flags in (sources.items() if isinstance(sources, dict) else sources):
             (work / name).write_text(text)
             names.append(name)
-            jobs.append(subprocess.Popen([compiler, *CFLAGS, "-c", name, "-o", f"{name}.o"], cwd=work,
+            jobs.append(subprocess.Popen([compiler, *CFLAGS, *(flags[0] if flags else ()), "-c", name, "-o",
+                                          f"{name}.o"], cwd=work,
                                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True))
         errors = [job.communicate()[1] for job in jobs]
         failed = [e for job, e in zip(jobs, errors) if job.returncode != 0]
