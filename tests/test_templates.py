@@ -98,14 +98,14 @@ def test_the_library_templates_scopes_are_pydrakes():
 
 def test_lookup_swapped_only_inside_and_restored_after_an_error():
     original = cpp_template._get_module_from_stack
-    with pytest.raises(ZeroDivisionError):
+    with pytest.raises(RuntimeError, match="inside"):
         with templates.frame_lookup() as swapped:
             assert swapped
             assert cpp_template._get_module_from_stack is templates.frame_module
             with templates.frame_lookup() as again:  # nested: still swapped, then the outer one restores
                 assert again
             assert cpp_template._get_module_from_stack is templates.frame_module
-            1 / 0
+            raise RuntimeError("inside")
     assert cpp_template._get_module_from_stack is original
 
 

@@ -39,6 +39,8 @@ import dataclasses
 import time
 import warnings
 
+from pydrake.systems.framework import DiagramBuilder
+
 from flexform_drake import checks
 from flexform_drake.sim import codegen, csources, fingerprint, integrator_c, toolchain
 from flexform_drake.sim.diagram import FormationDiagram
@@ -119,12 +121,13 @@ class _Reading:
             raise NotCompilable(str(error)) from None
 
 
-def _read(handles) -> _Reading:
+def _read(handles, builder=None) -> _Reading:
     if not isinstance(handles, FormationDiagram):
         raise NotCompilable(f"expected a FormationDiagram (from build_formation_diagram), got {type(handles).__name__}")
-    if handles.diagram is None:
+    root = handles.diagram if handles.diagram is not None else builder
+    if root is None:
         raise NotCompilable("the FormationDiagram has no built diagram (it was added into a caller's builder)")
-    reader = Reader(handles.diagram, ignore=[handles.lyapunov])
+    reader = Reader(root, ignore=[handles.lyapunov])
     kept = kept_systems(reader)
     layout = layout_of(handles, reader)
     for leaf in reader.order:
@@ -150,13 +153,20 @@ def generate_sources(handles) -> tuple[dict[str, str], Layout, Wiring]:
     return reading.sources(), reading.layout, reading.wiring
 
 
-def compile_parts(handles: FormationDiagram, *, cache_dir=None, quiet: bool = False) -> TwinParts | None:
+def compile_parts(handles: FormationDiagram, *, cache_dir=None, quiet: bool = False,
+                  builder: DiagramBuilder | None = None) -> TwinParts | None:
     """What ``compile_formation`` compiles, before any Diagram of the twin is built (``TwinParts``),
-    or None after a ``TwinFallbackWarning`` saying why; same arguments."""
+    or None after a ``TwinFallbackWarning`` saying why; same arguments.
+
+    ``builder``: for ``handles`` whose diagram is not built yet, the DiagramBuilder they were added
+    into (``add_formation``): the twin is read from it (the same systems and connections), so the
+    root diagram need not be built for the twin. Messages then name systems without the root
+    diagram's name.
+    """
     quiet = checks.flag("quiet", quiet)
     start = time.perf_counter()
     try:
-        reading = _read(handles)
+        reading = _read(handles, builder)
         layout, wiring = reading.layout, reading.wiring
         read = time.perf_counter()
 

@@ -69,6 +69,11 @@ class FormationDiagram:
         return self
 
     @property
+    def diagram_name(self) -> str:
+        """The name of ``diagram``; before it is built, the name ``build`` gives it by default (the scenario's)."""
+        return self.scenario.name if self.diagram is None else self.diagram.get_name()
+
+    @property
     def frictions(self) -> tuple:
         """Per manipulator, the JointFriction its plant models (None: none; a plant of a caller's
         factory that says nothing about friction models none)."""

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 
 from pydrake.systems.analysis import SimulatorConfig
+from pydrake.systems.framework import DiagramBuilder
 
 from flexform_drake.checks import DISCRETE_SCHEME
 from flexform_drake.sim.compile import built_twin, compile_parts
@@ -73,6 +74,21 @@ def choose_path(handles, config: SimulatorConfig, duration: float, *, compiled: 
     is not a whole number of camera periods) sends the run to the continuous path.
     """
     return twin_path(compile_parts(handles) if compiled else None, handles, config, duration, period)
+
+
+def choose_unbuilt_path(handles, builder: DiagramBuilder, config: SimulatorConfig, duration: float, *,
+                        period: float | None = None) -> RunPath:
+    """``choose_path`` for ``handles`` added into ``builder`` and not built yet: the twin is read from
+    the builder (``compile_parts(builder=)``), and the diagram (``handles.build(builder)``) is built
+    only when it is what runs. When the twin cannot be made from the builder, the diagram is built
+    and ``choose_path`` runs on it (its warning then names the systems as the built diagram does)."""
+    parts = compile_parts(handles, builder=builder, quiet=True)
+    if parts is None:
+        return choose_path(handles.build(builder), config, duration, period=period)
+    chosen = twin_path(parts, handles, config, duration, period)
+    if chosen.handles is handles:
+        handles.build(builder)
+    return chosen
 
 
 def twin_path(twin: TwinParts | None, handles, config: SimulatorConfig, duration: float,

@@ -1,4 +1,5 @@
-"""Reading a built formation Diagram for its compiled twin: leaves, wiring and state layout.
+"""Reading a formation Diagram (built, or its root still a DiagramBuilder) for its compiled twin: leaves,
+wiring and state layout.
 
 Walks the Diagram's tree and resolves every input element of every leaf the twin compiles to
 its source — another leaf's output element, a constant, or an output of a system the twin keeps
@@ -16,7 +17,7 @@ import dataclasses
 
 import numpy as np
 from pydrake.symbolic import Expression, ExpressionKind, MakeVectorVariable, Variable, Variables
-from pydrake.systems.framework import Diagram, InputPortIndex, OutputPortIndex, PortDataType
+from pydrake.systems.framework import Diagram, DiagramBuilder, InputPortIndex, OutputPortIndex, PortDataType
 from pydrake.systems.primitives import (
     ConstantVectorSource,
     Demultiplexer,
@@ -127,11 +128,15 @@ class Reader:
 
     Systems directly in the root diagram that hold anything but symbolic leaves and routing
     (cameras, saturations, ...) are *kept*: the twin copies them and wires them as they were.
+
+    ``root``: the root Diagram, or the DiagramBuilder that holds its systems before it is built
+    (no exported inputs; the same systems, in the same order, and connections; the paths of
+    systems then lack the root diagram's name).
     """
 
     ROUTING = (Multiplexer, Demultiplexer, PassThrough, ConstantVectorSource)
 
-    def __init__(self, root: Diagram, ignore=()):
+    def __init__(self, root: Diagram | DiagramBuilder, ignore=()):
         self.root = root
         self.parent = {}
         self.leaves = {}  # id(system) -> Leaf
@@ -306,7 +311,7 @@ def layout_of(handles, reader: Reader) -> Layout:
     from the diagram's structure and the leaves' own default contexts (no context of the whole
     diagram is made)."""
     offsets = {}
-    n = _leaf_offsets(handles.diagram, offsets)
+    n = _leaf_offsets(reader.root, offsets)
     default = np.zeros(n)
     total = 0
     for leaf in reader.order:

@@ -18,6 +18,7 @@ import time
 
 import numpy as np
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
+from pydrake.systems.framework import DiagramBuilder
 from tqdm import tqdm
 
 from flexform_drake import checks
@@ -27,7 +28,7 @@ from flexform_drake.sim.config import simulator_config
 from flexform_drake.sim.diagram import add_formation, build_formation_diagram
 from flexform_drake.sim.discrete import DiscreteFormation
 from flexform_drake.sim.monitoring import MonitorOptions, attach_monitor, attach_progress
-from flexform_drake.sim.path import DISCRETE, RunPath, check_period, choose_path, twin_path
+from flexform_drake.sim.path import DISCRETE, RunPath, check_period, choose_path, choose_unbuilt_path, twin_path
 from flexform_drake.sim.result import SimulationResult
 from flexform_drake.systems.lyapunov import MonitorVerdict
 from flexform_drake.systems.monitor import LyapunovMonitor
@@ -145,15 +146,20 @@ def _advance(simulator: Simulator, cfg: SimulatorConfig, duration: float, monito
 
 def _recalled_or_built(scenario, cfg, duration, period, compiled, build, build_kwargs) -> RunPath:
     """The path of the run: the twin recalled from the cache without building the diagram when it can
-    be (``sim.recall``), else ``choose_path`` on the built diagram (remembering its twin for next time)."""
+    be (``sim.recall``), else ``choose_path`` on the built diagram (remembering its twin for next time;
+    the default factory's diagram is built only if it runs: ``choose_unbuilt_path``)."""
     key = recall.scenario_key(scenario, build_kwargs) if compiled and build is build_formation_diagram else None
     twin = recall.recall(scenario, key, build_kwargs) if key is not None else None
     if twin is not None:
         chosen = twin_path(twin, None, cfg, duration, period)
         if chosen.handles is not None:  # (None: its Diagram could not be built; the diagram runs)
             return chosen
-    chosen = choose_path(build(scenario, **build_kwargs), cfg, duration, compiled=compiled, period=period)
-    if key is not None:
+    if key is None:
+        chosen = choose_path(build(scenario, **build_kwargs), cfg, duration, compiled=compiled, period=period)
+    else:  # build_formation_diagram's diagram, built only if it runs
+        builder = DiagramBuilder()
+        chosen = choose_unbuilt_path(build(scenario, builder=builder, **build_kwargs), builder, cfg, duration,
+                                     period=period)
         recall.remember(key, chosen.handles)
     return chosen
 
