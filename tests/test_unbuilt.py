@@ -2,6 +2,7 @@
 DiagramBuilder (``compile_parts(builder=)``, ``path.choose_unbuilt_path``), with the same C text,
 layout, wiring and key as from the built diagram, and the same warnings when the twin cannot be made."""
 
+import functools
 import warnings
 
 import numpy as np
@@ -18,22 +19,15 @@ from flexform_drake.sim.reading import NotCompilable
 from flexform_drake.warning_categories import TwinFallbackWarning
 
 DURATION = 1.0
-
-
-def built(scenario, **kwargs):
-    """The factory's diagram through a factory of the caller's: built, then read (never recalled)."""
-    return build_formation_diagram(scenario, **kwargs)
+# The factory's diagram through a factory of the caller's: built, then read (never recalled).
+BUILT = functools.partial(build_formation_diagram)
 
 
 @pytest.fixture
-def cache(tmp_path, monkeypatch):
+def builds(tmp_path, monkeypatch):
+    """An empty twin cache, and the scenarios whose interpreted root diagram was built
+    (``FormationDiagram.build``), in order."""
     monkeypatch.setenv(toolchain.CACHE_ENV, str(tmp_path))
-    return tmp_path
-
-
-@pytest.fixture
-def builds(monkeypatch):
-    """How many times ``FormationDiagram.build`` ran (the interpreted root diagram built)."""
     counts = []
     build = FormationDiagram.build
 
@@ -87,14 +81,14 @@ def test_without_a_builder_an_unbuilt_formation_is_not_compilable():
 
 
 @pytest.mark.parametrize("integrator", [None, "runge_kutta3"], ids=["discrete", "continuous"])
-def test_the_twin_runs_without_the_interpreted_diagram_built(cache, builds, integrator):
+def test_the_twin_runs_without_the_interpreted_diagram_built(builds, integrator):
     scenario = paper_case(2)
     with warnings.catch_warnings():
         warnings.simplefilter("error", TwinFallbackWarning)
         result = ff.simulate(scenario, duration=DURATION, integrator=integrator)
     assert builds == []
     assert result.path == ("continuous twin" if integrator else "discrete twin")
-    reference = ff.simulate(scenario, duration=DURATION, integrator=integrator, build=built)
+    reference = ff.simulate(scenario, duration=DURATION, integrator=integrator, build=BUILT)
     assert builds == [scenario.name]
     np.testing.assert_array_equal(result.states, reference.states)
     assert result.summary()["final_q"] == reference.summary()["final_q"]
@@ -103,14 +97,14 @@ def test_the_twin_runs_without_the_interpreted_diagram_built(cache, builds, inte
 def _fallback_runs(scenario, **kwargs):
     """(result, warning messages) of the default call and of the built one, each with a fresh twin."""
     runs = []
-    for build in (build_formation_diagram, built):
+    for build in (build_formation_diagram, BUILT):
         with pytest.warns(TwinFallbackWarning) as notices:
             result = ff.simulate(scenario, duration=0.2, build=build, **kwargs)
         runs.append((result, [str(n.message) for n in notices if n.category is TwinFallbackWarning]))
     return runs
 
 
-def test_without_a_compiler_the_diagram_is_built_and_warns_as_the_built_path(cache, builds, monkeypatch):
+def test_without_a_compiler_the_diagram_is_built_and_warns_as_the_built_path(builds, monkeypatch):
     monkeypatch.setenv("CC", "/nonexistent/cc")
     scenario = paper_case(2)
     (default, default_notices), (reference, reference_notices) = _fallback_runs(scenario)
@@ -121,7 +115,7 @@ def test_without_a_compiler_the_diagram_is_built_and_warns_as_the_built_path(cac
     np.testing.assert_array_equal(default.states, reference.states)
 
 
-def test_a_twin_refused_on_reading_warns_with_the_built_diagrams_names(cache, builds, monkeypatch):
+def test_a_twin_refused_on_reading_warns_with_the_built_diagrams_names(builds, monkeypatch):
     """A leaf the reader refuses: the warning names it with the root diagram's name, as when read built."""
     check = compile_module.check_expressions
 
