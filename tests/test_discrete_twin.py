@@ -359,3 +359,18 @@ def test_a_record_written_anew_at_another_boundary_starts_again_there():
     assert (record.first, record.filled) == (7, 8) and record.rows[7, 0] == 7.0
     record.write(0, np.array([[5.0, 5.0]]))  # a run from the start again
     assert (record.first, record.filled) == (0, 1) and record.rows[0, 0] == 5.0
+
+
+def test_rows_opened_in_place_count_up_to_where_they_are_closed():
+    from flexform_drake.sim.period_record import PeriodRecord
+
+    record = PeriodRecord(2, capacity=8)
+    record.write(0, np.array([[0.0, 0.0]]))
+    rows = record.open(1, 4)  # what an update's C call writes into
+    assert rows.flags.c_contiguous and rows.shape == (4, 2)
+    rows[:2] = [[1.0, 1.0], [2.0, 2.0]]
+    record.close(3)  # the call stopped after two boundaries
+    assert (record.first, record.filled) == (0, 3)
+    np.testing.assert_array_equal(record.rows[:3, 0], [0.0, 1.0, 2.0])
+    record.open(2, 4)  # rewriting from row 2: row 2 on is no longer counted until closed
+    assert record.filled == 2

@@ -89,7 +89,6 @@ class DiscreteFormationSystem(TwinSystem):
         self.free = not wiring.inputs and self.period < FREE_RATIO * settings.max_step
         n, ne = layout.num_states, wiring.external_size
         self.count = periods_per_call(end_time, self.period) if not wiring.kept else 1
-        self._block = np.zeros((self.count, n))
         self._capacity = round(end_time / self.period) + 1 if math.isfinite(end_time) else 1024
         TwinSystem.__init__(self, library, layout, wiring)
         self._memory = np.zeros(len(integrator_c.MEMORY))
@@ -110,7 +109,6 @@ class DiscreteFormationSystem(TwinSystem):
         self._advance_periods = library.advance_periods_function
         if self.count > 1 and self._advance_periods is None:
             raise ValueError("library: built without flexform_advance_periods (no discrete twin)")
-        self._block_address = self._block.ctypes.data
         p.x, p.e, p.memory = self._x_address, self._e_address, self._memory.ctypes.data
         p.work, p.dense = self._work.ctypes.data, self._dense.ctypes.data
         self._parameters_address = ctypes.addressof(p)
@@ -181,18 +179,19 @@ class DiscreteFormationSystem(TwinSystem):
         k0 = round((context.get_time() - self.offset) / self.period)
         record = self.record(context)
         record.write(k0, self._x[None])
+        rows = record.open(k0 + 1, self.count)  # the C call writes the boundaries it reaches in place
         if self.count == 1:
             t0 = k0 * self.period
             code = self._advance(self._parameters_address, t0, t0 + self.period)
-            self._block[0] = self._x
+            rows[0] = self._x
         else:
             code = self._advance_periods(self._parameters_address, float(k0), self.period, self.count,
-                                         self._block_address)
+                                         rows.ctypes.data)
         reached = self.count
         if code != integrator_c.ADVANCED:  # the boundaries before the stop
             stop = integrator_c.Memory(self._memory)["stop_time"]
             reached = int(np.sum((k0 + 1 + np.arange(self.count)) * self.period < stop))
-        record.write(k0 + 1, self._block[:reached])
+        record.close(k0 + 1 + reached)
         if code == integrator_c.STEP_UNDERFLOW:
             raise RuntimeError(f"discrete twin: the step size fell below 1e-14 s of t in [{k0 * self.period:g}, "
                                f"{(k0 + self.count) * self.period:g}] s (the error control cannot proceed)")

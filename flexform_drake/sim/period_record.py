@@ -27,14 +27,24 @@ class PeriodRecord:
         """Rows k .. k + len(values) - 1 become ``values``; the record then ends there. A write that
         does not continue the record (k before its first row or past its end: a run started again,
         or at another time) starts it again at k."""
+        self.open(k, len(values))[:] = values
+        self.close(k + len(values))
+
+    def open(self, k: int, count: int) -> np.ndarray:
+        """Rows k .. k + count - 1, to be written in place (a C-contiguous view), then ``close``d; the
+        record restarts at k when k does not continue it (as ``write``)."""
         if not self.first <= k <= self.filled:
             self.first = self.filled = k
-        end = k + len(values)
+        end = k + count
         if end > len(self.rows):
             grown = np.empty((max(end, self.capacity, 2 * len(self.rows)), self.rows.shape[1]))
             grown[self.first:self.filled] = self.rows[self.first:self.filled]
             self.rows = grown
-        self.rows[k:end] = values
+        self.filled = min(self.filled, k)  # the rows from k on are being rewritten
+        return self.rows[k:end]
+
+    def close(self, end: int) -> None:
+        """The record ends at row ``end`` (the rows ``open``ed up to it are written)."""
         self.filled = end
 
 
