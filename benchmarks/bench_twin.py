@@ -13,12 +13,13 @@ Three measurements, printed as tables (and written as JSON with --out):
 3. per evaluation: one ẋ = f(x) as the raw C call, as the twin LeafSystem's CalcTimeDerivatives
    and as the interpreted diagram's, for each N; and the C call with -O1 and -O2.
 4. energy: for ``triangulated_strip(N, num_underactuated=3)``, N = --energy-sizes, the time to write
-   energy.c (U of eq. (29), its rate and the powers, nothing remembered from an earlier call) and one
-   call of its ``flexform_energy_rate`` (through ctypes, a few tenths of a µs of it the call itself), and at
-   N = --monitor-size the monitor's cost: ``simulate(accuracy=5e-4)`` with the monitor on minus off
-   (``wall_seconds``). With --energy-baseline REV the same for revision REV of the package, side by
-   side: each tree in a worker process of its own (benchmarks/energy_worker.py), the runs interleaved,
-   medians; the two sources' outputs are compared at random states.
+   energy.c (U of eq. (29), its rate and the powers, nothing remembered from an earlier call) and
+   one call of its ``flexform_energy_rate`` (through ctypes, a few tenths of a µs of it the call
+   itself); at N = --monitor-size, the monitor's cost: ``simulate(accuracy=5e-4)`` with the monitor
+   on minus off (``wall_seconds``, median of --monitor-repeats differences of consecutive runs).
+   With --energy-baseline REV the same for revision REV of the package, side by side: each tree in
+   a worker process of its own (benchmarks/energy_worker.py), the runs interleaved, medians; the
+   two sources' outputs are compared at random states.
 
 Run:  .venv/bin/python benchmarks/bench_twin.py [--sizes 4 16 64 256] [--repeats 5] [--out benchmarks/results]
       .venv/bin/python benchmarks/bench_twin.py --sections energy --energy-baseline main~1
@@ -210,7 +211,8 @@ def _energy_function(rhs: str, energy: str, directory: str):
     return function
 
 
-def energy_rows(sizes, repeats: int, baseline: str | None, monitor_size: int) -> tuple[list[dict], list[dict]]:
+def energy_rows(sizes, repeats: int, baseline: str | None, monitor_size: int,
+                monitor_repeats: int) -> tuple[list[dict], list[dict]]:
     """The energy rows (see the module's docstring) and the monitor's rows."""
     rows, monitor = [], []
     with tempfile.TemporaryDirectory() as scratch:
@@ -249,14 +251,15 @@ def energy_rows(sizes, repeats: int, baseline: str | None, monitor_size: int) ->
                 walls = {(name, on): [] for name in workers for on in (True, False)}
                 for worker in workers.values():
                     worker.ask(do="simulate", monitor=True, accuracy=5e-4)  # compiles the twin
-                for _ in range(repeats):  # interleaved
+                for r in range(monitor_repeats):  # interleaved, on and off in turn first
                     for name, worker in workers.items():
-                        for on in (True, False):
+                        for on in (r % 2 == 0, r % 2 == 1):
                             walls[name, on].append(worker.ask(do="simulate", monitor=on, accuracy=5e-4)["wall_seconds"])
                 for name in workers:
-                    on, off = statistics.median(walls[name, True]), statistics.median(walls[name, False])
-                    monitor.append({"N": n, "tree": name, "monitor_on_s": on, "monitor_off_s": off,
-                                    "monitor_cost_ms": 1e3 * (on - off)})
+                    on, off = walls[name, True], walls[name, False]
+                    monitor.append({"N": n, "tree": name, "monitor_on_s": statistics.median(on),
+                                    "monitor_off_s": statistics.median(off),
+                                    "monitor_cost_ms": 1e3 * statistics.median(a - b for a, b in zip(on, off))})
             for worker in workers.values():
                 worker.close()
     return rows, monitor
@@ -280,6 +283,7 @@ def main(argv=None) -> int:
     parser.add_argument("--energy-sizes", type=int, nargs="+", default=[16, 256, 1024])
     parser.add_argument("--energy-baseline", default=None, help="git revision to compare the energy rows with")
     parser.add_argument("--monitor-size", type=int, default=256)
+    parser.add_argument("--monitor-repeats", type=int, default=15)
     parser.add_argument("--out", default=None, help="directory for bench_twin.json")
     args = parser.parse_args(argv)
     results = {}
@@ -299,7 +303,8 @@ def main(argv=None) -> int:
         print(table(evals, ["N", "c_us", "twin_leaf_us", "interpreted_us", "c-O1_us", "c-O2_us", "compiler_cpu-O1_s",
                             "compiler_cpu-O2_s"]))
     if "energy" in args.sections:
-        energy, monitor = energy_rows(args.energy_sizes, args.repeats, args.energy_baseline, args.monitor_size)
+        energy, monitor = energy_rows(args.energy_sizes, args.repeats, args.energy_baseline, args.monitor_size,
+                                      args.monitor_repeats)
         results.update(energy=energy, monitor=monitor)
         print("\n## energy.c: writing it and one flexform_energy_rate call (medians of interleaved runs)\n")
         print(table(energy, ["N", "tree", "generate_s", "energy_rate_us", "max_rel_difference"]))

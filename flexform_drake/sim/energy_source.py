@@ -44,16 +44,23 @@ from flexform_drake.systems.controller import dissipation_rate
 
 __all__ = ["energy_source", "kinds"]
 
-# An arm kernel's parameters p[k], in this order, and their values for one arm.
-ARM_PARAMETERS = ("alpha1", "alpha2", "alpha3", "L1", "L2", "K1", "K2", "beta", "base_x", "base_y", "k_d")
+# An arm kernel's parameters p[k], in this order: name -> its value for a Manipulator; then k_D, then
+# (with friction) the JointFriction's coefficients.
+_ARM_VALUES = {
+    "alpha1": lambda m: m.params.alpha1, "alpha2": lambda m: m.params.alpha2, "alpha3": lambda m: m.params.alpha3,
+    "L1": lambda m: m.params.L1, "L2": lambda m: m.params.L2, "K1": lambda m: m.params.K1,
+    "K2": lambda m: m.params.K2, "beta": lambda m: m.beta, "base_x": lambda m: m.base[0],
+    "base_y": lambda m: m.base[1],
+}
+ARM_PARAMETERS = (*_ARM_VALUES, "k_d")
 FRICTION_PARAMETERS = ("viscous", "coulomb", "smoothing")
 
 
 def _arm_values(manipulator, k_d: float, friction) -> list[float]:
-    p = manipulator.params
-    values = [*p.alphas, p.L1, p.L2, p.K1, p.K2, manipulator.beta, *manipulator.base, k_d]
+    """The values of ``ARM_PARAMETERS`` (and, with ``friction``, ``FRICTION_PARAMETERS``) for one arm."""
+    values = [get(manipulator) for get in _ARM_VALUES.values()] + [k_d]
     if friction is not None:
-        values += [friction.viscous, friction.coulomb, friction.smoothing]
+        values += [getattr(friction, name) for name in FRICTION_PARAMETERS]
     return values
 
 

@@ -86,7 +86,7 @@ def _signal(signal, position: dict) -> str:
 
 
 def energy_key(scenario, frictions, layout) -> str:
-    """What the C of U, U̇ and U̇_ideal reads (``compile._write_energy_source``): the scenario's
+    """What the C of U, U̇ and U̇_ideal reads (``energy_source.energy_source``): the scenario's
     arms (kind, base, β, links), graph, method, targets and gains, the plants' friction and the
     state layout."""
     arms = [(m.kind, tuple(float(v) for v in m.base), float(m.beta), m.params) for m in scenario.manipulators]
