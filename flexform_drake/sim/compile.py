@@ -51,7 +51,7 @@ from flexform_drake.sim.signals import Constant, ExternalInput, FromTwin, LeafOu
 from flexform_drake.sim.twin import CompiledFormation, CompiledLibrary, Layout, TwinParts, Wiring
 from flexform_drake.warning_categories import TwinFallbackWarning
 
-__all__ = ["NotCompilable", "compile_formation", "compile_parts", "generate_sources"]
+__all__ = ["NotCompilable", "compile_formation", "compile_parts", "generate_sources", "start_shared"]
 
 # --- C sources --------------------------------------------------------------------------------------
 
@@ -114,11 +114,23 @@ class _Reading:
         for (the compiler can start on one while the next is written), the slowest to write last."""
         codegen.raise_recursion_limit()
         try:
-            yield "advance.c", integrator_c.advance_source(), integrator_c.CFLAGS
+            yield _integrator_unit()
             yield "rhs.c", csources.rhs_source(self.reader.order, self.layout.num_states, self.wiring.external_size)[0]
             yield "energy.c", energy_source(self.handles.scenario, self.handles.frictions, self.layout)
         except codegen.UnsupportedExpression as error:
             raise NotCompilable(str(error)) from None
+
+
+def _integrator_unit() -> tuple[str, str, tuple]:
+    """The integrator's translation unit (file name, C text, its flags): the same in every twin's library."""
+    return "advance.c", integrator_c.advance_source(), integrator_c.CFLAGS
+
+
+def start_shared(cache_dir=None) -> None:
+    """Starts compiling what every twin's library shares (the integrator's unit) into the cache, in the
+    background, unless it is cached (``toolchain.start_object``): it compiles while the caller builds
+    a diagram, and the twin's library links it."""
+    toolchain.start_object(*_integrator_unit(), cache_dir=cache_dir)
 
 
 def _read(handles, builder=None) -> _Reading:

@@ -24,6 +24,7 @@ from tqdm import tqdm
 from flexform_drake import checks
 from flexform_drake.scenario.scenario import Scenario
 from flexform_drake.sim import recall
+from flexform_drake.sim.compile import start_shared
 from flexform_drake.sim.config import simulator_config
 from flexform_drake.sim.diagram import add_formation, build_formation_diagram
 from flexform_drake.sim.discrete import DiscreteFormation
@@ -154,6 +155,8 @@ def _recalled_or_built(scenario, cfg, duration, period, compiled, build, build_k
         chosen = twin_path(twin, None, cfg, duration, period)
         if chosen.handles is not None:  # (None: its Diagram could not be built; the diagram runs)
             return chosen
+    if compiled:
+        start_shared()  # the library's shared part compiles while the diagram is built
     if key is None:
         chosen = choose_path(build(scenario, **build_kwargs), cfg, duration, compiled=compiled, period=period)
     else:  # build_formation_diagram's diagram, built only if it runs

@@ -5,14 +5,20 @@ The cache directory is ``$FLEXFORM_CACHE_DIR`` if set, else the user cache direc
 function of, ``sim/fingerprint.py``; or the sources' own hash) and flags and compiler were
 compiled before is reused without writing the sources or running the compiler.
 
+A translation unit that every library shares (the integrator's) can be compiled once into an
+object file of the cache (``start_object``, in the background: it compiles while the caller does
+other work, such as building a diagram); a library compiled after links that object.
+
 The cache heals itself: a cached library that does not load (not a shared library, truncated,
-a symbol missing) is removed and rebuilt once; a cache directory that cannot be written means
-compiling into a directory under the system's temporary directory (``TwinCacheWarning`` for
-both). Only a library that does not load right after it was compiled raises.
+a symbol missing) is removed and rebuilt once, and so is a cached object that does not link; a
+cache directory that cannot be written means compiling into a directory under the system's
+temporary directory (``TwinCacheWarning`` for these). Only a library that does not load right
+after it was compiled raises.
 """
 
 from __future__ import annotations
 
+import atexit
 import hashlib
 import os
 import pathlib
@@ -37,6 +43,9 @@ LOAD_ERRORS = (OSError, AttributeError)
 # with, for the life of the process: once rebuilt, that library is opened under another spelling of
 # its path ("dir/./name"), so that it is read afresh.
 _OPEN_AS: dict[pathlib.Path, str] = {}
+# Shared objects being compiled in the background (``start_object``): object path -> (compiler
+# process, its work directory, the unit's file name).
+_COMPILING: dict[pathlib.Path, tuple] = {}
 
 
 class CompilerUnavailable(RuntimeError):
@@ -87,6 +96,11 @@ def temporary_cache_directory() -> pathlib.Path:
 
 def _first_line(error: BaseException) -> str:
     return (str(error).strip().splitlines() or [type(error).__name__])[0]
+
+
+def _first_line_of(output: str) -> str:
+    """The compiler's first error line in ``output`` (else its start)."""
+    return next((line for line in output.splitlines() if "error" in line), output.strip()[:200]).strip()
 
 
 def _writable(directory: pathlib.Path) -> pathlib.Path:
@@ -184,33 +198,109 @@ def build_library(sources: dict[str, str], cache_dir=None) -> tuple[pathlib.Path
     return _compile(sources, compiler, _writable(directory) / target.name), True
 
 
+def _object_path(directory: pathlib.Path, compiler: str, name: str, text: str, flags) -> pathlib.Path:
+    """Where the shared object of one translation unit is cached: named by a hash of the compiler, the
+    flags, the unit's file name and its text."""
+    digest = hashlib.sha256(_compiler_identity(compiler).encode() + " ".join(flags).encode() + b"\0"
+                            + name.encode() + b"\0" + text.encode())
+    return directory / f"flexform-object-{digest.hexdigest()[:32]}.o"
+
+
+def _start(compiler: str, work: pathlib.Path, name: str, text: str, flags) -> subprocess.Popen:
+    """The compiler started on one translation unit, written as ``work/name``, into ``work/name.o``."""
+    (work / name).write_text(text)
+    return subprocess.Popen([compiler, *CFLAGS, *flags, "-c", name, "-o", f"{name}.o"], cwd=work,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+
+def start_object(name: str, text: str, flags=(), cache_dir=None) -> None:
+    """Starts compiling one translation unit that libraries share (file ``name``, C ``text``, ``flags``
+    after CFLAGS) into an object file of the cache directory, in the background, unless that object
+    is cached or on its way; returns at once. A library compiled after (``cached_library``) with the
+    same unit links the object instead of compiling it. Does nothing without a compiler or a
+    writable cache directory (the library's own compilation then reports it)."""
+    try:
+        compiler = find_compiler()
+        directory = cache_directory(cache_dir)
+        path = _object_path(directory, compiler, name, text, tuple(flags))
+        if path in _COMPILING or path.exists():
+            return
+        directory.mkdir(parents=True, exist_ok=True)
+        work = pathlib.Path(tempfile.mkdtemp(prefix="object-", dir=directory))
+    except (CompilerUnavailable, OSError):
+        return
+    try:
+        _COMPILING[path] = (_start(compiler, work, name, text, tuple(flags)), work, name)
+    except OSError:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def _finish(path: pathlib.Path) -> bool:
+    """Waits for the shared object ``path`` if it is being compiled; whether it is in the cache now."""
+    entry = _COMPILING.pop(path, None)
+    if entry is None:
+        return path.exists()
+    job, work, name = entry
+    try:
+        job.communicate()
+        if job.returncode != 0:
+            return False
+        os.replace(work / f"{name}.o", path)
+        return True
+    except OSError:
+        return False
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+@atexit.register
+def _finish_all() -> None:
+    """Lets the shared objects still compiling reach the cache (at exit)."""
+    for path in list(_COMPILING):
+        _finish(path)
+
+
 def _compile(sources, compiler: str, target: pathlib.Path) -> pathlib.Path:
     """Compiles ``sources`` (file name -> C text, or an iterable of (file name, text) pairs, or of
     (file name, text, flags) with flags added after CFLAGS for that file) into ``target`` (in a
     writable directory) and returns it.
 
     The translation units compile in parallel (one compiler process each, started as soon as its
-    text is there, so pairs made one by one overlap with the compiler), then link. The library is
-    written under a temporary name and renamed, so concurrent builds never see a partial file.
+    text is there, so pairs made one by one overlap with the compiler), then link; a unit whose
+    shared object is cached or being compiled (``start_object``) is linked from there. The library
+    is written under a temporary name and renamed, so concurrent builds never see a partial file.
     """
     work = pathlib.Path(tempfile.mkdtemp(prefix="build-", dir=target.parent))
-    jobs, names = [], []
+    jobs, units, shared = [], [], {}  # shared: unit name -> its cached object
     try:
         for name, text, *flags in (sources.items() if isinstance(sources, dict) else sources):
-            (work / name).write_text(text)
-            names.append(name)
-            jobs.append(subprocess.Popen([compiler, *CFLAGS, *(flags[0] if flags else ()), "-c", name, "-o",
-                                          f"{name}.o"], cwd=work,
-                                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True))
+            flags = tuple(flags[0]) if flags else ()
+            units.append((name, text, flags))
+            path = _object_path(target.parent, compiler, name, text, flags)
+            if path in _COMPILING or path.exists():
+                shared[name] = path
+            else:
+                jobs.append(_start(compiler, work, name, text, flags))
+        for name, text, flags in units:
+            if name in shared and not _finish(shared[name]):  # its compiler failed: compiled here
+                del shared[name]
+                jobs.append(_start(compiler, work, name, text, flags))
         errors = [job.communicate()[1] for job in jobs]
         failed = [e for job, e in zip(jobs, errors) if job.returncode != 0]
         if not failed:
-            link = subprocess.run([compiler, "-shared", "-o", "twin.so", *[f"{n}.o" for n in names], "-lm"],
+            objects = [str(shared[name]) if name in shared else f"{name}.o" for name, _, _ in units]
+            link = subprocess.run([compiler, "-shared", "-o", "twin.so", *objects, "-lm"],
                                   cwd=work, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+            if link.returncode != 0 and shared:  # a cached object that does not link
+                warnings.warn(f"the cached twin objects {', '.join(str(p) for p in shared.values())} do not link "
+                              f"({_first_line_of(link.stderr)}); removing and compiling their sources",
+                              TwinCacheWarning, stacklevel=4)
+                for path in shared.values():
+                    path.unlink(missing_ok=True)
+                return _compile(units, compiler, target)
             failed = [link.stderr] if link.returncode != 0 else []
         if failed:
-            first = next((line for line in failed[0].splitlines() if "error" in line), failed[0].strip()[:200])
-            raise CompilerUnavailable(f"{os.path.basename(compiler)} failed: {first.strip()}")
+            raise CompilerUnavailable(f"{os.path.basename(compiler)} failed: {_first_line_of(failed[0])}")
         os.replace(work / "twin.so", target)
     except OSError as error:
         raise CompilerUnavailable(f"could not run {compiler}: {error.strerror}") from None
