@@ -205,7 +205,7 @@ void flexform_energy_rate(const double *restrict x, const double *restrict xdot,
   {arms}
   for (int k = 0; k < {m}; ++k)
     {edge}(xh + 2 * TAIL[k], xh + 2 * HEAD[k], EP + {np_edge} * k, gx + 2 * TAIL[k], gx + 2 * HEAD[k], acc);
-  for (int a = 0; a < {N}; ++a) {{  /* dU/dq_i += (dx̂_i/dq_i)^T dV/dx̂_i */
+  for (int a = 0; a < {N}; ++a) {{  /* dU/dq_i += (dxh_i/dq_i)^T dV/dxh_i */
     const double *J = jx + 4 * a, *w = gx + 2 * a;
     g[FIRST[a]] += J[0] * w[0] + J[2] * w[1];
     g[FIRST[a] + 1] += J[1] * w[0] + J[3] * w[1];
