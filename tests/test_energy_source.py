@@ -31,7 +31,7 @@ def cache(tmp_path_factory, monkeypatch):  # one session-wide temporary cache, n
 
 
 def _energy_rate(handles):
-    """(layout of the twin's state, x, ẋ -> the 5 outputs of its ``flexform_energy_rate``)."""
+    """(layout of the twin's state, its size, x, ẋ -> the 5 outputs of its ``flexform_energy_rate``)."""
     twin = twin_of(handles)
     function = ctypes.CDLL(str(twin.library.path)).flexform_energy_rate
     function.argtypes, function.restype = (ctypes.c_void_p,) * 3, None
@@ -41,14 +41,13 @@ def _energy_rate(handles):
         function(x.ctypes.data, xdot.ctypes.data, out.ctypes.data)
         return out
 
-    return twin.state_slices, rate
+    return twin.state_slices, twin.library.num_states, rate
 
 
 def _assert_rates_equal_python(handles, rng, samples=3, symbolic=False):
-    layout, rate = _energy_rate(handles)
+    layout, n, rate = _energy_rate(handles)
     sc, frictions = handles.scenario, handles.frictions
     gradient = SymbolicGradient(sc) if symbolic else None
-    n = sum(1 for _ in layout) * 5
     for _ in range(samples):
         x = rng.uniform(-np.pi, np.pi, n) * rng.uniform(0.2, 1.0, n)
         xdot = rng.uniform(-3.0, 3.0, n)

@@ -19,11 +19,14 @@ from flexform_drake.systems.lyapunov import (
     LyapunovRates,
     MonitorVerdict,
     SymbolicGradient,
+    arm_energy,
+    edge_energy,
     lyapunov_terms,
     lyapunov_value,
     rates_from_states,
     state_layout,
     state_port_name,
+    virtual_end_effectors,
 )
 from flexform_drake.systems.monitor import IDENTITY_RTOL, LyapunovMonitor
 
@@ -69,6 +72,19 @@ def test_lyapunov_value_of_random_team_is_eq_29(random_scenario, rng):
     sc = random_scenario(6)
     states = _random_states(sc, rng)
     assert lyapunov_value(sc, states) == pytest.approx(_U_by_hand(sc, states), rel=1e-13)
+
+
+@pytest.mark.parametrize("method", ["distance", "displacement"])
+def test_U_is_the_sum_of_the_arms_and_the_edges_shares(random_scenario, method, rng):
+    """The split the compiled U is written from: U = Σ_i arm_energy + Σ_k edge_energy (to rounding)."""
+    sc = random_scenario(6, method=method)
+    states = _random_states(sc, rng)
+    x_hat = virtual_end_effectors(sc, states)
+    arms = sum(arm_energy(m, s) for m, s in zip(sc.manipulators, states, strict=True))
+    edges = sum(edge_energy(sc.method, x_hat[i], x_hat[j], sc.target[k], sc.k_s[k])
+                for k, (i, j) in enumerate(sc.graph.edges))
+    assert arms + edges == pytest.approx(_U_by_hand(sc, states), rel=1e-13)
+    assert edges == pytest.approx(lyapunov_terms(sc, states)[0], rel=1e-13)
 
 
 def test_U_is_zero_only_at_rest_in_the_desired_shape_with_passive_joints_at_zero(case2, rng):
