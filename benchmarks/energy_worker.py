@@ -45,7 +45,7 @@ def _forget() -> None:
 def _energy_item(reading) -> tuple[float, str]:
     """(seconds, text) of the energy.c item of ``reading.each_source()``."""
     last = time.perf_counter()
-    for name, text in reading.each_source():
+    for name, text, *_ in reading.each_source():  # (name, text) or (name, text, flags)
         now = time.perf_counter()
         if name == "energy.c":
             return now - last, text
