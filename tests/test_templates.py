@@ -15,7 +15,7 @@ from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from flexform_drake.systems import templates
-from flexform_drake.systems.optional_input import ZeroWhenUnconnected, ZeroWhenUnconnected_
+from flexform_drake.systems.optional_input import ZeroWhenUnconnected, ZeroWhenUnconnected_, is_zero_when_unconnected
 
 
 def _gain_template(name: str, define):
@@ -138,3 +138,14 @@ def test_define_with_pydrakes_own_lookup(monkeypatch):
     assert made == [float, AutoDiffXd, Expression]
     assert len(calls) == 6  # two scalar-conversion methods per scalar type, found on the stack
     assert all(row[5] is sys.modules["pydrake.systems.scalar_conversion"] for row in _described(ours))
+
+
+def test_instantiations_are_every_scalar_types_class():
+    classes = templates.instantiations(ZeroWhenUnconnected_)
+    assert classes == tuple(ZeroWhenUnconnected_[T] for T in (float, AutoDiffXd, Expression))
+    system = ZeroWhenUnconnected(2)
+    for converted in (system, system.ToAutoDiffXd(), system.ToSymbolic()):
+        assert is_zero_when_unconnected(converted)
+        assert ZeroWhenUnconnected_.is_subclass_of_instantiation(type(converted))  # what pydrake says
+    for other in (LeafSystem_[float](), object()):
+        assert not is_zero_when_unconnected(other)

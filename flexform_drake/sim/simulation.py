@@ -12,6 +12,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import inspect
 import sys
 import time
@@ -145,6 +147,20 @@ def _advance(simulator: Simulator, cfg: SimulatorConfig, duration: float, monito
     return wall, (integ.StopDenseIntegration() if dense_started else None)
 
 
+@contextlib.contextmanager
+def collector_paused():
+    """Python's cyclic garbage collector paused within (if it is on; restored on exit, also after an
+    error). Building a diagram and reading it for its twin make many small objects that live on,
+    and each full collection walks them all; cycles made meanwhile are collected after."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+
+
 def _recalled_or_built(scenario, cfg, duration, period, compiled, build, build_kwargs) -> RunPath:
     """The path of the run: the twin recalled from the cache without building the diagram when it can
     be (``sim.recall``), else ``choose_path`` on the built diagram (remembering its twin for next time;
@@ -216,7 +232,8 @@ def simulate(scenario: Scenario, *, duration: float | None = None, accuracy: flo
     compiled = checks.flag("compiled", compiled)
     _check_build(build, build_kwargs)
 
-    chosen = _recalled_or_built(scenario, cfg, duration, period, compiled, build, build_kwargs)
+    with collector_paused():
+        chosen = _recalled_or_built(scenario, cfg, duration, period, compiled, build, build_kwargs)
     handles, cfg = chosen.handles, chosen.config
     simulator = Simulator(handles.diagram)
     if chosen.name != DISCRETE:  # the discrete twin has no continuous state: Drake's integrator idles

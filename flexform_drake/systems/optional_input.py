@@ -57,6 +57,9 @@ def ZeroWhenUnconnected_(T):
 ZeroWhenUnconnected = ZeroWhenUnconnected_[None]
 
 
+_ZERO_WHEN_UNCONNECTED = templates.instantiations(ZeroWhenUnconnected_)
+
+
 def is_zero_when_unconnected(system) -> bool:
     """Whether ``system`` is a ZeroWhenUnconnected (of any scalar type)."""
-    return ZeroWhenUnconnected_.is_subclass_of_instantiation(type(system))
+    return isinstance(system, _ZERO_WHEN_UNCONNECTED)

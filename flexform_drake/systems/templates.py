@@ -23,7 +23,7 @@ import sys
 from pydrake.common import cpp_template
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-__all__ = ["define", "frame_lookup", "frame_module"]
+__all__ = ["define", "frame_lookup", "frame_module", "instantiations"]
 
 _LOOKUP = "_get_module_from_stack"
 
@@ -78,3 +78,9 @@ def define(name: str, module_name: str):
         return template
 
     return decorator
+
+
+def instantiations(template) -> tuple[type, ...]:
+    """The classes of every instantiation of ``template`` (one per scalar type, in pydrake's order),
+    for ``isinstance`` tests: those ``define`` made, made now if they are not yet."""
+    return tuple(template.get_instantiation(param)[0] for param in template.param_list)
