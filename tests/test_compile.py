@@ -98,6 +98,21 @@ def test_arms_and_controllers_of_one_shape_share_kernels():
     assert kernels < 24, kernels
 
 
+@pytest.mark.parametrize("n", [12, 40], ids=["calls written out", "table of calls"])
+def test_each_sine_and_cosine_of_the_joint_angles_is_computed_once_per_evaluation(n):
+    """A fully actuated arm's plant computes sin and cos of q1 and q1 + q2 for its camera output and
+    of q2 for its dynamics; its controller reads the first four (its x̂ needs the same): 6 per arm."""
+    import re
+
+    handles = build_formation_diagram(triangulated_strip(n, num_underactuated=0, seed=1))
+    rhs = twin_module.generate_sources(handles)[0]["rhs.c"]
+    kernels = dict(re.findall(r"static void (k\d+)\(.*?\n(.*?)\n}\n", rhs, flags=re.S))
+    call = r"{{{}, " if "const struct call *c = &CALLS[i]" in rhs else r"\b{}\(x \+"  # a table, or calls
+    runs = {name: len(re.findall(call.format(name), rhs)) for name in kernels}
+    computed = sum(runs[name] * len(re.findall(r"\b(?:sin|cos)\(", text)) for name, text in kernels.items())
+    assert computed == 6 * n
+
+
 @pytest.mark.parametrize("name, friction", [("case2", False), ("case2", True), ("strip7-displacement", True)])
 def test_trajectories_equal_with_one_integrator(name, friction):
     handles = build_formation_diagram(SCENARIOS[name](), disturbances=FRICTION if friction else None)

@@ -14,6 +14,7 @@ Nothing here knows about formations: the expressions come from the leaves and th
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 
@@ -218,14 +219,19 @@ def split_offset(e) -> tuple[float, list] | None:
     return None
 
 
-def kernel(name: str, state, inputs, outputs=(), derivatives=()) -> tuple[str, np.ndarray]:
-    """One C function ``void name(const double *s, const double *u, const int *g, const double *p,
+def kernel(name: str, state, inputs, outputs=(), derivatives=(), shared=()) -> Kernel:
+    """One C function ``void name(const double *s, double *u, const int *g, const double *p,
     double *y, double *d)``.
 
     ``s``: the leaf's state (``state`` Variables in order); input element k is ``u[g[k]]`` (the
     kernel reads the signals it uses where they are, through the index table ``g``: nothing is
     gathered); ``y``: ``outputs`` evaluated, ``d``: ``derivatives`` evaluated, ``p``: the constant
-    offsets of the outputs (see ``split_offset``). Returns (source, offsets).
+    offsets of the outputs (see ``split_offset``).
+
+    ``shared``: per sine or cosine of the kernel (``Kernel.trig``, in order), None, "in" or "out":
+    "in" reads the value another kernel computed, "out" also writes it for other kernels; the
+    m-th of these (in order) is ``u[g[len(inputs) + m]]``. (The same value: the argument is the
+    same state elements, summed in the same order.)
     """
     names = _Reads({v.get_id(): f"s[{k}]" for k, v in enumerate(state)})
     names.update({v.get_id(): f"u{k}" for k, v in enumerate(inputs)})
@@ -245,12 +251,55 @@ def kernel(name: str, state, inputs, outputs=(), derivatives=()) -> tuple[str, n
         assignments.append(f"y[{k}] = {' + '.join([f'p[{k}]', *terms])};")
     for k, e in enumerate(derivatives):
         assignments.append(f"d[{k}] = {emit(e)};")
+    lines, trig = _shared_trig(emit, shared, len(inputs))
     reads = [f"const double u{k} = u[g[{k}]];" for k, v in enumerate(inputs) if v.get_id() in names.read]
-    body = "\n  ".join(reads + emit.lines + assignments)
-    source = (f"static void {name}(const double *restrict s, const double *restrict u, const int *restrict g,\n"
+    body = "\n  ".join(reads + lines + assignments)
+    source = (f"static void {name}(const double *restrict s, double *restrict u, const int *restrict g,\n"
               f"    const double *restrict p, double *restrict y, double *restrict d) {{\n"
               f"  (void)s; (void)u; (void)g; (void)p; (void)y; (void)d;\n  {body}\n}}\n")
-    return source, offsets
+    return Kernel(source, offsets, trig)
+
+
+@dataclasses.dataclass(frozen=True)
+class Kernel:
+    """A kernel's C text, its outputs' constant offsets, and per sine or cosine it computes (in
+    order) (kind, argument) with argument ("s", k) for s[k], ("u", k) for input k, ("add", a, b)
+    for the sum of two of these, or None for any other argument."""
+
+    source: str
+    offsets: np.ndarray
+    trig: tuple
+
+
+def _shared_trig(emit: Emitter, shared, num_inputs: int) -> tuple[list[str], tuple]:
+    """``emit``'s lines with the sines and cosines ``shared`` marks read or written through u (see
+    ``kernel``), and the (kind, argument) of each sine and cosine."""
+    sums = {name: operands for name, kind, operands, _ in emit.records if kind == _ADD and len(operands) == 2}
+
+    def argument(token: str):
+        if token.startswith("s[") and token.endswith("]"):
+            return ("s", int(token[2:-1]))
+        if token.startswith("u") and token[1:].isdigit():
+            return ("u", int(token[1:]))
+        terms = [argument(t) for t in sums.get(token, ())]
+        return ("add", *terms) if terms and all(t and t[0] != "add" for t in terms) else None
+
+    lines, trig, slot = [], [], num_inputs
+    for line, (name, kind, args, _) in zip(emit.lines, emit.records, strict=True):
+        if kind not in (ExpressionKind.Sin, ExpressionKind.Cos):
+            lines.append(line)
+            continue
+        node = argument(args[0])
+        mode = shared[len(trig)] if len(trig) < len(shared) else None
+        trig.append((kind.name, node))
+        if mode == "in":
+            lines.append(f"const double {name} = u[g[{slot}]];")
+        else:
+            lines.append(line)
+        if mode == "out":
+            lines.append(f"u[g[{slot}]] = {name};")
+        slot += mode is not None
+    return lines, tuple(trig)
 
 
 class _Reads(dict):

@@ -7,7 +7,9 @@ controller shapes), not with the size of the team.
 
 from __future__ import annotations
 
-from pydrake.symbolic import Expression, Variable
+import collections
+
+from pydrake.symbolic import Expression, ExpressionKind, Variable
 
 from flexform_drake.sim.codegen import UnsupportedExpression, array, kernel, literal
 from flexform_drake.sim.signals import Constant, ExternalInput, LeafOutput
@@ -18,10 +20,10 @@ _KERNEL_MEMO: dict[tuple, tuple] = {}
 _KERNEL_MEMO_SIZE = 4096
 
 
-def _memoized(arrays, make):
-    """``make()`` for expression arrays seen before (by the identity of their elements; the
-    arrays are kept alive with the result, so no identity is reused)."""
-    key = tuple(tuple(id(a) for a in array) for array in arrays)
+def _memoized(arrays, make, extra=()):
+    """``make()`` for expression arrays seen before (by the identity of their elements, and
+    ``extra``; the arrays are kept alive with the result, so no identity is reused)."""
+    key = (tuple(tuple(id(a) for a in array) for array in arrays), extra)
     hit = _KERNEL_MEMO.get(key)
     if hit is None:
         if len(_KERNEL_MEMO) >= _KERNEL_MEMO_SIZE:
@@ -36,18 +38,73 @@ def _variables_of(y) -> set[int]:
     return {v.get_id() for v in y.GetVariables()} if isinstance(y, Expression) else set()
 
 
-def _leaf_kernels(e) -> tuple[bool, tuple]:
-    """(feedthrough, kernels) of one leaf's LeafExpressions ``e``; each kernel is (source, offsets).
+def _leaf_kernels(e, shared=((), ())) -> tuple[bool, tuple]:
+    """(feedthrough, kernels) of one leaf's LeafExpressions ``e``; each kernel a ``codegen.Kernel``,
+    ``shared[k]`` the modes of kernel k's sines and cosines (``codegen.kernel``).
 
     Without feedthrough (outputs from the state only) the outputs and the derivatives are two
     kernels, since the outputs are needed before the inputs are known; otherwise one kernel.
     """
+    first, second = (tuple(modes) for modes in shared)
     if leaf_feedthrough(e):
         return True, (_memoized((e.state, e.input, e.output, e.dynamics),
-                                lambda: kernel("KERNEL", e.state, e.input, e.output, e.dynamics)),)
-    return False, (_memoized((e.state, e.input, e.output), lambda: kernel("KERNEL", e.state, e.input, e.output)),
+                                lambda: kernel("KERNEL", e.state, e.input, e.output, e.dynamics, first), first),)
+    return False, (_memoized((e.state, e.input, e.output),
+                             lambda: kernel("KERNEL", e.state, e.input, e.output, shared=first), first),
                    _memoized((e.state, e.input, e.dynamics),
-                             lambda: kernel("KERNEL", e.state, e.input, derivatives=e.dynamics)))
+                             lambda: kernel("KERNEL", e.state, e.input, derivatives=e.dynamics, shared=second), second))
+
+
+def _state_element(signal) -> int | None:
+    """The index in x of the state element that ``signal`` is exactly (a leaf's output that is one of
+    that leaf's own state variables), or None."""
+    if not isinstance(signal, LeafOutput):
+        return None
+    e = signal.leaf.expressions
+    y = e.output[signal.index]
+    if isinstance(y, Expression) and y.get_kind() == ExpressionKind.Var:
+        y = y.Unapply()[1][0]
+    if not isinstance(y, Variable):
+        return None
+    own = [k for k, v in enumerate(e.state) if v.get_id() == y.get_id()]
+    return signal.leaf.first_state + own[0] if own else None
+
+
+def _trig_key(leaf, kind: str, argument):
+    """What a sine or cosine of ``leaf``'s kernel computes, over x: (kind, x indices of the argument's
+    elements) — sorted for a sum of two (a + b is b + a to the bit) — or None when its argument is
+    not state elements."""
+    if argument is None:
+        return None
+    refs = argument[1:] if argument[0] == "add" else (argument,)
+    elements = [leaf.first_state + k if ref == "s" else _state_element(leaf.inputs[k]) for ref, k in refs]
+    if any(x is None for x in elements):
+        return None
+    return (kind, tuple(sorted(elements)))
+
+
+def _shared_trig(calls, kernels) -> tuple[dict, list]:
+    """The sines and cosines of state elements that more than one call computes: each is computed by
+    the first call that needs it, which writes it to a slot, and read there by the later ones.
+
+    ``calls``: (leaf, kernel index) in the order they run; ``kernels[id(leaf)]``: its plain kernels.
+    Returns (modes per (id(leaf), kernel index), per call the slots its shared values use, in order).
+    """
+    keys = [[_trig_key(leaf, kind, argument) for kind, argument in kernels[id(leaf)][k].trig] for leaf, k in calls]
+    count = collections.Counter(key for row in keys for key in set(row) if key is not None)
+    slot_of, modes, slots = {}, {}, []
+    for (leaf, k), row in zip(calls, keys, strict=True):
+        seen, mode, used = set(), [], []
+        for key in row:
+            if key is None or count[key] < 2 or key in seen:
+                mode.append(None)
+                continue
+            seen.add(key)
+            mode.append("in" if key in slot_of else "out")
+            used.append(slot_of.setdefault(key, len(slot_of)))
+        modes[(id(leaf), k)] = tuple(mode)
+        slots.append(used)
+    return modes, slots
 
 
 # Up to this many kernel calls, flexform_eval is written out call by call instead of a loop over a table.
@@ -55,7 +112,7 @@ STRAIGHT_CALLS = 64
 
 _PRELUDE = """#include <math.h>
 #include <string.h>
-typedef void (*kernel_t)(const double *, const double *, const int *, const double *, double *, double *);
+typedef void (*kernel_t)(const double *, double *, const int *, const double *, double *, double *);
 /* One kernel call: state, input-table, parameter, output and derivative offsets (-1: none). */
 struct call { kernel_t kernel; int s, u, p, y, d; };
 """
@@ -101,51 +158,49 @@ def rhs_source(leaves, num_states: int, num_external: int = 0) -> tuple[str, dic
     Raises:
         UnsupportedExpression: an expression the generator cannot write, or an algebraic loop.
     """
-    texts: dict[str, str] = {}  # kernel source -> function name
-    info = {}
     y_offset = signal_index(leaves, num_external)
     num_outputs = y_offset["e"]
-    for leaf in leaves:
-        feedthrough, kernels = _leaf_kernels(leaf.expressions)
-        names = [texts.setdefault(text, f"k{len(texts)}") for text, _ in kernels]
-        info[id(leaf)] = (feedthrough, names, kernels[0][1])
     first_constant = num_outputs + num_external
-    constants, table, u_offset = [], [], {}
+    constants, inputs = [], {}  # inputs[id(leaf)]: where each input element of the leaf sits in sig
     for leaf in leaves:
-        u_offset[id(leaf)] = len(table)
+        row = inputs[id(leaf)] = []
         for signal in leaf.inputs:
             if isinstance(signal, LeafOutput):
-                table.append(y_offset[id(signal.leaf)] + signal.index)
+                row.append(y_offset[id(signal.leaf)] + signal.index)
             elif isinstance(signal, ExternalInput):
-                table.append(num_outputs + signal.index)
+                row.append(num_outputs + signal.index)
             else:
-                table.append(first_constant + len(constants))
+                row.append(first_constant + len(constants))
                 constants.append(signal.value)
-    offsets, p_offset = [], {}
+    size = first_constant + len(constants)  # sig: outputs, e, constants; then the shared sines and cosines
+    plain = {id(leaf): _leaf_kernels(leaf.expressions) for leaf in leaves}
+    # The calls: first the outputs of the leaves without direct feedthrough, then the leaves with
+    # feedthrough in dependency order, then the remaining derivatives.
+    order = [(leaf, 0) for leaf in leaves if not plain[id(leaf)][0]]
+    order += [(leaf, 0) for leaf in _dependency_order([leaf for leaf in leaves if plain[id(leaf)][0]])]
+    order += [(leaf, 1) for leaf in leaves if not plain[id(leaf)][0]]
+    modes, slots = _shared_trig(order, {key: kernels for key, (_, kernels) in plain.items()})
+    texts: dict[str, str] = {}  # kernel source -> function name
+    offsets, p_offset, table, calls = [], {}, [], []
     for leaf in leaves:
         p_offset[id(leaf)] = len(offsets)
-        offsets.extend(info[id(leaf)][2])
-
-    def call(leaf, name, with_input, with_output, with_derivative) -> list:
-        return [name, leaf.first_state, u_offset[id(leaf)], p_offset[id(leaf)] if with_output else -1,
-                y_offset[id(leaf)] if with_output else -1, leaf.first_state if with_derivative else -1]
-
-    first, middle, last = [], [], []
-    for leaf in leaves:
-        if not info[id(leaf)][0]:
-            first.append(call(leaf, info[id(leaf)][1][0], False, True, False))
-            last.append(call(leaf, info[id(leaf)][1][1], True, False, True))
-    for leaf in _dependency_order([leaf for leaf in leaves if info[id(leaf)][0]]):
-        middle.append(call(leaf, info[id(leaf)][1][0], True, True, True))
-    calls = first + middle + last
-    size = first_constant + len(constants)
+        offsets.extend(plain[id(leaf)][1][0].offsets)
+    for (leaf, k), used in zip(order, slots, strict=True):
+        feedthrough, kernels = _leaf_kernels(leaf.expressions, (modes.get((id(leaf), 0), ()),
+                                                                modes.get((id(leaf), 1), ())))
+        name = texts.setdefault(kernels[k].source, f"k{len(texts)}")
+        with_output, with_derivative = k == 0, feedthrough or k == 1
+        calls.append([name, leaf.first_state, len(table), p_offset[id(leaf)] if with_output else -1,
+                      y_offset[id(leaf)] if with_output else -1, leaf.first_state if with_derivative else -1])
+        table.extend(inputs[id(leaf)] + [size + slot for slot in used])
+    num_shared = max((slot + 1 for used in slots for slot in used), default=0)
     kernels = "".join(text.replace("KERNEL", name, 1) for text, name in texts.items())
     source = (_PRELUDE + kernels + array("double", "P", offsets, literal) + array("double", "C", constants, literal)
               + array("int", "G", table, str)
               + array("struct call", "CALLS", ["{" + ", ".join(map(str, c)) + "}" for c in calls], str)
               + "void flexform_eval(const double *restrict x, const double *restrict e, double *restrict xdot,\n"
               "                   double *restrict sig_out) {\n"
-              f"  double sig[{size or 1}], scratch[{num_states or 1}];\n"
+              f"  double sig[{size + num_shared or 1}], scratch[{num_states or 1}];\n"
               "  double *restrict dx = xdot ? xdot : scratch;\n"
               f"  if (e) memcpy(sig + {num_outputs}, e, {num_external} * sizeof(double));\n"
               f"  else memset(sig + {num_outputs}, 0, {num_external} * sizeof(double));\n"
