@@ -20,7 +20,8 @@ C functions (x: the twin's continuous state, ``layout.num_states`` doubles; SI u
 - ``flexform_energy(x, e, out)``: the same at xdot = f(x, e) (``flexform_eval`` of ``rhs.c``).
 
 ∂U/∂x is the chain rule in two stages: an arm kernel writes x̂_i, ∂x̂_i/∂q_i (2 × 2) and ∂(its share)/∂x_i;
-an edge kernel ∂(its share)/∂x̂ of both ends; then ∂U/∂q_i += (∂x̂_i/∂q_i)^T Σ_k ∂(edge k)/∂x̂_i.
+an edge kernel ∂(its share)/∂x̂ of both ends; then ∂U/∂q_i += (∂x̂_i/∂q_i)^T Σ_k ∂(edge k)/∂x̂_i, and
+U̇ sums ∂U/∂x_k xdot_k over the arms' states (U does not depend on the controllers' W_i).
 The derivatives inside a kernel are reverse mode over its own expression (``codegen.Emitter.gradient``).
 """
 
@@ -201,17 +202,18 @@ def kinds(scenario, frictions) -> list[ArmKind]:
 
 _DRIVER = """\
 void flexform_energy_rate(const double *restrict x, const double *restrict xdot, double *restrict out) {{
-  double g[{n}] = {{0}}, xh[{xh}], jx[{jx}], gx[{xh}] = {{0}}, acc[4] = {{0}};
+  double g[{g}] = {{0}}, xh[{xh}], jx[{g}], gx[{xh}] = {{0}}, acc[4] = {{0}};
   {arms}
   for (int k = 0; k < {m}; ++k)
     {edge}(xh + 2 * TAIL[k], xh + 2 * HEAD[k], EP + {np_edge} * k, gx + 2 * TAIL[k], gx + 2 * HEAD[k], acc);
-  for (int a = 0; a < {N}; ++a) {{  /* dU/dq_i += (dxh_i/dq_i)^T dV/dxh_i */
-    const double *J = jx + 4 * a, *w = gx + 2 * a;
-    g[FIRST[a]] += J[0] * w[0] + J[2] * w[1];
-    g[FIRST[a] + 1] += J[1] * w[0] + J[3] * w[1];
-  }}
   double rate = 0.0, scale = 0.0;
-  for (int k = 0; k < {n}; ++k) {{ rate += g[k] * xdot[k]; scale += fabs(g[k] * xdot[k]); }}
+  for (int a = 0; a < {N}; ++a) {{
+    const double *J = jx + 4 * a, *w = gx + 2 * a, *d = xdot + FIRST[a];
+    double *ga = g + 4 * a;
+    ga[0] += J[0] * w[0] + J[2] * w[1];  /* dU/dq_i += (dxh_i/dq_i)^T dV/dxh_i */
+    ga[1] += J[1] * w[0] + J[3] * w[1];
+    for (int j = 0; j < 4; ++j) {{ const double term = ga[j] * d[j]; rate += term; scale += fabs(term); }}
+  }}
   out[0] = acc[0]; out[1] = rate; out[2] = -(acc[1] + acc[2]);
   out[3] = scale + acc[3] + acc[1] + fabs(acc[2]); out[4] = acc[2];
 }}
@@ -223,7 +225,7 @@ void flexform_energy(const double *restrict x, const double *restrict e, double 
 """
 
 _ARM_LOOP = ("for (int i = 0; i < {count}; ++i) {{ const int a = ARMS{c}[i]; "
-             "{name}(x + FIRST[a], P{c} + {size} * i, xh + 2 * a, jx + 4 * a, g + FIRST[a], acc); }}")
+             "{name}(x + FIRST[a], P{c} + {size} * i, xh + 2 * a, jx + 4 * a, g + 4 * a, acc); }}")
 
 
 def energy_source(scenario, frictions, layout) -> str:
@@ -251,7 +253,7 @@ def energy_source(scenario, frictions, layout) -> str:
     edge_values = [v for k in range(len(edges)) for v in (*target[k], k_s[k])]
     tables += [array("int", "FIRST", first, str), array("int", "TAIL", [i for i, _ in edges], str),
                array("int", "HEAD", [j for _, j in edges], str), array("double", "EP", edge_values, literal)]
-    driver = _DRIVER.format(n=layout.num_states, xh=2 * n_arms, jx=4 * n_arms, N=n_arms, m=len(edges),
+    driver = _DRIVER.format(n=layout.num_states, xh=2 * n_arms, g=4 * n_arms, N=n_arms, m=len(edges),
                             edge="edge", np_edge=method.p + 1, arms="\n  ".join(loops))
     return ("#include <math.h>\n"
             "void flexform_eval(const double *restrict x, const double *restrict e, double *restrict xdot,\n"
