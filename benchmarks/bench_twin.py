@@ -35,6 +35,7 @@ import ctypes
 import io
 import json
 import os
+import re
 import resource
 import statistics
 import subprocess
@@ -84,7 +85,8 @@ def build_row(n: int) -> dict:
             "compile_s": first.timings["compile"], "compiler_cpu_s": compiler_cpu,
             "uncached_s": first.timings["total"], "cached_s": second.timings["total"], "cache_hit": second.cached,
             "lines": sum(len(s.splitlines()) for s in sources.values()),
-            "kernels": sources["rhs.c"].count("static void k")}
+            "kernels": sum(len(re.findall(r"void k\d+\(const double \*restrict s", text))
+                           for name, text in sources.items() if name.startswith("rhs"))}
 
 
 def _bare_run(diagram, set_state, duration, accuracy):
@@ -204,8 +206,8 @@ def _export(revision: str, directory: str) -> Path:
     return Path(directory)
 
 
-def _energy_function(rhs: str, energy: str, directory: str):
-    path, _ = toolchain.build_library({"rhs.c": rhs, "energy.c": energy}, directory)
+def _energy_function(rhs: dict, energy: str, directory: str):
+    path, _ = toolchain.build_library(rhs | {"energy.c": energy}, directory)
     function = ctypes.CDLL(str(path)).flexform_energy_rate
     function.argtypes, function.restype = (ctypes.c_void_p,) * 3, None
     return function
@@ -224,10 +226,11 @@ def energy_rows(sizes, repeats: int, baseline: str | None, monitor_size: int,
                 for name, worker in workers.items():
                     seconds[name].append(worker.ask(do="generate")["seconds"])
             rhs = twin_module.generate_sources(build_formation_diagram(triangulated_strip(n, num_underactuated=3)))
+            rhs_units = {unit: text for unit, text in rhs[0].items() if unit.startswith("rhs")}
             functions = {}
             for k, (name, worker) in enumerate(workers.items()):
                 worker.ask(do="source", path=f"{scratch}/energy{k}.c")
-                functions[name] = _energy_function(rhs[0]["rhs.c"], Path(f"{scratch}/energy{k}.c").read_text(),
+                functions[name] = _energy_function(rhs_units, Path(f"{scratch}/energy{k}.c").read_text(),
                                                    f"{scratch}/lib{n}-{k}")
             rng = np.random.default_rng(n)
             x, xdot = rng.uniform(-1.0, 1.0, rhs[1].num_states), rng.uniform(-1.0, 1.0, rhs[1].num_states)

@@ -33,7 +33,8 @@ def _same_rhs(twin, reference, rng):
 
 def test_a_cache_hit_writes_no_c_source(case2, tmp_path, monkeypatch):
     first = _compiled(case2, tmp_path)
-    monkeypatch.setattr(csources, "rhs_source", lambda *a, **k: pytest.fail("C source written on a cache hit"))
+    for writer in ("rhs_source", "rhs_units"):
+        monkeypatch.setattr(csources, writer, lambda *a, **k: pytest.fail("C source written on a cache hit"))
     second = _compiled(case2, tmp_path)
     assert second.cached and second.library.path == first.library.path
 

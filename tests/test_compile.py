@@ -11,6 +11,7 @@ is short.
 """
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -24,8 +25,8 @@ from flexform_drake.names import neighbour_port_name
 from flexform_drake.scenario.paper import paper_case
 from flexform_drake.scenario.teams import triangulated_strip
 from flexform_drake.sim import compile as twin_module
+from flexform_drake.sim import csources, toolchain
 from flexform_drake.sim import path as path_module
-from flexform_drake.sim import toolchain
 from flexform_drake.sim.compile import compile_formation
 from flexform_drake.sim.diagram import build_formation_diagram
 from flexform_drake.sim.simulation import simulate
@@ -95,7 +96,31 @@ def test_arms_and_controllers_of_one_shape_share_kernels():
     handles = build_formation_diagram(triangulated_strip(12, num_underactuated=2, seed=1))
     sources, _, _ = twin_module.generate_sources(handles)
     kernels = sources["rhs.c"].count("static void k")
-    assert kernels < 24, kernels
+    assert 0 < kernels < 24, kernels
+
+
+def test_a_large_twins_kernels_compile_in_units_of_their_own(tmp_path):
+    """Above STRAIGHT_CALLS calls the kernels are spread over KERNEL_UNITS units (each defined once,
+    hidden, declared in rhs.c); the library computes what the one-unit source computes."""
+    handles = build_formation_diagram(triangulated_strip(40, num_underactuated=3))
+    sources, layout, wiring = twin_module.generate_sources(handles)
+    units = [name for name in sources if name.startswith("rhs_kernels_")]
+    assert units == [f"rhs_kernels_{k}.c" for k in range(csources.KERNEL_UNITS)]
+    defined = [name for unit in units
+               for name in re.findall(r"\) void (k\d+)\(const double \*restrict s", sources[unit])]
+    declared = re.findall(r"\) void (k\d+)\(const double \*, ", sources["rhs.c"])
+    assert sorted(defined) == sorted(declared) and len(set(defined)) == len(defined) > 1
+    assert "static void k" not in sources["rhs.c"]
+    reading = twin_module._read(handles)
+    one_unit = {"advance.c": sources["advance.c"], "energy.c": sources["energy.c"],
+                "rhs.c": csources.rhs_source(reading.reader.order, layout.num_states)[0]}
+
+    def rhs(library_sources, name):
+        path = toolchain.build_library(library_sources, tmp_path / name)[0]
+        return twin_module.CompiledLibrary(path, layout.num_states, 0, wiring.signal_size)
+
+    x = np.random.default_rng(3).uniform(-1.0, 1.0, layout.num_states)
+    np.testing.assert_array_equal(rhs(sources, "split").rhs(x).copy(), rhs(one_unit, "whole").rhs(x).copy())
 
 
 @pytest.mark.parametrize("n", [12, 40], ids=["calls written out", "table of calls"])

@@ -115,7 +115,7 @@ class _Reading:
         codegen.raise_recursion_limit()
         try:
             yield _integrator_unit()
-            yield "rhs.c", csources.rhs_source(self.reader.order, self.layout.num_states, self.wiring.external_size)[0]
+            yield from csources.rhs_units(self.reader.order, self.layout.num_states, self.wiring.external_size)
             yield "energy.c", energy_source(self.handles.scenario, self.handles.frictions, self.layout)
         except codegen.UnsupportedExpression as error:
             raise NotCompilable(str(error)) from None

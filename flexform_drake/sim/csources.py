@@ -110,12 +110,17 @@ def _shared_trig(calls, kernels) -> tuple[dict, list]:
 # Up to this many kernel calls, flexform_eval is written out call by call instead of a loop over a table.
 STRAIGHT_CALLS = 64
 
-_PRELUDE = """#include <math.h>
-#include <string.h>
-typedef void (*kernel_t)(const double *, double *, const int *, const double *, double *, double *);
-/* One kernel call: state, input-table, parameter, output and derivative offsets (-1: none). */
-struct call { kernel_t kernel; int s, u, p, y, d; };
-"""
+# A kernel's parameters (state, signals, input table, parameters, outputs, derivatives), as its type names them.
+_KERNEL_PARAMETERS = "const double *, double *, const int *, const double *, double *, double *"
+# Kernels written in units of their own are visible inside the library only.
+_HIDDEN = '__attribute__((visibility("hidden"))) '
+# Above STRAIGHT_CALLS calls, the kernels are spread over this many translation units (compiled in parallel).
+KERNEL_UNITS = 2
+
+_PRELUDE = ("#include <math.h>\n#include <string.h>\n"
+            f"typedef void (*kernel_t)({_KERNEL_PARAMETERS});\n"
+            "/* One kernel call: state, input-table, parameter, output and derivative offsets (-1: none). */\n"
+            "struct call { kernel_t kernel; int s, u, p, y, d; };\n")
 
 
 def leaf_feedthrough(e) -> bool:
@@ -158,6 +163,40 @@ def rhs_source(leaves, num_states: int, num_external: int = 0) -> tuple[str, dic
     Raises:
         UnsupportedExpression: an expression the generator cannot write, or an algebraic loop.
     """
+    texts, _, tables = _rhs_parts(leaves, num_states, num_external)
+    kernels = "".join(text.replace("KERNEL", name, 1) for text, name in texts.items())
+    return _PRELUDE + kernels + tables(), signal_index(leaves, num_external)
+
+
+def rhs_units(leaves, num_states: int, num_external: int = 0):
+    """The C of ``rhs_source`` as translation units (file name, text), each yielded as soon as it is
+    made, so that the compiler can start on it while the next is written: with more than
+    STRAIGHT_CALLS kernel calls (a loop over the table of calls, which calls through pointers) the
+    kernels first, spread over KERNEL_UNITS units ``rhs_kernels_<k>.c`` (hidden symbols, declared
+    in rhs.c), then ``rhs.c``; otherwise ``rhs.c`` alone, as ``rhs_source`` writes it.
+
+    Raises:
+        UnsupportedExpression: as ``rhs_source``.
+    """
+    texts, num_calls, tables = _rhs_parts(leaves, num_states, num_external)
+    if num_calls <= STRAIGHT_CALLS or len(texts) < 2:
+        kernels = "".join(text.replace("KERNEL", name, 1) for text, name in texts.items())
+    else:
+        units = [[] for _ in range(min(KERNEL_UNITS, len(texts)))]
+        sizes = [0] * len(units)
+        for text, name in texts.items():  # each kernel to the smallest unit so far
+            k = sizes.index(min(sizes))
+            units[k].append(text.replace("static void KERNEL", f"{_HIDDEN}void {name}", 1))
+            sizes[k] += len(text)
+        for k, unit in enumerate(units):
+            yield f"rhs_kernels_{k}.c", _PRELUDE + "".join(unit)
+        kernels = "".join(f"{_HIDDEN}void {name}({_KERNEL_PARAMETERS});\n" for name in texts.values())
+    yield "rhs.c", _PRELUDE + kernels + tables()
+
+
+def _rhs_parts(leaves, num_states: int, num_external: int):
+    """What ``rhs_source`` writes: (kernel text -> function name, the number of calls, tables()), with
+    ``tables()`` the text after the kernels (the tables, ``flexform_eval`` and ``flexform_rhs``)."""
     y_offset = signal_index(leaves, num_external)
     num_outputs = y_offset["e"]
     first_constant = num_outputs + num_external
@@ -194,21 +233,23 @@ def rhs_source(leaves, num_states: int, num_external: int = 0) -> tuple[str, dic
                       y_offset[id(leaf)] if with_output else -1, leaf.first_state if with_derivative else -1])
         table.extend(inputs[id(leaf)] + [size + slot for slot in used])
     num_shared = max((slot + 1 for used in slots for slot in used), default=0)
-    kernels = "".join(text.replace("KERNEL", name, 1) for text, name in texts.items())
-    source = (_PRELUDE + kernels + array("double", "P", offsets, literal) + array("double", "C", constants, literal)
-              + array("int", "G", table, str)
-              + array("struct call", "CALLS", ["{" + ", ".join(map(str, c)) + "}" for c in calls], str)
-              + "void flexform_eval(const double *restrict x, const double *restrict e, double *restrict xdot,\n"
-              "                   double *restrict sig_out) {\n"
-              f"  double sig[{size + num_shared or 1}], scratch[{num_states or 1}];\n"
-              "  double *restrict dx = xdot ? xdot : scratch;\n"
-              f"  if (e) memcpy(sig + {num_outputs}, e, {num_external} * sizeof(double));\n"
-              f"  else memset(sig + {num_outputs}, 0, {num_external} * sizeof(double));\n"
-              f"  memcpy(sig + {first_constant}, C, {len(constants)} * sizeof(double));\n"
-              + _run_calls(calls)
-              + f"  if (sig_out) memcpy(sig_out, sig, {size} * sizeof(double));\n}}\n"
-              "void flexform_rhs(const double *restrict x, double *restrict xdot) { flexform_eval(x, 0, xdot, 0); }\n")
-    return source, y_offset
+
+    def tables() -> str:
+        return (array("double", "P", offsets, literal) + array("double", "C", constants, literal)
+                + array("int", "G", table, str)
+                + array("struct call", "CALLS", ["{" + ", ".join(map(str, c)) + "}" for c in calls], str)
+                + "void flexform_eval(const double *restrict x, const double *restrict e, double *restrict xdot,\n"
+                "                   double *restrict sig_out) {\n"
+                f"  double sig[{size + num_shared or 1}], scratch[{num_states or 1}];\n"
+                "  double *restrict dx = xdot ? xdot : scratch;\n"
+                f"  if (e) memcpy(sig + {num_outputs}, e, {num_external} * sizeof(double));\n"
+                f"  else memset(sig + {num_outputs}, 0, {num_external} * sizeof(double));\n"
+                f"  memcpy(sig + {first_constant}, C, {len(constants)} * sizeof(double));\n"
+                + _run_calls(calls)
+                + f"  if (sig_out) memcpy(sig_out, sig, {size} * sizeof(double));\n}}\n"
+                "void flexform_rhs(const double *restrict x, double *restrict xdot) "
+                "{ flexform_eval(x, 0, xdot, 0); }\n")
+    return texts, len(calls), tables
 
 
 def _run_calls(calls) -> str:
