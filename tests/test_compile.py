@@ -130,8 +130,9 @@ def test_each_sine_and_cosine_of_the_joint_angles_is_computed_once_per_evaluatio
     import re
 
     handles = build_formation_diagram(triangulated_strip(n, num_underactuated=0, seed=1))
-    rhs = twin_module.generate_sources(handles)[0]["rhs.c"]
-    kernels = dict(re.findall(r"static void (k\d+)\(.*?\n(.*?)\n}\n", rhs, flags=re.S))
+    sources = twin_module.generate_sources(handles)[0]
+    rhs = "".join(text for name, text in sources.items() if name.startswith("rhs"))  # rhs.c and its kernel units
+    kernels = dict(re.findall(r"void (k\d+)\(const double \*restrict s.*?\n(.*?)\n}\n", rhs, flags=re.S))
     call = r"{{{}, " if "const struct call *c = &CALLS[i]" in rhs else r"\b{}\(x \+"  # a table, or calls
     runs = {name: len(re.findall(call.format(name), rhs)) for name in kernels}
     computed = sum(runs[name] * len(re.findall(r"\b(?:sin|cos)\(", text)) for name, text in kernels.items())
