@@ -17,10 +17,19 @@ trees are also run side by side, each N in a fresh process per tree and repeat, 
 tree A, ...): the scenario, the first call in the process (the twin's library cached from earlier runs) and
 the second (warm) call. Writes build_baseline.md/.json.
 
+With ``--baseline DIR --first-calls`` it runs only first calls, each in a fresh process with an empty
+cache directory, interleaved over the two trees (``--repeats`` each): the whole call and its parts, timed
+by wrapping the library's own functions (a part a tree lacks counts zero): importing ``sim.simulation``
+(the first ``ff.simulate``), the diagram (``add_formation`` and the root's ``build``), reading it for the
+twin (``compile._read``), writing the C sources (inside ``each_source``), compiling (``toolchain._compile``
+less the sources written in it) and the rest (the twin's Diagram, the integration, the result). Writes
+build_first_calls.md/.json.
+
 With ``--profile N`` it writes the cProfile of one warm call at N, recalled (build_profile_<N>.txt) and
 built (build_profile_<N>_built.txt): where the time of the whole call goes.
 
 Run:  .venv/bin/python benchmarks/bench_build.py [--sizes 16 64 256 1024] [--repeats 3] [--baseline DIR]
+      .venv/bin/python benchmarks/bench_build.py --baseline DIR --first-calls --sizes 256 1024 --repeats 5
       .venv/bin/python benchmarks/bench_build.py --profile 256
 """
 
@@ -74,6 +83,91 @@ start = time.perf_counter()
 result = ff.simulate(scenario, duration={duration})
 print(json.dumps({{"call": time.perf_counter() - start, "wall": result.wall_seconds}}))
 """
+
+FIRST_PARTS = """
+import json, time
+import flexform_drake as ff
+from flexform_drake.scenario.teams import triangulated_strip
+scenario = triangulated_strip({n}, num_underactuated=3)
+parts = dict(diagram=0.0, read=0.0, sources=0.0, compile=0.0)
+
+def timed(owner, name, part):
+    function = getattr(owner, name, None)
+    if function is None:
+        return
+    def wrapped(*args, **kwargs):
+        start = time.perf_counter()
+        try:
+            return function(*args, **kwargs)
+        finally:
+            parts[part] += time.perf_counter() - start
+    setattr(owner, name, wrapped)
+
+start = time.perf_counter()
+from flexform_drake.sim import simulation
+parts["import"] = time.perf_counter() - start
+from flexform_drake.sim import compile, diagram, toolchain
+timed(diagram, "add_formation", "diagram")
+timed(diagram.FormationDiagram, "build", "diagram")
+timed(compile, "_read", "read")
+timed(toolchain, "_compile", "compile")
+each_source = compile._Reading.each_source
+
+def each_source_timed(self):
+    items = each_source(self)
+    while True:
+        start = time.perf_counter()
+        item = next(items, None)
+        parts["sources"] += time.perf_counter() - start
+        if item is None:
+            return
+        yield item
+
+compile._Reading.each_source = each_source_timed
+start = time.perf_counter()
+result = simulation.simulate(scenario, duration={duration})
+parts["call"] = time.perf_counter() - start + parts["import"]
+parts["compile"] -= parts["sources"]
+parts["rest"] = parts["call"] - sum(parts[k] for k in ("import", "diagram", "read", "sources", "compile"))
+print(json.dumps(dict(parts, path=result.path)))
+"""
+PARTS = ("call", "import", "diagram", "read", "sources", "compile", "rest")
+
+
+def first_calls(sizes, repeats, baseline: Path) -> dict:
+    """Per tree and N, the first call's parts in fresh processes with empty caches, interleaved over the trees."""
+    trees = {"baseline": baseline.resolve(), "this tree": ROOT}
+    out = {tree: {n: [] for n in sizes} for tree in trees}
+    for _ in range(repeats):
+        for n in sizes:
+            for tree, path in trees.items():
+                with tempfile.TemporaryDirectory() as cache:
+                    env = dict(os.environ, PYTHONPATH=str(path), FLEXFORM_CACHE_DIR=cache)
+                    run = subprocess.run([sys.executable, "-W", "ignore", "-c",
+                                          FIRST_PARTS.format(n=n, duration=DURATION)],
+                                         env=env, cwd=path, capture_output=True, text=True, check=True)
+                out[tree][n].append(json.loads(run.stdout.strip().splitlines()[-1]))
+    return out
+
+
+def first_calls_markdown(runs: dict, baseline: Path) -> str:
+    repeats = len(next(iter(runs["this tree"].values())))
+    lines = [f"First call, fresh process, empty cache: this tree and the baseline tree {baseline}, interleaved, "
+             f"medians of {repeats} (min in brackets); parts timed by wrapping the library's functions (see the "
+             f"module's docstring). Machine: {machine()}, shared; 1-minute load at the end "
+             f"{os.getloadavg()[0]:.1f}; {time.strftime('%Y-%m-%d %H:%M')} UTC.", "",
+             "| N | tree | first call (s) | import | diagram | read | sources | compile | rest |",
+             "|---:|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for n in runs["this tree"]:
+        for tree in ("baseline", "this tree"):
+            rows = runs[tree][n]
+            cells = [f"{statistics.median(r[k] for r in rows):.3f}" for k in PARTS]
+            cells[0] = f"{statistics.median(r['call'] for r in rows):.2f} [{min(r['call'] for r in rows):.2f}]"
+            lines.append(f"| {n} | {tree} | " + " | ".join(cells) + " |")
+        ratio = statistics.median(r["call"] for r in runs["this tree"][n]) / statistics.median(
+            r["call"] for r in runs["baseline"][n])
+        lines.append(f"| {n} | this tree / baseline | {ratio:.2f} | | | | | | |")
+    return "\n".join(lines) + "\n"
 
 
 def side_by_side(sizes, repeats, baseline: Path) -> dict:
@@ -250,11 +344,21 @@ def main(argv=None):
     parser.add_argument("--plot", type=Path, default=ROOT / "docs" / "img" / "build_scaling.png")
     parser.add_argument("--baseline", type=Path, default=None, metavar="DIR",
                         help="also run this source tree of another revision side by side (only that)")
+    parser.add_argument("--first-calls", action="store_true",
+                        help="with --baseline: only first calls with empty caches, with their parts")
     parser.add_argument("--profile", type=int, default=None, metavar="N",
                         help="only write the cProfile of one warm call at N")
     args = parser.parse_args(argv)
     if args.profile is not None:
         profile(args.profile, args.out)
+        return
+    if args.baseline is not None and args.first_calls:
+        runs = first_calls(args.sizes, args.repeats, args.baseline)
+        text = first_calls_markdown(runs, args.baseline)
+        print(text)
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "build_first_calls.md").write_text(text)
+        (args.out / "build_first_calls.json").write_text(json.dumps(runs, indent=1))
         return
     if args.baseline is not None:
         runs = side_by_side(args.sizes, args.repeats, args.baseline)
