@@ -134,6 +134,15 @@ print(json.dumps(dict(parts, path=result.path)))
 PARTS = ("call", "import", "diagram", "read", "sources", "compile", "rest")
 
 
+def _run_in(path: Path, script: str, cache: str) -> dict:
+    """The last line of ``script`` run by a fresh Python on the source tree ``path`` with the twin cache
+    ``cache``, as JSON."""
+    env = dict(os.environ, PYTHONPATH=str(path), FLEXFORM_CACHE_DIR=cache)
+    run = subprocess.run([sys.executable, "-W", "ignore", "-c", script], env=env, cwd=path, capture_output=True,
+                         text=True, check=True)
+    return json.loads(run.stdout.strip().splitlines()[-1])
+
+
 def first_calls(sizes, repeats, baseline: Path) -> dict:
     """Per tree and N, the first call's parts in fresh processes with empty caches, interleaved over the trees."""
     trees = {"baseline": baseline.resolve(), "this tree": ROOT}
@@ -142,22 +151,22 @@ def first_calls(sizes, repeats, baseline: Path) -> dict:
         for n in sizes:
             for tree, path in trees.items():
                 with tempfile.TemporaryDirectory() as cache:
-                    env = dict(os.environ, PYTHONPATH=str(path), FLEXFORM_CACHE_DIR=cache)
-                    run = subprocess.run([sys.executable, "-W", "ignore", "-c",
-                                          FIRST_PARTS.format(n=n, duration=DURATION)],
-                                         env=env, cwd=path, capture_output=True, text=True, check=True)
-                out[tree][n].append(json.loads(run.stdout.strip().splitlines()[-1]))
+                    out[tree][n].append(_run_in(path, FIRST_PARTS.format(n=n, duration=DURATION), cache))
     return out
+
+
+def _head(description: str, columns: list[str]) -> list[str]:
+    """The lines of a table's description and head, columns N and tree first."""
+    return [description, "", "| N | tree | " + " | ".join(columns) + " |", "|---:|---|" + "---:|" * len(columns)]
 
 
 def first_calls_markdown(runs: dict, baseline: Path) -> str:
     repeats = len(next(iter(runs["this tree"].values())))
-    lines = [f"First call, fresh process, empty cache: this tree and the baseline tree {baseline}, interleaved, "
-             f"medians of {repeats} (min in brackets); parts timed by wrapping the library's functions (see the "
-             f"module's docstring). Machine: {machine()}, shared; 1-minute load at the end "
-             f"{os.getloadavg()[0]:.1f}; {time.strftime('%Y-%m-%d %H:%M')} UTC.", "",
-             "| N | tree | first call (s) | import | diagram | read | sources | compile | rest |",
-             "|---:|---|---:|---:|---:|---:|---:|---:|---:|"]
+    lines = _head(f"First call, fresh process, empty cache: this tree and the baseline tree {baseline}, "
+                  f"interleaved, medians of {repeats} (min in brackets); parts timed by wrapping the library's "
+                  f"functions (see the module's docstring). Machine: {machine()}, shared; 1-minute load at the end "
+                  f"{os.getloadavg()[0]:.1f}; {time.strftime('%Y-%m-%d %H:%M')} UTC.",
+                  ["first call (s)", "import", "diagram", "read", "sources", "compile", "rest"])
     for n in runs["this tree"]:
         for tree in ("baseline", "this tree"):
             rows = runs[tree][n]
@@ -178,23 +187,18 @@ def side_by_side(sizes, repeats, baseline: Path) -> dict:
         for _ in range(repeats):
             for n in sizes:
                 for tree, path in trees.items():
-                    env = dict(os.environ, PYTHONPATH=str(path),
-                               FLEXFORM_CACHE_DIR=str(Path(caches) / tree.replace(" ", "_")))
-                    run = subprocess.run([sys.executable, "-W", "ignore", "-c",
-                                          IN_PROCESS.format(n=n, duration=DURATION)],
-                                         env=env, cwd=path, capture_output=True, text=True, check=True)
-                    out[tree][n].append(json.loads(run.stdout.strip().splitlines()[-1]))
+                    out[tree][n].append(_run_in(path, IN_PROCESS.format(n=n, duration=DURATION),
+                                                str(Path(caches) / tree.replace(" ", "_"))))
     return out
 
 
 def baseline_markdown(runs: dict, baseline: Path) -> str:
     keys = ("scenario", "first", "warm", "wall")
-    lines = [f"Side by side: this tree and the baseline tree {baseline} (each N in a fresh process per tree and "
-             f"repeat, interleaved; medians of {len(next(iter(runs['this tree'].values())))}; the twin's library "
-             f"compiled in the first repeat and cached after). Machine: {machine()}, shared (noisy); "
-             f"{time.strftime('%Y-%m-%d %H:%M')} UTC.", "",
-             "| N | tree | scenario (s) | first call in process (s) | warm call (s) | integration (s) |",
-             "|---:|---|---:|---:|---:|---:|"]
+    lines = _head(f"Side by side: this tree and the baseline tree {baseline} (each N in a fresh process per tree "
+                  f"and repeat, interleaved; medians of {len(next(iter(runs['this tree'].values())))}; the twin's "
+                  f"library compiled in the first repeat and cached after). Machine: {machine()}, shared (noisy); "
+                  f"{time.strftime('%Y-%m-%d %H:%M')} UTC.",
+                  ["scenario (s)", "first call in process (s)", "warm call (s)", "integration (s)"])
     for n in runs["this tree"]:
         for tree in ("baseline", "this tree"):
             m = {k: statistics.median(r[k] for r in runs[tree][n]) for k in keys}
@@ -336,6 +340,14 @@ def plot(rows, path: Path) -> None:
                       title=f"ff.simulate, {DURATION:g} s simulated, defaults", fontsize=8)
 
 
+def _write(out: Path, name: str, text: str, data) -> None:
+    """Prints ``text`` and writes it as ``out/name.md``, ``data`` as ``out/name.json``."""
+    print(text)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"{name}.md").write_text(text)
+    (out / f"{name}.json").write_text(json.dumps(data, indent=1))
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sizes", type=int, nargs="*", default=[16, 64, 256, 1024])
@@ -352,28 +364,14 @@ def main(argv=None):
     if args.profile is not None:
         profile(args.profile, args.out)
         return
-    if args.baseline is not None and args.first_calls:
-        runs = first_calls(args.sizes, args.repeats, args.baseline)
-        text = first_calls_markdown(runs, args.baseline)
-        print(text)
-        args.out.mkdir(parents=True, exist_ok=True)
-        (args.out / "build_first_calls.md").write_text(text)
-        (args.out / "build_first_calls.json").write_text(json.dumps(runs, indent=1))
-        return
     if args.baseline is not None:
-        runs = side_by_side(args.sizes, args.repeats, args.baseline)
-        text = baseline_markdown(runs, args.baseline)
-        print(text)
-        args.out.mkdir(parents=True, exist_ok=True)
-        (args.out / "build_baseline.md").write_text(text)
-        (args.out / "build_baseline.json").write_text(json.dumps(runs, indent=1))
+        first = args.first_calls
+        runs = (first_calls if first else side_by_side)(args.sizes, args.repeats, args.baseline)
+        _write(args.out, "build_first_calls" if first else "build_baseline",
+               (first_calls_markdown if first else baseline_markdown)(runs, args.baseline), runs)
         return
     rows = measure(args.sizes, args.repeats)
-    text = markdown(rows, args.repeats)
-    print(text)
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "build.md").write_text(text)
-    (args.out / "build.json").write_text(json.dumps(rows, indent=1))
+    _write(args.out, "build", markdown(rows, args.repeats), rows)
     plot(rows, args.plot)
 
 
