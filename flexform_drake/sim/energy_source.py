@@ -135,11 +135,12 @@ def _gradient(emit: Emitter, value: str, targets: dict[str, str]) -> list[str]:
 
 
 @functools.cache
-def arm_kernel(kind: ArmKind, name: str) -> str:
-    """C of ``static void name(s, p, xh, jx, g, acc)`` for one arm of ``kind``: its state s (4), its
-    parameters p (``ARM_PARAMETERS``, then ``FRICTION_PARAMETERS`` with friction). Writes x̂ to xh (2),
-    ∂x̂/∂q to jx (row-major 2 × 2), adds ∂(arm_energy)/∂s to g (4), and adds to acc[0..3] the arm's
-    share of U (J), its damping power k_D ||q̇^a||² (W), its friction power (W) and Σ_j |q̇_j K_j q_j| (W)."""
+def arm_kernel(kind: ArmKind) -> str:
+    """C of ``static void KERNEL(s, p, xh, jx, g, acc)`` (KERNEL: a placeholder for its name) for one
+    arm of ``kind``: its state s (4), its parameters p (``ARM_PARAMETERS``, then ``FRICTION_PARAMETERS``
+    with friction). Writes x̂ to xh (2), ∂x̂/∂q to jx (row-major 2 × 2), adds ∂(arm_energy)/∂s to g (4),
+    and adds to acc[0..3] the arm's share of U (J), its damping power k_D ||q̇^a||² (W), its friction
+    power (W) and Σ_j |q̇_j K_j q_j| (W)."""
     names = ARM_PARAMETERS + (FRICTION_PARAMETERS if kind.friction is not None else ())
     p = {n: Variable(n) for n in names}
     s = MakeVectorVariable(ARM_STATE_SIZE, "s")
@@ -169,16 +170,16 @@ def arm_kernel(kind: ArmKind, name: str) -> str:
     statements += _gradient(emit, value, {f"s[{j}]": f"g[{j}]" for j in range(ARM_STATE_SIZE)})
     statements.append(f"acc[0] += {value};")
     statements += [f"acc[{k}] += {emit(e)};" for k, e in ((1, damping), (2, power), (3, springs))]
-    return (f"static void {name}(const double *restrict s, const double *restrict p, double *restrict xh,\n"
+    return ("static void KERNEL(const double *restrict s, const double *restrict p, double *restrict xh,\n"
             f"    double *restrict jx, double *restrict g, double *restrict acc) {{\n  (void)p;\n"
             f"  {_body(emit, statements)}\n}}\n")
 
 
 @functools.cache
-def edge_kernel(method: Method, name: str) -> str:
-    """C of ``static void name(a, b, p, ga, gb, acc)`` for one edge: x̂ of its tail a (2) and head b (2),
-    its parameters p = [f_k(z*_k) (``method.p`` values), k_S,k]. Adds its share of V (J) to acc[0]
-    and ∂(share)/∂a, ∂(share)/∂b to ga, gb (2 each)."""
+def edge_kernel(method: Method) -> str:
+    """C of ``static void KERNEL(a, b, p, ga, gb, acc)`` (KERNEL: a placeholder for its name) for one
+    edge: x̂ of its tail a (2) and head b (2), its parameters p = [f_k(z*_k) (``method.p`` values),
+    k_S,k]. Adds its share of V (J) to acc[0] and ∂(share)/∂a, ∂(share)/∂b to ga, gb (2 each)."""
     a, b = MakeVectorVariable(2, "a"), MakeVectorVariable(2, "b")
     target, k_s = MakeVectorVariable(method.p, "target"), Variable("k_s")
     names = {v.get_id(): f"a[{k}]" for k, v in enumerate(a)}
@@ -189,7 +190,7 @@ def edge_kernel(method: Method, name: str) -> str:
         value = emit(lyapunov.edge_energy(method, a, b, target, k_s))
     targets = {f"a[{k}]": f"ga[{k}]" for k in range(2)} | {f"b[{k}]": f"gb[{k}]" for k in range(2)}
     statements = _gradient(emit, value, targets) + [f"acc[0] += {value};"]
-    return (f"static void {name}(const double *restrict a, const double *restrict b, const double *restrict p,\n"
+    return ("static void KERNEL(const double *restrict a, const double *restrict b, const double *restrict p,\n"
             f"    double *restrict ga, double *restrict gb, double *restrict acc) {{\n"
             f"  {_body(emit, statements)}\n}}\n")
 
@@ -239,7 +240,7 @@ def energy_source(scenario, frictions, layout) -> str:
     kernels, tables, loops = [], [], []
     for c, kind in enumerate(kinds(scenario, frictions)):
         name = f"arm{c}"
-        kernels.append(arm_kernel(kind, name))
+        kernels.append(arm_kernel(kind).replace("KERNEL", name, 1))
         members = [i for i in range(n_arms) if arm_kinds[i] == kind]
         values = [_arm_values(manipulators[i], float(scenario.k_d[i]), frictions[i] if kind.friction else None)
                   for i in members]
@@ -247,7 +248,7 @@ def energy_source(scenario, frictions, layout) -> str:
                    array("double", f"P{c}", [v for row in values for v in row], literal)]
         loops.append(_ARM_LOOP.format(count=len(members), c=c, name=name, size=len(values[0])))
     method = scenario.method
-    kernels.append(edge_kernel(method, "edge"))
+    kernels.append(edge_kernel(method).replace("KERNEL", "edge", 1))
     edges = scenario.graph.edges
     target, k_s = np.asarray(scenario.target, dtype=float), np.asarray(scenario.k_s, dtype=float)
     edge_values = [v for k in range(len(edges)) for v in (*target[k], k_s[k])]
