@@ -6,7 +6,7 @@ state (q1, q2, v1, v2) and its parameters, an edge's share a function of the vir
 x̂ (eqs. (16), (17), (19)) of its tail and head, its target f_k(z*_k) and k_S,k. Each *kind* gets one
 C kernel: an arm kind is the arm's ``Kind`` and which friction terms its plant has, an edge kind is
 the formation method. A kernel is written from the library's own expressions (``systems/lyapunov.py``,
-``systems/controller.py: dissipation_rate``, ``model/dynamics.py: friction_power``, ``model/kinematics.py``)
+``systems/controller.py: damping_power``, ``model/dynamics.py: friction_power``, ``model/kinematics.py``)
 evaluated on symbols, both for the state and for the parameters (an arm whose parameters are
 ``Variable``s), so one text serves every instance; the instances are a loop over an index table and
 a parameter table. Generation and compilation grow with the number of kinds, the tables with N.
@@ -41,7 +41,7 @@ from flexform_drake.model.parameters import Kind
 from flexform_drake.model.state import ARM_STATE_SIZE, positions, velocities
 from flexform_drake.sim.codegen import Emitter, array, literal
 from flexform_drake.systems import lyapunov
-from flexform_drake.systems.controller import dissipation_rate
+from flexform_drake.systems.controller import damping_power
 
 __all__ = ["energy_source", "kinds"]
 
@@ -104,13 +104,6 @@ class _SymbolicFriction(NamedTuple):
     smoothing: Variable
 
 
-class _Local(NamedTuple):
-    """What ``dissipation_rate`` reads of a ``LocalFormation``."""
-
-    manipulator: _SymbolicArm
-    k_d: Variable
-
-
 class ArmKind(NamedTuple):
     """An arm kernel's kind: the arm's Kind and which friction terms (viscous, Coulomb) its plant has."""
 
@@ -153,7 +146,7 @@ def arm_kernel(kind: ArmKind) -> str:
     with np.errstate(invalid="ignore"):  # numpy probes object arrays of Expressions with isnan
         x_hat = kinematics.virtual_end_effector(arm, q)
         share = lyapunov.arm_energy(arm, s)
-        damping = dissipation_rate(_Local(arm, p["k_d"]), s)
+        damping = damping_power(arm, s, p["k_d"])
         power = 0.0
         if kind.friction is not None:
             viscous, coulomb = kind.friction

@@ -67,11 +67,15 @@ def local_gradient(local: LocalFormation, x_hat_self, x_hat_neighbours: dict, k_
     return e_hat
 
 
+def damping_power(manipulator, state, k_d):
+    """k_D ||q̇^a||^2 (W) of an arm at ``state`` (its active joints' speeds); any scalar type, k_D included."""
+    v = velocities(state)
+    return k_d * sum(v[j] * v[j] for j in manipulator.active_joints)
+
+
 def dissipation_rate(local: LocalFormation, state, k_d=None):
     """k_D ||q̇_i^a||^2: the power removed by the damping injection; Σ_i of it is -U̇ (eq. (31))."""
-    k_d = local.k_d if k_d is None else k_d
-    v = velocities(state)
-    return k_d * sum(v[j] * v[j] for j in local.manipulator.active_joints)
+    return damping_power(local.manipulator, state, local.k_d if k_d is None else k_d)
 
 
 def control_torque(local: LocalFormation, state, measurements: dict, gains=None) -> np.ndarray:

@@ -23,6 +23,7 @@ from flexform_drake.model.dynamics import friction_power, kinetic_energy
 from flexform_drake.model.state import ARM_STATE_SIZE, StateLayout, positions, velocities
 from flexform_drake.names import state_port_name
 from flexform_drake.systems import templates
+from flexform_drake.systems.controller import damping_power
 
 
 def virtual_end_effectors(scenario, states) -> np.ndarray:
@@ -161,7 +162,7 @@ def ideal_rate(scenario, states, frictions=None) -> tuple[float, float]:
     ``frictions``: the plants' JointFriction per manipulator (None entries: none). The gains and the
     active joints are the scenario's (the theorem's), not those of whatever controller is wired.
     """
-    damping = sum(float(scenario.k_d[i]) * sum(velocities(s)[j] ** 2 for j in m.active_joints)
+    damping = sum(damping_power(m, s, float(scenario.k_d[i]))
                   for i, (m, s) in enumerate(zip(scenario.manipulators, states, strict=True)))
     power = 0.0
     for f, s in zip(frictions or [None] * len(states), states):
