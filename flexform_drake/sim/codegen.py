@@ -233,22 +233,20 @@ def kernel(name: str, state, inputs, outputs=(), derivatives=(), shared=()) -> K
     m-th of these (in order) is ``u[g[len(inputs) + m]]``. (The same value: the argument is the
     same state elements, summed in the same order.)
     """
+    parts = [_output_parts(e) for e in outputs]
+    offsets = np.array([offset for offset, _ in parts], dtype=float)
+    key = (name, tuple(v.get_id() for v in state), tuple(v.get_id() for v in inputs), tuple(shared),
+           tuple(tuple(str(t) for t in terms) for _, terms in parts), tuple(str(e) for e in derivatives))
+    made = [terms for _, terms in parts], list(derivatives)
+    hit = _KERNELS.get(key)
+    if hit is not None and _same(hit[0], made):  # the same but for the outputs' constant terms
+        return Kernel(hit[1].source, offsets, hit[1].trig)
     names = _Reads({v.get_id(): f"s[{k}]" for k, v in enumerate(state)})
     names.update({v.get_id(): f"u{k}" for k, v in enumerate(inputs)})
     emit = Emitter(names)
-    offsets = np.zeros(len(outputs))
     assignments = []
-    for k, e in enumerate(outputs):
-        # Every output is p[k] + ..., p[k] its constant term (0 + a is exactly a), so that
-        # leaves differing only in constant terms share the text of their kernel.
-        split = split_offset(e)
-        if split is not None:
-            offsets[k], terms = split[0], [emit(t) for t in split[1]]
-        elif isinstance(e, (float, int)) or (isinstance(e, Expression) and e.get_kind() == _CONSTANT):
-            offsets[k], terms = float(e.Evaluate() if isinstance(e, Expression) else e), []
-        else:
-            terms = [emit(e)]
-        assignments.append(f"y[{k}] = {' + '.join([f'p[{k}]', *terms])};")
+    for k, (_, terms) in enumerate(parts):
+        assignments.append(f"y[{k}] = {' + '.join([f'p[{k}]', *(emit(t) for t in terms)])};")
     for k, e in enumerate(derivatives):
         assignments.append(f"d[{k}] = {emit(e)};")
     lines, trig = _shared_trig(emit, shared, len(inputs))
@@ -257,7 +255,40 @@ def kernel(name: str, state, inputs, outputs=(), derivatives=(), shared=()) -> K
     source = (f"static void {name}(const double *restrict s, double *restrict u, const int *restrict g,\n"
               f"    const double *restrict p, double *restrict y, double *restrict d) {{\n"
               f"  (void)s; (void)u; (void)g; (void)p; (void)y; (void)d;\n  {body}\n}}\n")
+    if len(_KERNELS) >= _KERNELS_SIZE:
+        _KERNELS.clear()
+    _KERNELS[key] = (made, Kernel(source, offsets, trig))
     return Kernel(source, offsets, trig)
+
+
+# Kernels written before, by their text's key: (the outputs' terms and the derivatives they were
+# written from, the Kernel). Leaves of one shape at different places (arms at their bases) differ
+# only in their outputs' constant terms, so their kernels share one text.
+_KERNELS: dict[tuple, tuple] = {}
+_KERNELS_SIZE = 4096
+
+
+def _output_parts(e) -> tuple[float, list]:
+    """(p, terms) of one output y = p + Σ terms: ``split_offset``'s for a sum (0 + a is exactly a), a
+    constant's value with no terms, else 0 and the output itself."""
+    split = split_offset(e)
+    if split is not None:
+        return split[0], list(split[1])
+    if isinstance(e, (float, int)) or (isinstance(e, Expression) and e.get_kind() == _CONSTANT):
+        return float(e.Evaluate() if isinstance(e, Expression) else e), []
+    return 0.0, [e]
+
+
+def _same(a, b) -> bool:
+    """Whether ``a`` and ``b`` (expressions, variables, numbers, or lists or tuples of these, nested)
+    are the same, structurally (Drake's ``EqualTo``: variables by identity) and in their printed
+    form (which tells -0.0 from 0.0)."""
+    if isinstance(a, (list, tuple)) or isinstance(b, (list, tuple)):
+        return (isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)) and len(a) == len(b)
+                and all(map(_same, a, b)))
+    if isinstance(a, (Expression, Variable)) or isinstance(b, (Expression, Variable)):
+        return type(a) is type(b) and bool(a.EqualTo(b)) and str(a) == str(b)
+    return type(a) is type(b) and repr(a) == repr(b)
 
 
 @dataclasses.dataclass(frozen=True)
