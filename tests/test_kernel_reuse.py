@@ -1,6 +1,7 @@
-"""codegen.kernel writes a kernel's text once per structure: leaves that differ only in their outputs'
-constant terms (arms of one shape at their bases) get the same text, with their own offsets, without
-walking their expressions again; anything else that differs (a variable, -0.0 against 0.0) is written anew."""
+"""codegen.kernel walks a kernel's expressions once per structure: leaves that differ only in their
+outputs' constant terms (arms of one shape at their bases), or in the sines and cosines they share, get
+their text without walking their expressions again (the same text, their own offsets); anything else
+that differs (a variable, -0.0 against 0.0) is walked anew."""
 
 import numpy as np
 import pytest
@@ -15,7 +16,7 @@ from flexform_drake.systems.symbolic import SymbolicManipulator
 @pytest.fixture
 def walks(monkeypatch):
     """How many expressions the emitter walked (a fresh memo of kernels)."""
-    monkeypatch.setattr(codegen, "_KERNELS", {})
+    monkeypatch.setattr(codegen, "_WALKS", {})
     count = []
     call = codegen.Emitter.__call__
 
@@ -42,7 +43,7 @@ def test_arms_of_one_shape_share_a_text_with_their_own_offsets(walks, monkeypatc
     assert len(walks) == walked  # reused: nothing walked
     assert b.source == a.source and b.trig == a.trig
     np.testing.assert_array_equal(b.offsets[4:] - a.offsets[4:], np.tile(base_b - base_a, 2))
-    monkeypatch.setattr(codegen, "_KERNELS", {})
+    monkeypatch.setattr(codegen, "_WALKS", {})
     fresh = codegen.kernel("KERNEL", second.state, second.input, second.output)
     assert fresh.source == b.source and np.array_equal(fresh.offsets, b.offsets)  # as if written anew
 
@@ -59,3 +60,15 @@ def test_what_differs_otherwise_is_written_anew(walks):
     positive = codegen.kernel("KERNEL", [x], [], [symbolic_min(Expression(x), Expression(0.0)) + 3.0])
     assert "-0.0" in negative.source and "-0.0" not in positive.source
     assert codegen.kernel("KERNEL", [x], [], [sin(x) + 1.0], [sin(x)]).source != first.source  # derivatives
+
+
+def test_the_same_leaf_with_shared_sines_and_cosines_reuses_its_walk(walks, monkeypatch):
+    e, _ = _plant_outputs(0)
+    plain = codegen.kernel("KERNEL", e.state, e.input, e.output)
+    walked = len(walks)
+    modes = tuple("out" if k % 2 == 0 else None for k in range(len(plain.trig)))
+    shared = codegen.kernel("KERNEL", e.state, e.input, e.output, shared=modes)
+    assert len(walks) == walked and len(plain.trig) >= 2
+    assert shared.source != plain.source and "u[g[" in shared.source
+    monkeypatch.setattr(codegen, "_WALKS", {})
+    assert codegen.kernel("KERNEL", e.state, e.input, e.output, shared=modes).source == shared.source

@@ -235,37 +235,45 @@ def kernel(name: str, state, inputs, outputs=(), derivatives=(), shared=()) -> K
     """
     parts = [_output_parts(e) for e in outputs]
     offsets = np.array([offset for offset, _ in parts], dtype=float)
-    key = (name, tuple(v.get_id() for v in state), tuple(v.get_id() for v in inputs), tuple(shared),
-           tuple(tuple(str(t) for t in terms) for _, terms in parts), tuple(str(e) for e in derivatives))
-    made = [terms for _, terms in parts], list(derivatives)
-    hit = _KERNELS.get(key)
-    if hit is not None and _same(hit[0], made):  # the same but for the outputs' constant terms
-        return Kernel(hit[1].source, offsets, hit[1].trig)
-    names = _Reads({v.get_id(): f"s[{k}]" for k, v in enumerate(state)})
-    names.update({v.get_id(): f"u{k}" for k, v in enumerate(inputs)})
-    emit = Emitter(names)
-    assignments = []
-    for k, (_, terms) in enumerate(parts):
-        assignments.append(f"y[{k}] = {' + '.join([f'p[{k}]', *(emit(t) for t in terms)])};")
-    for k, e in enumerate(derivatives):
-        assignments.append(f"d[{k}] = {emit(e)};")
+    emit, assignments, read = _walk(state, inputs, [terms for _, terms in parts], list(derivatives))
     lines, trig = _shared_trig(emit, shared, len(inputs))
-    reads = [f"const double u{k} = u[g[{k}]];" for k, v in enumerate(inputs) if v.get_id() in names.read]
+    reads = [f"const double u{k} = u[g[{k}]];" for k, v in enumerate(inputs) if v.get_id() in read]
     body = "\n  ".join(reads + lines + assignments)
     source = (f"static void {name}(const double *restrict s, double *restrict u, const int *restrict g,\n"
               f"    const double *restrict p, double *restrict y, double *restrict d) {{\n"
               f"  (void)s; (void)u; (void)g; (void)p; (void)y; (void)d;\n  {body}\n}}\n")
-    if len(_KERNELS) >= _KERNELS_SIZE:
-        _KERNELS.clear()
-    _KERNELS[key] = (made, Kernel(source, offsets, trig))
     return Kernel(source, offsets, trig)
 
 
-# Kernels written before, by their text's key: (the outputs' terms and the derivatives they were
-# written from, the Kernel). Leaves of one shape at different places (arms at their bases) differ
-# only in their outputs' constant terms, so their kernels share one text.
-_KERNELS: dict[tuple, tuple] = {}
-_KERNELS_SIZE = 4096
+def _walk(state, inputs, terms: list, derivatives: list) -> tuple[Emitter, list[str], frozenset]:
+    """(the Emitter after walking every output's ``terms`` and the ``derivatives``, the assignments
+    of y and d, the ids of the variables read). Walked once per structure: leaves that differ only in
+    their outputs' constant terms (arms of one shape at their bases), and the same leaf's kernel
+    with other shared sines and cosines, reuse the walk, checked term by term (``_same``)."""
+    key = (tuple(v.get_id() for v in state), tuple(v.get_id() for v in inputs),
+           tuple(tuple(str(t) for t in row) for row in terms), tuple(str(e) for e in derivatives))
+    hit = _WALKS.get(key)
+    if hit is not None and _same(hit[0], (terms, derivatives)):
+        return hit[1]
+    names = _Reads({v.get_id(): f"s[{k}]" for k, v in enumerate(state)})
+    names.update({v.get_id(): f"u{k}" for k, v in enumerate(inputs)})
+    emit = Emitter(names)
+    assignments = []
+    for k, row in enumerate(terms):
+        assignments.append(f"y[{k}] = {' + '.join([f'p[{k}]', *(emit(t) for t in row)])};")
+    for k, e in enumerate(derivatives):
+        assignments.append(f"d[{k}] = {emit(e)};")
+    if len(_WALKS) >= _WALKS_SIZE:
+        _WALKS.clear()
+    walked = emit, assignments, frozenset(names.read)
+    _WALKS[key] = ((terms, derivatives), walked)
+    return walked
+
+
+# Walks of kernels' expressions (``_walk``), by their structure's key: (the outputs' terms and the
+# derivatives walked, what the walk gave).
+_WALKS: dict[tuple, tuple] = {}
+_WALKS_SIZE = 4096
 
 
 def _output_parts(e) -> tuple[float, list]:
