@@ -99,8 +99,8 @@ def test_finishing_at_exit_puts_the_object_in_the_cache(tmp_path):
 def test_simulate_compiles_the_integrator_once_per_cache(tmp_path, compiled, monkeypatch):
     monkeypatch.setenv(toolchain.CACHE_ENV, str(tmp_path))
     ff.simulate(paper_case(2), duration=0.2)
-    assert compiled == ["advance.c", "rhs.c", "energy.c"]
+    assert compiled == ["advance.c", "energy.c", "rhs.c"]
     assert len(_objects(tmp_path)) == 1
     ff.simulate(paper_case(3), duration=0.2)  # another library: its own units only
-    assert compiled == ["advance.c", "rhs.c", "energy.c", "rhs.c", "energy.c"]
+    assert compiled == ["advance.c", "energy.c", "rhs.c", "energy.c", "rhs.c"]
     assert compile_module._integrator_unit()[0] == "advance.c"

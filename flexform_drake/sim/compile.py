@@ -111,12 +111,12 @@ class _Reading:
 
     def each_source(self):
         """The C sources as (file name, text) pairs (and the integrator's flags), each made when asked
-        for (the compiler can start on one while the next is written), the slowest to write last."""
+        for (the compiler can start on one while the next is written), the quickest to write first."""
         codegen.raise_recursion_limit()
         try:
             yield _integrator_unit()
-            yield from csources.rhs_units(self.reader.order, self.layout.num_states, self.wiring.external_size)
             yield "energy.c", energy_source(self.handles.scenario, self.handles.frictions, self.layout)
+            yield from csources.rhs_units(self.reader.order, self.layout.num_states, self.wiring.external_size)
         except codegen.UnsupportedExpression as error:
             raise NotCompilable(str(error)) from None
 
