@@ -13,8 +13,9 @@ import flexform_drake as ff
 from flexform_drake.scenario.paper import paper_case
 from flexform_drake.scenario.teams import triangulated_strip
 from flexform_drake.sim import compile as compile_module
+from flexform_drake.sim import diagram as diagram_module
 from flexform_drake.sim import toolchain
-from flexform_drake.sim.diagram import FormationDiagram, add_formation, build_formation_diagram
+from flexform_drake.sim.diagram import FormationDiagram, add_formation, add_loggers, build_formation_diagram
 from flexform_drake.sim.reading import NotCompilable
 from flexform_drake.warning_categories import TwinFallbackWarning
 
@@ -131,3 +132,36 @@ def test_a_twin_refused_on_reading_warns_with_the_built_diagrams_names(builds, m
     assert f"{scenario.name}::controller_2::law: refused" in default_notices[0]
     assert default.path == reference.path == "interpreted diagram"
     np.testing.assert_array_equal(default.states, reference.states)
+
+
+def test_loggers_added_later_make_the_same_diagram():
+    scenario = paper_case(3)
+    builder = DiagramBuilder()
+    handles = add_formation(builder, scenario, log=False)
+    assert handles.state_loggers == [] and handles.dissipation_loggers == []
+    later = add_loggers(builder, handles).build(builder).diagram
+    at_once = build_formation_diagram(scenario).diagram
+    assert [s.get_name() for s in later.GetSystems()] == [s.get_name() for s in at_once.GetSystems()]
+    assert len(later.connection_map()) == len(at_once.connection_map())
+    assert later.get_name() == at_once.get_name()
+    with pytest.raises(ValueError, match="already built or logged"):
+        add_loggers(DiagramBuilder(), handles)
+
+
+def test_a_twin_run_adds_no_loggers_to_the_unbuilt_diagram(builds, monkeypatch):
+    made = []
+    log = diagram_module.LogVectorOutput
+
+    def counted(*args, **kwargs):
+        made.append(args)
+        return log(*args, **kwargs)
+
+    monkeypatch.setattr(diagram_module, "LogVectorOutput", counted)
+    scenario = paper_case(2)
+    result = ff.simulate(scenario, duration=DURATION)
+    assert made == [] and builds == [] and result.path == "discrete twin"
+    assert result.states.shape[1:] == (scenario.num_manipulators, 4)
+    reference = ff.simulate(scenario, duration=DURATION, build=BUILT)
+    assert len(made) == 2 * scenario.num_manipulators
+    np.testing.assert_array_equal(result.states, reference.states)
+    np.testing.assert_array_equal(result.dissipated, reference.dissipated)

@@ -166,14 +166,14 @@ def generate_sources(handles) -> tuple[dict[str, str], Layout, Wiring]:
 
 
 def compile_parts(handles: FormationDiagram, *, cache_dir=None, quiet: bool = False,
-                  builder: DiagramBuilder | None = None) -> TwinParts | None:
+                  builder: DiagramBuilder | None = None, log: bool | None = None) -> TwinParts | None:
     """What ``compile_formation`` compiles, before any Diagram of the twin is built (``TwinParts``),
     or None after a ``TwinFallbackWarning`` saying why; same arguments.
 
     ``builder``: for ``handles`` whose diagram is not built yet, the DiagramBuilder they were added
     into (``add_formation``): the twin is read from it (the same systems and connections), so the
     root diagram need not be built for the twin. Messages then name systems without the root
-    diagram's name.
+    diagram's name. ``log``: whether the twin logs (default: whether ``handles`` have loggers).
     """
     quiet = checks.flag("quiet", quiet)
     start = time.perf_counter()
@@ -190,7 +190,8 @@ def compile_parts(handles: FormationDiagram, *, cache_dir=None, quiet: bool = Fa
         fall_back(error, quiet)
         return None
     done = time.perf_counter()
-    return TwinParts(handles, library, layout, wiring, log=bool(handles.state_loggers), cached=not compiled,
+    log = bool(handles.state_loggers) if log is None else checks.flag("log", log)
+    return TwinParts(handles, library, layout, wiring, log=log, cached=not compiled,
                      timings={"read": read - start, "compile": done - read, "total": done - start}, key=reading.key)
 
 

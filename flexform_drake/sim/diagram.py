@@ -239,18 +239,26 @@ def add_formation(builder: DiagramBuilder, scenario: Scenario, *, implementation
         builder.Connect(plants[i].GetOutputPort("state"), lyapunov.GetInputPort(state_port_name(i)))
         for j in scenario.graph.neighbours(i):
             builder.Connect(seen[j], controllers[i].GetInputPort(neighbour_port_name(j)))
-    state_loggers, dissipation_loggers = [], []
-    if log:
-        for i in range(n):
-            logger = LogVectorOutput(plants[i].GetOutputPort("state"), builder)
-            logger.set_name(state_logger_name(i))
-            state_loggers.append(logger)
-            logger = LogVectorOutput(controllers[i].GetOutputPort("dissipated_energy"), builder)
-            logger.set_name(dissipation_logger_name(i))
-            dissipation_loggers.append(logger)
-    return FormationDiagram(None, scenario, plants, controllers, lyapunov, state_loggers, dissipation_loggers,
-                            disturbances=d, cameras=cameras if d is not None and d.has_camera else [],
-                            saturations=saturations)
+    handles = FormationDiagram(None, scenario, plants, controllers, lyapunov, [], [], disturbances=d,
+                               cameras=cameras if d is not None and d.has_camera else [], saturations=saturations)
+    return add_loggers(builder, handles) if log else handles
+
+
+def add_loggers(builder: DiagramBuilder, handles: FormationDiagram) -> FormationDiagram:
+    """Adds to ``builder`` what ``add_formation(log=True)`` logs, for ``handles`` added with ``log=False``
+    (the same systems, names and order): a VectorLogSink (every step) per plant state
+    (``state_logger_<i>``) and per controller's dissipated energy (``dissipation_logger_<i>``), into
+    ``handles.state_loggers`` and ``handles.dissipation_loggers``. Returns ``handles``."""
+    if handles.diagram is not None or handles.state_loggers or handles.dissipation_loggers:
+        raise ValueError("handles: already built or logged")
+    for i, (plant, controller) in enumerate(zip(handles.plants, handles.controllers, strict=True)):
+        logger = LogVectorOutput(plant.GetOutputPort("state"), builder)
+        logger.set_name(state_logger_name(i))
+        handles.state_loggers.append(logger)
+        logger = LogVectorOutput(controller.GetOutputPort("dissipated_energy"), builder)
+        logger.set_name(dissipation_logger_name(i))
+        handles.dissipation_loggers.append(logger)
+    return handles
 
 
 def build_formation_diagram(scenario: Scenario, *, builder: DiagramBuilder | None = None,

@@ -19,6 +19,7 @@ from pydrake.systems.framework import DiagramBuilder
 from flexform_drake.checks import DISCRETE_SCHEME
 from flexform_drake.sim.compile import built_twin, compile_parts
 from flexform_drake.sim.config import DEFAULT_ACCURACY, default_accuracy
+from flexform_drake.sim.diagram import add_loggers
 from flexform_drake.sim.discrete import NotDiscrete, Settings, discrete_twin
 from flexform_drake.sim.periods import PeriodError, twin_period
 from flexform_drake.sim.twin import TwinParts
@@ -78,16 +79,17 @@ def choose_path(handles, config: SimulatorConfig, duration: float, *, compiled: 
 
 def choose_unbuilt_path(handles, builder: DiagramBuilder, config: SimulatorConfig, duration: float, *,
                         period: float | None = None) -> RunPath:
-    """``choose_path`` for ``handles`` added into ``builder`` and not built yet: the twin is read from
-    the builder (``compile_parts(builder=)``), and the diagram (``handles.build(builder)``) is built
-    only when it is what runs. When the twin cannot be made from the builder, the diagram is built
-    and ``choose_path`` runs on it (its warning then names the systems as the built diagram does)."""
-    parts = compile_parts(handles, builder=builder, quiet=True)
+    """``choose_path`` for ``handles`` added into ``builder`` with ``log=False`` and not built yet, for
+    a run that logs: the twin is read from the builder (``compile_parts(builder=)``) and logs; the
+    diagram, with the loggers of ``add_formation(log=True)`` (``add_loggers``), is built only when
+    it is what runs. When the twin cannot be made from the builder, the diagram is built and
+    ``choose_path`` runs on it (its warning then names the systems as the built diagram does)."""
+    parts = compile_parts(handles, builder=builder, quiet=True, log=True)
     if parts is None:
-        return choose_path(handles.build(builder), config, duration, period=period)
+        return choose_path(add_loggers(builder, handles).build(builder), config, duration, period=period)
     chosen = twin_path(parts, handles, config, duration, period)
     if chosen.handles is handles:
-        handles.build(builder)
+        add_loggers(builder, handles).build(builder)
     return chosen
 
 

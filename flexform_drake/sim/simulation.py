@@ -177,8 +177,8 @@ def _recalled_or_built(scenario, cfg, duration, period, compiled, build, build_k
         chosen = choose_path(build(scenario, **build_kwargs), cfg, duration, compiled=compiled, period=period)
     else:  # build_formation_diagram's diagram, built only if it runs
         builder = DiagramBuilder()
-        chosen = choose_unbuilt_path(build(scenario, builder=builder, **build_kwargs), builder, cfg, duration,
-                                     period=period)
+        chosen = choose_unbuilt_path(build(scenario, builder=builder, log=False, **build_kwargs), builder, cfg,
+                                     duration, period=period)
         recall.remember(key, chosen.handles)
     return chosen
 
