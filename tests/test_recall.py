@@ -120,6 +120,13 @@ def _changed(scenario):
             "torque_limit": scenario.replace(disturbances={"torque_limit": 5.0})}
 
 
+def test_equal_link_parameters_in_distinct_objects_give_one_key():
+    base = paper_case(2)
+    copies = tuple(m.replace(params=dataclasses.replace(m.params)) for m in base.manipulators)
+    assert all(c.params is not m.params for c, m in zip(copies, base.manipulators))
+    assert recall.scenario_key(base.replace(manipulators=copies), {}) == recall.scenario_key(base, {})
+
+
 def test_a_scenario_whose_equations_differ_never_reuses_the_library(cache, work):
     base = paper_case(2)
     ff.simulate(base, duration=DURATION)

@@ -51,6 +51,23 @@ class _NotKeyable(Exception):
     """A value the scenario key cannot describe exactly."""
 
 
+_SCALARS = (type(None), bool, int, str, float, np.floating, enum.Enum)
+# Texts of frozen dataclasses whose fields are all scalars (e.g. LinkParameters, shared by many arms):
+# id -> (the instance, kept alive so that no id is reused; its text). Such an instance cannot change.
+_FROZEN_TEXTS: dict[int, tuple] = {}
+_FROZEN_TEXTS_SIZE = 4096
+_FIELDS: dict[type, tuple[str, ...]] = {}
+
+
+def _fields(cls) -> tuple[str, ...]:
+    """The names of ``cls``'s dataclass fields that the key covers (all but ``_NOT_KEYED``)."""
+    names = _FIELDS.get(cls)
+    if names is None:
+        skip = _NOT_KEYED.get(cls, ())
+        names = _FIELDS[cls] = tuple(f.name for f in dataclasses.fields(cls) if f.name not in skip)
+    return names
+
+
 def _describe(value) -> str:
     """An exact text of ``value``: equal texts for equal values, field by field."""
     if value is None or isinstance(value, (bool, int, str)):
@@ -66,13 +83,20 @@ def _describe(value) -> str:
         return f"array:{array.dtype.str}:{array.shape}:{array.tobytes().hex()}"
     if isinstance(value, (tuple, list)):
         return f"{type(value).__name__}(" + ",".join(_describe(v) for v in value) + ")"
-    if isinstance(value, FormationGraph):
-        return f"graph:{value.num_nodes}:{_describe(tuple(tuple(e) for e in value.edges))}"
+    if isinstance(value, FormationGraph):  # the edges as one integer array (exact, and quick for many)
+        return f"graph:{value.num_nodes}:{_describe(np.array(value.edges, dtype=np.int64).reshape(-1, 2))}"
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        skip = _NOT_KEYED.get(type(value), ())
-        fields = [f"{f.name}={_describe(getattr(value, f.name))}" for f in dataclasses.fields(value)
-                  if f.name not in skip]
-        return f"{type(value).__name__}(" + ",".join(fields) + ")"
+        hit = _FROZEN_TEXTS.get(id(value))
+        if hit is not None and hit[0] is value:
+            return hit[1]
+        values = [getattr(value, name) for name in _fields(type(value))]
+        text = (f"{type(value).__name__}(" + ",".join(f"{name}={_describe(v)}" for name, v in
+                                                      zip(_fields(type(value)), values)) + ")")
+        if type(value).__dataclass_params__.frozen and all(isinstance(v, _SCALARS) for v in values):
+            if len(_FROZEN_TEXTS) >= _FROZEN_TEXTS_SIZE:
+                _FROZEN_TEXTS.clear()
+            _FROZEN_TEXTS[id(value)] = (value, text)
+        return text
     raise _NotKeyable(type(value).__name__)
 
 
