@@ -149,8 +149,9 @@ def rhs_source(leaves, num_states: int, num_external: int = 0) -> tuple[str, dic
     ``leaves``: objects with ``expressions`` (LeafExpressions), ``first_state`` (index of the
     leaf's state in x), ``inputs`` (per input element a ``signals.Signal``: a ``LeafOutput``, an
     ``ExternalInput`` element of ``e``, or a ``Constant``) and ``path``.
-    Outputs go to a signal buffer sig = [leaf outputs, e, constants], inputs are gathered from
-    it by an index table; a table of calls runs the kernels: first the outputs of the leaves
+    Outputs go to a signal buffer sig = [leaf outputs, e, constants, shared sines and cosines
+    (``_shared_trig``)]; each kernel reads its inputs there through an index table; a table of
+    calls runs the kernels: first the outputs of the leaves
     without direct feedthrough, then the leaves with feedthrough in dependency order, then the
     remaining derivatives. (A table, not one line per call: the compiler's time then grows with
     the number of distinct kernels, not with the team.) ``flexform_eval`` copies sig out if asked
