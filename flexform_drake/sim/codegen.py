@@ -236,7 +236,7 @@ def kernel(name: str, state, inputs, outputs=(), derivatives=(), shared=()) -> K
     parts = [_output_parts(e) for e in outputs]
     offsets = np.array([offset for offset, _ in parts], dtype=float)
     emit, assignments, read = _walk(state, inputs, [terms for _, terms in parts], list(derivatives))
-    lines, trig = _shared_trig(emit, shared, len(inputs))
+    lines, trig = _trig_lines(emit, shared, len(inputs))
     reads = [f"const double u{k} = u[g[{k}]];" for k, v in enumerate(inputs) if v.get_id() in read]
     body = "\n  ".join(reads + lines + assignments)
     source = (f"static void {name}(const double *restrict s, double *restrict u, const int *restrict g,\n"
@@ -310,7 +310,7 @@ class Kernel:
     trig: tuple
 
 
-def _shared_trig(emit: Emitter, shared, num_inputs: int) -> tuple[list[str], tuple]:
+def _trig_lines(emit: Emitter, shared, num_inputs: int) -> tuple[list[str], tuple]:
     """``emit``'s lines with the sines and cosines ``shared`` marks read or written through u (see
     ``kernel``), and the (kind, argument) of each sine and cosine."""
     sums = {name: operands for name, kind, operands, _ in emit.records if kind == _ADD and len(operands) == 2}

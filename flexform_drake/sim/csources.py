@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import collections
 
-from pydrake.symbolic import Expression, ExpressionKind, Variable
+from pydrake.symbolic import Expression, Variable
 
 from flexform_drake.sim.codegen import UnsupportedExpression, array, kernel, literal
-from flexform_drake.sim.signals import Constant, ExternalInput, LeafOutput
+from flexform_drake.sim.signals import Constant, ExternalInput, LeafOutput, state_element
 
 # Kernel sources of expression sets seen before (the symbolic systems share expression objects
 # between leaves of one shape): id-key -> (expressions kept alive, feedthrough, kernels).
@@ -55,21 +55,6 @@ def _leaf_kernels(e, shared=((), ())) -> tuple[bool, tuple]:
                              lambda: kernel("KERNEL", e.state, e.input, derivatives=e.dynamics, shared=second), second))
 
 
-def _state_element(signal) -> int | None:
-    """The index in x of the state element that ``signal`` is exactly (a leaf's output that is one of
-    that leaf's own state variables), or None."""
-    if not isinstance(signal, LeafOutput):
-        return None
-    e = signal.leaf.expressions
-    y = e.output[signal.index]
-    if isinstance(y, Expression) and y.get_kind() == ExpressionKind.Var:
-        y = y.Unapply()[1][0]
-    if not isinstance(y, Variable):
-        return None
-    own = [k for k, v in enumerate(e.state) if v.get_id() == y.get_id()]
-    return signal.leaf.first_state + own[0] if own else None
-
-
 def _trig_key(leaf, kind: str, argument):
     """What a sine or cosine of ``leaf``'s kernel computes, over x: (kind, x indices of the argument's
     elements) — sorted for a sum of two (a + b is b + a to the bit) — or None when its argument is
@@ -77,7 +62,7 @@ def _trig_key(leaf, kind: str, argument):
     if argument is None:
         return None
     refs = argument[1:] if argument[0] == "add" else (argument,)
-    elements = [leaf.first_state + k if ref == "s" else _state_element(leaf.inputs[k]) for ref, k in refs]
+    elements = [leaf.first_state + k if ref == "s" else state_element(leaf.inputs[k]) for ref, k in refs]
     if any(x is None for x in elements):
         return None
     return (kind, tuple(sorted(elements)))

@@ -16,7 +16,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from pydrake.symbolic import Expression, ExpressionKind, MakeVectorVariable, Variable, Variables
+from pydrake.symbolic import Expression, MakeVectorVariable, Variable, Variables
 from pydrake.systems.framework import Diagram, DiagramBuilder, InputPortIndex, OutputPortIndex, PortDataType
 from pydrake.systems.primitives import (
     ConstantVectorSource,
@@ -29,7 +29,7 @@ from pydrake.systems.primitives import (
 
 from flexform_drake.model.state import ARM_STATE_SIZE, StateLayout
 from flexform_drake.sim import codegen
-from flexform_drake.sim.signals import Constant, ExternalInput, ExternalPort, LeafOutput
+from flexform_drake.sim.signals import Constant, ExternalInput, ExternalPort, LeafOutput, state_element
 from flexform_drake.sim.twin import Layout
 from flexform_drake.systems.optional_input import is_zero_when_unconnected, optional_inputs
 from flexform_drake.systems.symbolic import LeafExpressions, leaf_expressions
@@ -292,14 +292,7 @@ def _state_index(reader: Reader, system, port_name: str) -> list[int]:
     element must be a leaf's output that is one of that leaf's own state variables."""
     indices = []
     for signal in reader.output_atoms(system, system.GetOutputPort(port_name).get_index()):
-        index = None
-        if isinstance(signal, LeafOutput):
-            leaf, y = signal.leaf, signal.leaf.expressions.output[signal.index]
-            if isinstance(y, Expression) and y.get_kind() == ExpressionKind.Var:
-                y = next(iter(y.GetVariables()))
-            if isinstance(y, Variable):
-                own = [j for j, v in enumerate(leaf.expressions.state) if v.get_id() == y.get_id()]
-                index = leaf.first_state + own[0] if own else None
+        index = state_element(signal)
         if index is None:
             raise NotCompilable(f"{system.GetSystemPathname()}: output {port_name!r} is not a slice of the state")
         indices.append(index)

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import dataclasses
 
+from pydrake.symbolic import Expression, ExpressionKind, Variable
+
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class LeafOutput:
@@ -35,6 +37,21 @@ class ExternalInput:
 
 
 Signal = LeafOutput | Constant | ExternalInput
+
+
+def state_element(signal) -> int | None:
+    """The index in x of the state element that ``signal`` is exactly (a compiled leaf's output that
+    is one of that leaf's own state variables), or None."""
+    if not isinstance(signal, LeafOutput):
+        return None
+    e = signal.leaf.expressions
+    y = e.output[signal.index]
+    if isinstance(y, Expression) and y.get_kind() == ExpressionKind.Var:
+        y = y.Unapply()[1][0]
+    if not isinstance(y, Variable):
+        return None
+    own = [k for k, v in enumerate(e.state) if v.get_id() == y.get_id()]
+    return signal.leaf.first_state + own[0] if own else None
 
 
 @dataclasses.dataclass(frozen=True)
