@@ -89,9 +89,9 @@ def _describe(value) -> str:
         hit = _FROZEN_TEXTS.get(id(value))
         if hit is not None and hit[0] is value:
             return hit[1]
-        values = [getattr(value, name) for name in _fields(type(value))]
-        text = (f"{type(value).__name__}(" + ",".join(f"{name}={_describe(v)}" for name, v in
-                                                      zip(_fields(type(value)), values)) + ")")
+        names = _fields(type(value))
+        values = [getattr(value, name) for name in names]
+        text = f"{type(value).__name__}(" + ",".join(f"{n}={_describe(v)}" for n, v in zip(names, values)) + ")"
         if type(value).__dataclass_params__.frozen and all(isinstance(v, _SCALARS) for v in values):
             if len(_FROZEN_TEXTS) >= _FROZEN_TEXTS_SIZE:
                 _FROZEN_TEXTS.clear()
